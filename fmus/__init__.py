@@ -1,0 +1,1 @@
+"""FMI and SSP interop: FMU export, FmuBlock, SSP read/write."""
