@@ -1,0 +1,13 @@
+"""Typed blocks: the framework (:mod:`.base`) and the library of vehicles,
+controllers, channels and sources.  Importing this package registers every
+library block under its class name for topology files."""
+from __future__ import annotations
+
+from .base import Block, Parameter, Port, State, REGISTRY, REQUIRED, block_type, describe_port, register
+from .vehicles import LagVehicle, PointMass
+from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
+from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
+
+__all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
+           "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
+           "tf_realization", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]

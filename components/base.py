@@ -1,0 +1,507 @@
+"""The block framework: ports, parameters, states and symbolic dynamics.
+
+A :class:`Block` declares its ports, parameters and states in :meth:`Block.setup`
+and writes its dynamics once, in casadi symbols:
+
+* continuous states   ``xc' = derivatives(t, xc, xd, u, theta)``
+* discrete states     ``xd+ = update(t, xc, xd, u, theta)`` (at the diagram's step)
+* outputs             ``y   = output(t, xc, xd, u, theta)``
+
+``u`` is a dict of input vectors by port name and ``theta`` the mode of the
+block (only channels have one).  A block holds no run-time values: states and
+inputs live in the simulation, so the same block is evaluated numerically,
+symbolically (for exact Jacobians) and as generated C code (FMU export).
+
+Direct feedthrough is declared per output (default: every input, the
+conservative choice) and refined by the symbolic dependence of the output
+expression, so an output that provably does not read an input never closes an
+algebraic loop.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Iterable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from meshflight.errors import ParameterError, MeshflightError
+
+REGISTRY: dict[str, type["Block"]] = {}
+
+
+def register(cls: type["Block"]) -> type["Block"]:
+    """Class decorator: make ``cls`` available to topology files by its name."""
+    name = cls.__dict__.get("type_name") or cls.__name__
+    cls.type_name = name
+    REGISTRY[name] = cls
+    return cls
+
+
+def block_type(name: str) -> type["Block"]:
+    """Return the registered block class called ``name``.
+
+    Raises
+    ------
+    MeshflightError
+        If no block type of that name is registered.
+    """
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        known = ", ".join(sorted(REGISTRY))
+        raise MeshflightError(f"unknown block type {name!r} (known types: {known})") from None
+
+
+@dataclass(frozen=True)
+class Port:
+    """A typed port of a block.
+
+    Attributes
+    ----------
+    name : str
+        Port name, unique within its block and direction.
+    size : int
+        Number of scalar signals.
+    unit : str
+        Unit string, e.g. ``"m"``, ``"m/s2"``, ``"1"`` (dimensionless).
+    direction : {"in", "out"}
+    feedthrough : tuple of str or None
+        For outputs: the inputs the output may depend on directly; ``None``
+        means all inputs (the conservative default).
+    optional : bool
+        For inputs: may stay unconnected, then it reads ``default``.
+    default : float
+        Value of an unconnected optional input.
+    """
+
+    name: str
+    size: int
+    unit: str
+    direction: str
+    feedthrough: tuple[str, ...] | None = None
+    optional: bool = False
+    default: float = 0.0
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A declared block parameter.
+
+    Attributes
+    ----------
+    name : str
+    default : Any
+        Default value; ``REQUIRED`` if the parameter must be given.
+    unit : str
+    kind : {"float", "int", "bool", "str", "vector", "matrix", "any"}
+        Type used to validate values from topology files.
+    doc : str
+        One line for the topology reference.
+    initial : bool
+        True for initial-condition parameters: they do not change the
+        dynamics, so blocks differing only in them are batched together.
+    """
+
+    name: str
+    default: Any
+    unit: str = "1"
+    kind: str = "float"
+    doc: str = ""
+    initial: bool = False
+
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class State:
+    """A named slice of a block's continuous or discrete state vector."""
+
+    name: str
+    size: int
+    offset: int
+    unit: str = "1"
+
+
+def describe_port(block: "Block", port: Port) -> str:
+    """Format a port the same way in every message.
+
+    Example: ``input 'accel' (1, m/s2) of block 'car3' (LagVehicle)``.
+    """
+    kind = "input" if port.direction == "in" else "output"
+    return f"{kind} {port.name!r} ({port.size}, {port.unit}) of block {block.name!r} ({block.type_name})"
+
+
+def _validate_value(block: str, btype: str, p: Parameter, value: Any) -> Any:
+    where = f"parameter {p.name!r} of block {block!r} ({btype})"
+
+    def finite(x: float) -> float:
+        if not math.isfinite(x):
+            raise ParameterError(f"{where} must be finite, got {x!r}", block=block)
+        return x
+
+    kind = p.kind
+    if kind == "any":
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(f"{where} must be true or false, got {value!r}", block=block)
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ParameterError(f"{where} must be a string, got {value!r}", block=block)
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ParameterError(f"{where} must be an integer, got {value!r}", block=block)
+        return int(value)
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ParameterError(f"{where} must be a number, got {value!r}", block=block)
+        return finite(float(value))
+    if kind in ("vector", "matrix"):
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where} must be a numeric {'list' if kind == 'vector' else 'list of lists'}, "
+                                 f"got {value!r}", block=block) from None
+        if isinstance(value, (bool, str)) or arr.dtype == object:
+            raise ParameterError(f"{where} must be numeric, got {value!r}", block=block)
+        if kind == "vector":
+            arr = np.atleast_1d(arr)
+            if arr.ndim != 1:
+                raise ParameterError(f"{where} must be a flat list of numbers, got {value!r}", block=block)
+        else:
+            arr = np.atleast_2d(arr)
+            if arr.ndim != 2:
+                raise ParameterError(f"{where} must be a list of rows, got {value!r}", block=block)
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(f"{where} must be finite, got {value!r}", block=block)
+        return arr
+    raise ParameterError(f"{where} has an unknown kind {kind!r}", block=block)
+
+
+class Block:
+    """Base class of every meshflight block.
+
+    Subclasses declare ``parameters`` (a tuple of :class:`Parameter`),
+    implement :meth:`setup` to declare ports and states from the validated
+    parameters, and implement some of :meth:`derivatives`, :meth:`update` and
+    :meth:`output` in casadi symbols.
+
+    Parameters
+    ----------
+    name : str
+        Block name, unique in its diagram.
+    **params
+        Parameter values; unknown names and missing required ones raise
+        :class:`~meshflight.errors.ParameterError`.
+    """
+
+    type_name: ClassVar[str] = ""
+    parameters: ClassVar[tuple[Parameter, ...]] = ()
+    #: channels set this to the number of modes θ can take
+    n_modes: ClassVar[int] = 1
+
+    def __init__(self, name: str, **params: Any):
+        if not isinstance(name, str) or not name or "." in name:
+            raise ParameterError(f"block name {name!r} must be a non-empty string without '.'", block=str(name))
+        self.name = name
+        self.params = self._validate(params)
+        self.inputs: dict[str, Port] = {}
+        self.outputs: dict[str, Port] = {}
+        self.continuous_states: dict[str, State] = {}
+        self.discrete_states: dict[str, State] = {}
+        self.n_cont = 0
+        self.n_disc = 0
+        self._x0c: list[np.ndarray] = []
+        self._x0d: list[np.ndarray] = []
+        self.setup()
+        self._compiled: "CompiledBlock | None" = None
+
+    # -- declaration --------------------------------------------------------------
+    def _validate(self, given: dict[str, Any]) -> dict[str, Any]:
+        spec = {p.name: p for p in self.parameters}
+        unknown = sorted(set(given) - set(spec))
+        if unknown:
+            known = ", ".join(spec) or "none"
+            raise ParameterError(f"unknown parameter {unknown[0]!r} for block {self.name!r} ({self.type_name}); "
+                                 f"its parameters are: {known}", block=self.name)
+        out = {}
+        for p in self.parameters:
+            if p.name in given:
+                out[p.name] = _validate_value(self.name, self.type_name, p, given[p.name])
+            elif p.default is REQUIRED:
+                raise ParameterError(f"missing parameter {p.name!r} for block {self.name!r} ({self.type_name})",
+                                     block=self.name)
+            else:
+                out[p.name] = (_validate_value(self.name, self.type_name, p, p.default)
+                               if p.default is not None else None)
+        return out
+
+    def setup(self) -> None:
+        """Declare ports and states; called once from the constructor."""
+
+    def declare_input(self, name: str, size: int = 1, unit: str = "1", *, optional: bool = False,
+                      default: float = 0.0) -> Port:
+        """Declare an input port (see :class:`Port`)."""
+        self._check_new(name, self.inputs, "input")
+        port = Port(name, int(size), unit, "in", None, optional, float(default))
+        self.inputs[name] = port
+        return port
+
+    def declare_output(self, name: str, size: int = 1, unit: str = "1", *,
+                       feedthrough: Iterable[str] | None = None) -> Port:
+        """Declare an output port; ``feedthrough`` lists the inputs it reads directly."""
+        self._check_new(name, self.outputs, "output")
+        ft = None if feedthrough is None else tuple(feedthrough)
+        port = Port(name, int(size), unit, "out", ft)
+        self.outputs[name] = port
+        return port
+
+    def declare_continuous_state(self, name: str, size: int = 1, initial: Any = 0.0, unit: str = "1") -> State:
+        """Declare a slice of the continuous state with its initial value."""
+        st = State(name, int(size), self.n_cont, unit)
+        self.continuous_states[name] = st
+        self.n_cont += st.size
+        self._x0c.append(np.broadcast_to(np.asarray(initial, float), (st.size,)).copy())
+        return st
+
+    def declare_discrete_state(self, name: str, size: int = 1, initial: Any = 0.0, unit: str = "1") -> State:
+        """Declare a slice of the discrete state (updated once per communication step)."""
+        st = State(name, int(size), self.n_disc, unit)
+        self.discrete_states[name] = st
+        self.n_disc += st.size
+        self._x0d.append(np.broadcast_to(np.asarray(initial, float), (st.size,)).copy())
+        return st
+
+    def _check_new(self, name: str, table: dict, what: str) -> None:
+        if name in table:
+            raise MeshflightError(f"block {self.name!r} ({self.type_name}) declares {what} {name!r} twice",
+                                  block=self.name, port=name)
+
+    # -- dynamics (override) ----------------------------------------------------------
+    def derivatives(self, t, xc, xd, u: dict, theta):
+        """Continuous-time state derivative (casadi expression of size n_cont)."""
+        return ca.SX.zeros(self.n_cont, 1) if self.n_cont else ca.SX(0, 1)
+
+    def update(self, t, xc, xd, u: dict, theta):
+        """Discrete state at the next communication step (size n_disc)."""
+        return xd
+
+    def output(self, t, xc, xd, u: dict, theta) -> dict:
+        """Outputs by port name (casadi expressions)."""
+        return {}
+
+    # -- mode process (channels override) ------------------------------------------------
+    def mode_transition(self) -> np.ndarray:
+        """Transition matrix of this block's mode process (channels only)."""
+        return np.ones((1, 1))
+
+    def initial_mode_distribution(self) -> np.ndarray:
+        """Distribution of θ(0); by default the stationary distribution."""
+        P = self.mode_transition()
+        if P.shape[0] == 1:
+            return np.ones(1)
+        w, v = np.linalg.eig(P.T)
+        k = int(np.argmin(abs(w - 1.0)))
+        pi = np.real(v[:, k])
+        return pi / pi.sum()
+
+    def mode_labels(self) -> list[str]:
+        """Names of the modes, in index order."""
+        return [str(i) for i in range(self.n_modes)]
+
+    # -- derived -------------------------------------------------------------------------
+    @property
+    def initial_continuous(self) -> np.ndarray:
+        return np.concatenate(self._x0c) if self._x0c else np.zeros(0)
+
+    @property
+    def initial_discrete(self) -> np.ndarray:
+        return np.concatenate(self._x0d) if self._x0d else np.zeros(0)
+
+    @property
+    def is_discrete(self) -> bool:
+        return self.n_disc > 0
+
+    def signature(self) -> tuple:
+        """Key under which identical blocks are batched and compiled once.
+
+        Initial-condition parameters are left out: they do not change the
+        dynamics.
+        """
+        items = []
+        for p in self.parameters:
+            if p.initial:
+                continue
+            v = self.params[p.name]
+            items.append((p.name, repr(v.tolist()) if isinstance(v, np.ndarray) else repr(v)))
+        return (type(self), tuple(items))
+
+    def compiled(self) -> "CompiledBlock":
+        """Numeric casadi functions of this block (shared by identical blocks)."""
+        if self._compiled is None:
+            key = self.signature()
+            cb = _COMPILE_CACHE.get(key)
+            if cb is None:
+                cb = CompiledBlock(self)
+                _COMPILE_CACHE[key] = cb
+            self._compiled = cb
+        return self._compiled
+
+    def port(self, name: str, direction: str | None = None) -> Port:
+        """Return the port ``name`` (searching outputs then inputs unless told)."""
+        tables = {"in": [self.inputs], "out": [self.outputs], None: [self.outputs, self.inputs]}[direction]
+        for tab in tables:
+            if name in tab:
+                return tab[name]
+        ins, outs = ", ".join(self.inputs) or "none", ", ".join(self.outputs) or "none"
+        raise MeshflightError(f"block {self.name!r} ({self.type_name}) has no "
+                              f"{'input' if direction == 'in' else 'output' if direction == 'out' else 'port'} "
+                              f"{name!r} (inputs: {ins}; outputs: {outs})", block=self.name, port=name)
+
+    def __repr__(self) -> str:
+        return f"{self.type_name}({self.name!r})"
+
+    # -- testing a block alone (bdsim style) --------------------------------------------------
+    def evaluate(self, t: float = 0.0, xc=None, xd=None, u: dict | None = None, theta: int = 0) -> dict:
+        """Evaluate the block numerically, without a diagram.
+
+        Returns a dict with ``"y"`` (outputs by port), ``"dxc"`` and ``"xd_next"``.
+        """
+        cb = self.compiled()
+        xc = self.initial_continuous if xc is None else np.asarray(xc, float)
+        xd = self.initial_discrete if xd is None else np.asarray(xd, float)
+        u = u or {}
+        uvec = np.concatenate([np.broadcast_to(np.asarray(u.get(n, p.default), float), (p.size,))
+                               for n, p in self.inputs.items()]) if self.inputs else np.zeros(0)
+        y = np.asarray(cb.out_fn(t, xc, xd, uvec, theta)).ravel()
+        outs, k = {}, 0
+        for n, p in self.outputs.items():
+            outs[n] = y[k:k + p.size]
+            k += p.size
+        return {"y": outs, "dxc": np.asarray(cb.deriv_fn(t, xc, xd, uvec, theta)).ravel(),
+                "xd_next": np.asarray(cb.update_fn(t, xc, xd, uvec, theta)).ravel()}
+
+
+_COMPILE_CACHE: dict[tuple, "CompiledBlock"] = {}
+
+
+class CompiledBlock:
+    """Casadi functions and structure derived once from a block's symbolic dynamics.
+
+    Attributes
+    ----------
+    out_fn, deriv_fn, update_fn : casadi.Function
+        ``(t, xc, xd, u, theta) -> y | dxc | xd_next`` with ``u`` and ``y``
+        all ports stacked in declaration order.
+    feedthrough : dict[str, tuple[str, ...]]
+        For each output, the inputs it really depends on (declared ∩ symbolic).
+    is_affine : bool
+        True if, for each fixed mode θ, the dynamics and outputs are affine in
+        (xc, xd, u) with Jacobians independent of t; :meth:`affine` then gives
+        the matrices.  Sources are affine but ``time_varying``.
+    """
+
+    def __init__(self, block: Block):
+        nu = sum(p.size for p in block.inputs.values())
+        t = ca.SX.sym("t")
+        xc = ca.SX.sym("xc", block.n_cont)
+        xd = ca.SX.sym("xd", block.n_disc)
+        uvec = ca.SX.sym("u", nu)
+        theta = ca.SX.sym("theta")
+        u, k = {}, 0
+        for n, p in block.inputs.items():
+            u[n] = uvec[k:k + p.size]
+            k += p.size
+        y = block.output(t, xc, xd, u, theta)
+        missing = [n for n in block.outputs if n not in y]
+        if missing:
+            raise MeshflightError(f"block {block.name!r} ({block.type_name}) defines no value for output "
+                                  f"{missing[0]!r}", block=block.name, port=missing[0])
+        y_parts = []
+        for n, p in block.outputs.items():
+            e = ca.SX(y[n]) if not isinstance(y[n], ca.SX) else y[n]
+            if e.numel() != p.size:
+                raise MeshflightError(f"block {block.name!r} ({block.type_name}) computes {e.numel()} values for "
+                                      f"output {n!r} of size {p.size}", block=block.name, port=n)
+            y_parts.append(ca.reshape(e, p.size, 1))
+        yexpr = ca.vertcat(*y_parts) if y_parts else ca.SX(0, 1)
+        dx = ca.SX(block.derivatives(t, xc, xd, u, theta))
+        xn = ca.SX(block.update(t, xc, xd, u, theta))
+        if dx.numel() != block.n_cont or xn.numel() != block.n_disc:
+            raise MeshflightError(f"block {block.name!r} ({block.type_name}): derivatives/update sizes "
+                                  f"({dx.numel()}, {xn.numel()}) differ from its states "
+                                  f"({block.n_cont}, {block.n_disc})", block=block.name)
+        dx = ca.reshape(dx, block.n_cont, 1)
+        xn = ca.reshape(xn, block.n_disc, 1)
+        args = [t, xc, xd, uvec, theta]
+        names = ["t", "xc", "xd", "u", "theta"]
+        self.out_fn = ca.Function(f"{block.type_name}_out", args, [yexpr], names, ["y"])
+        self.deriv_fn = ca.Function(f"{block.type_name}_deriv", args, [dx], names, ["dxc"])
+        self.update_fn = ca.Function(f"{block.type_name}_update", args, [xn], names, ["xd_next"])
+        self.n_u, self.n_y = nu, yexpr.numel()
+        self.n_cont, self.n_disc = block.n_cont, block.n_disc
+        self.input_slices = {}
+        k = 0
+        for n, p in block.inputs.items():
+            self.input_slices[n] = slice(k, k + p.size)
+            k += p.size
+        self.output_slices = {}
+        k = 0
+        for n, p in block.outputs.items():
+            self.output_slices[n] = slice(k, k + p.size)
+            k += p.size
+        # direct feedthrough: declared (default all) intersected with symbolic dependence
+        self.feedthrough = {}
+        for n, p in block.outputs.items():
+            declared = set(block.inputs) if p.feedthrough is None else set(p.feedthrough)
+            e = yexpr[self.output_slices[n]]
+            real = {i for i in block.inputs if ca.depends_on(e, u[i])} if e.numel() and nu else set()
+            self.feedthrough[n] = tuple(i for i in block.inputs if i in declared and i in real)
+        self.uses_theta = bool(ca.depends_on(ca.vertcat(yexpr, dx, xn), theta)) if (yexpr.numel() + dx.numel() + xn.numel()) else False
+        self.time_varying = bool(ca.depends_on(ca.vertcat(yexpr, dx, xn), t)) if (yexpr.numel() + dx.numel() + xn.numel()) else False
+        # exact Jacobians (for the linearizer), as functions of the operating point
+        z = ca.vertcat(xc, xd, uvec)
+        self.jac_fn = ca.Function(f"{block.type_name}_jac", args,
+                                  [ca.jacobian(dx, xc), ca.jacobian(dx, xd), ca.jacobian(dx, uvec),
+                                   ca.jacobian(xn, xc), ca.jacobian(xn, xd), ca.jacobian(xn, uvec),
+                                   ca.jacobian(yexpr, xc), ca.jacobian(yexpr, xd), ca.jacobian(yexpr, uvec)])
+        allexpr = ca.vertcat(yexpr, dx, xn)
+        if allexpr.numel():
+            J = ca.jacobian(allexpr, z)
+            # affine for each fixed mode θ (channels scale signals by θ)
+            self.is_affine = bool(not ca.depends_on(J, ca.vertcat(z, t))) if z.numel() else True
+        else:
+            self.is_affine = True
+        self._affine_cache: dict[int, dict[str, np.ndarray]] = {}
+
+    def affine(self, theta: int = 0) -> dict[str, np.ndarray]:
+        """Matrices of an affine block at mode θ: dxc = Ac xc + Ad xd + Bc u + c0, etc.
+
+        Only valid when :attr:`is_affine` (for a given θ).
+        """
+        if theta in self._affine_cache:
+            return self._affine_cache[theta]
+        zc, zd, zu = np.zeros(self.n_cont), np.zeros(self.n_disc), np.zeros(self.n_u)
+        J = [np.array(m, dtype=float).reshape(m.shape) for m in self.jac_fn(0.0, zc, zd, zu, theta)]
+        f0 = np.asarray(self.deriv_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
+        g0 = np.asarray(self.update_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
+        y0 = np.asarray(self.out_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
+        mats = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8],
+                    f0=f0, g0=g0, y0=y0)
+        self._affine_cache[theta] = mats
+        return mats
+
+
+def column(x) -> ca.SX:
+    """Turn a number, list or numpy array into a casadi column."""
+    return ca.SX(np.atleast_1d(np.asarray(x, float)).reshape(-1, 1))
+
+
+def dm(M: Sequence) -> ca.DM:
+    """Numpy matrix to casadi DM (kept as a helper so block code reads short)."""
+    return ca.DM(np.atleast_2d(np.asarray(M, float)))

@@ -1,0 +1,142 @@
+"""Linear controller and signal blocks: transfer functions, gains, sums, spacing errors."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+from scipy import signal
+
+from meshflight.errors import ParameterError
+
+from .base import Block, Parameter, REQUIRED, register, dm
+
+
+def _trim(c: np.ndarray) -> np.ndarray:
+    nz = np.flatnonzero(np.abs(c) > 0)
+    return c[nz[0]:] if nz.size else np.zeros(1)
+
+
+def tf_realization(num, den, block: str = "?"):
+    """Controllable-canonical state-space realization of a proper SISO transfer function.
+
+    Coefficients are highest power first, as in python-control.
+
+    Returns
+    -------
+    A, B, C, D : ndarray
+    """
+    num, den = _trim(np.asarray(num, float)), _trim(np.asarray(den, float))
+    if not np.any(den):
+        raise ParameterError(f"denominator of block {block!r} (TransferFunction) is zero", block=block)
+    if len(num) > len(den):
+        raise ParameterError(f"transfer function of block {block!r} is improper: numerator degree "
+                             f"{len(num) - 1} > denominator degree {len(den) - 1}", block=block)
+    A, B, C, D = signal.tf2ss(num, den)
+    n = len(den) - 1
+    return (np.atleast_2d(A).reshape(n, n), np.atleast_2d(B).reshape(n, 1),
+            np.atleast_2d(C).reshape(1, n), np.atleast_2d(D).reshape(1, 1))
+
+
+@register
+class TransferFunction(Block):
+    """A proper SISO transfer function K(s) = num(s)/den(s), e.g. Eq 2.7.
+
+    Coefficients are highest power first, as in python-control:
+    ``num = [2, 1], den = [0.05, 1]`` is (2s + 1)/(0.05s + 1).  ``gain``
+    scales the whole transfer function (the λK split of §3.5).
+    """
+
+    parameters = (
+        Parameter("num", REQUIRED, kind="vector", doc="numerator coefficients, highest power first"),
+        Parameter("den", [1.0], kind="vector", doc="denominator coefficients, highest power first"),
+        Parameter("gain", 1.0, doc="scalar factor applied to num"),
+        Parameter("input_unit", "", kind="str", doc="unit of the input (empty: any)"),
+        Parameter("output_unit", "", kind="str", doc="unit of the output (empty: any)"),
+    )
+
+    def setup(self):
+        p = self.params
+        self.A, self.B, self.C, self.D = tf_realization(p["num"] * p["gain"], p["den"], self.name)
+        self.declare_input("u", 1, p["input_unit"])
+        self.declare_output("y", 1, p["output_unit"])
+        if self.A.shape[0]:
+            self.declare_continuous_state("x", self.A.shape[0])
+
+    def derivatives(self, t, xc, xd, u, theta):
+        if not self.n_cont:
+            return ca.SX(0, 1)
+        return dm(self.A) @ xc + dm(self.B) @ u["u"]
+
+    def output(self, t, xc, xd, u, theta):
+        y = dm(self.D) @ u["u"]
+        if self.n_cont:
+            y = y + dm(self.C) @ xc
+        return {"y": y}
+
+
+@register
+class Gain(Block):
+    """Static gain y = k u (scalar k, or a matrix for vector signals)."""
+
+    parameters = (
+        Parameter("k", REQUIRED, kind="matrix", doc="gain: a number or a matrix (rows = outputs)"),
+        Parameter("input_unit", "", kind="str"),
+        Parameter("output_unit", "", kind="str"),
+    )
+
+    def setup(self):
+        K = self.params["k"]
+        self.K = K
+        self.declare_input("u", K.shape[1], self.params["input_unit"])
+        self.declare_output("y", K.shape[0], self.params["output_unit"])
+
+    def output(self, t, xc, xd, u, theta):
+        return {"y": dm(self.K) @ u["u"]}
+
+
+@register
+class Sum(Block):
+    """Weighted sum y = Σ w_k u_k of inputs ``u1`` … ``uN`` of equal size.
+
+    ``weights = [1, -1]`` subtracts; ``[0.5, 0.5]`` averages (the e_ij of §3.3).
+    """
+
+    parameters = (
+        Parameter("weights", [1.0, 1.0], kind="vector", doc="one weight per input u1..uN"),
+        Parameter("size", 1, kind="int", doc="size of each input and of the output"),
+        Parameter("unit", "", kind="str", doc="unit of the signals (empty: any)"),
+    )
+
+    def setup(self):
+        if self.params["size"] < 1:
+            raise ParameterError(f"parameter 'size' of block {self.name!r} (Sum) must be ≥ 1", block=self.name)
+        for k in range(len(self.params["weights"])):
+            self.declare_input(f"u{k + 1}", self.params["size"], self.params["unit"])
+        self.declare_output("y", self.params["size"], self.params["unit"])
+
+    def output(self, t, xc, xd, u, theta):
+        y = 0
+        for k, w in enumerate(self.params["weights"]):
+            y = y + float(w) * u[f"u{k + 1}"]
+        return {"y": y}
+
+
+@register
+class SpacingError(Block):
+    """Spacing error e = x_ahead − x_own − δ (thesis §2.3, Eq 3.x for vectors).
+
+    ``spacing`` is δ: a number for strings, a vector (δ^R, δ^C) for meshes.
+    """
+
+    parameters = (
+        Parameter("spacing", REQUIRED, "m", kind="vector", doc="desired spacing δ (vector for meshes)"),
+        Parameter("unit", "m", kind="str", doc="unit of positions"),
+    )
+
+    def setup(self):
+        n = len(self.params["spacing"])
+        self.declare_input("ahead", n, self.params["unit"])
+        self.declare_input("own", n, self.params["unit"])
+        self.declare_output("e", n, self.params["unit"])
+
+    def output(self, t, xc, xd, u, theta):
+        return {"e": u["ahead"] - u["own"] - dm(self.params["spacing"].reshape(-1, 1))}

@@ -1,0 +1,534 @@
+"""The co-simulation master: fixed communication step, batched identical blocks.
+
+At each communication step t_k = k·h the master
+
+1. draws the mode θ_k of every channel from its Markov chain (seeded
+   ``numpy.random.Generator``; θ_0 from the chain's initial distribution);
+2. evaluates every output in direct-feedthrough order (Gauss–Seidel, level
+   by level; the identical blocks of a level as one batch);
+3. records the outputs (and writes them to the MCAP log);
+4. advances the states to t_{k+1} with the inputs held over the step
+   (zero-order hold): discrete states by their update, continuous states of
+   affine (LTI) blocks exactly by the matrix exponential of the block, other
+   continuous states with a casadi CVODES integrator.
+
+The linearizer (:mod:`meshflight.solvers.linearize`) uses exactly these
+discretization and hold semantics, so an MJLS prediction and a Monte Carlo
+co-simulation of the same diagram agree.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from meshflight.errors import MeshflightError, SimulationError
+
+from .interconnect import (EXACT_STATE_LIMIT, foh_matrices, is_lti_continuous, is_source, layout, routing,
+                           solve_outputs, stacked)
+from .progress import Progress
+
+
+def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization: Φ = e^{Ah}, Γ = ∫₀ʰ e^{As} ds B."""
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = sla.expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+@dataclass
+class SimulationResult:
+    """Time vector and every recorded signal of a co-simulation.
+
+    Attributes
+    ----------
+    time : ndarray, shape (n,)
+    signals : dict of str to ndarray
+        ``"block.port"`` → array of shape (n,) for scalar ports, (n, size) otherwise.
+    modes : dict of str to ndarray
+        Channel name → realised mode sequence θ(k) (int), shape (n,).
+    units : dict of str to str
+    meta : dict
+        Run settings (seed, step, topology) and the formation description.
+    """
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+    modes: dict[str, np.ndarray] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name in self.signals:
+            return self.signals[name]
+        if name.endswith(".theta") and name[:-6] in self.modes:
+            return self.modes[name[:-6]]
+        raise KeyError(f"no signal {name!r} in this result (e.g. {', '.join(list(self.signals)[:5])} …)")
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.signals or (name.endswith(".theta") and name[:-6] in self.modes)
+
+    @property
+    def names(self) -> list[str]:
+        """Recorded signal names, in diagram order."""
+        return list(self.signals)
+
+    @property
+    def steps(self) -> int:
+        return len(self.time) - 1
+
+    def followers(self) -> list[dict]:
+        """Peak spacing error and peak control of every follower, in vehicle order."""
+        out = []
+        for f in self.meta.get("formation", {}).get("followers", []):
+            e = np.atleast_2d(self.signals[f["spacing_error"]].T).T if f["spacing_error"] in self.signals else None
+            u = np.atleast_2d(self.signals[f["control"]].T).T if f["control"] in self.signals else None
+            out.append({"name": f["name"],
+                        "peak_spacing_error": float(np.max(np.abs(e))) if e is not None else None,
+                        "peak_control": float(np.max(np.abs(u))) if u is not None else None})
+        return out
+
+
+class _Group:
+    """Identical blocks evaluated as one batch."""
+
+    def __init__(self, blocks, engine: "_Engine"):
+        self.blocks = blocks
+        self.names = [b.name for b in blocks]
+        cb = blocks[0].compiled()
+        self.cb = cb
+        nb = len(blocks)
+        self.nb = nb
+        self.in_idx = np.array([[engine.in_index[(b.name, i)] for i in range(cb.n_u)] for b in blocks],
+                               dtype=np.intp).reshape(nb, cb.n_u)
+        self.out_idx = np.array([[engine.out_offset[b.name] + j for j in range(cb.n_y)] for b in blocks],
+                                dtype=np.intp).reshape(nb, cb.n_y)
+        self.Xc = np.array([b.initial_continuous for b in blocks], float).reshape(nb, cb.n_cont)
+        self.Xd = np.array([b.initial_discrete for b in blocks], float).reshape(nb, cb.n_disc)
+        self.n_modes = blocks[0].n_modes
+        self.theta_idx = (np.array([engine.channel_index[b.name] for b in blocks], dtype=np.intp)
+                          if self.n_modes > 1 else None)
+        h = engine.h
+        self.affine = cb.is_affine and not cb.time_varying
+        self.const_out = cb.is_affine and cb.time_varying and cb.n_cont == 0 and cb.n_disc == 0 and cb.n_u == 0
+        if self.affine:
+            self.mats = []
+            for m in range(self.n_modes):
+                M = cb.affine(m)
+                nc, nd, nu = cb.n_cont, cb.n_disc, cb.n_u
+                # continuous part with xd and u held over the step (ZOH), affine term f0 as an input
+                Bin = np.hstack([M["Acd"], M["Bc"], M["f0"].reshape(-1, 1)]) if nc else np.zeros((0, nd + nu + 1))
+                Phi, Gam = zoh_matrices(M["Acc"], Bin, h) if nc else (np.zeros((0, 0)), Bin)
+                self.mats.append(dict(
+                    PhiT=Phi.T.copy(), GdT=Gam[:, :nd].T.copy(), GuT=Gam[:, nd:nd + nu].T.copy(),
+                    g0=Gam[:, -1].copy() if nc else np.zeros(0),
+                    AdcT=M["Adc"].T.copy(), AddT=M["Add"].T.copy(), BdT=M["Bd"].T.copy(), d0=M["g0"],
+                    CcT=M["Cc"].T.copy(), CdT=M["Cd"].T.copy(), DT=M["D"].T.copy(), y0=M["y0"],
+                    Phi=Phi, Gam=Gam))
+            self.has_d = np.any([np.any(m["DT"]) for m in self.mats])
+        else:
+            self.out_map = cb.out_fn.map(nb)
+            self.upd_map = cb.update_fn.map(nb)
+            if cb.n_cont:
+                self.integrator = _integrator(cb, h).map(nb)
+
+    # -- evaluation ------------------------------------------------------------
+    def _affine_eval(self, fn, theta):
+        if self.n_modes == 1:
+            return fn(self.mats[0])
+        th = theta[self.theta_idx]
+        out = None
+        for m, M in enumerate(self.mats):
+            mask = th == m
+            if not mask.any():
+                continue
+            val = fn(M)
+            if out is None:
+                out = np.empty_like(val)
+            out[mask] = val[mask]
+        return out
+
+    def outputs(self, t, sig, theta):
+        if self.cb.n_y == 0:
+            return
+        if self.affine:
+            U = sig[self.in_idx]
+
+            def f(M):
+                Y = M["y0"] + U @ M["DT"] if self.cb.n_u else np.broadcast_to(M["y0"], (self.nb, self.cb.n_y)).copy()
+                if self.cb.n_cont:
+                    Y = Y + self.Xc @ M["CcT"]
+                if self.cb.n_disc:
+                    Y = Y + self.Xd @ M["CdT"]
+                return Y
+            sig[self.out_idx] = self._affine_eval(f, theta)
+        else:
+            U = sig[self.in_idx]
+            th = theta[self.theta_idx] if self.theta_idx is not None else np.zeros(self.nb)
+            Y = np.asarray(self.out_map(t, self.Xc.T, self.Xd.T, U.T, th.reshape(1, -1)))
+            sig[self.out_idx] = Y.reshape(self.cb.n_y, self.nb).T
+
+    def advance(self, t, sig, theta):
+        cb = self.cb
+        if not (cb.n_cont or cb.n_disc):
+            return
+        U = sig[self.in_idx]
+        if self.affine:
+            if cb.n_disc:
+                def fd(M):
+                    X = M["d0"] + self.Xd @ M["AddT"]
+                    if cb.n_u:
+                        X = X + U @ M["BdT"]
+                    if cb.n_cont:
+                        X = X + self.Xc @ M["AdcT"]
+                    return X
+                xd_new = self._affine_eval(fd, theta)
+            if cb.n_cont:
+                def fc(M):
+                    X = M["g0"] + self.Xc @ M["PhiT"]
+                    if cb.n_u:
+                        X = X + U @ M["GuT"]
+                    if cb.n_disc:
+                        X = X + self.Xd @ M["GdT"]
+                    return X
+                self.Xc = self._affine_eval(fc, theta)
+            if cb.n_disc:
+                self.Xd = xd_new
+        else:
+            th = (theta[self.theta_idx] if self.theta_idx is not None else np.zeros(self.nb)).reshape(1, -1)
+            if cb.n_disc:
+                xd_new = np.asarray(self.upd_map(t, self.Xc.T, self.Xd.T, U.T, th)).reshape(cb.n_disc, self.nb).T
+            if cb.n_cont:
+                p = np.vstack([self.Xd.T, U.T, th, np.full((1, self.nb), t)])
+                res = self.integrator(x0=self.Xc.T, p=p)
+                self.Xc = np.asarray(res["xf"]).reshape(cb.n_cont, self.nb).T
+            if cb.n_disc:
+                self.Xd = xd_new
+
+
+def _integrator(cb, h: float) -> ca.Function:
+    """CVODES over one communication step with xd, u, θ held; t0 passed as a parameter."""
+    xc = ca.SX.sym("xc", cb.n_cont)
+    p = ca.SX.sym("p", cb.n_disc + cb.n_u + 2)
+    tau = ca.SX.sym("tau")
+    xd, u = p[:cb.n_disc], p[cb.n_disc:cb.n_disc + cb.n_u]
+    th, t0 = p[cb.n_disc + cb.n_u], p[cb.n_disc + cb.n_u + 1]
+    ode = cb.deriv_fn(t0 + tau, xc, xd, u, th)
+    dae = {"x": xc, "p": p, "t": tau, "ode": ode}
+    return ca.integrator("step", "cvodes", dae, 0.0, h, {"abstol": 1e-10, "reltol": 1e-10})
+
+
+class _ExactLTI:
+    """The LTI continuous set advanced as one system, exactly over each step.
+
+    Held inputs (outputs of discrete blocks, channels, nonlinear blocks) are
+    zero-order held; outputs of time-only sources are first-order held.
+    """
+
+    def __init__(self, eng: "_Engine", blocks):
+        d = eng.d
+        h = eng.h
+        names = {b.name for b in blocks}
+        lay = layout(d, blocks)
+        mats = {b.name: b.compiled().affine(0) for b in blocks}
+        S = stacked(blocks, mats, lay)
+        M, outside = routing(d, lay)
+        # held signals: distinct outside source components, plus the constant 1
+        held: list[tuple[str, int]] = []
+        pos: dict[tuple[str, int], int] = {}
+        rows, cols = [], []
+        for r, src, c in outside:
+            key = (src, c)
+            if key not in pos:
+                pos[key] = len(held)
+                held.append(key)
+            rows.append(r)
+            cols.append(pos[key])
+        nH = len(held) + 1  # last column: constant 1
+        const_u = np.zeros(lay.n_u)
+        for b in blocks:
+            for n, p in b.inputs.items():
+                if (b.name, n) not in d.connections:
+                    const_u[lay.port_u[f"{b.name}.{n}"]] = p.default
+        N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(lay.n_u, nH)).tolil()
+        N[:, nH - 1] = const_u.reshape(-1, 1)
+        N = N.tocsr()
+        y0 = np.concatenate([mats[b.name]["y0"] for b in blocks]) if blocks else np.zeros(0)
+        f0 = np.concatenate([mats[b.name]["f0"] for b in blocks]) if blocks else np.zeros(0)
+        # y = K^-1 (Cc x + D N H + y0 e_H), u = M y + N H
+        Hy = (S["D"] @ N).toarray()
+        Hy[:, nH - 1] += y0
+        Yx = solve_outputs(S["D"], M, S["Cc"])
+        YH = solve_outputs(S["D"], M, Hy)
+        A = S["Acc"].toarray() + (S["Bc"] @ M).toarray() @ Yx
+        BH = (S["Bc"] @ M).toarray() @ YH + (S["Bc"] @ N).toarray()
+        BH[:, nH - 1] += f0
+        src_cols = [i for i, (sname, c) in enumerate(held) if is_source(d.blocks[sname.split(".")[0]])]
+        z_cols = [i for i in range(nH) if i not in set(src_cols)]
+        Phi, Gz, Gf0, Gf1 = foh_matrices(A, BH[:, z_cols], BH[:, src_cols], h)
+        self.Phi = Phi
+        self.Gz_held = Gz[:, :-1] if z_cols and z_cols[-1] == nH - 1 else Gz
+        self.g_const = Gz[:, -1].copy()
+        self.Gf0, self.Gf1 = Gf0, Gf1
+        sig_of = lambda key: eng.port_slice[key[0]].start + key[1]
+        self.z_idx = np.array([sig_of(held[i]) for i in z_cols if i != nH - 1], dtype=np.intp)
+        self.f_idx = np.array([sig_of(held[i]) for i in src_cols], dtype=np.intp)
+        self.h = h
+        # the source groups whose outputs are first-order held, evaluated at t + h
+        src_blocks = {held[i][0].split(".")[0] for i in src_cols}
+        self.sources = [g for g in eng.groups if g.names[0] in src_blocks]
+        self.groups = [g for g in eng.groups if g.names[0] in names and g.cb.n_cont]
+        self.x_idx = [np.concatenate([np.arange(lay.xc[n].start, lay.xc[n].stop) for n in g.names])
+                      for g in self.groups]
+        self.n = lay.n_xc
+        self.A, self.layout = A, lay
+
+    def advance(self, t, sig, sig_next_src):
+        x = np.empty(self.n)
+        for g, idx in zip(self.groups, self.x_idx):
+            x[idx] = g.Xc.ravel()
+        xn = self.Phi @ x + self.g_const
+        if self.z_idx.size:
+            xn += self.Gz_held @ sig[self.z_idx]
+        if self.f_idx.size:
+            r0 = sig[self.f_idx]
+            xn += self.Gf0 @ r0 + self.Gf1 @ ((sig_next_src[self.f_idx] - r0) / self.h)
+        for g, idx in zip(self.groups, self.x_idx):
+            g.Xc = xn[idx].reshape(g.nb, g.cb.n_cont)
+
+
+class _Engine:
+    """Signal layout, batches and mode processes of one diagram."""
+
+    def __init__(self, diagram, record: Iterable[str] | None = None, method: str = "auto"):
+        d = diagram.build()
+        self.d = d
+        self.h = d.sample_time
+        self.out_offset: dict[str, int] = {}
+        self.port_slice: dict[str, slice] = {}
+        self.units: dict[str, str] = {}
+        k = 0
+        for n, b in d.blocks.items():
+            self.out_offset[n] = k
+            for pn, p in b.outputs.items():
+                self.port_slice[f"{n}.{pn}"] = slice(k, k + p.size)
+                self.units[f"{n}.{pn}"] = p.unit
+                k += p.size
+        consts: dict[float, int] = {}
+        self.in_index: dict[tuple[str, int], int] = {}
+        for n, b in d.blocks.items():
+            j = 0
+            for pn, p in b.inputs.items():
+                src = d.connections.get((n, pn))
+                for c in range(p.size):
+                    if src is None:
+                        if p.default not in consts:
+                            consts[p.default] = k + len(consts)
+                        self.in_index[(n, j)] = consts[p.default]
+                    else:
+                        self.in_index[(n, j)] = self.port_slice[f"{src[0]}.{src[1]}"].start + c
+                    j += 1
+        self.n_sig = k + len(consts)
+        self.sig0 = np.zeros(self.n_sig)
+        for val, idx in consts.items():
+            self.sig0[idx] = val
+        self.channels = d.channels
+        self.channel_index = {b.name: i for i, b in enumerate(self.channels)}
+        self.passes: list[_Group] = []
+        self.groups: list[_Group] = []
+        made: dict[tuple, _Group] = {}
+        for level in d.levels:
+            for names in level:
+                by_sig: dict[tuple, list] = {}
+                for n in names:
+                    by_sig.setdefault(d.blocks[n].signature(), []).append(d.blocks[n])
+                for sig_key, blocks in by_sig.items():
+                    key = tuple(b.name for b in blocks)
+                    g = made.get(key)
+                    if g is None:
+                        g = made[key] = _Group(blocks, self)
+                        self.groups.append(g)
+                    self.passes.append(g)
+        names = list(self.port_slice) if record is None else list(record)
+        bad = [r for r in names if r not in self.port_slice]
+        if bad:
+            raise SimulationError(f"cannot record {bad[0]!r}: no such output port", file=d.source)
+        self.record_names = names
+        self.record_idx = np.concatenate([np.arange(self.port_slice[r].start, self.port_slice[r].stop)
+                                          for r in names]) if names else np.zeros(0, np.intp)
+        if self.channels:
+            M = max(b.n_modes for b in self.channels)
+            self.cumP = np.ones((len(self.channels), M, M))
+            self.pi0 = np.zeros((len(self.channels), M))
+            for i, b in enumerate(self.channels):
+                P = b.mode_transition()
+                nm = P.shape[0]
+                self.cumP[i, :nm, :nm] = np.cumsum(P, axis=1)
+                self.cumP[i, :nm, nm - 1] = 1.0
+                self.pi0[i, :nm] = b.initial_mode_distribution()
+            self.cum0 = np.cumsum(self.pi0, axis=1)
+            self.cum0[:, -1] = 1.0
+
+        self.exact = None
+        if method not in ("auto", "exact", "blockwise"):
+            raise SimulationError(f"unknown co-simulation method {method!r} (auto, exact, blockwise)")
+        lti = [b for b in d.blocks.values() if is_lti_continuous(b)]
+        n_lti = sum(b.n_cont for b in lti)
+        if n_lti and (method == "exact" or (method == "auto" and n_lti <= EXACT_STATE_LIMIT)):
+            self.exact = _ExactLTI(self, lti)
+        self.method = "exact" if self.exact is not None else "blockwise"
+        skip = set(map(id, self.exact.groups)) if self.exact is not None else set()
+        self.advancing = [g for g in self.groups if id(g) not in skip and (g.cb.n_cont or g.cb.n_disc)]
+
+    def draw_initial(self, rng) -> np.ndarray:
+        if not self.channels:
+            return np.zeros(0, np.intp)
+        r = rng.random(len(self.channels))
+        return (r[:, None] >= self.cum0).sum(axis=1).astype(np.intp)
+
+    def draw_next(self, theta, rng) -> np.ndarray:
+        r = rng.random(len(self.channels))
+        rows = self.cumP[np.arange(len(self.channels)), theta]
+        return (r[:, None] >= rows).sum(axis=1).astype(np.intp)
+
+    def evaluate_outputs(self, t, sig, theta):
+        for g in self.passes:
+            g.outputs(t, sig, theta)
+
+
+def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log: str | None = None,
+             record: Iterable[str] | None = None, theta: dict[str, Any] | None = None,
+             progress: bool | None = None, method: str = "auto") -> SimulationResult:
+    """Co-simulate a diagram at its communication step.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    t_final : float, optional
+        Final time (s); defaults to the topology's ``t_final``, else 10 s.
+    seed : int, optional
+        Seed of the channel-loss generator (runs are deterministic for a seed).
+    log : str, optional
+        Path of an MCAP log written incrementally while the run goes.
+    record : iterable of str, optional
+        Signals to keep ("block.port"); default every output port.
+    theta : dict, optional
+        Prescribed mode sequences by channel name (arrays of length steps+1)
+        instead of random draws; used to replay a realisation.
+    progress : bool, optional
+        Show a progress line on stderr (default: only for long runs on a terminal).
+    method : {"auto", "exact", "blockwise"}
+        ``exact`` advances the LTI continuous blocks as one system (exact at
+        the sample instants, see :mod:`.interconnect`); ``blockwise`` advances
+        each block alone with its inputs held (Gauss–Seidel, for very large
+        diagrams); ``auto`` is exact up to
+        :data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    d = diagram.build()
+    t_final = d.t_final if t_final is None else t_final
+    t_final = 10.0 if t_final is None else float(t_final)
+    if not math.isfinite(t_final) or t_final <= 0:
+        raise SimulationError(f"t_final must be a positive number, got {t_final}", file=d.source)
+    eng = _Engine(d, record, method)
+    h = eng.h
+    steps = int(round(t_final / h))
+    if steps < 1:
+        raise SimulationError(f"t_final {t_final} is shorter than one step ({h})", file=d.source)
+    rng = np.random.default_rng(seed)
+    sig = eng.sig0.copy()
+    nrec = len(eng.record_idx)
+    rec = np.empty((steps + 1, nrec))
+    thetas = np.zeros((steps + 1, len(eng.channels)), np.intp)
+    prescribed = None
+    if theta:
+        prescribed = np.zeros((steps + 1, len(eng.channels)), np.intp)
+        for name, seq in theta.items():
+            if name not in eng.channel_index:
+                raise SimulationError(f"theta given for {name!r}, which is not a channel of the diagram",
+                                      file=d.source, block=name)
+            seq = np.asarray(seq, np.intp)
+            if seq.shape[0] < steps + 1:
+                raise SimulationError(f"theta for {name!r} has {seq.shape[0]} entries, need {steps + 1}",
+                                      file=d.source, block=name)
+            prescribed[:, eng.channel_index[name]] = seq[:steps + 1]
+    writer = None
+    if log:
+        from .mcaplog import LogWriter
+        writer = LogWriter(log, eng.record_names, {r: eng.units[r] for r in eng.record_names},
+                           [b.name for b in eng.channels],
+                           meta={"topology": d.source or d.name, "seed": seed, "sample_time": h,
+                                 "formation": _formation_dict(d)})
+        writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
+    th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
+    bar = Progress("co-simulating", steps, enabled=progress)
+    try:
+        for k in range(steps + 1):
+            t = k * h
+            if eng.channels:
+                if prescribed is not None:
+                    th = np.where(np.isin(np.arange(len(eng.channels)),
+                                          [eng.channel_index[n] for n in theta]), prescribed[k], th)
+                thetas[k] = th
+            eng.evaluate_outputs(t, sig, th)
+            if not np.all(np.isfinite(sig)):
+                bad = _first_nonfinite(eng, sig)
+                raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s", file=d.source,
+                                      block=bad.split(".")[0], port=bad.split(".")[1])
+            rec[k] = sig[eng.record_idx]
+            if writer is not None:
+                writer.write_step(t, rec[k], thetas[k])
+            if k == steps:
+                break
+            if eng.exact is not None:
+                nxt = sig
+                if eng.exact.sources:
+                    nxt = sig.copy()
+                    for g in eng.exact.sources:
+                        g.outputs(t + h, nxt, th)
+                eng.exact.advance(t, sig, nxt)
+            for g in eng.advancing:
+                g.advance(t, sig, th)
+            if eng.channels:
+                th = eng.draw_next(th, rng)
+            bar.update(k + 1)
+    finally:
+        bar.close()
+        if writer is not None:
+            writer.close()
+    time = np.arange(steps + 1) * h
+    signals, j = {}, 0
+    for r in eng.record_names:
+        sl = eng.port_slice[r]
+        n = sl.stop - sl.start
+        signals[r] = rec[:, j] if n == 1 else rec[:, j:j + n]
+        j += n
+    modes = {b.name: thetas[:, i].copy() for i, b in enumerate(eng.channels)}
+    return SimulationResult(time, signals, modes, {r: eng.units[r] for r in eng.record_names},
+                            {"topology": d.source or d.name, "seed": seed, "sample_time": h, "t_final": steps * h,
+                             "method": eng.method,
+                             "formation": _formation_dict(d)})
+
+
+def _first_nonfinite(eng: _Engine, sig: np.ndarray) -> str:
+    for name, sl in eng.port_slice.items():
+        if not np.all(np.isfinite(sig[sl])):
+            return name
+    return "?.?"
+
+
+def _formation_dict(d) -> dict:
+    f = d.formation
+    return {"kind": f.kind, "pattern": f.pattern, "leader": f.leader, "followers": f.followers, "info": f.info}

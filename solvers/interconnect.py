@@ -1,0 +1,159 @@
+"""Linear interconnection algebra shared by the co-simulation master and the linearizer.
+
+Both need the same two things from a diagram:
+
+* the **partition** into the *LTI continuous set* (blocks that are affine, time
+  invariant, single-mode and without discrete states: vehicles, transfer
+  functions, gains, sums, sensors) and the *held* blocks (discrete blocks,
+  channels, sources, nonlinear and FMU blocks), whose outputs are held over a
+  communication step;
+* the **composition** of a set of affine blocks into one linear system, by
+  eliminating the algebraic relations u = M y (+ injections) — possible
+  because the diagram has no algebraic loop.
+
+The LTI continuous set is advanced *as one system*, exactly (matrix
+exponential), with the held signals zero-order held and the signals of
+time-only sources first-order held.  This makes the co-simulation of an LTI
+diagram exact at the sample instants for piecewise-linear sources whose
+breakpoints lie on the grid, and it is precisely the discretization the
+linearizer uses for sampled diagrams.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+#: above this many states in the LTI continuous set the master advances
+#: blocks one by one (Gauss–Seidel, batched) instead of as one system
+EXACT_STATE_LIMIT = 1200
+
+
+def is_lti_continuous(block) -> bool:
+    """True for blocks advanced with the LTI continuous set."""
+    cb = block.compiled()
+    return cb.is_affine and not cb.time_varying and block.n_modes == 1 and block.n_disc == 0
+
+
+def is_source(block) -> bool:
+    """Blocks whose outputs are functions of time only (first-order held)."""
+    cb = block.compiled()
+    return cb.time_varying and not block.inputs and block.n_cont == 0 and block.n_disc == 0
+
+
+@dataclass
+class Layout:
+    """Offsets of every block's states, inputs and outputs in stacked vectors."""
+
+    xc: dict
+    xd: dict
+    u: dict
+    y: dict
+    n_xc: int
+    n_xd: int
+    n_u: int
+    n_y: int
+    port_y: dict   # "block.port" -> slice in y
+    port_u: dict   # "block.port" -> slice in u
+
+
+def layout(diagram, blocks=None) -> Layout:
+    blocks = list(diagram.blocks.values()) if blocks is None else blocks
+    xc, xd, u, y, port_y, port_u = {}, {}, {}, {}, {}, {}
+    kc = kd = ku = ky = 0
+    for b in blocks:
+        xc[b.name] = slice(kc, kc + b.n_cont)
+        kc += b.n_cont
+        xd[b.name] = slice(kd, kd + b.n_disc)
+        kd += b.n_disc
+        s = ku
+        for n, p in b.inputs.items():
+            port_u[f"{b.name}.{n}"] = slice(ku, ku + p.size)
+            ku += p.size
+        u[b.name] = slice(s, ku)
+        s = ky
+        for n, p in b.outputs.items():
+            port_y[f"{b.name}.{n}"] = slice(ky, ky + p.size)
+            ky += p.size
+        y[b.name] = slice(s, ky)
+    return Layout(xc, xd, u, y, kc, kd, ku, ky, port_y, port_u)
+
+
+def stacked(blocks, mats: dict, lay: Layout):
+    """Block-diagonal sparse matrices of the per-block linear models."""
+    def bd(key, rows, cols):
+        parts = []
+        for b in blocks:
+            M = mats[b.name][key]
+            parts.append(sp.csr_matrix(M.reshape(rows(b), cols(b))))
+        return sp.block_diag(parts, format="csr") if parts else sp.csr_matrix((0, 0))
+    nc = lambda b: b.n_cont
+    nd = lambda b: b.n_disc
+    nu = lambda b: sum(p.size for p in b.inputs.values())
+    ny = lambda b: sum(p.size for p in b.outputs.values())
+    S = {k: bd(k, r, c) for k, r, c in (("Acc", nc, nc), ("Acd", nc, nd), ("Bc", nc, nu), ("Adc", nd, nc),
+                                          ("Add", nd, nd), ("Bd", nd, nu), ("Cc", ny, nc), ("Cd", ny, nd),
+                                          ("D", ny, nu))}
+    for key, size in (("Acc", (lay.n_xc, lay.n_xc)), ("Acd", (lay.n_xc, lay.n_xd)), ("Bc", (lay.n_xc, lay.n_u)),
+                      ("Adc", (lay.n_xd, lay.n_xc)), ("Add", (lay.n_xd, lay.n_xd)), ("Bd", (lay.n_xd, lay.n_u)),
+                      ("Cc", (lay.n_y, lay.n_xc)), ("Cd", (lay.n_y, lay.n_xd)), ("D", (lay.n_y, lay.n_u))):
+        if S[key].shape != size:  # block_diag of empty parts loses the shape
+            S[key] = sp.csr_matrix(size)
+    return S
+
+
+def routing(diagram, lay: Layout, external: dict[str, int] | None = None):
+    """Sparse M with u = M y for connections inside the layout.
+
+    Connections from blocks outside the layout are returned as
+    ``(rows_in_u, source "block.port", component)`` so the caller can wire
+    them to held or exogenous signals.
+    """
+    rows, cols, outside = [], [], []
+    for (db, dp), (sb, spn) in diagram.connections.items():
+        key = f"{db}.{dp}"
+        if key not in lay.port_u:
+            continue
+        us = lay.port_u[key]
+        src = f"{sb}.{spn}"
+        if src in lay.port_y:
+            ys = lay.port_y[src]
+            rows.extend(range(us.start, us.stop))
+            cols.extend(range(ys.start, ys.stop))
+        else:
+            for c, r in enumerate(range(us.start, us.stop)):
+                outside.append((r, src, c))
+    M = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(lay.n_u, lay.n_y))
+    return M, outside
+
+
+def solve_outputs(D: sp.spmatrix, M: sp.spmatrix, rhs: np.ndarray | sp.spmatrix) -> np.ndarray:
+    """Solve y = rhs + D M y, i.e. y = (I − D M)⁻¹ rhs (I − DM is unipotent without algebraic loops)."""
+    n = D.shape[0]
+    K = (sp.identity(n, format="csc") - (D @ M).tocsc())
+    if n == 0:
+        return np.zeros((0, rhs.shape[1]))
+    rhs = rhs.toarray() if sp.issparse(rhs) else np.asarray(rhs)
+    if rhs.shape[1] == 0:
+        return np.zeros((n, 0))
+    lu = spla.splu(K)
+    return lu.solve(rhs)
+
+
+def foh_matrices(A: np.ndarray, Bz: np.ndarray, Bf: np.ndarray, h: float):
+    """Exact discretization with zero-order-held inputs ``Bz`` and first-order-held inputs ``Bf``.
+
+    Returns Φ, Γz, Γf0, Γf1 with x⁺ = Φx + Γz z_k + Γf0 r_k + Γf1 (r_{k+1} − r_k)/h.
+    """
+    n, mz, mf = A.shape[0], Bz.shape[1], Bf.shape[1]
+    N = n + mz + 2 * mf
+    Mx = np.zeros((N, N))
+    Mx[:n, :n] = A
+    Mx[:n, n:n + mz] = Bz
+    Mx[:n, n + mz:n + mz + mf] = Bf
+    Mx[n + mz:n + mz + mf, n + mz + mf:] = np.eye(mf)
+    E = sla.expm(Mx * h)
+    return (E[:n, :n], E[:n, n:n + mz], E[:n, n + mz:n + mz + mf], E[:n, n + mz + mf:])

@@ -1,0 +1,134 @@
+"""MCAP logs of co-simulations: one topic per signal, JSON messages with a JSON schema.
+
+Every signal ``"block.port"`` is its own topic; each message is
+``{"t": seconds, "value": [numbers]}`` so Foxglove can plot ``value[0]``.
+Channel modes are topics ``"<channel>.theta"`` with ``{"t", "value": [θ]}``.
+The log is written unchunked and flushed every step, so a run that dies
+half-way leaves a file that :func:`read_log` reads up to its last step.
+Floats are written with ``repr`` precision, so values round-trip exactly.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema, Metadata
+from mcap.writer import Writer
+
+from meshflight.errors import MeshflightError
+
+SCHEMA = {
+    "type": "object",
+    "title": "meshflight.Signal",
+    "properties": {
+        "t": {"type": "number", "description": "simulation time (s)"},
+        "value": {"type": "array", "items": {"type": "number"}, "description": "signal value"},
+    },
+    "required": ["t", "value"],
+}
+
+
+class LogWriter:
+    """Incremental MCAP writer used by :func:`meshflight.solvers.cosim.simulate`."""
+
+    def __init__(self, path: str, names: list[str], units: dict[str, str], channels: list[str], meta: dict):
+        d = os.path.dirname(os.path.abspath(path))
+        os.makedirs(d, exist_ok=True)
+        self.fh = open(path, "wb")
+        self.w = Writer(self.fh, use_chunking=False)
+        self.w.start(profile="", library="meshflight")
+        schema_id = self.w.register_schema("meshflight.Signal", "jsonschema", json.dumps(SCHEMA).encode())
+        self.w.add_metadata("meshflight", {"meta": json.dumps(meta, default=str),
+                                           "signals": json.dumps(names), "channels": json.dumps(channels)})
+        self.ids, self.sizes = [], []
+        for n in names:
+            self.ids.append(self.w.register_channel(n, "json", schema_id, {"unit": units.get(n, "")}))
+        self.theta_ids = [self.w.register_channel(f"{c}.theta", "json", schema_id, {"unit": "1"}) for c in channels]
+        self.names = names
+        self._sizes = None
+        self.seq = 0
+        self.fh.flush()
+
+    def set_sizes(self, sizes: list[int]) -> None:
+        self._sizes = sizes
+
+    def write_step(self, t: float, values: np.ndarray, theta: np.ndarray) -> None:
+        ns = int(round(t * 1e9))
+        vals = values.tolist()
+        if self._sizes is None:
+            self._sizes = [1] * len(self.names)
+        j = 0
+        for cid, size in zip(self.ids, self._sizes):
+            msg = '{"t": %r, "value": %s}' % (t, json.dumps(vals[j:j + size]))
+            self.w.add_message(cid, log_time=ns, data=msg.encode(), publish_time=ns, sequence=self.seq)
+            j += size
+        for cid, th in zip(self.theta_ids, theta.tolist()):
+            self.w.add_message(cid, log_time=ns, data=('{"t": %r, "value": [%d]}' % (t, th)).encode(),
+                               publish_time=ns, sequence=self.seq)
+        self.seq += 1
+        self.fh.flush()
+
+    def close(self) -> None:
+        try:
+            self.w.finish()
+        finally:
+            self.fh.close()
+
+
+def read_log(path: str):
+    """Read an MCAP log written by meshflight back into a :class:`SimulationResult`.
+
+    A log cut short (a run killed half-way) is read up to its last complete step.
+
+    Raises
+    ------
+    MeshflightError
+        If the file is missing or not a meshflight MCAP log.
+    """
+    from .cosim import SimulationResult
+    if not os.path.exists(path):
+        raise MeshflightError("no such log file", file=path)
+    channels: dict[int, str] = {}
+    units: dict[str, str] = {}
+    data: dict[str, list] = {}
+    times: dict[str, list] = {}
+    meta: dict = {}
+    names: list[str] = []
+    chans: list[str] = []
+    with open(path, "rb") as fh:
+        try:
+            for rec in StreamReader(fh, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                    units[rec.topic] = rec.metadata.get("unit", "")
+                    data.setdefault(rec.topic, [])
+                    times.setdefault(rec.topic, [])
+                elif isinstance(rec, Metadata) and rec.name == "meshflight":
+                    meta = json.loads(rec.metadata.get("meta", "{}"))
+                    names = json.loads(rec.metadata.get("signals", "[]"))
+                    chans = json.loads(rec.metadata.get("channels", "[]"))
+                elif isinstance(rec, Message):
+                    topic = channels.get(rec.channel_id)
+                    if topic is None:
+                        continue
+                    m = json.loads(rec.data)
+                    data[topic].append(m["value"])
+                    times[topic].append(m["t"])
+        except Exception as e:  # a truncated tail: keep what was complete
+            if not channels:
+                raise MeshflightError(f"not a readable MCAP log ({type(e).__name__}: {e})", file=path) from None
+    if not channels:
+        raise MeshflightError("not a meshflight MCAP log (no channels)", file=path)
+    topics = names or [t for t in data if not t.endswith(".theta")]
+    # complete steps only: every topic must have the step
+    n = min((len(data[t]) for t in list(data)), default=0)
+    time = np.array(times[topics[0]][:n]) if topics else np.zeros(0)
+    signals = {}
+    for tname in topics:
+        arr = np.array(data[tname][:n], float)
+        signals[tname] = arr[:, 0] if arr.ndim == 2 and arr.shape[1] == 1 else arr
+    modes = {c: np.array(data[f"{c}.theta"][:n], int).reshape(-1) for c in chans if f"{c}.theta" in data}
+    return SimulationResult(time, signals, modes, {t: units.get(t, "") for t in topics}, meta)

@@ -1,0 +1,210 @@
+"""Pattern generators: expand a ``[pattern]`` table into the explicit form.
+
+String patterns of the thesis' Chapter 2 (N followers behind leader ``v0``):
+
+``predecessor``         u_i = K e_i                                 (Eq 2.2)
+``leader_predecessor``  u_i = K_p e_i + K_l (x_0 − x_i − iδ)         (Eq 2.13)
+``bidirectional``       u_i = K_p e_i − K_f e_{i+1}, u_N = K_p e_N   (Eq 2.26)
+
+with e_i = x_{i−1} − x_i − δ.  Vehicles are named ``v0`` (leader) … ``vN``,
+spacing sensors ``e1`` … ``eN`` and controllers ``k1`` … ``kN``.  The shared
+vehicle and controller are the tables ``[vehicle]`` and ``[controller]``
+(``type`` plus parameters), so ``--set vehicle.tau=0.2`` reaches every car.
+
+New patterns register themselves in :data:`PATTERNS` with :func:`pattern`.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from meshflight.errors import TopologyError
+
+PATTERNS: dict[str, Callable[[dict, str | None], dict]] = {}
+
+
+def pattern(name: str):
+    """Decorator registering a pattern generator ``fn(doc, source) -> explicit doc``."""
+    def deco(fn):
+        PATTERNS[name] = fn
+        return fn
+    return deco
+
+
+def expand(doc: dict, source: str | None) -> dict:
+    """Expand a patterned topology document into the explicit form."""
+    from . import patterns_mesh  # noqa: F401  (registers the mesh patterns)
+    pat = doc.get("pattern")
+    if not isinstance(pat, dict) or "kind" not in pat:
+        raise TopologyError("[pattern] needs a 'kind' (one of: " + ", ".join(sorted(PATTERNS)) + ")", file=source)
+    kind = pat["kind"]
+    if kind not in PATTERNS:
+        raise TopologyError(f"unknown pattern kind {kind!r} (known: {', '.join(sorted(PATTERNS))})", file=source)
+    if doc.get("blocks"):
+        raise TopologyError("a file with [pattern] must not also list [[blocks]]", file=source)
+    return PATTERNS[kind](doc, source)
+
+
+def spec(doc: dict, table: str, default_type: str | None, source: str | None) -> tuple[str, dict]:
+    """Split a ``[table]`` of a patterned file into (block type, params)."""
+    t = doc.get(table)
+    if t is None:
+        if default_type is None:
+            raise TopologyError(f"the pattern needs a [{table}] table", file=source)
+        return default_type, {}
+    if not isinstance(t, dict):
+        raise TopologyError(f"[{table}] must be a table", file=source)
+    t = dict(t)
+    typ = t.pop("type", default_type)
+    if typ is None:
+        raise TopologyError(f"[{table}] needs a 'type'", file=source)
+    return typ, t
+
+
+def get(pat: dict, key: str, default: Any, kind: type | tuple, source: str | None, *, positive: bool = False):
+    v = pat.get(key, default)
+    if v is None:
+        raise TopologyError(f"[pattern] needs {key!r}", file=source)
+    if isinstance(v, bool) or not isinstance(v, kind):
+        raise TopologyError(f"[pattern] {key} must be {getattr(kind, '__name__', 'a number')}, got {v!r}",
+                            file=source)
+    if positive and v <= 0:
+        raise TopologyError(f"[pattern] {key} must be positive, got {v!r}", file=source)
+    return v
+
+
+class Builder:
+    """Accumulates blocks and connections of an explicit document."""
+
+    def __init__(self, doc: dict):
+        self.doc = {k: v for k, v in doc.items() if k not in ("pattern",)}
+        self.blocks: list[dict] = []
+        self.connections: list[dict] = []
+
+    def block(self, name: str, typ: str, **params) -> str:
+        self.blocks.append({"name": name, "type": typ, "params": params})
+        return name
+
+    def wire(self, src: str, dst: str) -> None:
+        self.connections.append({"from": src, "to": dst})
+
+    def finish(self, formation: dict, analysis_defaults: dict) -> dict:
+        out = dict(self.doc)
+        out["blocks"] = self.blocks
+        out["connections"] = self.connections
+        out["formation"] = formation
+        analysis = dict(analysis_defaults)
+        analysis.update(self.doc.get("analysis", {}))
+        out["analysis"] = analysis
+        return out
+
+
+def _controller(b: Builder, name: str, typ: str, params: dict, gain: float = 1.0) -> str:
+    p = dict(params)
+    if gain != 1.0:
+        p["gain"] = p.get("gain", 1.0) * gain
+    return b.block(name, typ, **p)
+
+
+def _string(doc: dict, source: str | None, kind: str) -> dict:
+    pat = doc["pattern"]
+    n = get(pat, "followers", None, int, source, positive=True)
+    delta = float(get(pat, "spacing", 5.0, (int, float), source))
+    vtype, vparams = spec(doc, "vehicle", "LagVehicle", source)
+    ctype, cparams = spec(doc, "controller", None, source)
+    ltype, lparams = spec(doc, "leader", "LeadAcceleration", source)
+    for forbidden in ("x0",):
+        if forbidden in vparams:
+            raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (x_i(0) = -i·spacing)", file=source)
+    b = Builder(doc)
+    lparams.setdefault("unit", "m/s2")
+    b.block("lead", ltype, **lparams)
+    for i in range(n + 1):
+        b.block(f"v{i}", vtype, **dict(vparams, x0=-i * delta))
+    b.wire("lead.y", "v0.accel")
+    followers = []
+    lam = pat.get("lambda")
+    if kind == "leader_predecessor":
+        if "leader_controller" in doc:
+            kltype, klparams = spec(doc, "leader_controller", ctype, source)
+            gp, gl = 1.0, 1.0
+        else:
+            lam = 0.5 if lam is None else float(lam)
+            if not 0.0 <= lam <= 1.0:
+                raise TopologyError(f"[pattern] lambda must be in [0, 1], got {lam}", file=source)
+            kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
+    for i in range(1, n + 1):
+        b.block(f"e{i}", "SpacingError", spacing=[delta])
+        b.wire(f"v{i - 1}.position", f"e{i}.ahead")
+        b.wire(f"v{i}.position", f"e{i}.own")
+        control = f"k{i}.y"
+        if kind == "predecessor":
+            _controller(b, f"k{i}", ctype, cparams)
+            b.wire(f"e{i}.e", f"k{i}.u")
+        elif kind == "leader_predecessor":
+            _controller(b, f"k{i}", ctype, cparams, gp)
+            b.wire(f"e{i}.e", f"k{i}.u")
+            b.block(f"el{i}", "SpacingError", spacing=[i * delta])
+            b.wire("v0.position", f"el{i}.ahead")
+            b.wire(f"v{i}.position", f"el{i}.own")
+            _controller(b, f"kl{i}", kltype, klparams, gl)
+            b.wire(f"el{i}.e", f"kl{i}.u")
+            b.block(f"u{i}", "Sum", weights=[1.0, 1.0], unit="m/s2")
+            b.wire(f"k{i}.y", f"u{i}.u1")
+            b.wire(f"kl{i}.y", f"u{i}.u2")
+            control = f"u{i}.y"
+        elif kind == "bidirectional":
+            _controller(b, f"k{i}", ctype, cparams)
+            b.wire(f"e{i}.e", f"k{i}.u")
+            control = f"k{i}.y"
+        b.wire(control, f"v{i}.accel")
+        followers.append({"name": f"v{i}", "spacing_error": f"e{i}.e", "control": control,
+                          "position": f"v{i}.position", "disturbance": f"v{i}.disturbance", "level": i})
+    if kind == "bidirectional":
+        ftype, fparams = spec(doc, "follower_controller", ctype, source)
+        if "follower_controller" not in doc:
+            fparams = cparams
+        # re-route: u_i = K_p e_i − K_f e_{i+1} for i < N
+        b.connections = [c for c in b.connections if not (c["to"].endswith(".accel") and c["to"] != "v0.accel")]
+        for i in range(1, n + 1):
+            if i < n:
+                _controller(b, f"kf{i}", ftype, fparams)
+                b.wire(f"e{i + 1}.e", f"kf{i}.u")
+                b.block(f"u{i}", "Sum", weights=[1.0, -1.0], unit="m/s2")
+                b.wire(f"k{i}.y", f"u{i}.u1")
+                b.wire(f"kf{i}.y", f"u{i}.u2")
+                b.wire(f"u{i}.y", f"v{i}.accel")
+                followers[i - 1]["control"] = f"u{i}.y"
+            else:
+                b.wire(f"k{i}.y", f"v{i}.accel")
+    formation = {"kind": "string", "pattern": kind,
+                 "leader": {"name": "v0", "position": "v0.position", "input": "lead.y"},
+                 "followers": followers,
+                 "info": {"N": n, "spacing": delta, **({"lambda": lam} if kind == "leader_predecessor" else {})}}
+    analysis = {"inputs": ["lead.y"], "outputs": [f["spacing_error"] for f in followers]}
+    return b.finish(formation, analysis)
+
+
+@pattern("predecessor")
+def predecessor(doc: dict, source: str | None) -> dict:
+    """Predecessor following, Eq 2.2: u_i = K(s) e_i."""
+    return _string(doc, source, "predecessor")
+
+
+@pattern("leader_predecessor")
+def leader_predecessor(doc: dict, source: str | None) -> dict:
+    """Predecessor and leader following, Eq 2.13.
+
+    ``lambda`` (default 0.5) splits ``[controller]`` = K into K_p = λK and
+    K_l = (1−λ)K (§3.5); a ``[leader_controller]`` table gives K_l
+    explicitly, ``[controller]`` then being K_p.
+    """
+    return _string(doc, source, "leader_predecessor")
+
+
+@pattern("bidirectional")
+def bidirectional(doc: dict, source: str | None) -> dict:
+    """Bidirectional, Eq 2.26: u_i = K_p e_i − K_f e_{i+1}; the last car uses K_p only.
+
+    ``[controller]`` is K_p; ``[follower_controller]`` is K_f (default K_p).
+    """
+    return _string(doc, source, "bidirectional")
