@@ -1,0 +1,228 @@
+"""The ``meshflight`` command line.
+
+Every error a user can cause prints one line on stderr and exits with 2;
+``--json`` prints one JSON document on stdout and nothing else there.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import traceback
+
+from meshflight.errors import MeshflightError
+
+EXIT_USAGE = 2
+
+
+def _loss_spec(text: str):
+    """Parse START:STOP:COUNT into a list of probabilities."""
+    import numpy as np
+    parts = text.split(":")
+    try:
+        if len(parts) == 1:
+            vals = [float(parts[0])]
+        elif len(parts) == 3:
+            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if n < 1:
+                raise ValueError
+            vals = list(np.linspace(a, b, n))
+        else:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--loss {text!r}: expected START:STOP:COUNT, e.g. 0:1:21") from None
+    if any(not (0.0 <= v <= 1.0) or not math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"--loss {text!r}: probabilities must lie in [0, 1]")
+    return [float(v) for v in vals]
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        sys.stderr.write(f"meshflight: error: {message}\n")
+        sys.exit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="meshflight", description="Co-simulation and MJLS analysis of vehicle formations.")
+    from meshflight import __version__
+    p.add_argument("--version", action="version", version=f"meshflight {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    def topo_arg(sp):
+        sp.add_argument("topology", help="topology file (.toml, .ssp or .ssd)")
+        sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a topology value, e.g. vehicle.tau=0.2 or controller.num=[3,1]")
+
+    s = sub.add_parser("demo", help="the main job on the embedded default topology")
+    s.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    s.add_argument("--quick", action="store_true", help="a coarser loss sweep (for smoke tests)")
+
+    s = sub.add_parser("check", help="validate a topology and print its graph")
+    topo_arg(s)
+    s.add_argument("--json", action="store_true", help="print the graph as JSON")
+
+    s = sub.add_parser("run", help="co-simulate a topology")
+    topo_arg(s)
+    s.add_argument("--t-final", type=_positive, help="final time in seconds (default: the topology's)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the packet-loss generator (default 0)")
+    s.add_argument("--log", metavar="F.mcap", help="write every signal to an MCAP log")
+    s.add_argument("--plot", metavar="DIR", help="write PNG plots of spacing errors and controls")
+    s.add_argument("--method", choices=["auto", "exact", "blockwise"], default="auto",
+                   help="how continuous blocks are advanced (default auto)")
+    s.add_argument("--json", action="store_true", help="print a JSON summary")
+
+    s = sub.add_parser("analyze", help="string/mesh stability and packet-loss (MJLS) analysis")
+    topo_arg(s)
+    s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT",
+                   help="sweep the loss probability of the Bernoulli channels")
+    s.add_argument("--channel", help="sweep only this channel")
+    s.add_argument("--method", choices=["auto", "lmi", "riccati"], default="auto", help="H-infinity method")
+    s.add_argument("--report", metavar="DIR", help="write an HTML/Markdown report with figures")
+    s.add_argument("--json", action="store_true", help="print the numbers as JSON")
+
+    s = sub.add_parser("synthesize", help="mode-dependent H-infinity synthesis (Theorem 5.4)")
+    topo_arg(s)
+    s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT", help="loss probabilities")
+    s.add_argument("--report", metavar="DIR")
+    s.add_argument("-o", "--output", metavar="CONTROLLER.toml", help="write the controller (largest p) as a topology")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("export-fmu", help="export a block as an FMU")
+    topo_arg(s)
+    s.add_argument("block", help="name of the block to export")
+    s.add_argument("-o", "--output", required=True, metavar="F.fmu")
+    s.add_argument("--fmi-version", type=int, choices=[2, 3], default=3)
+    s.add_argument("--interface", choices=["me", "cs"], default="me")
+
+    s = sub.add_parser("export-ssp", help="export a topology and its FMUs as an SSP archive")
+    topo_arg(s)
+    s.add_argument("-o", "--output", required=True, metavar="F.ssp")
+
+    s = sub.add_parser("reproduce", help="compute the thesis targets and write docs/reproduction.md")
+    s.add_argument("--only", nargs="+", metavar="ID", help="only these target ids (e.g. 2.1 6.4)")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--output", default=None, help="Markdown file to write (default docs/reproduction.md)")
+    return p
+
+
+def _load(args):
+    from meshflight.topologies import load, parse_overrides
+    return load(args.topology, overrides=parse_overrides(args.set))
+
+
+def cmd_check(args) -> int:
+    d = _load(args)
+    if args.json:
+        doc = {"name": d.name, "sample_time": d.sample_time, "t_final": d.t_final,
+               "blocks": [{"name": n, "type": b.type_name, "continuous_states": b.n_cont,
+                           "discrete_states": b.n_disc} for n, b in d.blocks.items()],
+               "connections": [{"from": ".".join(s), "to": ".".join(t)} for t, s in d.connections.items()]}
+        print(json.dumps(doc))
+    else:
+        print(d.describe())
+        print("ok")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from meshflight.solvers.cosim import simulate
+    from meshflight.plots import plot_run
+    from meshflight.report import StagedDir
+    d = _load(args)
+    r = simulate(d, args.t_final, seed=args.seed, log=args.log, method=args.method)
+    plots = []
+    if args.plot:
+        with StagedDir(args.plot) as tmp:
+            names = [os.path.basename(p) for p in plot_run(r, tmp)]
+        plots = [os.path.join(args.plot, n) for n in names]
+    if args.json:
+        doc = {"t_final": float(r.time[-1]), "steps": r.steps, "followers": r.followers()}
+        if r.modes:
+            doc["channels"] = {c: {"received": int((th % 2 == 1).sum()), "steps": int(th.size)}
+                               for c, th in r.modes.items()}
+        print(json.dumps(doc))
+    else:
+        print(f"{d.name}: {r.steps} steps to t = {r.time[-1]:g} s ({r.meta['method']} method)")
+        for f in r.followers():
+            print(f"  {f['name']:>8}: peak spacing error {f['peak_spacing_error']:.4g}, "
+                  f"peak control {f['peak_control']:.4g}")
+        if args.log:
+            print(f"log: {args.log}")
+        for p in plots:
+            print(f"plot: {p}")
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from meshflight.analysis import analyze_command
+    return analyze_command(_load(args), args)
+
+
+def cmd_synthesize(args) -> int:
+    from meshflight.synthesize_cmd import synthesize_command
+    return synthesize_command(_load(args), args)
+
+
+def cmd_demo(args) -> int:
+    from meshflight.demo import demo
+    return demo(args)
+
+
+def cmd_reproduce(args) -> int:
+    from meshflight.reproduce import reproduce_command
+    return reproduce_command(args)
+
+
+def cmd_export_fmu(args) -> int:
+    from meshflight.fmus.cli_commands import export_fmu_command
+    return export_fmu_command(args)
+
+
+def cmd_export_ssp(args) -> int:
+    from meshflight.fmus.cli_commands import export_ssp_command
+    return export_ssp_command(args)
+
+
+COMMANDS = {"check": cmd_check, "run": cmd_run, "analyze": cmd_analyze, "synthesize": cmd_synthesize,
+            "demo": cmd_demo, "reproduce": cmd_reproduce, "export-fmu": cmd_export_fmu,
+            "export-ssp": cmd_export_ssp}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``meshflight`` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        rc = COMMANDS[args.command](args)
+    except MeshflightError as e:
+        msg = str(e).replace("\n", " ")
+        sys.stderr.write(f"meshflight: error: {msg}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("meshflight: interrupted\n")
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as e:  # an internal error: say so on one line, keep the trace for debugging
+        if os.environ.get("MESHFLIGHT_DEBUG"):
+            traceback.print_exc()
+        sys.stderr.write(f"meshflight: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                         " (set MESHFLIGHT_DEBUG=1 for the traceback)\n")
+        return 1
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Analysis reports: HTML and Markdown with figures, and ``report.json`` with every number shown.
+
+A report is a list of :class:`Section` objects.  Each analysis module builds
+its own sections (text, key numbers, tables, figure files it drew into the
+report directory); :func:`write_report` lays them out.  Figures are PNG
+files next to the HTML, referenced relatively, so the directory can be
+moved or zipped as a whole.
+"""
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import tempfile
+import shutil
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass
+class Section:
+    """One part of a report.
+
+    Attributes
+    ----------
+    title : str
+    text : str
+        Paragraphs (plain text; blank lines separate paragraphs).
+    numbers : dict
+        Name → value (with units in the name), shown as a table and stored in report.json.
+    figures : list of (str, str)
+        (file name relative to the report directory, caption).
+    tables : list of (str, list[str], list[list])
+        (caption, header, rows).
+    key : str
+        Key of this section in report.json (default: derived from the title).
+    data : dict
+        Extra machine-readable content for report.json (curves, vectors).
+    """
+
+    title: str
+    text: str = ""
+    numbers: dict = field(default_factory=dict)
+    figures: list = field(default_factory=list)
+    tables: list = field(default_factory=list)
+    key: str = ""
+    data: dict = field(default_factory=dict)
+
+    def json_key(self) -> str:
+        return self.key or "".join(c if c.isalnum() else "_" for c in self.title.lower()).strip("_")
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "∞"
+        return f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, complex):
+        return f"{v.real:.3g}{v.imag:+.3g}i"
+    return str(v)
+
+
+def _jsonable(v: Any):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, complex):
+        return [v.real, v.imag]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if hasattr(v, "tolist"):
+        return _jsonable(v.tolist())
+    return v
+
+
+CSS = """body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
+h1{border-bottom:2px solid #357;padding-bottom:.2em}h2{color:#357;margin-top:2em}
+table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:.3em .7em;text-align:left}
+th{background:#eef}figure{margin:1em 0}img{max-width:100%;border:1px solid #ddd}
+figcaption{font-size:.9em;color:#555}.meta{color:#666;font-size:.9em}"""
+
+
+def write_report(outdir: str, title: str, sections: list[Section], meta: dict | None = None) -> dict[str, str]:
+    """Write ``report.html``, ``report.md`` and ``report.json`` into ``outdir``.
+
+    Figures must already be in ``outdir``.  The three files are written to a
+    temporary name and renamed, so a failure leaves no half-written report.
+
+    Returns
+    -------
+    dict
+        Paths of the written files by format.
+    """
+    os.makedirs(outdir, exist_ok=True)
+    meta = meta or {}
+    for s in sections:
+        for f, _ in s.figures:
+            if not os.path.exists(os.path.join(outdir, f)):
+                raise FileNotFoundError(f"report figure {f!r} of section {s.title!r} was not written")
+    # HTML
+    h = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+         f"<style>{CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    if meta:
+        h.append("<p class='meta'>" + " · ".join(f"{html.escape(str(k))}: {html.escape(_fmt(v))}"
+                                              for k, v in meta.items()) + "</p>")
+    h.append("<ul>" + "".join(f"<li><a href='#{s.json_key()}'>{html.escape(s.title)}</a></li>" for s in sections)
+             + "</ul>")
+    md = [f"# {title}", ""]
+    if meta:
+        md += [" · ".join(f"{k}: {_fmt(v)}" for k, v in meta.items()), ""]
+    for s in sections:
+        h.append(f"<h2 id='{s.json_key()}'>{html.escape(s.title)}</h2>")
+        md += [f"## {s.title}", ""]
+        for para in [p for p in s.text.split("\n\n") if p.strip()]:
+            h.append(f"<p>{html.escape(para.strip())}</p>")
+            md += [para.strip(), ""]
+        if s.numbers:
+            h.append("<table><tr><th>quantity</th><th>value</th></tr>" + "".join(
+                f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(_fmt(v))}</td></tr>" for k, v in s.numbers.items())
+                + "</table>")
+            md += ["| quantity | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in s.numbers.items()] + [""]
+        for cap, header, rows in s.tables:
+            h.append(f"<table><caption>{html.escape(cap)}</caption><tr>" +
+                     "".join(f"<th>{html.escape(str(c))}</th>" for c in header) + "</tr>" +
+                     "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>" for r in rows)
+                     + "</table>")
+            md += [f"*{cap}*", "", "| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
+            md += ["| " + " | ".join(_fmt(c) for c in r) + " |" for r in rows] + [""]
+        for f, cap in s.figures:
+            h.append(f"<figure><img src='{html.escape(f)}' alt='{html.escape(cap)}'>"
+                     f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+            md += [f"![{cap}]({f})", "", f"*{cap}*", ""]
+    h.append("</body></html>")
+    doc = {"title": title, "meta": _jsonable(meta)}
+    for s in sections:
+        doc[s.json_key()] = _jsonable({"title": s.title, "numbers": s.numbers, **s.data})
+    paths = {}
+    for name, content in (("report.html", "\n".join(h)), ("report.md", "\n".join(md)),
+                          ("report.json", json.dumps(doc, indent=2))):
+        fd, tmp = tempfile.mkstemp(dir=outdir, prefix=".tmp-")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(content)
+        dst = os.path.join(outdir, name)
+        os.replace(tmp, dst)
+        paths[name.split(".")[1]] = dst
+    return paths
+
+
+class StagedDir:
+    """A report directory built in a temporary sibling and moved into place on success.
+
+    Use as a context manager: ``with StagedDir(out) as tmp: ...`` — figures
+    are written into ``tmp``; on an exception nothing reaches ``out``.
+    """
+
+    def __init__(self, outdir: str):
+        self.outdir = os.path.abspath(outdir)
+
+    def __enter__(self) -> str:
+        parent = os.path.dirname(self.outdir)
+        os.makedirs(parent, exist_ok=True)
+        self.tmp = tempfile.mkdtemp(dir=parent, prefix=".staging-")
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        os.makedirs(self.outdir, exist_ok=True)
+        for name in os.listdir(self.tmp):
+            dst = os.path.join(self.outdir, name)
+            if os.path.isdir(dst) and not os.path.islink(dst):
+                shutil.rmtree(dst)
+            os.replace(os.path.join(self.tmp, name), dst)
+        shutil.rmtree(self.tmp, ignore_errors=True)
+        return False
