@@ -6,8 +6,9 @@ from __future__ import annotations
 from .base import Block, Parameter, Port, State, REGISTRY, REQUIRED, block_type, describe_port, register
 from .vehicles import LagVehicle, PointMass
 from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
+from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
-           "tf_realization", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
+           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]

@@ -1,0 +1,160 @@
+"""Network channel blocks: Bernoulli and Gilbert–Elliott packet loss, fixed delay.
+
+A lossy channel is a discrete block with a mode process θ(k).  Its loss
+policy says what the receiver sees when a packet is lost:
+
+``zero``  y = θ u (Eqs 4.1, 4.11: the lost measurement reads 0);
+``hold``  y = θ u + (1 − θ) y_prev (the last received value, initially ``initial``);
+``flag``  as ``hold``, plus an output ``received`` = θ so the receiving
+          controller can switch, e.g. fall back to predecessor-only control.
+
+Mode order (the index θ used by the MJLS): Bernoulli: 0 = lost, 1 = received.
+Gilbert–Elliott: θ = 2·s + r with s ∈ {0 = good, 1 = bad} the hidden channel
+state and r ∈ {0 = lost, 1 = received}.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from meshflight.errors import ParameterError
+
+from .base import Block, Parameter, REQUIRED, register
+
+POLICIES = ("hold", "zero", "flag")
+
+
+class _Lossy(Block):
+    common = (
+        Parameter("size", 1, kind="int", doc="number of scalars in a packet"),
+        Parameter("unit", "", kind="str", doc="unit of the carried signal (empty: any)"),
+        Parameter("policy", "hold", kind="str", doc="what a lost packet reads: hold, zero or flag"),
+        Parameter("initial", 0.0, doc="value held before the first packet arrives", initial=True),
+    )
+
+    def setup(self):
+        p = self.params
+        if p["policy"] not in POLICIES:
+            raise ParameterError(f"parameter 'policy' of block {self.name!r} ({self.type_name}) must be one of "
+                                 f"{', '.join(POLICIES)}, got {p['policy']!r}", block=self.name)
+        if p["size"] < 1:
+            raise ParameterError(f"parameter 'size' of block {self.name!r} must be ≥ 1", block=self.name)
+        self._check_probabilities()
+        self.declare_input("u", p["size"], p["unit"])
+        self.declare_output("y", p["size"], p["unit"])
+        if p["policy"] == "flag":
+            self.declare_output("received", 1, "1", feedthrough=())
+        if p["policy"] in ("hold", "flag"):
+            self.declare_discrete_state("held", p["size"], p["initial"], p["unit"])
+
+    def _check_probabilities(self):
+        for name in self._probabilities:
+            v = self.params[name]
+            if not 0.0 <= v <= 1.0:
+                raise ParameterError(f"parameter {name!r} of block {self.name!r} ({self.type_name}) is a "
+                                     f"probability and must lie in [0, 1], got {v}", block=self.name)
+
+    def received(self, theta):
+        return theta
+
+    def output(self, t, xc, xd, u, theta):
+        r = self.received(theta)
+        if self.params["policy"] == "zero":
+            out = {"y": r * u["u"]}
+        else:
+            out = {"y": r * u["u"] + (1 - r) * xd}
+        if self.params["policy"] == "flag":
+            out["received"] = r
+        return out
+
+    def update(self, t, xc, xd, u, theta):
+        if self.params["policy"] == "zero":
+            return xd
+        r = self.received(theta)
+        return r * u["u"] + (1 - r) * xd
+
+
+@register
+class BernoulliChannel(_Lossy):
+    """Packets lost independently with probability ``p`` (θ i.i.d.; 0 = lost, 1 = received)."""
+
+    _probabilities = ("p",)
+    parameters = (Parameter("p", 0.0, doc="loss probability"),) + _Lossy.common
+
+    def setup(self):
+        self.n_modes = 2
+        super().setup()
+
+    def mode_transition(self) -> np.ndarray:
+        p = self.params["p"]
+        return np.array([[p, 1 - p], [p, 1 - p]])
+
+    def mode_labels(self) -> list[str]:
+        return ["lost", "received"]
+
+
+@register
+class GilbertElliottChannel(_Lossy):
+    """Bursty loss: a two-state Markov channel (good/bad) with a loss probability in each state.
+
+    ``p_gb`` is Pr(good → bad), ``p_bg`` Pr(bad → good); ``loss_good`` and
+    ``loss_bad`` the loss probabilities in each state.  Modes θ = 2 s + r.
+    """
+
+    _probabilities = ("p_gb", "p_bg", "loss_good", "loss_bad")
+    parameters = (Parameter("p_gb", 0.05), Parameter("p_bg", 0.5), Parameter("loss_good", 0.0),
+                  Parameter("loss_bad", 1.0)) + _Lossy.common
+
+    def setup(self):
+        self.n_modes = 4
+        super().setup()
+
+    def received(self, theta):
+        return ca.fmod(theta, 2)
+
+    def mode_transition(self) -> np.ndarray:
+        p = self.params
+        T = np.array([[1 - p["p_gb"], p["p_gb"]], [p["p_bg"], 1 - p["p_bg"]]])
+        loss = np.array([p["loss_good"], p["loss_bad"]])
+        P = np.zeros((4, 4))
+        for s in range(2):
+            for r in range(2):
+                for s2 in range(2):
+                    for r2 in range(2):
+                        P[2 * s + r, 2 * s2 + r2] = T[s, s2] * (1 - loss[s2] if r2 else loss[s2])
+        return P
+
+    def mode_labels(self) -> list[str]:
+        return ["good/lost", "good/received", "bad/lost", "bad/received"]
+
+
+@register
+class DelayChannel(Block):
+    """Fixed transport delay of ``steps`` communication steps: y(k) = u(k − d)."""
+
+    parameters = (
+        Parameter("steps", 1, kind="int", doc="delay d in communication steps"),
+        Parameter("size", 1, kind="int"),
+        Parameter("unit", "", kind="str"),
+        Parameter("initial", 0.0, doc="output before the first delayed sample arrives", initial=True),
+    )
+
+    def setup(self):
+        d, n = self.params["steps"], self.params["size"]
+        if d < 0 or n < 1:
+            raise ParameterError(f"block {self.name!r} (DelayChannel): steps must be ≥ 0 and size ≥ 1",
+                                 block=self.name)
+        self.declare_input("u", n, self.params["unit"])
+        self.declare_output("y", n, self.params["unit"], feedthrough=() if d else None)
+        if d:
+            self.declare_discrete_state("buffer", d * n, self.params["initial"], self.params["unit"])
+
+    def output(self, t, xc, xd, u, theta):
+        n = self.params["size"]
+        return {"y": xd[:n] if self.params["steps"] else u["u"]}
+
+    def update(self, t, xc, xd, u, theta):
+        n, d = self.params["size"], self.params["steps"]
+        if not d:
+            return xd
+        return ca.vertcat(xd[n:], u["u"]) if d > 1 else u["u"]

@@ -1,0 +1,339 @@
+"""Linearization of a whole connected diagram into an LTI system or a Markov jump linear system.
+
+Every block is linearized with exact casadi Jacobians (FMU blocks with
+directional derivatives or central differences) at an operating point —
+by default the topology's initial condition — and the per-block models are
+interconnected by eliminating the algebraic relations of the diagram.
+
+* A diagram without discrete blocks or channels gives a **continuous** LTI
+  (``dt = 0``): ẋ = A x + B w, z = C x + D w.
+* Otherwise the result is **discrete** at the communication step h, with
+  exactly the co-simulation's discretization (:mod:`.interconnect`): the LTI
+  continuous set advanced as one system with the held signals zero-order
+  held, other continuous blocks advanced alone with their inputs held, and
+  discrete blocks updated from the outputs at t_k.  One mode per joint
+  channel state; joint modes are ordered with the first channel (diagram
+  order) most significant, so the transition matrix is the Kronecker product
+  P = P₁ ⊗ P₂ ⊗ … of the channels' own matrices.
+
+Exogenous inputs w and performance outputs z come from the topology's
+``[analysis]`` table (or the ``inputs``/``outputs`` arguments): an input
+naming an *output* port (``"lead.y"``) replaces that signal by w; one
+naming an *input* port (``"v3.disturbance"``) adds w to it.  Outputs are
+signal names, optionally weighted: ``{signal = "k1.y", weight = 0.1}``.
+Exogenous inputs of a discrete model are zero-order held over each step.
+States are deviations from the operating point.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from meshflight.errors import AnalysisError, MeshflightError
+
+from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
+
+
+@dataclass
+class Signals:
+    """Resolved exogenous inputs and performance outputs."""
+
+    inputs: list[str]
+    outputs: list[str]
+    weights: list[np.ndarray]
+
+
+def _resolve(diagram, inputs, outputs) -> Signals:
+    a = diagram.analysis or {}
+    inputs = list(a.get("inputs", [])) if inputs is None else list(inputs)
+    outputs = list(a.get("outputs", [])) if outputs is None else list(outputs)
+    ins, outs, weights = [], [], []
+    for ref in inputs:
+        if not isinstance(ref, str):
+            raise AnalysisError(f"[analysis] input {ref!r} must be a 'block.port' string", file=diagram.source)
+        _check_ref(diagram, ref, "input")
+        ins.append(ref)
+    for o in outputs:
+        if isinstance(o, dict):
+            ref, w = o.get("signal"), o.get("weight", 1.0)
+        else:
+            ref, w = o, 1.0
+        if not isinstance(ref, str):
+            raise AnalysisError(f"[analysis] output {o!r} needs a 'signal'", file=diagram.source)
+        _check_ref(diagram, ref, "output")
+        b, p = ref.split(".")
+        port = diagram.blocks[b].port(p)
+        w = np.broadcast_to(np.asarray(w, float), (port.size,)).copy()
+        outs.append(ref)
+        weights.append(w)
+    return Signals(ins, outs, weights)
+
+
+def _check_ref(diagram, ref: str, what: str) -> None:
+    if ref.count(".") != 1:
+        raise AnalysisError(f"[analysis] {what} {ref!r} must read 'block.port'", file=diagram.source)
+    b, p = ref.split(".")
+    if b not in diagram.blocks:
+        raise AnalysisError(f"[analysis] {what} {ref!r}: no block {b!r} in the diagram", file=diagram.source,
+                            block=b, port=p)
+    blk = diagram.blocks[b]
+    if p not in blk.outputs and p not in blk.inputs:
+        raise AnalysisError(f"[analysis] {what} {ref!r}: block {b!r} ({blk.type_name}) has no port {p!r} "
+                            f"(outputs: {', '.join(blk.outputs) or 'none'}; inputs: {', '.join(blk.inputs) or 'none'})",
+                            file=diagram.source, block=b, port=p)
+    if what == "output" and p not in blk.outputs:
+        raise AnalysisError(f"[analysis] output {ref!r} is an input port; name the output that drives it",
+                            file=diagram.source, block=b, port=p)
+
+
+def _operating_point(diagram):
+    """States from the initial condition, inputs from one evaluation of the outputs at t = 0."""
+    from .cosim import _Engine
+    eng = _Engine(diagram, record=[], method="blockwise")
+    sig = eng.sig0.copy()
+    theta = np.array([int(np.argmax(b.initial_mode_distribution())) for b in eng.channels], np.intp)
+    eng.evaluate_outputs(0.0, sig, theta)
+    op = {}
+    for g in eng.groups:
+        U = sig[g.in_idx]
+        for i, n in enumerate(g.names):
+            op[n] = (g.Xc[i].copy(), g.Xd[i].copy(), U[i].copy())
+    return op
+
+
+def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[str]]:
+    """Linear model of every block at the operating point and channel modes.
+
+    Returns the per-block matrices and the list of Jacobian methods used
+    ("exact" for casadi blocks, "directional"/"central" for FMUs).
+    """
+    mats, methods = {}, set()
+    for b in diagram.blocks.values():
+        th = modes.get(b.name, 0)
+        if hasattr(b, "linearize_block"):
+            if op is None:
+                op = _operating_point(diagram)
+            xc, xd, u = op[b.name]
+            m = b.linearize_block(xc, xd, u, th)
+            methods.add(m.get("method", "central"))
+            mats[b.name] = m
+            continue
+        cb = b.compiled()
+        if cb.is_affine:
+            mats[b.name] = cb.affine(th)
+        else:
+            if op is None:
+                op = _operating_point(diagram)
+            xc, xd, u = op[b.name]
+            J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
+            mats[b.name] = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7],
+                                D=J[8])
+        methods.add("exact")
+    return mats, sorted(methods)
+
+
+def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None):
+    blocks = list(diagram.blocks.values())
+    lay = layout(diagram, blocks)
+    mats, methods = block_models(diagram, modes, op)
+    S = stacked(blocks, mats, lay)
+    M, outside = routing(diagram, lay)
+    nw = sum((diagram.blocks[r.split(".")[0]].port(r.split(".")[1]).size for r in sig.inputs))
+    # w injection: F into outputs (replacing them), E into inputs (added)
+    F = sp.lil_matrix((lay.n_y, nw))
+    E = sp.lil_matrix((lay.n_u, nw))
+    replaced = np.zeros(lay.n_y, bool)
+    k = 0
+    for ref in sig.inputs:
+        b, p = ref.split(".")
+        blk = diagram.blocks[b]
+        if p in blk.outputs:
+            sl = lay.port_y[ref]
+            for j, r in enumerate(range(sl.start, sl.stop)):
+                F[r, k + j] = 1.0
+            replaced[sl] = True
+            k += blk.outputs[p].size
+        else:
+            sl = lay.port_u[ref]
+            for j, r in enumerate(range(sl.start, sl.stop)):
+                E[r, k + j] = 1.0
+            k += blk.inputs[p].size
+    F, E = F.tocsr(), E.tocsr()
+    keep = sp.diags((~replaced).astype(float))
+    Cc, Cd, D = keep @ S["Cc"], keep @ S["Cd"], keep @ S["D"]
+    # y = (I - D M)^-1 (Cc xc + Cd xd + (D E + F) w)
+    Yx = solve_outputs(D, M, Cc)
+    Yd = solve_outputs(D, M, Cd)
+    Yw = solve_outputs(D, M, (D @ E + F))
+    Ux = (M @ sp.csr_matrix(Yx)).toarray() if lay.n_u else np.zeros((0, lay.n_xc))
+    Ud = (M @ sp.csr_matrix(Yd)).toarray() if lay.n_u else np.zeros((0, lay.n_xd))
+    Uw = (M @ sp.csr_matrix(Yw)).toarray() + E.toarray() if lay.n_u else np.zeros((0, nw))
+    # performance outputs
+    zrows, zw = [], []
+    for ref, w in zip(sig.outputs, sig.weights):
+        sl = lay.port_y[ref]
+        zrows.extend(range(sl.start, sl.stop))
+        zw.extend(w)
+    Wz = np.diag(zw) if zw else np.zeros((0, 0))
+    Cz = np.hstack([Yx[zrows], Yd[zrows]]) if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
+    Cz = Wz @ Cz if zrows else Cz
+    Dz = Wz @ Yw[zrows] if zrows else np.zeros((0, nw))
+    if not discrete:
+        A = S["Acc"].toarray() + S["Bc"].toarray() @ Ux
+        B = S["Bc"].toarray() @ Uw
+        return A, B, Cz[:, :lay.n_xc], Dz, lay, methods
+    h = diagram.sample_time
+    n = lay.n_xc + lay.n_xd
+    Xall = np.hstack([np.eye(lay.n_xc), np.zeros((lay.n_xc, lay.n_xd))])  # xc as a function of [xc; xd]
+    A = np.zeros((n, n))
+    B = np.zeros((n, nw))
+    YX = np.hstack([Yx, Yd])        # all outputs at t_k as functions of [xc; xd]
+    UX = np.hstack([Ux, Ud])
+    lti = [b for b in blocks if is_lti_continuous(b) and b.n_cont]
+    lti_names = {b.name for b in blocks if is_lti_continuous(b)}
+    if lti:
+        # the LTI continuous set as one system with held inputs (the co-simulation's exact method)
+        cset = [b for b in blocks if b.name in lti_names]
+        clay = layout(diagram, cset)
+        CS = stacked(cset, {b.name: mats[b.name] for b in cset}, clay)
+        CM, coutside = routing(diagram, clay)
+        # held columns: (a) outside signals, read from the full output solve; (b) w added into C-set inputs
+        rows, cols, held_rows = [], [], []
+        for r, src, c in coutside:
+            rows.append(r)
+            cols.append(len(held_rows))
+            held_rows.append(lay.port_y[src].start + c)
+        nh = len(held_rows)
+        N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(clay.n_u, nh))
+        # rows of E for C-set inputs
+        Ec = np.zeros((clay.n_u, nw))
+        for b in cset:
+            Ec[clay.u[b.name]] = E.toarray()[lay.u[b.name]]
+        HY = (CS["D"] @ N).toarray()
+        CYx = solve_outputs(CS["D"], CM, CS["Cc"])
+        CYh = solve_outputs(CS["D"], CM, HY)
+        CYw = solve_outputs(CS["D"], CM, CS["D"] @ sp.csr_matrix(Ec))
+        BM = (CS["Bc"] @ CM).toarray()
+        Ac = CS["Acc"].toarray() + BM @ CYx
+        Bh = BM @ CYh + (CS["Bc"] @ N).toarray()
+        Bw = BM @ CYw + CS["Bc"].toarray() @ Ec
+        Phi, Gh, _, _ = foh_matrices(Ac, np.hstack([Bh, Bw]), np.zeros((Ac.shape[0], 0)), h)
+        Gh, Gw = Gh[:, :nh], Gh[:, nh:]
+        # map C-set states into the full state vector
+        idx = np.concatenate([np.arange(lay.xc[b.name].start, lay.xc[b.name].stop) for b in cset if b.n_cont])
+        cidx = np.concatenate([np.arange(clay.xc[b.name].start, clay.xc[b.name].stop) for b in cset if b.n_cont])
+        Phi_full = np.zeros((len(idx), n))
+        Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
+        H_X = YX[held_rows] if nh else np.zeros((0, n))
+        H_W = Yw[held_rows] if nh else np.zeros((0, nw))
+        A[idx] = Phi_full + Gh[cidx] @ H_X
+        B[idx] = Gh[cidx] @ H_W + Gw[cidx]
+    for b in blocks:
+        if b.n_cont and b.name not in lti_names:
+            m = mats[b.name]
+            xs, us = lay.xc[b.name], lay.u[b.name]
+            nb_d = b.n_disc
+            Bin = np.hstack([m["Acd"], m["Bc"]])
+            Phi, G = foh_matrices(m["Acc"], Bin, np.zeros((b.n_cont, 0)), h)[:2]
+            rows = np.arange(xs.start, xs.stop)
+            A[rows] = 0
+            A[np.ix_(rows, rows)] = Phi
+            xdi = lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)
+            if nb_d:
+                A[np.ix_(rows, xdi)] += G[:, :nb_d]
+            A[rows] += G[:, nb_d:] @ UX[us]
+            B[rows] = G[:, nb_d:] @ Uw[us]
+    if lay.n_xd:
+        rows = lay.n_xc + np.arange(lay.n_xd)
+        Adc, Add, Bd = S["Adc"].toarray(), S["Add"].toarray(), S["Bd"].toarray()
+        A[rows] = np.hstack([Adc, Add]) + Bd @ UX
+        B[rows] = Bd @ Uw
+    return A, B, Cz, Dz, lay, methods
+
+
+def joint_modes(diagram):
+    """Channels, joint mode tuples (first channel most significant), joint transition matrix."""
+    chans = diagram.channels
+    if not chans:
+        return [], [()], np.ones((1, 1))
+    tuples = list(itertools.product(*[range(c.n_modes) for c in chans]))
+    P = np.ones((1, 1))
+    for c in chans:
+        P = np.kron(P, c.mode_transition())
+    return chans, tuples, P
+
+
+def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None):
+    """Linearize a diagram into a (one- or many-mode) :class:`~meshflight.solvers.mjls.MJLS`.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    inputs, outputs : list, optional
+        Exogenous inputs w and performance outputs z (default: the
+        topology's ``[analysis]`` table).  See the module docstring.
+    discrete : bool, optional
+        Force a discrete model at the communication step even for a
+        continuous diagram (default: discrete iff the diagram has discrete
+        blocks or channels).
+    op : dict, optional
+        Operating point ``{block: (xc, xd, u)}``; default the initial condition.
+
+    Returns
+    -------
+    MJLS
+        ``dt = 0`` for a continuous model.  Attributes ``state_names``,
+        ``input_names``, ``output_names``, ``mode_labels``, ``channels`` and
+        ``jacobian_method`` describe it.
+    """
+    from .mjls import MJLS
+    d = diagram.build()
+    sig = _resolve(d, inputs, outputs)
+    is_disc = d.is_discrete if discrete is None else bool(discrete)
+    chans, tuples, P = joint_modes(d)
+    As, Bs, Cs, Ds = [], [], [], []
+    methods: set[str] = set()
+    lay = None
+    for tup in tuples:
+        modes = {c.name: m for c, m in zip(chans, tup)}
+        A, B, C, D, lay, meth = _mode_model(d, sig, modes, is_disc, op)
+        methods.update(meth)
+        As.append(A); Bs.append(B); Cs.append(C); Ds.append(D)
+    for M in As + Bs + Cs + Ds:
+        if not np.all(np.isfinite(M)):
+            raise AnalysisError("linearization produced non-finite matrices (is the operating point valid?)",
+                                file=d.source)
+    if len(tuples) > 1 and np.allclose(P, P[0:1, :]):
+        Pm = P[0].copy()
+    else:
+        Pm = P
+    m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0)
+    names = [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+             for s, st in blk.continuous_states.items() for i in range(st.size)]
+    if is_disc:
+        names += [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+                  for s, st in blk.discrete_states.items() for i in range(st.size)]
+    _annotate(m, d, sig, names, chans, tuples, methods)
+    return m
+
+
+def _annotate(m, d, sig, names, chans, tuples, methods):
+    def expand(refs):
+        out = []
+        for r in refs:
+            b, p = r.split(".")
+            size = d.blocks[b].port(p).size
+            out.extend([r] if size == 1 else [f"{r}[{i}]" for i in range(size)])
+        return out
+    m.state_names = names
+    m.input_names = expand(sig.inputs)
+    m.output_names = expand(sig.outputs)
+    m.channels = [c.name for c in chans]
+    m.mode_labels = [", ".join(f"{c.name}={c.mode_labels()[k]}" for c, k in zip(chans, t)) or "nominal"
+                     for t in tuples]
+    m.jacobian_method = "+".join(sorted(methods)) if methods else "exact"
+    m.source = d.source
