@@ -1,0 +1,656 @@
+"""Markov jump linear systems: second-moment stability, H∞ and H2 norms.
+
+The system (thesis eq. 5.1) is::
+
+    x(k+1) = A_θ(k) x(k) + B_θ(k) w(k)
+    z(k)   = C_θ(k) x(k) + D_θ(k) w(k)
+
+with θ a Markov chain on {0, …, N−1}, p_ij = Pr(θ(k+1)=j | θ(k)=i).  When
+every row of P is the same vector p the modes are i.i.d. (p_ij = p_j), the
+case of the thesis' packet-loss models (§5.3: P = [[p, 1−p], [p, 1−p]]).
+
+Public functions: :func:`sms` (second-moment stability, Theorems 5.1/5.2),
+:func:`hinf_norm` (Theorem 5.3 / Appendix C and the coupled bounded real
+lemma for general P) and :func:`h2_norm`.  Numerical kernels live in
+:mod:`._mjls_riccati`.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse.linalg as spla
+
+from meshflight.errors import AnalysisError, MeshflightError, SolverError
+
+from . import _mjls_riccati as _ric
+
+__all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
+           "second_moment_radius"]
+
+_PROB_TOL = 1e-9
+
+
+def _as_mats(name, mats, n_modes=None):
+    if isinstance(mats, np.ndarray) and mats.ndim == 2:
+        mats = [mats]
+    out = []
+    for j, M in enumerate(mats):
+        M = np.array(M, dtype=float)
+        if M.ndim == 1:
+            M = M.reshape(1, -1) if name in ("C",) else M.reshape(-1, 1)
+        if M.ndim != 2:
+            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) must be a matrix, got shape {M.shape}")
+        if not np.all(np.isfinite(M)):
+            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) has non-finite entries")
+        out.append(M)
+    if not out:
+        raise MeshflightError(f"MJLS: {name} is empty: give one matrix per mode")
+    if n_modes is not None and len(out) != n_modes:
+        raise MeshflightError(f"MJLS: {name} has {len(out)} modes but A has {n_modes}")
+    return tuple(out)
+
+
+def _check_prob(P, N):
+    P = np.array(P, dtype=float)
+    if not np.all(np.isfinite(P)):
+        raise MeshflightError("MJLS: P has non-finite entries")
+    if P.ndim == 1:
+        if P.shape[0] != N:
+            raise MeshflightError(f"MJLS: probability vector P has length {P.shape[0]} but there are {N} modes")
+        rows = P[None, :]
+    elif P.ndim == 2:
+        if P.shape != (N, N):
+            raise MeshflightError(f"MJLS: transition matrix P has shape {P.shape}; expected ({N}, {N})")
+        rows = P
+    else:
+        raise MeshflightError(f"MJLS: P must be an N×N matrix or a length-N vector, got shape {P.shape}")
+    bad = np.argwhere((rows < -_PROB_TOL) | (rows > 1 + _PROB_TOL))
+    if bad.size:
+        i, j = bad[0]
+        raise MeshflightError(f"MJLS: probability P[{i},{j}] = {rows[i, j]} is outside [0, 1]"
+                              if P.ndim == 2 else f"MJLS: probability P[{j}] = {rows[i, j]} is outside [0, 1]")
+    sums = rows.sum(axis=1)
+    for i, s in enumerate(sums):
+        if abs(s - 1.0) > _PROB_TOL:
+            what = f"row {i} of P (from mode {i})" if P.ndim == 2 else "the probability vector P"
+            raise MeshflightError(f"MJLS: {what} sums to {s!r}, not 1")
+    return np.clip(P, 0.0, 1.0)
+
+
+def _stationary(P):
+    """Stationary distribution π = πP; Cesàro limit from uniform if not unique."""
+    N = P.shape[0]
+    M = np.vstack([P.T - np.eye(N), np.ones((1, N))])
+    b = np.zeros(N + 1)
+    b[-1] = 1.0
+    pi, *_ = np.linalg.lstsq(M, b, rcond=None)
+    if np.linalg.matrix_rank(P.T - np.eye(N), tol=1e-10) < N - 1 or np.any(pi < -1e-9):
+        v = np.full(N, 1.0 / N)
+        acc, Pk = np.zeros(N), np.eye(N)
+        for _ in range(2000):
+            acc += v @ Pk
+            Pk = Pk @ P
+        pi = acc / 2000
+    pi = np.clip(pi, 0.0, None)
+    return pi / pi.sum()
+
+
+class MJLS:
+    """A discrete-time Markov jump linear system (thesis eq. 5.1).
+
+    Parameters
+    ----------
+    A, B, C, D : list of array_like
+        One matrix per mode: A_j (n×n), B_j (n×m), C_j (q×n), D_j (q×m).
+    P : array_like
+        N×N transition matrix, row i = from mode i,
+        ``P[i, j] = Pr(θ(k+1)=j | θ(k)=i)``; or a length-N probability
+        vector p for i.i.d. modes (p_ij = p_j).
+    dt : float or None
+        Sample time in seconds (None or 1.0 for a unitless step).
+    initial : array_like, optional
+        Distribution of θ(0).  Default: p for i.i.d. modes, the stationary
+        distribution of P otherwise.
+    input_names, output_names, state_names : list of str, optional
+        Signal names (w, z, x), e.g. ``"car3.spacing_error"``.
+    mode_labels : list of str, optional
+        One label per mode, e.g. ``"ch=received"``.
+    jacobian_method : str
+        How the mode matrices were obtained; ``"exact"`` unless the
+        linearizer says otherwise.
+
+    Raises
+    ------
+    MeshflightError
+        Sizes differ between modes, an entry is not finite, a probability is
+        outside [0, 1] or a row of P does not sum to 1 (tolerance 1e-9).
+    """
+
+    def __init__(self, A, B, C, D, P, dt=None, *, initial=None, input_names=None,
+                 output_names=None, state_names=None, mode_labels=None, jacobian_method="exact"):
+        self.A = _as_mats("A", A)
+        N = len(self.A)
+        self.B = _as_mats("B", B, N)
+        self.C = _as_mats("C", C, N)
+        self.D = _as_mats("D", D, N)
+        n = self.A[0].shape[0]
+        m, q = self.B[0].shape[1], self.C[0].shape[0]
+        for j in range(N):
+            for name, M, shape in (("A", self.A[j], (n, n)), ("B", self.B[j], (n, m)),
+                                   ("C", self.C[j], (q, n)), ("D", self.D[j], (q, m))):
+                if M.shape != shape:
+                    raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) has shape {M.shape}; expected {shape}"
+                                          f" (n_states={n}, n_inputs={m}, n_outputs={q} from mode 0)")
+        P = _check_prob(P, N)
+        self._p_vector = P.ndim == 1
+        self.P = np.tile(P, (N, 1)) if P.ndim == 1 else P
+        self.dt = dt
+        self.is_iid = bool(np.all(np.abs(self.P - self.P[0]) <= 1e-12))
+        if initial is None:
+            self.initial = self.P[0].copy() if self.is_iid else _stationary(self.P)
+        else:
+            self.initial = _check_prob(initial, N)
+            if self.initial.ndim != 1:
+                raise MeshflightError("MJLS: initial must be a length-N probability vector")
+        for what, names, size in (("input_names", input_names, m), ("output_names", output_names, q),
+                                  ("state_names", state_names, n), ("mode_labels", mode_labels, N)):
+            if names is not None and len(names) != size:
+                raise MeshflightError(f"MJLS: {what} has {len(names)} entries; expected {size}")
+        self.input_names = list(input_names) if input_names is not None else None
+        self.output_names = list(output_names) if output_names is not None else None
+        self.state_names = list(state_names) if state_names is not None else None
+        self.mode_labels = list(mode_labels) if mode_labels is not None else None
+        self.jacobian_method = jacobian_method
+
+    @classmethod
+    def iid(cls, A, B, C, D, p, dt=None, **kw):
+        """MJLS with i.i.d. modes, Pr(θ(k)=j) = p_j (thesis Theorems 5.2, 5.3)."""
+        p = np.asarray(p, dtype=float)
+        if p.ndim != 1:
+            raise MeshflightError("MJLS.iid: p must be a probability vector")
+        return cls(A, B, C, D, p, dt, **kw)
+
+    n_modes = property(lambda self: len(self.A), doc="Number of modes N.")
+    n_states = property(lambda self: self.A[0].shape[0], doc="State dimension n.")
+    n_inputs = property(lambda self: self.B[0].shape[1], doc="Disturbance dimension m (w).")
+    n_outputs = property(lambda self: self.C[0].shape[0], doc="Error dimension q (z).")
+
+    @property
+    def transition_matrix(self):
+        """The N×N transition matrix (rows equal to p when i.i.d.)."""
+        return self.P
+
+    @property
+    def probabilities(self):
+        """p with p_ij = p_j (i.i.d. case only)."""
+        if not self.is_iid:
+            raise AnalysisError("MJLS: the modes are not i.i.d.; use transition_matrix")
+        return self.P[0]
+
+    @property
+    def stationary(self):
+        """Stationary distribution π of the mode chain (π = πP)."""
+        return self.P[0].copy() if self.is_iid else _stationary(self.P)
+
+    def mode(self, j):
+        """Mode ``j`` as a python-control ``StateSpace`` (A_j, B_j, C_j, D_j, dt)."""
+        import control as ct
+        if not 0 <= j < self.n_modes:
+            raise MeshflightError(f"MJLS: mode {j} does not exist (N = {self.n_modes})")
+        kw = {}
+        if self.input_names:
+            kw["inputs"] = self.input_names
+        if self.output_names:
+            kw["outputs"] = self.output_names
+        if self.state_names:
+            kw["states"] = self.state_names
+        dt = True if self.dt is None else self.dt
+        return ct.ss(self.A[j], self.B[j], self.C[j], self.D[j], dt, **kw)
+
+    def __repr__(self):
+        kind = "iid p=" + np.array2string(self.P[0], precision=4) if self.is_iid else "Markov"
+        return (f"MJLS(n_modes={self.n_modes}, n_states={self.n_states}, n_inputs={self.n_inputs}, "
+                f"n_outputs={self.n_outputs}, {kind}, dt={self.dt})")
+
+    # Modes with zero probability never occur (i.i.d. case); dropping them
+    # keeps the averaged equations exact and the matrices smaller.
+    def _active(self):
+        if self.is_iid:
+            keep = [j for j in range(self.n_modes) if self.P[0, j] > 0]
+            return keep
+        return list(range(self.n_modes))
+
+
+# ---------------------------------------------------------------------------
+# Second-moment stability
+DENSE_SMS = 1200      # N·n² up to which the Kronecker matrix is formed
+
+
+def second_moment_radius(m: MJLS) -> float:
+    """Spectral radius of the second-moment operator of ``m``.
+
+    With x(k+1) = A_θ(k) x(k) and V_j(k) = E[x(k)x(k)ᵀ 1{θ(k)=j}], the
+    second moments obey V_j(k+1) = Σ_i p_ij A_i V_i(k) A_iᵀ, i.e.
+    vec V(k+1) = (Pᵀ ⊗ I_{n²}) blkdiag(A_i ⊗ A_i) vec V(k) (Costa & Fragoso
+    1993).  For i.i.d. modes the operator collapses to Σ_j p_j A_j ⊗ A_j on
+    S = Σ_j V_j (the operator of Theorem 5.2).  Dense eigenvalues for
+    N·n² ≤ 1200, ARPACK on the matrix-free map otherwise.
+    """
+    n = m.n_states
+    if m.is_iid:
+        modes = m._active()
+        p = [m.P[0, j] for j in modes]
+        A = [m.A[j] for j in modes]
+        size = n * n
+
+        def op(v):
+            S = v.reshape(n, n)
+            return sum(pj * (a @ S @ a.T) for pj, a in zip(p, A)).reshape(-1)
+
+        def dense():
+            return sum(pj * np.kron(a, a) for pj, a in zip(p, A))
+    else:
+        A, P, N = m.A, m.P, m.n_modes
+        size = N * n * n
+
+        def op(v):
+            V = v.reshape(N, n, n)
+            AV = [a @ V[i] @ a.T for i, a in enumerate(A)]
+            return np.stack([sum(P[i, j] * AV[i] for i in range(N) if P[i, j]) for j in range(N)]).reshape(-1)
+
+        def dense():
+            return np.kron(P.T, np.eye(n * n)) @ sla.block_diag(*[np.kron(a, a) for a in A])
+    with _ric.blas_threads(_ric.threads_for(n)):
+        if size <= DENSE_SMS:
+            return float(np.abs(np.linalg.eigvals(dense())).max())
+        L = spla.LinearOperator((size, size), matvec=op, dtype=float)
+        v0 = np.tile(np.eye(n).reshape(-1), size // (n * n))   # PSD start: the Perron vector is PSD
+        try:
+            vals = spla.eigs(L, k=3, which="LM", v0=v0, tol=1e-10, ncv=min(size - 1, 40), maxiter=5000,
+                             return_eigenvectors=False)
+        except spla.ArpackNoConvergence as e:
+            if len(e.eigenvalues) == 0:
+                raise SolverError("sms: ARPACK did not converge on the second-moment operator",
+                                  status="numerical_trouble") from e
+            vals = e.eigenvalues
+        return float(np.abs(vals).max())
+
+
+@dataclass
+class SMSCertificate:
+    """LMI certificate of second-moment stability (Theorems 5.1/5.2).
+
+    Attributes
+    ----------
+    status : str
+        ``"success"`` (G found and verified), ``"infeasible"`` or
+        ``"numerical_trouble"``.
+    G : list of ndarray or None
+        G_i ⪰ I with G_i − A_iᵀ(Σ_j p_ij G_j)A_i ⪰ I (Theorem 5.1, condition
+        1); a single G for i.i.d. modes (Theorem 5.2, eq. 5.4).
+    margin : float
+        Smallest eigenvalue of the verified Lyapunov differences.
+    solver_status : str
+        Status string of cvxpy/Clarabel.
+    """
+    status: str
+    G: list | None
+    margin: float
+    solver_status: str
+
+
+def _sms_lmi(m: MJLS) -> SMSCertificate:
+    import cvxpy as cp
+    n = m.n_states
+    if m.is_iid:
+        Gs = [cp.Variable((n, n), symmetric=True)]
+        lyap = [Gs[0] - sum(m.P[0, j] * (m.A[j].T @ Gs[0] @ m.A[j]) for j in m._active())]
+    else:
+        Gs = [cp.Variable((n, n), symmetric=True) for _ in range(m.n_modes)]
+        E = [sum(m.P[i, j] * Gs[j] for j in range(m.n_modes) if m.P[i, j]) for i in range(m.n_modes)]
+        lyap = [Gs[i] - m.A[i].T @ E[i] @ m.A[i] for i in range(m.n_modes)]
+    t = cp.Variable()
+    I = np.eye(n)
+    cons = [g >> I for g in Gs] + [cp.bmat([[0.5 * (L + L.T)]]) >> I for L in lyap] + [g << t * I for g in Gs]
+    prob = cp.Problem(cp.Minimize(t), cons)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as e:
+        return SMSCertificate("numerical_trouble", None, float("nan"), f"error: {e}")
+    if prob.status in ("infeasible", "infeasible_inaccurate"):
+        return SMSCertificate("infeasible", None, float("nan"), prob.status)
+    if Gs[0].value is None:
+        return SMSCertificate("numerical_trouble", None, float("nan"), prob.status)
+    G = [_ric.sym(g.value) for g in Gs]
+    if m.is_iid:
+        diffs = [G[0] - sum(m.P[0, j] * m.A[j].T @ G[0] @ m.A[j] for j in m._active())]
+    else:
+        E = [sum(m.P[i, j] * G[j] for j in range(m.n_modes)) for i in range(m.n_modes)]
+        diffs = [G[i] - m.A[i].T @ E[i] @ m.A[i] for i in range(m.n_modes)]
+    margin = min(min(np.linalg.eigvalsh(g).min(), np.linalg.eigvalsh(_ric.sym(d)).min()) for g, d in zip(G, diffs))
+    status = "success" if margin > 0 else "numerical_trouble"
+    return SMSCertificate(status, G, float(margin), prob.status)
+
+
+def sms(m: MJLS, certificate: bool = False):
+    """Second-moment stability of an MJLS (thesis §5.4).
+
+    Parameters
+    ----------
+    m : MJLS
+        The system; only A_j and P matter.
+    certificate : bool
+        Also solve the LMI of Theorem 5.1 (condition 1; Theorem 5.2 / eq. 5.4
+        for i.i.d. modes) with cvxpy + Clarabel.
+
+    Returns
+    -------
+    stable : bool
+        True iff radius < 1 (SMS ⇔ mean-square ⇔ stochastic stability, Ji et
+        al. 1991, thesis §5.4).
+    radius : float
+        Spectral radius of the second-moment operator itself,
+        ρ((Pᵀ ⊗ I_{n²}) blkdiag(A_i ⊗ A_i)); E‖x(k)‖² decays like radiusᵏ.
+        It is not the square root: one mode gives ρ(A)².
+    certificate : SMSCertificate
+        Only if ``certificate`` is True.
+    """
+    r = second_moment_radius(m)
+    stable = bool(r < 1.0)
+    if certificate:
+        return stable, r, _sms_lmi(m)
+    return stable, r
+
+
+def _fast_sms(m: MJLS) -> bool:
+    """SMS by the Lyapunov equation when it is cheaper than the radius."""
+    if m.n_modes * m.n_states ** 2 <= DENSE_SMS:
+        return sms(m)[0]
+    modes = m._active()
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        if m.is_iid:
+            return _ric.sms_by_lyapunov([m.A[j] for j in modes], None, [m.P[0, j] for j in modes], True)
+        return _ric.sms_by_lyapunov(list(m.A), m.P, None, False)
+
+
+# ---------------------------------------------------------------------------
+# H∞ norm
+@dataclass
+class HinfResult:
+    """Outcome of :func:`hinf_norm`, status never hidden.
+
+    Attributes
+    ----------
+    gamma : float
+        The H∞ norm (``inf`` when not SMS).  For ``"riccati"`` the smallest γ
+        certified by a stabilizing Riccati solution, within ``tol`` relative
+        of the infimum.
+    status : str
+        ``"success"``, ``"not_sms"``, ``"infeasible"`` or
+        ``"numerical_trouble"``.
+    method : str
+        ``"riccati"``, ``"lmi"`` or ``"lti"`` (one effective mode: slycot AB13DD).
+    iterations : int
+        Riccati tests (bisection steps) or solver iterations.
+    bracket : tuple of float
+        (lower, upper) bounds on the norm at exit.
+    radius : float
+        Second-moment spectral radius.
+    seconds : float
+        Wall time.
+    detail : dict
+        Newton and GMRES counts, solver status strings.
+    """
+    gamma: float
+    status: str
+    method: str
+    iterations: int = 0
+    bracket: tuple = (0.0, math.inf)
+    radius: float = float("nan")
+    seconds: float = 0.0
+    detail: dict = field(default_factory=dict)
+
+    def __float__(self):
+        return float(self.gamma)
+
+
+def _mean_lower_bound(m: MJLS) -> float:
+    """A lower bound on the i.i.d. H∞ norm from the mean dynamics.
+
+    θ(k) is independent of x(k), so E x obeys the LTI system
+    (Ā, B̄, C̄, D̄) = Σ_j p_j (A_j, B_j, C_j, D_j), and E‖z‖² ≥ ‖E z‖²: any
+    gain of the mean system at any frequency bounds ‖S‖∞ from below.
+    """
+    p = m.P[0]
+    Ab, Bb, Cb, Db = (sum(pj * M for pj, M in zip(p, Ms)) for Ms in (m.A, m.B, m.C, m.D))
+    n = m.n_states
+    lam = np.linalg.eigvals(Ab)
+    ws = np.concatenate([np.linspace(0.0, np.pi, 17), np.abs(np.angle(lam[np.abs(lam) > 0.5]))[:64]])
+    best = 0.0
+    H, Q = sla.hessenberg(Ab, calc_q=True)
+    Bh, Ch = Q.T @ Bb, Cb @ Q
+    for w in ws:
+        X = sla.solve(np.exp(1j * w) * np.eye(n) - H, Bh)
+        best = max(best, np.linalg.norm(Ch @ X + Db, 2))
+    return float(best)
+
+
+def _lmi_hinf(m: MJLS):
+    """min γ² subject to eq. 5.6 (i.i.d.) or the coupled bounded real lemma."""
+    import cvxpy as cp
+    n, w = m.n_states, m.n_inputs
+    M = [np.block([[a, b], [c, d]]) for a, b, c, d in zip(m.A, m.B, m.C, m.D)]
+    q = m.n_outputs
+    g2 = cp.Variable(nonneg=True)
+
+    cons = []
+    if m.is_iid:
+        G = cp.Variable((n, n), symmetric=True)
+        W = cp.bmat([[G, np.zeros((n, q))], [np.zeros((q, n)), np.eye(q)]])
+        R = cp.bmat([[G, np.zeros((n, w))], [np.zeros((w, n)), g2 * np.eye(w)]]) - \
+            sum(m.P[0, j] * (M[j].T @ W @ M[j]) for j in m._active())
+        cons += [0.5 * (R + R.T) >> 0, G >> 0]
+        Gs = [G]
+    else:
+        Gs = [cp.Variable((n, n), symmetric=True) for _ in range(m.n_modes)]
+        for i in range(m.n_modes):
+            Ei = sum(m.P[i, j] * Gs[j] for j in range(m.n_modes) if m.P[i, j])
+            W = cp.bmat([[Ei, np.zeros((n, q))], [np.zeros((q, n)), np.eye(q)]])
+            R = cp.bmat([[Gs[i], np.zeros((n, w))], [np.zeros((w, n)), g2 * np.eye(w)]]) - M[i].T @ W @ M[i]
+            cons += [0.5 * (R + R.T) >> 0, Gs[i] >> 0]
+    prob = cp.Problem(cp.Minimize(g2), cons)
+    try:
+        with warnings.catch_warnings():      # the status string carries it; see _hinf_lmi
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError as e:
+        raise SolverError(f"hinf_norm(method='lmi'): Clarabel failed: {e}", status="numerical_trouble") from e
+    return prob, g2
+
+
+def hinf_norm(m: MJLS, method: str = "auto", tol: float = 1e-4, return_info: bool = False, *,
+              bracket=None, gamma0=None):
+    """H∞ norm of an MJLS.
+
+    Definitions (x(0) = 0, ‖z‖²_2E = E Σ_k z(k)ᵀz(k), thesis eq. 5.3):
+
+    * i.i.d. modes (p_ij = p_j): θ(0) ~ p and
+      ‖S‖∞ = sup_w ‖z‖_2E / ‖w‖_2 over disturbances w(k) that may depend on
+      θ(0), …, θ(k−1) but not on θ(k) — the quantity characterized by
+      Theorem 5.3 (LMI eq. 5.6) and the Riccati equation C.16.  Restricting
+      w to deterministic sequences (Definition 2 read literally) can give a
+      smaller number; the thesis' necessity proof (Lemma C.5) uses such
+      state-feedback disturbances.
+    * general P: the mode-dependent bounded real lemma (Costa & do Val 1996;
+      Seiler & Sengupta 2003): sup over θ(0) and over w(k) depending on
+      θ(0), …, θ(k) of ‖z‖_2E/‖w‖_2, i.e. the worst initial mode.  LMI:
+      G_i ⪰ 0, [A_i B_i; C_i D_i]ᵀ diag(Σ_j p_ij G_j, I)[·] ⪯ diag(G_i, γ²I).
+
+    Parameters
+    ----------
+    m : MJLS
+    method : {"auto", "riccati", "lmi"}
+        ``"riccati"``: search on γ with a Newton test of the Riccati
+        equation (C.16, Appendix C; coupled form for general P).  ``"lmi"``:
+        minimize γ² subject to eq. 5.6 with cvxpy + Clarabel (cross-checks,
+        n ≲ 60).  ``"auto"``: slycot AB13DD when only one mode can occur,
+        else ``"riccati"``.
+    tol : float
+        Relative width of the final bracket on γ (Riccati).
+    return_info : bool
+        Return an :class:`HinfResult` instead of a float.
+    bracket : (float, float), optional
+        Hints (lower, upper) from a neighbouring sweep point; both are tested,
+        never trusted.
+    gamma0 : float, optional
+        A single hint, e.g. the norm at the previous sweep point.
+
+    Returns
+    -------
+    float or HinfResult
+        ``inf`` when the system is not SMS.
+
+    Raises
+    ------
+    SolverError
+        status ``"numerical_trouble"``: the LMI solver or the Riccati search
+        failed; no number is returned in that case.
+    """
+    if method not in ("auto", "lmi", "riccati"):
+        raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
+    if not tol > 0:
+        raise MeshflightError(f"hinf_norm: tol must be positive, got {tol}")
+    t0 = time.perf_counter()
+    stable, radius = _fast_sms(m), float("nan")
+    if not stable:
+        res = HinfResult(math.inf, "not_sms", method, 0, (math.inf, math.inf), radius,
+                         time.perf_counter() - t0)
+        return res if return_info else math.inf
+    active = m._active()
+    if method == "auto" and m.is_iid and len(active) == 1:
+        import control as ct
+        j = active[0]
+        sys = ct.ss(m.A[j], m.B[j], m.C[j], m.D[j], True if m.dt is None else m.dt)
+        g = float(ct.norm(sys, p="inf"))
+        res = HinfResult(g, "success", "lti", 1, (g, g), radius, time.perf_counter() - t0)
+        return res if return_info else g
+    if method == "lmi":
+        res = _hinf_lmi(m, radius, t0)
+    else:
+        res = _hinf_riccati(m, tol, radius, t0, bracket, gamma0)
+    return res if return_info else res.gamma
+
+
+def _hinf_lmi(m, radius, t0):
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        prob, g2 = _lmi_hinf(m)
+    st = prob.status
+    detail = dict(solver_status=st, solver="CLARABEL", solve_time=prob.solver_stats.solve_time)
+    iters = prob.solver_stats.num_iters or 0
+    if st == "optimal_inaccurate" and g2.value is not None:
+        # Accept only if the returned G satisfies eq. 5.6 (non-strictly) to rounding.
+        worst = min(float(np.linalg.eigvalsh(_ric.sym(c.args[0].value if hasattr(c.args[0], "value") else c.args[0]))
+                          .min()) for c in prob.constraints)
+        scale = max(1.0, float(g2.value))
+        detail["lmi_min_eig"] = worst
+        if worst >= -1e-6 * scale:
+            st = "optimal"
+    if st == "optimal" and g2.value is not None:
+        g = math.sqrt(max(float(g2.value), 0.0))
+        return HinfResult(g, "success", "lmi", iters, (g, g), radius, time.perf_counter() - t0, detail)
+    if st in ("infeasible", "infeasible_inaccurate"):
+        # SMS was established first, so eq. 5.6 must be feasible for large γ.
+        raise SolverError(f"hinf_norm(method='lmi'): Clarabel reports {st} for an SMS system",
+                          status="numerical_trouble")
+    raise SolverError(f"hinf_norm(method='lmi'): Clarabel status {st!r}", status="numerical_trouble")
+
+
+def _hinf_riccati(m, tol, radius, t0, bracket, gamma0):
+    modes = m._active()
+    A = [m.A[j] for j in modes]
+    B = [m.B[j] for j in modes]
+    C = [m.C[j] for j in modes]
+    D = [m.D[j] for j in modes]
+    if m.is_iid:
+        p = np.array([m.P[0, j] for j in modes])
+        P = np.tile(p, (len(modes), 1))
+    else:
+        P, p = m.P, m.initial
+    game = _ric.Game(A, B, C, D, P, p, m.is_iid)
+    # Necessary: V(G) ⪯ γ²I − Σ p_j D_jᵀD_j must be ⪰ 0 at G ⪰ 0.
+    if m.is_iid:
+        lo = math.sqrt(max(np.linalg.eigvalsh(sum(pj * d.T @ d for pj, d in zip(p, D))).max(), 0.0))
+    else:
+        lo = max(math.sqrt(max(np.linalg.eigvalsh(d.T @ d).max(), 0.0)) for d in D)
+    hints = []
+    if bracket is not None:
+        hints += [float(bracket[1]), float(bracket[0])]
+    if gamma0 is not None:
+        hints += [float(gamma0) * (1 + 4 * tol), float(gamma0) * (1 - 4 * tol)]
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        if m.is_iid:
+            lo = max(lo, _mean_lower_bound(m) * (1 - 1e-9))
+        try:
+            out = _ric.gamma_search(game, lo, tol, hints=hints)
+        except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as e:
+            raise SolverError(f"hinf_norm(method='riccati'): {e}", status="numerical_trouble") from e
+    detail = {k: out[k] for k in ("newton", "inner", "undecided")}
+    g = float(out["gamma"])
+    if out["hi"] - out["lo"] > tol * out["hi"] * 1.0001:
+        raise SolverError(f"hinf_norm(method='riccati'): bracket [{out['lo']:.6g}, {out['hi']:.6g}] did not "
+                          f"shrink to tol={tol} in {out['tests']} tests", status="numerical_trouble")
+    return HinfResult(g, "success", "riccati", out["tests"], (out["lo"], out["hi"]), radius,
+                      time.perf_counter() - t0, detail)
+
+
+# ---------------------------------------------------------------------------
+# H2 norm
+def h2_norm(m: MJLS) -> float:
+    """H2 norm of an MJLS.
+
+    Definition: with x(0) = 0 and θ(0) distributed as ``m.initial`` (p for
+    i.i.d. modes, the stationary π of P otherwise),
+
+        ‖S‖₂² = Σ_l E Σ_k ‖z_l(k)‖²,   z_l the response to w = e_l δ(k),
+
+    the expected output energy over unit impulses in each input channel.
+    It equals the stationary output power E‖z(k)‖² for unit-intensity white
+    w when θ(0) ~ π (Costa, Fragoso & Marques 2005, ch. 4).  Computed from
+    the coupled observability Gramians G_i = C_iᵀC_i + A_iᵀ(Σ_j p_ij G_j)A_i:
+    ‖S‖₂² = Σ_i π0_i [tr D_iᵀD_i + tr B_iᵀ(Σ_j p_ij G_j)B_i]; for i.i.d.
+    modes one Gramian Ḡ = Σ_j p_j (C_jᵀC_j + A_jᵀ Ḡ A_j) (cf. Appendix B,
+    eq. B.5).
+
+    Returns
+    -------
+    float
+        ``inf`` when the system is not SMS.
+    """
+    if not _fast_sms(m):
+        return math.inf
+    n = m.n_states
+    with _ric.blas_threads(_ric.threads_for(n)):
+        try:
+            if m.is_iid:
+                modes = m._active()
+                p = np.array([m.P[0, j] for j in modes])
+                A = [m.A[j] for j in modes]
+                st = _ric.Stein(A, None, p, True)
+                G = st.solve([sum(pj * m.C[j].T @ m.C[j] for pj, j in zip(p, modes))])[0]
+                val = sum(pj * (np.trace(m.D[j].T @ m.D[j]) + np.trace(m.B[j].T @ G @ m.B[j]))
+                          for pj, j in zip(p, modes))
+            else:
+                st = _ric.Stein(list(m.A), m.P, None, False)
+                G = st.solve([c.T @ c for c in m.C])
+                N = m.n_modes
+                E = [sum(m.P[i, j] * G[j] for j in range(N)) for i in range(N)]
+                val = sum(m.initial[i] * (np.trace(m.D[i].T @ m.D[i]) + np.trace(m.B[i].T @ E[i] @ m.B[i]))
+                          for i in range(N))
+        except StopIteration as e:
+            raise SolverError(f"h2_norm: Gramian equation: {e}", status="numerical_trouble") from e
+    return math.sqrt(max(float(val), 0.0))
