@@ -137,7 +137,8 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     sources = [os.path.join(C_DIR, wrapper)] + ([os.path.join(C_DIR, "fmi3_stubs.c")] if fmi_version == 3 else [])
     meta = block_record(block)
     meta.update(fmi_version=fmi_version, interface=interface, sample_time=float(sample_time),
-                lti=model.lti, initial_parameters=model.initial_map, rk4_substeps=RK4_SUBSTEPS)
+                lti=model.lti, initial_parameters=model.initial_map, rk4_substeps=RK4_SUBSTEPS,
+                required_inputs=[n for n, p in block.inputs.items() if not p.optional])
     with tempfile.TemporaryDirectory(prefix="meshflight-fmu-") as build:
         with open(os.path.join(build, "mf_model.h"), "w") as fh:
             fh.write(model.model_header(guid, model_id, me, cs, RK4_SUBSTEPS))

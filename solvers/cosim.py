@@ -118,6 +118,13 @@ class _Group:
         self.theta_idx = (np.array([engine.channel_index[b.name] for b in blocks], dtype=np.intp)
                           if self.n_modes > 1 else None)
         h = engine.h
+        # black-box blocks (FMUs) step themselves: numeric_group(blocks, h, in_idx, out_idx) returns
+        # an object with outputs(t, sig, theta) and advance(t, sig, theta)
+        make = getattr(blocks[0], "numeric_group", None)
+        self.stepper = make(blocks, h, self.in_idx, self.out_idx) if make is not None else None
+        self.affine = False
+        if self.stepper is not None:
+            return
         self.affine = cb.is_affine and not cb.time_varying
         self.const_out = cb.is_affine and cb.time_varying and cb.n_cont == 0 and cb.n_disc == 0 and cb.n_u == 0
         if self.affine:
@@ -158,6 +165,8 @@ class _Group:
         return out
 
     def outputs(self, t, sig, theta):
+        if self.stepper is not None:
+            return self.stepper.outputs(t, sig, theta)
         if self.cb.n_y == 0:
             return
         if self.affine:
@@ -178,6 +187,8 @@ class _Group:
             sig[self.out_idx] = Y.reshape(self.cb.n_y, self.nb).T
 
     def advance(self, t, sig, theta):
+        if self.stepper is not None:
+            return self.stepper.advance(t, sig, theta)
         cb = self.cb
         if not (cb.n_cont or cb.n_disc):
             return
@@ -387,7 +398,8 @@ class _Engine:
             self.exact = _ExactLTI(self, lti)
         self.method = "exact" if self.exact is not None else "blockwise"
         skip = set(map(id, self.exact.groups)) if self.exact is not None else set()
-        self.advancing = [g for g in self.groups if id(g) not in skip and (g.cb.n_cont or g.cb.n_disc)]
+        self.advancing = [g for g in self.groups
+                          if id(g) not in skip and (g.cb.n_cont or g.cb.n_disc or g.stepper is not None)]
 
     def draw_initial(self, rng) -> np.ndarray:
         if not self.channels:

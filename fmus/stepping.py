@@ -1,0 +1,312 @@
+"""Stepping FMUs through fmpy: one instance, a group of FmuBlocks, and their Jacobians.
+
+:class:`FmuGroup` is what the co-simulation master's batch delegates to for
+FmuBlocks (``_Group`` calls ``block.numeric_group``).  Per communication
+step [t_k, t_k + h]:
+
+* ``outputs(t_k)``: set the inputs of t_k, read the outputs (coupling
+  ``direct``), or return the outputs read right after the previous doStep
+  (coupling ``after_step``, the Jacobi convention of libcosim and fmpy.ssp);
+* ``advance(t_k)``: with the inputs of t_k held, ``doStep(t_k, h)`` for
+  co-simulation, or integrate the model-exchange FMU over the step
+  (scipy DOP853, rtol 1e-10 — inputs are held, so the step is smooth).
+
+Every failing FMI call raises :class:`~meshflight.errors.FMUError` naming
+the FMU, the call, its status and the simulation time.
+"""
+from __future__ import annotations
+
+import atexit
+import ctypes
+import os
+import shutil
+import weakref
+
+import numpy as np
+
+from meshflight.errors import FMUError
+
+_UNZIPPED: dict[tuple[str, float], str] = {}
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+
+def _unzip(path: str) -> str:
+    key = (path, os.path.getmtime(path))
+    d = _UNZIPPED.get(key)
+    if d is None or not os.path.isdir(d):
+        from fmpy import extract
+        d = _UNZIPPED[key] = extract(path)
+    return d
+
+
+@atexit.register
+def _cleanup() -> None:
+    for d in _UNZIPPED.values():
+        shutil.rmtree(d, ignore_errors=True)
+
+
+class FmuInstance:
+    """One instantiated and initialized FMU of an :class:`~.block.FmuBlock`.
+
+    Parameters
+    ----------
+    block : FmuBlock
+    instance_name : str, optional
+    extra_starts : dict, optional
+        Further start values by variable name (the linearizer's operating point).
+    """
+
+    def __init__(self, block, instance_name: str | None = None, extra_starts: dict | None = None,
+                 interface: str | None = None):
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        self.block, info = block, block.info
+        self.info, self.path, self.t = info, info.path, 0.0
+        self.interface = interface or block.interface
+        md = info.md
+        kind = md.coSimulation if self.interface == "cs" else md.modelExchange
+        cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave, (3, "me"): FMU3Model}
+        cls = cls[(info.version, self.interface)]
+        self.fmi = "fmi2" if info.version == 2 else "fmi3"
+        kw = dict(guid=md.guid, unzipDirectory=_unzip(self.path), modelIdentifier=kind.modelIdentifier,
+                  instanceName=instance_name or block.name)
+        self.fmu = None
+        self.fmu = self._call("Instantiate", lambda: cls(**kw))
+        self._call("Instantiate", self.fmu.instantiate)
+        self._instantiated = True
+        self.vr_u = np.array([v.valueReference for p in block.input_ports.values() for v, _ in p["vars"]], np.uint32)
+        self.vr_y = np.array([v.valueReference for p in block.output_ports.values() for v, _ in p["vars"]], np.uint32)
+        self.n_u = sum(p["size"] for p in block.input_ports.values())
+        self.n_y = sum(p["size"] for p in block.output_ports.values())
+        if info.version == 2:
+            self._call("SetupExperiment", lambda: self.fmu.setupExperiment(startTime=0.0))
+        starts = dict(block.start_values)
+        starts.update(extra_starts or {})
+        self._set_starts(starts)
+        if info.version == 2:
+            self._call("EnterInitializationMode", self.fmu.enterInitializationMode)
+        else:
+            self._call("EnterInitializationMode", lambda: self.fmu.enterInitializationMode(startTime=0.0))
+        self._call("ExitInitializationMode", self.fmu.exitInitializationMode)
+        self.nx = len(info.states)
+        if self.interface == "me":
+            self._event_iteration()
+            self._call("EnterContinuousTimeMode", self.fmu.enterContinuousTimeMode)
+            self._x = np.zeros(self.nx)
+            self._dx = np.zeros(self.nx)
+            self._px = self._x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+            self._pdx = self._dx.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+            self._get_x = getattr(self.fmu, "getContinuousStates")
+            self._get_dx = getattr(self.fmu, "getDerivatives" if info.version == 2 else "getContinuousStateDerivatives")
+        if info.version == 2:
+            self._get, self._set = self.fmu.getReal, self.fmu.setReal
+        else:
+            self._get, self._set = self.fmu.getFloat64, self.fmu.setFloat64
+
+    # -- error handling -----------------------------------------------------------------
+    def _call(self, what: str, fn):
+        try:
+            return fn()
+        except FMUError:
+            raise
+        except Exception as e:  # noqa: BLE001 - fmpy raises FMICallException or plain Exception
+            status = getattr(e, "status", None)
+            st = _STATUS[status] if isinstance(status, int) and 0 <= status < len(_STATUS) else "failed"
+            func = getattr(e, "function", None) or f"{self.fmi}{what}"
+            raise FMUError(f"block {self.block.name!r}: {func} returned {st} at t = {self.t:g} s"
+                           + ("" if status is not None else f" ({e})"), file=self.path, block=self.block.name) from None
+
+    def _set_starts(self, starts: dict) -> None:
+        if not starts:
+            return
+        vrs = [self.info.by_name[n].valueReference for n in starts]
+        vals = [float(v) for v in starts.values()]
+        self._call("SetReal" if self.info.version == 2 else "SetFloat64",
+                   lambda: (self.fmu.setReal if self.info.version == 2 else self.fmu.setFloat64)(vrs, vals))
+
+    def _event_iteration(self) -> None:
+        for _ in range(100):
+            if self.info.version == 2:
+                flags = self._call("NewDiscreteStates", self.fmu.newDiscreteStates)
+            else:
+                flags = self._call("UpdateDiscreteStates", self.fmu.updateDiscreteStates)
+            if not flags[0]:
+                return
+        raise FMUError(f"block {self.block.name!r}: event iteration did not converge", file=self.path)
+
+    # -- values ------------------------------------------------------------------------------
+    def set_inputs(self, u: np.ndarray) -> None:
+        if self.n_u:
+            self._call("SetReal" if self.info.version == 2 else "SetFloat64",
+                       lambda: self._set(self.vr_u.tolist(), u.tolist()))
+
+    def get_outputs(self, t: float) -> np.ndarray:
+        if not self.n_y:
+            return np.zeros(0)
+        self.t = t
+        if self.info.version == 2:
+            return np.asarray(self._call("GetReal", lambda: self._get(self.vr_y.tolist())), float)
+        return np.asarray(self._call("GetFloat64", lambda: self._get(self.vr_y.tolist(), self.n_y)), float)
+
+    def set_states(self, x: np.ndarray, t: float) -> None:
+        """Set time and continuous states (model exchange only)."""
+        self.t = t
+        self._call("SetTime", lambda: self.fmu.setTime(t))
+        self._x[:] = x
+        self._call("SetContinuousStates", lambda: self.fmu.setContinuousStates(self._px, self.nx))
+
+    def get_states(self) -> np.ndarray:
+        self._call("GetContinuousStates", lambda: self._get_x(self._px, self.nx))
+        return self._x.copy()
+
+    def get_derivatives(self, t: float) -> np.ndarray:
+        if self.interface != "me":
+            vrs = [d.valueReference for _, d in self.info.states]
+            return np.asarray(self._call("GetReal", lambda: self._get(vrs) if self.info.version == 2
+                                         else self._get(vrs, len(vrs))), float)
+        self._call("GetDerivatives", lambda: self._get_dx(self._pdx, self.nx))
+        return self._dx.copy()
+
+    def do_step(self, t: float, h: float) -> None:
+        self.t = t
+        if self.interface == "cs":
+            self._call("DoStep", lambda: self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h))
+            return
+        from scipy.integrate import solve_ivp
+        x0 = self.get_states()
+
+        def f(tt, x):
+            self.set_states(x, tt)
+            return self.get_derivatives(tt)
+        sol = solve_ivp(f, (t, t + h), x0, method="DOP853", rtol=1e-10, atol=1e-12)
+        if not sol.success:
+            raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at t = {t:g} s "
+                           f"({sol.message})", file=self.path, block=self.block.name)
+        self.set_states(sol.y[:, -1], t + h)
+        self._call("CompletedIntegratorStep", self.fmu.completedIntegratorStep)
+
+    def directional(self, unknowns: list[int], knowns: list[int], seed: np.ndarray) -> np.ndarray:
+        return np.asarray(self._call("GetDirectionalDerivative",
+                                     lambda: self.fmu.getDirectionalDerivative(unknowns, knowns, seed.tolist())), float)
+
+    def free(self) -> None:
+        if self.fmu is not None and getattr(self, "_instantiated", False):
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - freeing after a failure must not mask it
+                pass
+            try:
+                self.fmu.freeInstance()
+            except Exception:  # noqa: BLE001
+                pass
+            self._instantiated = False
+
+
+class FmuGroup:
+    """The master's stepper for FmuBlocks of one batch (see module docstring)."""
+
+    def __init__(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray):
+        self.blocks, self.h = blocks, h
+        self.in_idx, self.out_idx = in_idx, out_idx
+        self.instances = []
+        try:
+            for b in blocks:
+                self.instances.append(FmuInstance(b))
+        except Exception:
+            for inst in self.instances:
+                inst.free()
+            raise
+        self._finalizer = weakref.finalize(self, _free_all, list(self.instances))
+        self.after = [b.params["coupling"] == "after_step" for b in blocks]
+        self.cached: list[np.ndarray | None] = [None] * len(blocks)
+
+    def outputs(self, t: float, sig: np.ndarray, theta) -> None:
+        for i, inst in enumerate(self.instances):
+            if self.after[i] and self.cached[i] is not None:
+                sig[self.out_idx[i]] = self.cached[i]
+                continue
+            inst.set_inputs(sig[self.in_idx[i]])
+            sig[self.out_idx[i]] = inst.get_outputs(t)
+
+    def advance(self, t: float, sig: np.ndarray, theta) -> None:
+        for i, inst in enumerate(self.instances):
+            inst.set_inputs(sig[self.in_idx[i]])
+            inst.do_step(t, self.h)
+            if self.after[i]:
+                self.cached[i] = inst.get_outputs(t + self.h)
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _free_all(instances) -> None:
+    for inst in instances:
+        inst.free()
+
+
+def linearize_fmu(block, xc: np.ndarray, u: np.ndarray) -> dict:
+    """Jacobians of an FmuBlock at (xc, u): directional derivatives if provided, else central differences.
+
+    Returns the matrices of :meth:`~meshflight.components.base.CompiledBlock.affine`
+    — ``dxc = Acc xc + Bc u + f0``, ``y = Cc xc + D u + y0`` (offsets chosen so
+    the affine model is exact at the operating point) — plus ``method``.
+    """
+    info = block.info
+    nx, nu = block.n_cont, sum(p.size for p in block.inputs.values())
+    if len(info.states) and not nx:
+        raise FMUError(f"block {block.name!r}: the FMU's states are not exposed; it cannot be linearized",
+                       file=info.path, block=block.name)
+    iface = "me" if "me" in info.interfaces() else block.interface
+    state_names = [s.name for s, _ in info.states]
+
+    def instance(x, uu):
+        starts = dict(zip(state_names, map(float, x))) if iface == "cs" else {}
+        inst = FmuInstance(block, f"{block.name}_lin", starts, interface=iface)
+        inst.set_inputs(uu)
+        if iface == "me" and nx:
+            inst.set_states(x, 0.0)
+        return inst
+
+    inst = instance(xc, u)
+    try:
+        y0 = inst.get_outputs(0.0)
+        f0 = inst.get_derivatives(0.0) if nx else np.zeros(0)
+        ny = y0.size
+        method = block.jacobian_method
+        if method == "directional":
+            unknowns = [d.valueReference for _, d in info.states] + inst.vr_y.tolist()
+            knowns = [s.valueReference for s, _ in info.states] + inst.vr_u.tolist()
+            J = np.zeros((nx + ny, nx + nu))
+            for j in range(nx + nu):
+                seed = np.zeros(1)
+                seed[0] = 1.0
+                J[:, j] = inst.directional(unknowns, [knowns[j]], seed)
+        else:
+            J = np.zeros((nx + ny, nx + nu))
+            z0 = np.concatenate([xc, u])
+            for j in range(nx + nu):
+                step = 1e-6 * max(1.0, abs(z0[j]))
+                cols = []
+                for sgn in (1.0, -1.0):
+                    z = z0.copy()
+                    z[j] += sgn * step
+                    if iface == "me":
+                        inst.set_inputs(z[nx:])
+                        if nx:
+                            inst.set_states(z[:nx], 0.0)
+                        cols.append(np.concatenate([inst.get_derivatives(0.0) if nx else np.zeros(0),
+                                                    inst.get_outputs(0.0)]))
+                    else:
+                        other = instance(z[:nx], z[nx:])
+                        try:
+                            cols.append(np.concatenate([other.get_derivatives(0.0) if nx else np.zeros(0),
+                                                        other.get_outputs(0.0)]))
+                        finally:
+                            other.free()
+                J[:, j] = (cols[0] - cols[1]) / (2 * step)
+    finally:
+        inst.free()
+    Acc, Bc, Cc, D = J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
+    return dict(Acc=Acc, Acd=np.zeros((nx, 0)), Bc=Bc, Adc=np.zeros((0, nx)), Add=np.zeros((0, 0)),
+                Bd=np.zeros((0, nu)), Cc=Cc, Cd=np.zeros((ny, 0)), D=D,
+                f0=f0 - Acc @ xc - Bc @ u, g0=np.zeros(0), y0=y0 - Cc @ xc - D @ u, method=method)
