@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/meshflight demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest --runslow
+	$(BIN)/python -m pytest
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest --runslow

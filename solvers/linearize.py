@@ -267,7 +267,64 @@ def joint_modes(diagram):
     return chans, tuples, P
 
 
-def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None):
+def influencing_blocks(diagram, sig: Signals) -> set[str]:
+    """Blocks whose states can reach a performance output (structurally).
+
+    Walks the connections backwards from the blocks of the outputs; a port
+    replaced by an exogenous input cuts the walk.  Other blocks' states can
+    neither move z nor any kept state, so dropping them leaves the
+    input-output behaviour unchanged (e.g. the leader's open-loop
+    integrators when w replaces the leader's position).
+    """
+    replaced = {r for r in sig.inputs if r.split(".")[1] in diagram.blocks[r.split(".")[0]].outputs}
+    feeders: dict[str, set[str]] = {}
+    for (db, dp), (sb, spn) in diagram.connections.items():
+        if f"{sb}.{spn}" not in replaced:
+            feeders.setdefault(db, set()).add(sb)
+    keep: set[str] = set()
+    todo = [r.split(".")[0] for r in sig.outputs if r not in replaced]
+    while todo:
+        b = todo.pop()
+        if b in keep:
+            continue
+        keep.add(b)
+        todo.extend(feeders.get(b, ()))
+    return keep
+
+
+def unobservable_subspace(As, Cs, tol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis of the largest subspace V with A_i V ⊆ V and C_i V = 0 for every mode.
+
+    V_0 = ∩ ker C_i, V_{k+1} = V_k ∩ ∩_i A_i⁻¹ V_k (at most n steps).
+    """
+    n = As[0].shape[0]
+    if n == 0:
+        return np.zeros((0, 0))
+    C = np.vstack(Cs) if Cs[0].shape[0] else np.zeros((0, n))
+    scale = max(1.0, max(np.abs(A).max() for A in As), np.abs(C).max() if C.size else 1.0)
+
+    def null(M):
+        if M.shape[0] == 0:
+            return np.eye(M.shape[1])
+        u, sv, vt = np.linalg.svd(M, full_matrices=True)
+        rank = int((sv > tol * scale * max(M.shape)).sum())
+        return vt[rank:].T
+
+    V = null(C)
+    for _ in range(n):
+        if V.shape[1] == 0:
+            break
+        # x ∈ V with A_i x ∈ V  ⇔  (I − V Vᵀ) A_i V c = 0
+        Pperp = np.eye(n) - V @ V.T
+        W = null(np.vstack([Pperp @ A @ V for A in As]))
+        if W.shape[1] == V.shape[1]:
+            break
+        V = np.linalg.qr(V @ W)[0] if W.shape[1] else np.zeros((n, 0))
+    return V
+
+
+def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None,
+              prune: bool = True, reduce: bool = True):
     """Linearize a diagram into a (one- or many-mode) :class:`~meshflight.solvers.mjls.MJLS`.
 
     Parameters
@@ -282,6 +339,17 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         blocks or channels).
     op : dict, optional
         Operating point ``{block: (xc, xd, u)}``; default the initial condition.
+    prune : bool
+        Drop the states of blocks that cannot reach any performance output
+        (see :func:`influencing_blocks`); only when outputs are given.
+    reduce : bool
+        Also remove the subspace that is unobservable from z in every mode
+        (:func:`unobservable_subspace`), e.g. a common translation of the whole
+        formation, which no spacing error sees.  The input–output behaviour
+        w → z is unchanged; stability and norms then describe the formation
+        rather than its absolute position.  The kept coordinates are
+        ``m.basis`` (columns in terms of ``m.full_state_names``); only modes
+        that can occur are considered (:func:`active_modes`).
 
     Returns
     -------
@@ -307,18 +375,108 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         if not np.all(np.isfinite(M)):
             raise AnalysisError("linearization produced non-finite matrices (is the operating point valid?)",
                                 file=d.source)
+    names = [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+             for s, st in blk.continuous_states.items() for i in range(st.size)]
+    owner = [b for b, blk in d.blocks.items() for st in blk.continuous_states.values() for _ in range(st.size)]
+    if is_disc:
+        names += [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+                  for s, st in blk.discrete_states.items() for i in range(st.size)]
+        owner += [b for b, blk in d.blocks.items() for st in blk.discrete_states.values() for _ in range(st.size)]
+    if prune and sig.outputs:
+        keep = influencing_blocks(d, sig)
+        idx = np.array([i for i, b in enumerate(owner) if b in keep], dtype=np.intp)
+        As = [A[np.ix_(idx, idx)] for A in As]
+        Bs = [B[idx] for B in Bs]
+        Cs = [C[:, idx] for C in Cs]
+        names = [names[i] for i in idx]
     if len(tuples) > 1 and np.allclose(P, P[0:1, :]):
         Pm = P[0].copy()
     else:
         Pm = P
     m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0)
-    names = [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
-             for s, st in blk.continuous_states.items() for i in range(st.size)]
-    if is_disc:
-        names += [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
-                  for s, st in blk.discrete_states.items() for i in range(st.size)]
     _annotate(m, d, sig, names, chans, tuples, methods)
+    m.full_state_names = list(names)
+    m.basis = None
+    m.channel_blocks = chans
+    m.mode_tuples = tuples
+    if reduce and sig.outputs and m.n_states:
+        m = reduce_unobservable(m)
     return m
+
+
+def active_modes(m) -> list[int]:
+    """Modes that occur with positive probability (from θ(0) or the chain)."""
+    P = np.asarray(m.P, float)
+    P = np.tile(P, (m.n_modes, 1)) if P.ndim == 1 else P
+    init = np.asarray(getattr(m, "initial", None) if getattr(m, "initial", None) is not None else P[0], float)
+    reach = set(np.flatnonzero(init > 0))
+    frontier = list(reach)
+    while frontier:
+        i = frontier.pop()
+        for j in np.flatnonzero(P[i] > 0):
+            if j not in reach:
+                reach.add(int(j))
+                frontier.append(int(j))
+    return sorted(int(i) for i in reach)
+
+
+def reduce_unobservable(m):
+    """Remove the subspace unobservable from z in every mode that can occur.
+
+    The returned MJLS has the same modes and w → z behaviour; its states are
+    coordinates ξ with x = basis · ξ + (unobservable part); it keeps the
+    unreduced model as ``.unreduced`` so a sweep over loss probabilities can
+    reduce again for the modes active at each p.
+    """
+    from .mjls import MJLS
+    modes = active_modes(m)
+    V = unobservable_subspace([m.A[i] for i in modes], [m.C[i] for i in modes])
+    if not V.shape[1]:
+        m.unreduced = getattr(m, "unreduced", None) or m
+        return m
+    n = m.n_states
+    Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
+    r = MJLS(A=[Q.T @ A @ Q for A in m.A], B=[Q.T @ B for B in m.B], C=[C @ Q for C in m.C], D=list(m.D),
+             P=m.P[0] if m.is_iid else m.P, dt=m.dt)
+    for attr in ("input_names", "output_names", "channels", "mode_labels", "jacobian_method", "source",
+                 "full_state_names", "channel_blocks", "mode_tuples"):
+        setattr(r, attr, getattr(m, attr, None))
+    r.state_names = [f"xi[{i}]" for i in range(Q.shape[1])]
+    r.basis = Q
+    r.unreduced = getattr(m, "unreduced", None) or m
+    return r
+
+
+def with_loss_probability(m, p: float, channel: str | None = None):
+    """The same linearization with every Bernoulli channel's loss probability set to ``p``.
+
+    Mode matrices do not depend on p, only the transition matrix does, so a
+    sweep linearizes once.  ``channel`` restricts the change to one channel.
+    Returns the model reduced for the modes active at this p.
+    """
+    from meshflight.components.channels import BernoulliChannel
+    from .mjls import MJLS
+    base = getattr(m, "unreduced", None) or m
+    chans = getattr(base, "channel_blocks", None) or []
+    bern = [c for c in chans if isinstance(c, BernoulliChannel) and (channel is None or c.name == channel)]
+    if not bern:
+        what = f"no Bernoulli channel named {channel!r}" if channel else "no Bernoulli channel"
+        raise AnalysisError(f"a loss sweep needs a channel, but the diagram has {what}"
+                            + (f" (channels: {', '.join(c.name for c in chans)})" if chans else ""),
+                            file=getattr(base, "source", None))
+    if not 0.0 <= p <= 1.0:
+        raise AnalysisError(f"loss probability {p} outside [0, 1]")
+    P = np.ones((1, 1))
+    for c in chans:
+        Pc = np.array([[p, 1 - p], [p, 1 - p]]) if c in bern else c.mode_transition()
+        P = np.kron(P, Pc)
+    Pm = P[0].copy() if np.allclose(P, P[0:1, :]) else P
+    r = MJLS(A=list(base.A), B=list(base.B), C=list(base.C), D=list(base.D), P=Pm, dt=base.dt)
+    for attr in ("input_names", "output_names", "state_names", "channels", "mode_labels", "jacobian_method",
+                 "source", "full_state_names", "channel_blocks", "mode_tuples"):
+        setattr(r, attr, getattr(base, attr, None))
+    r.unreduced = None
+    return reduce_unobservable(r)
 
 
 def _annotate(m, d, sig, names, chans, tuples, methods):

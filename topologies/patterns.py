@@ -6,7 +6,9 @@ String patterns of the thesis' Chapter 2 (N followers behind leader ``v0``):
 ``leader_predecessor``  u_i = K_p e_i + K_l (x_0 − x_i − iδ)         (Eq 2.13)
 ``bidirectional``       u_i = K_p e_i − K_f e_{i+1}, u_N = K_p e_N   (Eq 2.26)
 
-with e_i = x_{i−1} − x_i − δ.  Vehicles are named ``v0`` (leader) … ``vN``,
+with e_i = x_{i−1} − x_i − δ.  The leader ``v0`` is driven by the ``[leader]``
+source: its acceleration (default, Eq 2.8), or with ``leader_speed_gain = k``
+in ``[pattern]`` a speed reference it tracks, u_0 = k (r − v_0).  Vehicles are named ``v0`` (leader) … ``vN``,
 spacing sensors ``e1`` … ``eN`` and controllers ``k1`` … ``kN``.  The shared
 vehicle and controller are the tables ``[vehicle]`` and ``[controller]``
 (``type`` plus parameters), so ``--set vehicle.tau=0.2`` reaches every car.
@@ -33,6 +35,7 @@ def pattern(name: str):
 def expand(doc: dict, source: str | None) -> dict:
     """Expand a patterned topology document into the explicit form."""
     from . import patterns_mesh  # noqa: F401  (registers the mesh patterns)
+    from . import patterns_uav  # noqa: F401  (registers the UAV mesh patterns of Chapter 6)
     pat = doc.get("pattern")
     if not isinstance(pat, dict) or "kind" not in pat:
         raise TopologyError("[pattern] needs a 'kind' (one of: " + ", ".join(sorted(PATTERNS)) + ")", file=source)
@@ -116,11 +119,26 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
         if forbidden in vparams:
             raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (x_i(0) = -i·spacing)", file=source)
     b = Builder(doc)
-    lparams.setdefault("unit", "m/s2")
-    b.block("lead", ltype, **lparams)
+    kv = pat.get("leader_speed_gain")
     for i in range(n + 1):
         b.block(f"v{i}", vtype, **dict(vparams, x0=-i * delta))
-    b.wire("lead.y", "v0.accel")
+    if kv is None:
+        # the source is the leader's acceleration (Eq 2.8)
+        lparams.setdefault("unit", "m/s2")
+        b.block("lead", ltype, **lparams)
+        b.wire("lead.y", "v0.accel")
+    else:
+        # the source is a speed reference the leader tracks: u_0 = k_v (r - v_0)
+        if isinstance(kv, bool) or not isinstance(kv, (int, float)) or kv <= 0:
+            raise TopologyError(f"[pattern] leader_speed_gain must be a positive number, got {kv!r}", file=source)
+        lparams.setdefault("unit", "m/s")
+        b.block("lead", ltype, **lparams)
+        b.block("vc", "Sum", weights=[1.0, -1.0], unit="m/s")
+        b.block("kv", "Gain", k=float(kv), input_unit="m/s", output_unit="m/s2")
+        b.wire("lead.y", "vc.u1")
+        b.wire("v0.velocity", "vc.u2")
+        b.wire("vc.y", "kv.u")
+        b.wire("kv.y", "v0.accel")
     followers = []
     lam = pat.get("lambda")
     if kind == "leader_predecessor":
@@ -132,6 +150,17 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
             if not 0.0 <= lam <= 1.0:
                 raise TopologyError(f"[pattern] lambda must be in [0, 1], got {lam}", file=source)
             kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
+    leader_signal = "v0.position"
+    if "channel" in doc:
+        if kind != "leader_predecessor":
+            raise TopologyError("[channel] (the leader broadcast) needs kind = \"leader_predecessor\"", file=source)
+        chtype, chparams = spec(doc, "channel", "BernoulliChannel", source)
+        if chparams.get("policy") == "flag":
+            raise TopologyError("[channel] policy 'flag' needs a controller that reads the flag; string patterns "
+                                "use 'hold' or 'zero'", file=source)
+        b.block("ch", chtype, **dict(chparams, unit="m"))
+        b.wire("v0.position", "ch.u")
+        leader_signal = "ch.y"
     for i in range(1, n + 1):
         b.block(f"e{i}", "SpacingError", spacing=[delta])
         b.wire(f"v{i - 1}.position", f"e{i}.ahead")
@@ -144,7 +173,7 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
             _controller(b, f"k{i}", ctype, cparams, gp)
             b.wire(f"e{i}.e", f"k{i}.u")
             b.block(f"el{i}", "SpacingError", spacing=[i * delta])
-            b.wire("v0.position", f"el{i}.ahead")
+            b.wire(leader_signal, f"el{i}.ahead")
             b.wire(f"v{i}.position", f"el{i}.own")
             _controller(b, f"kl{i}", kltype, klparams, gl)
             b.wire(f"el{i}.e", f"kl{i}.u")
@@ -196,7 +225,9 @@ def leader_predecessor(doc: dict, source: str | None) -> dict:
 
     ``lambda`` (default 0.5) splits ``[controller]`` = K into K_p = λK and
     K_l = (1−λ)K (§3.5); a ``[leader_controller]`` table gives K_l
-    explicitly, ``[controller]`` then being K_p.
+    explicitly, ``[controller]`` then being K_p.  A ``[channel]`` table
+    (e.g. ``type = "BernoulliChannel"``, ``p``, ``policy``) broadcasts the
+    leader's position to the followers over one lossy link, block ``ch``.
     """
     return _string(doc, source, "leader_predecessor")
 
