@@ -204,6 +204,13 @@ class Block:
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     #: channels set this to the number of modes θ can take
     n_modes: ClassVar[int] = 1
+    #: True for blocks evaluated only at the communication instants (their
+    #: outputs are held over each step), even without discrete states
+    sampled: ClassVar[bool] = False
+    #: a sampled block is evaluated at the communication steps and its outputs
+    #: are held over each step even without discrete states (a sampled static
+    #: gain, e.g. a controller with zero-order-held output)
+    sampled: ClassVar[bool] = False
 
     def __init__(self, name: str, **params: Any):
         if not isinstance(name, str) or not name or "." in name:
@@ -325,7 +332,8 @@ class Block:
 
     @property
     def is_discrete(self) -> bool:
-        return self.n_disc > 0
+        """True for blocks with discrete states or declared ``sampled``."""
+        return self.n_disc > 0 or self.sampled
 
     def signature(self) -> tuple:
         """Key under which identical blocks are batched and compiled once.

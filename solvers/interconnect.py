@@ -35,7 +35,7 @@ EXACT_STATE_LIMIT = 1200
 def is_lti_continuous(block) -> bool:
     """True for blocks advanced with the LTI continuous set."""
     cb = block.compiled()
-    return cb.is_affine and not cb.time_varying and block.n_modes == 1 and block.n_disc == 0
+    return cb.is_affine and not cb.time_varying and block.n_modes == 1 and not block.is_discrete
 
 
 def is_source(block) -> bool:

@@ -235,8 +235,8 @@ class Diagram:
     # -- conveniences ------------------------------------------------------------------
     @property
     def is_discrete(self) -> bool:
-        """True if any block has discrete states or a mode process."""
-        return any(b.n_disc or b.n_modes > 1 for b in self.blocks.values())
+        """True if any block has discrete states, is sampled or has a mode process."""
+        return any(b.is_discrete or b.n_modes > 1 for b in self.blocks.values())
 
     @property
     def channels(self) -> list[Block]:
