@@ -8,6 +8,7 @@ from .vehicles import LagVehicle, PointMass
 from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
 from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
+from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
 from .uav import MeshSpacingError, ReferenceFilter, ShimController, YamahaR50
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
