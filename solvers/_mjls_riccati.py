@@ -91,7 +91,7 @@ def is_pd(X) -> bool:
 
 # ---------------------------------------------------------------------------
 # Generalized Stein equations  X − L(X) = R
-DENSE_UNKNOWNS = 1200          # n² (or N·n²) up to which the Kronecker matrix is formed
+DENSE_UNKNOWNS = 256           # n² (or N·n²) up to which the Kronecker matrix is formed; above, GMRES (measured faster from n ≈ 20)
 
 
 class Stein:
@@ -395,12 +395,16 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
     for g in hints:
         if g and np.isfinite(g) and g > lo and (hi is None or g < hi):
             test(g)
-    g = hi if hi is not None else (max(2.0 * lo, 1e-3) if lo > 0 else 1.0)
+    # Expand upwards from the lower bound; after hints (a neighbouring sweep
+    # point) the norm is usually within a few per cent, so start small.
+    step = 0.01 if stats["tests"] else 1.0
+    g = hi if hi is not None else (lo * (1.0 + step) if lo > 0 else 1.0)
     while best is None:
         if stats["tests"] > max_tests:
             raise RuntimeError("no feasible γ found while expanding the bracket")
         if not test(g):
-            g = max(4.0 * g, 2.0 * lo)
+            step *= 4.0
+            g = max(g * (1.0 + step), lo * (1.0 + step))
     trust = True
     while hi - lo > tol * hi and stats["tests"] <= max_tests:
         cand = None

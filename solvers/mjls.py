@@ -203,12 +203,14 @@ class MJLS:
         if not 0 <= j < self.n_modes:
             raise MeshflightError(f"MJLS: mode {j} does not exist (N = {self.n_modes})")
         kw = {}
+        # python-control reserves '.' in signal names; meshflight's "block.port" becomes "block:port"
+        ctname = lambda names: [str(n).replace(".", ":") for n in names]
         if self.input_names:
-            kw["inputs"] = self.input_names
+            kw["inputs"] = ctname(self.input_names)
         if self.output_names:
-            kw["outputs"] = self.output_names
+            kw["outputs"] = ctname(self.output_names)
         if self.state_names:
-            kw["states"] = self.state_names
+            kw["states"] = ctname(self.state_names)
         dt = True if self.dt is None else self.dt
         return ct.ss(self.A[j], self.B[j], self.C[j], self.D[j], dt, **kw)
 
