@@ -158,3 +158,21 @@ class DelayChannel(Block):
         if not d:
             return xd
         return ca.vertcat(xd[n:], u["u"]) if d > 1 else u["u"]
+
+
+@register
+class SampleHold(Block):
+    """Zero-order hold: samples its input at each communication instant and holds it over the step.
+
+    A lossless channel: ``BernoulliChannel`` with p = 0 behaves exactly like it.
+    """
+
+    sampled = True
+    parameters = (Parameter("size", 1, kind="int"), Parameter("unit", "", kind="str"))
+
+    def setup(self):
+        self.declare_input("u", self.params["size"], self.params["unit"])
+        self.declare_output("y", self.params["size"], self.params["unit"])
+
+    def output(self, t, xc, xd, u, theta):
+        return {"y": u["u"]}

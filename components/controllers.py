@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from scipy import signal
 
 from meshflight.errors import ParameterError
 
@@ -30,8 +29,21 @@ def tf_realization(num, den, block: str = "?"):
     if len(num) > len(den):
         raise ParameterError(f"transfer function of block {block!r} is improper: numerator degree "
                              f"{len(num) - 1} > denominator degree {len(den) - 1}", block=block)
-    A, B, C, D = signal.tf2ss(num, den)
     n = len(den) - 1
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[-1]]])
+    # controllable canonical form (the same realization as scipy.signal.tf2ss)
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num]) / den[0]
+    a = den / den[0]
+    d = num[0]
+    b = num[1:] - d * a[1:]
+    A = np.zeros((n, n))
+    A[0, :] = -a[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = b.reshape(1, n)
+    D = np.array([[d]])
     return (np.atleast_2d(A).reshape(n, n), np.atleast_2d(B).reshape(n, 1),
             np.atleast_2d(C).reshape(1, n), np.atleast_2d(D).reshape(1, 1))
 

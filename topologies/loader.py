@@ -150,13 +150,16 @@ def read_toml(path: str) -> tuple[dict, str]:
 
 def _check_finite(obj: Any, where: str, source: str | None, lines: _Lines) -> None:
     if isinstance(obj, float) and not math.isfinite(obj):
-        raise TopologyError(f"{where} is not a finite number ({obj})", file=source)
+        m = re.match(r"(blocks|connections)\[(\d+)\]\.(?:params\.)?([A-Za-z_0-9]+)", where)
+        line = lines.key_in_item(m.group(1), int(m.group(2)), m.group(3)) if m else lines.table_key(
+            where.split(".")[0], where.split(".")[-1])
+        raise TopologyError(f"{where} is not a finite number ({obj})", file=source, line=line)
     if isinstance(obj, dict):
         for k, v in obj.items():
             _check_finite(v, f"{where}.{k}" if where else k, source, lines)
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
-            _check_finite(v, f"{where}[{i}]", source, lines)
+            _check_finite(v, f"{where}[{i}]" if where else f"[{i}]", source, lines)
 
 
 def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None = None, *,
@@ -264,7 +267,7 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
             raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
         d.add(blk, line=line)
     for i, c in enumerate(doc.get("connections", [])):
-        line = c.get("_line") or lines.array_item("connections", i)
+        line = c.get("_line") or lines.key_in_item("connections", i, "to")
         if not isinstance(c, dict) or "from" not in c or "to" not in c:
             raise TopologyError(f"connection #{i + 1} needs 'from' and 'to'", file=source, line=line)
         tos = c["to"] if isinstance(c["to"], list) else [c["to"]]
