@@ -6,11 +6,11 @@ from __future__ import annotations
 from .base import Block, Parameter, Port, State, REGISTRY, REQUIRED, block_type, describe_port, register
 from .vehicles import LagVehicle, PointMass
 from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
-from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel
+from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel, SampleHold
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
-from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
 from .uav import MeshSpacingError, ReferenceFilter, ShimController, YamahaR50
+from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
-           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
+           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
