@@ -53,6 +53,15 @@ class FmuInfo:
             raise FMUError("FMU file not found", file=path)
         if not zipfile.is_zipfile(path):
             raise FMUError("not an FMU (the file is not a zip archive)", file=path)
+        import xml.etree.ElementTree as ET
+        try:
+            with zipfile.ZipFile(path) as zf:
+                root = ET.fromstring(zf.read("modelDescription.xml"))
+        except (KeyError, ET.ParseError, zipfile.BadZipFile) as e:
+            raise FMUError(f"cannot read modelDescription.xml: {e}", file=path) from None
+        version = root.get("fmiVersion", "?")
+        if version != "2.0" and not version.startswith("3."):
+            raise FMUError(f"FMI version {version} is not supported (FMI 2.0 and 3.0 are)", file=path)
         try:
             md = read_model_description(path, validate=False)
         except Exception as e:  # noqa: BLE001 - fmpy raises many kinds for a bad archive
@@ -63,9 +72,16 @@ class FmuInfo:
         self.version = 2 if md.fmiVersion == "2.0" else 3
         self.by_name = {v.name: v for v in md.modelVariables}
         self.meta = {}
+        self._directional = {}
         with zipfile.ZipFile(path) as zf:
             if "resources/meshflight.json" in zf.namelist():
                 self.meta = json.loads(zf.read("resources/meshflight.json"))
+            # fmpy does not read FMI 3's providesDirectionalDerivatives; take it from the XML
+            for tag, key in (("CoSimulation", "cs"), ("ModelExchange", "me")):
+                el = root.find(tag)
+                if el is not None:
+                    flag = el.get("providesDirectionalDerivative") or el.get("providesDirectionalDerivatives")
+                    self._directional[key] = flag in ("true", "1")
         self.states = []
         for d in md.derivatives:
             s = d.variable.derivative
@@ -81,9 +97,7 @@ class FmuInfo:
         return out
 
     def provides_directional(self, interface: str) -> bool:
-        t = self.md.coSimulation if interface == "cs" else self.md.modelExchange
-        return bool(getattr(t, "providesDirectionalDerivative", False) or
-                    getattr(t, "providesDirectionalDerivatives", False))
+        return self._directional.get(interface, False)
 
 
 def _size(v) -> int:

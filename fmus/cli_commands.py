@@ -1,0 +1,48 @@
+"""The ``export-fmu`` and ``export-ssp`` subcommands (wired into ``meshflight.cli`` by the CLI module).
+
+Both take an argparse Namespace and return an exit code; errors are raised
+as :class:`~meshflight.errors.MeshflightError`, which the CLI prints as one
+line with exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from meshflight.errors import FMUError
+
+
+def _load(args: argparse.Namespace):
+    from meshflight.topologies.loader import load, parse_overrides
+    return load(args.topology, overrides=parse_overrides(getattr(args, "set", None)))
+
+
+def export_fmu_command(args: argparse.Namespace) -> int:
+    """``meshflight export-fmu TOPO BLOCK -o F.fmu [--fmi-version 3|2] [--interface me|cs] [--set K=V]``.
+
+    Exports block ``BLOCK`` of the topology, with the topology's
+    ``sample_time`` as the co-simulation step, and prints the FMU path.
+    """
+    from .export import export_fmu
+    d = _load(args)
+    if args.block not in d.blocks:
+        raise FMUError(f"no block {args.block!r} in the topology (blocks: {', '.join(d.blocks)})",
+                       file=args.topology, block=args.block)
+    version = int(getattr(args, "fmi_version", 3) or 3)
+    interface = getattr(args, "interface", "me") or "me"
+    out = args.output or f"{args.block}.fmu"
+    export_fmu(d.blocks[args.block], out, fmi_version=version, interface=interface, sample_time=d.sample_time,
+               stop_time=d.t_final or 10.0)
+    print(os.path.abspath(out), file=sys.stdout)
+    return 0
+
+
+def export_ssp_command(args: argparse.Namespace) -> int:
+    """``meshflight export-ssp TOPO -o F.ssp [--set K=V]``: the topology and its FMUs as SSP 1.0."""
+    from .ssp import export_ssp
+    d = _load(args)
+    out = args.output or f"{d.name}.ssp"
+    export_ssp(d, out)
+    print(os.path.abspath(out), file=sys.stdout)
+    return 0
