@@ -189,30 +189,62 @@ def _leader_split(m, leader: str):
     return L, F
 
 
-def closed_loop_poles(diagram, m=None, j: int | None = None) -> np.ndarray:
+def closed_loop_poles(diagram, strict: bool = True) -> np.ndarray:
     """Poles of the followers' closed loop; raise :class:`AnalysisError` naming any unstable one.
 
-    The leader's own states (an open-loop double integrator driven by the
-    lead input) are left out when nothing in the formation feeds back into
-    them — then the spectrum is block-triangular and theirs is not a
-    property of the formation's loop.
+    The loop is linearized with the lead input and every follower's input
+    disturbance as inputs.  Two kinds of modes are not properties of the
+    formation's loop and are set aside:
+
+    * the leader's own states (an open-loop double integrator driven by
+      the lead input), when nothing in the formation feeds back into them
+      (the spectrum is then block-triangular);
+    * modes exactly at s = 0 (z = 1) that no input reaches (PBH test) —
+      conserved quantities of a non-minimal realization, e.g. the
+      difference of the two controller integrators that both integrate
+      e_{i+1} in the bidirectional law of Eq 2.26 with an integrating K.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    strict : bool
+        Raise on an unstable pole (default); otherwise return the unstable
+        poles (an empty array when the loop is stable).
+
+    Returns
+    -------
+    ndarray
+        With ``strict``: the poles kept (continuous: s-plane; discrete:
+        z-plane); without: the unstable ones.
     """
     f = _formation(diagram)
-    if m is None:
-        m = _linearize(diagram, [f.leader["input"]], [f.leader["position"]])
-    j = nominal_mode(m) if j is None else j
-    A, dt = m.A[j], float(m.dt or 0.0)
+    dist = [fo["disturbance"] for fo in f.followers if "disturbance" in fo
+            and fo["disturbance"].partition(".")[2] in diagram.blocks.get(fo["disturbance"].partition(".")[0],
+                                                                          None).inputs]
+    m = _linearize(diagram, [f.leader["input"]] + dist, [f.leader["position"]])
+    j = nominal_mode(m)
+    A, B, dt = m.A[j], m.B[j], float(m.dt or 0.0)
     L, F = _leader_split(m, f.leader["name"])
     if L.size and F.size and np.allclose(A[np.ix_(L, F)], 0.0):
-        A = A[np.ix_(F, F)]
+        A, B = A[np.ix_(F, F)], B[F]
     poles = np.linalg.eigvals(A) if A.size else np.zeros(0)
     scale = max(1.0, float(np.max(np.abs(poles)))) if poles.size else 1.0
     bad = poles[np.abs(poles) >= 1 - 1e-9] if dt else poles[poles.real >= -1e-9 * scale]
-    if bad.size:
+    rigid = 1.0 if dt else 0.0
+    real_bad = []
+    for lam in bad:
+        if abs(lam - rigid) < 1e-7 * scale:
+            M = np.hstack([A - lam * np.eye(A.shape[0]), B])
+            if np.linalg.svd(M, compute_uv=False)[-1] < 1e-8 * scale:
+                continue                               # unreachable conserved quantity, see above
+        real_bad.append(lam)
+    if real_bad and not strict:
+        return np.array(real_bad)
+    if real_bad:
         raise AnalysisError(f"the closed loop of {diagram.name!r} is not stable: pole(s) "
-                            f"{_fmt_poles(bad)}{' (z-plane)' if dt else ''}; string/mesh propagation needs a "
-                            "stabilizing controller", file=diagram.source)
-    return poles
+                            f"{_fmt_poles(np.array(real_bad))}{' (z-plane)' if dt else ''}; string/mesh "
+                            "propagation needs a stabilizing controller", file=diagram.source)
+    return poles if strict else np.zeros(0, complex)
 
 
 def _levels(f) -> dict[int, list[dict]]:
@@ -281,7 +313,7 @@ class _Evaluator:
         self.levels = _levels(f)
         refs = [f.leader["position"]] + [fo["spacing_error"] for lv in self.levels.values() for fo in lv]
         self.m, (A, B, C, D), self.dt = _model(diagram, [f.leader["input"]], refs)
-        closed_loop_poles(diagram, self.m)
+        closed_loop_poles(diagram)
         self.sys = (A, B, C, D)
         p = diagram.signal(f.leader["position"])[1].size
         nw = B.shape[1]
@@ -540,17 +572,32 @@ def rebuild_string(diagram, followers: int):
     return build_explicit(expand(base, diagram.source), diagram.source)
 
 
-def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10)) -> dict:
+def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10), strict: bool = True) -> dict:
     """σ̄(T_de(jω)) for strings of N followers (Figs 2.10, 2.12; Eqs 2.22–2.23, 2.27).
 
     T_de maps every follower's input disturbance d_i (Eq 2.18) to every
     spacing error e_i.  The leader's states, not reached by d, are left out
     so T_de(0) can be evaluated (DC gains of Theorem 2.3).
 
+    Parameters
+    ----------
+    diagram : Diagram
+        A string pattern topology (rebuilt with each N, :func:`rebuild_string`).
+    omega : array_like, optional
+        Frequency grid (rad/s), default :data:`OMEGA`.
+    Ns : sequence of int
+        Numbers of followers.
+    strict : bool
+        Raise :class:`AnalysisError` for an unstable N (default).  Otherwise
+        the frequency response is still evaluated on the jω axis — as the
+        transfer-function computation of Eq 2.27 does, blind to stability —
+        and ``"stable"``/``"unstable_poles"`` say what it means.
+
     Returns
     -------
     dict
-        ``{"omega": grid, "N": {N: {"sigma": σ̄ on the grid, "peak", "peak_omega", "dc"}}}``.
+        ``{"omega": grid, "N": {N: {"sigma": σ̄ on the grid, "peak", "peak_omega", "dc", "dc_omega",
+        "stable", "unstable_poles"}}}``.
     """
     omega = OMEGA if omega is None else np.asarray(omega, float)
     out = {"omega": omega, "N": {}}
@@ -559,7 +606,8 @@ def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10)) -> dict:
         f = d.formation
         m, (A, B, C, D), dt = _model(d, [fo["disturbance"] for fo in f.followers],
                                      [fo["spacing_error"] for fo in f.followers])
-        closed_loop_poles(d, m)
+        bad = closed_loop_poles(d, strict=strict)
+        bad = np.zeros(0) if strict else bad
         L, F = _leader_split(m, f.leader["name"])
         if L.size and np.allclose(B[L], 0) and np.allclose(A[np.ix_(L, F)], 0):
             A, B, C = A[np.ix_(F, F)], B[F], C[:, F]
@@ -569,8 +617,13 @@ def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10)) -> dict:
         def smax(w, A=A, B=B, C=C, D=D, dt=dt):
             return float(np.linalg.svd(frequency_response(A, B, C, D, [w], dt)[0], compute_uv=False)[0])
         w_pk, pk = _refine_peak(smax, omega, sig)
-        dc = smax(0.0) if not dt else smax(0.0)
-        out["N"][N] = {"sigma": sig, "peak": pk, "peak_omega": w_pk, "dc": dc}
+        # DC gain (Theorem 2.3): at s = 0 unless a conserved mode makes A singular (then 1e-6 rad/s)
+        w_dc = 0.0 if np.min(np.abs(np.linalg.eigvals(A) - (1.0 if dt else 0.0))) > 1e-9 else 1e-6
+        dc = smax(w_dc)
+        if dc >= pk:
+            w_pk, pk = w_dc, dc
+        out["N"][N] = {"sigma": sig, "peak": pk, "peak_omega": w_pk, "dc": dc, "dc_omega": w_dc,
+                       "stable": not bad.size, "unstable_poles": [[float(z.real), float(z.imag)] for z in bad]}
     return out
 
 
