@@ -76,7 +76,10 @@ def system_structure(diagram, fmu_names: dict[str, str]) -> bytes:
         comp = ET.SubElement(elements, q("ssd", "Component"), name=name, type="application/x-fmu-sharedlibrary",
                              source=f"resources/{fmu_names[name]}")
         conns = ET.SubElement(comp, q("ssd", "Connectors"))
-        for kind, ports in (("input", b.inputs), ("output", b.outputs)):
+        # unconnected inputs get no connector: they keep the FMU's start value (fmpy.ssp <= 0.3.x would
+        # otherwise wire them to the previous input's source, a loop variable left over in get_connections)
+        connected = {n: p for n, p in b.inputs.items() if (name, n) in d.connections}
+        for kind, ports in (("input", connected), ("output", b.outputs)):
             for pn, p in ports.items():
                 for s in ([pn] if p.size == 1 else [f"{pn}[{i + 1}]" for i in range(p.size)]):
                     c = ET.SubElement(conns, q("ssd", "Connector"), name=s, kind=kind)
