@@ -1,0 +1,301 @@
+"""Analyses of the thesis' Chapter 6 on a linearized UAV formation diagram.
+
+* :func:`complementary_sensitivity` and :func:`mesh_propagation` — T_o of
+  §6.3 from the linearized diagram: the map from a predecessor's position
+  p = [y x z ψ] to the follower's, and the peaks of σ̄(T_o) and ρ[T_o] of
+  Fig 6.5 (mesh stability, §3.4–3.5: the design needs λ < 1/‖T_o‖∞).
+* :func:`loss_curve` — the normalized H∞ performance against the loss
+  probability of the leader broadcast (Fig 6.9), a Riccati sweep warm
+  started from extrapolated neighbours; :func:`crossover` — the p above
+  which leader information hurts (γ(p) > γ(1)).
+* :func:`second_moments` — E z(k)² of an MJLS under a deterministic input
+  (mean and second-moment recursions), to compare with Monte Carlo runs of
+  the lossy co-simulation.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import minimize_scalar
+
+from meshflight.errors import AnalysisError
+
+from .linearize import linearize, with_loss_probability
+
+
+@dataclass
+class FrequencyResponse:
+    """T(jω) of a linearized diagram, continuous (``dt = 0``) or sampled (z = e^{jωh}).
+
+    Attributes
+    ----------
+    A, B, C, D : ndarray
+        State space of the map from the predecessor's sensed 8-vector
+        m = [p; ṗ] to the follower's p (Hessenberg form of A).
+    dt : float
+        0 for the continuous design model, else the sample time h.
+    follower, ahead : str
+        Vehicle names.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float
+    follower: str
+    ahead: str
+
+    @property
+    def nyquist(self) -> float:
+        """π/h for a sampled model, inf for a continuous one (rad/s)."""
+        return math.pi / self.dt if self.dt else math.inf
+
+    def __call__(self, omega) -> np.ndarray:
+        """T_o at ω (rad/s): G(s)[I; sI] with s = jω, G(e^{jωh})[I; jωI] when sampled.
+
+        The predecessor moves as p(t) = P e^{jωt}, so its measured velocity
+        is ṗ = jω p (the derivative terms of Eq 6.4 are realised from
+        measured velocities).  ``omega`` may be an array; the result then
+        has shape (len(omega), 4, 4).
+        """
+        w = np.atleast_1d(np.asarray(omega, float))
+        s = 1j * w
+        z = np.exp(s * self.dt) if self.dt else s
+        n = self.A.shape[0]
+        M = z[:, None, None] * np.eye(n) - self.A[None]
+        G = self.C[None] @ np.linalg.solve(M, np.broadcast_to(self.B, (len(w),) + self.B.shape)) + self.D[None]
+        k = G.shape[2] // 2
+        T = G[:, :, :k] + s[:, None, None] * G[:, :, k:]
+        return T if np.ndim(omega) else T[0]
+
+
+def complementary_sensitivity(diagram, follower: str = "v_1_2", ahead: str | None = None, *,
+                              sampled: bool = False, mode: str | int = "received") -> FrequencyResponse:
+    """T_o of §6.3 from the linearized diagram: predecessor position → follower position.
+
+    The predecessor's sensed signal ``AHEAD.measurement`` ([p; ṗ], §6.4) is
+    replaced by an exogenous input and the follower's ``pose`` p taken as
+    the output (Fig 6.2); T_o = G [I; sI].  For a follower whose only
+    vehicle ahead is the leader (v_1_2 in Eq 6.5) this is
+    T_o(s) = [I + H_stab K]⁻¹ H_stab K; in the leader-following mesh
+    (Eq 6.6) with a follower farther away it is T_lp = λ T_o.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A UAV mesh (patterns ``uav_mesh_predecessor`` / ``uav_mesh_leader``).
+    follower, ahead : str
+        Vehicle names; ``ahead`` defaults to the follower's first vehicle ahead.
+    sampled : bool
+        False (default): the continuous design model of the thesis (Fig 6.5),
+        the sampled controller read as its continuous static gain, T_o(jω).
+        True: the sampled-data model at the communication step (ZOH),
+        evaluated at z = e^{jωh}.
+    mode : "received", "lost" or int
+        Channel mode when the diagram has a channel.
+
+    Returns
+    -------
+    FrequencyResponse
+    """
+    d = diagram.build()
+    if ahead is None:
+        f = next((f for f in d.formation.followers if f["name"] == follower), None)
+        if f is None or not f.get("ahead"):
+            raise AnalysisError(f"complementary_sensitivity: {follower!r} is not a follower of the formation",
+                                file=d.source, block=follower)
+        ahead = f["ahead"][0]
+    m = linearize(d, inputs=[f"{ahead}.measurement"], outputs=[f"{follower}.pose"], discrete=sampled,
+                  reduce=False)
+    if isinstance(mode, str):
+        labels = getattr(m, "mode_labels", None) or ["nominal"]
+        hits = [k for k, lab in enumerate(labels) if lab.endswith("=" + mode)]
+        k = hits[-1] if hits else m.n_modes - 1
+    else:
+        k = int(mode)
+    H, Q = sla.hessenberg(m.A[k], calc_q=True)
+    return FrequencyResponse(H, Q.T @ m.B[k], m.C[k] @ Q, m.D[k], float(m.dt or 0.0), follower, ahead)
+
+
+def _peak(f: Callable[[np.ndarray], np.ndarray], lo: float, hi: float, n: int = 1500) -> tuple[float, float]:
+    """Maximum of a vectorized f over [lo, hi]: log grid, then a bounded scalar refinement."""
+    ws = np.logspace(math.log10(lo), math.log10(hi), n)
+    vals = f(ws)
+    i = int(np.argmax(vals))
+    a, b = ws[max(i - 1, 0)], ws[min(i + 1, n - 1)]
+    if b > a:
+        r = minimize_scalar(lambda w: -float(f(np.array([w]))[0]), bounds=(a, b), method="bounded",
+                            options={"xatol": 1e-7 * b})
+        if -r.fun > vals[i]:
+            return float(-r.fun), float(r.x)
+    return float(vals[i]), float(ws[i])
+
+
+def mesh_propagation(diagram, follower: str = "v_1_2", ahead: str | None = None, *, sampled: bool = False,
+                     omega_range: tuple[float, float] = (1e-3, 1e2)) -> dict:
+    """Peaks of σ̄(T_o(jω)) and ρ[T_o(jω)] (Fig 6.5) and the ρ-peak eigenvector.
+
+    σ̄ is the worst amplification from one vehicle to its neighbour, ρ the
+    geometric amplification across a large mesh (Theorem 3.1); λ < 1/‖T_o‖∞
+    makes the leader-following design of §3.5 mesh stable.
+
+    Returns
+    -------
+    dict
+        ``sigma_peak``, ``sigma_omega``, ``rho_peak``, ``rho_omega``,
+        ``rho_vector`` (unit eigenvector, largest component real positive,
+        as ``[[re, im], ...]``), ``lambda_bound`` = 1/σ̄ peak, ``dc_gain``
+        σ̄(T_o(0)), ``sampled``, ``dt``, ``follower``, ``ahead``.
+    """
+    T = complementary_sensitivity(diagram, follower, ahead, sampled=sampled)
+    hi = min(omega_range[1], 0.999 * T.nyquist)
+    sig = lambda w: np.linalg.svd(T(w), compute_uv=False)[:, 0]
+    rho = lambda w: np.max(np.abs(np.linalg.eigvals(T(w))), axis=1)
+    s_pk, s_w = _peak(sig, omega_range[0], hi)
+    r_pk, r_w = _peak(rho, omega_range[0], hi)
+    ev, V = np.linalg.eig(T(r_w))
+    v = V[:, int(np.argmax(np.abs(ev)))]
+    j = int(np.argmax(np.abs(v)))
+    v = v * (abs(v[j]) / v[j]) / np.linalg.norm(v)
+    return {"sigma_peak": s_pk, "sigma_omega": s_w, "rho_peak": r_pk, "rho_omega": r_w,
+            "rho_vector": [[float(c.real), float(c.imag)] for c in v], "lambda_bound": 1.0 / s_pk,
+            "dc_gain": float(sig(np.array([omega_range[0] * 1e-3]))[0]), "sampled": bool(sampled), "dt": T.dt,
+            "follower": T.follower, "ahead": T.ahead}
+
+
+# ---------------------------------------------------------------------------
+# H∞ against the loss probability (Fig 6.9)
+def reference_norms(m) -> dict:
+    """Single-mode H∞ norms at p = 0 and p = 1 with slycot AB13DD (the 'X' marks of Fig 6.9)."""
+    import control as ct
+    labels = getattr(m, "mode_labels", None) or [str(k) for k in range(m.n_modes)]
+    k_rx = next((k for k, lab in enumerate(labels) if lab.endswith("=received")), m.n_modes - 1)
+    k_lost = next((k for k, lab in enumerate(labels) if lab.endswith("=lost")), 0)
+    out = {}
+    for key, k in (("p0", k_rx), ("p1", k_lost)):
+        t0 = time.perf_counter()
+        out[key] = float(ct.norm(m.mode(k), p="inf"))
+        out[key + "_seconds"] = time.perf_counter() - t0
+    return out
+
+
+def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "riccati",
+               progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+    """H∞ norm γ(p) of the lossy formation at each loss probability, serially with warm starts.
+
+    The model is linearized once (:func:`meshflight.linearize`); each point
+    sets the loss probability (:func:`~meshflight.solvers.linearize.with_loss_probability`)
+    and runs :func:`~meshflight.solvers.mjls.hinf_norm` with a bracket hint
+    extrapolated from the previous points (linear, then quadratic), which
+    the search tests but never trusts.
+
+    Returns
+    -------
+    list of dict
+        ``{"p", "gamma", "normalized" (γ/γ(0)), "tests", "seconds", "status", "method"}``.
+    """
+    from .mjls import hinf_norm
+    ps = [float(p) for p in ps]
+    rows: list[dict] = []
+    for k, p in enumerate(ps):
+        mp = with_loss_probability(m, p)
+        kw = {}
+        good = [r for r in rows if math.isfinite(r["gamma"])]
+        if len(good) >= 2:
+            xs = np.array([r["p"] for r in good[-3:]])
+            ys = np.log([r["gamma"] for r in good[-3:]])
+            deg = min(len(xs) - 1, 2)
+            g = float(np.exp(np.polyval(np.polyfit(xs, ys, deg), p)))
+            spread = max(4 * tol, 0.5 * abs(np.log(good[-1]["gamma"] / good[-2]["gamma"])))
+            kw["bracket"] = (g * math.exp(-spread), g * math.exp(spread))
+            kw["gamma0"] = g
+        elif good:
+            kw["gamma0"] = good[-1]["gamma"]
+        t0 = time.perf_counter()
+        info = hinf_norm(mp, method=method if p not in (0.0, 1.0) or method == "lmi" else "auto", tol=tol,
+                         return_info=True, **kw)
+        row = {"p": p, "gamma": float(info.gamma), "tests": int(info.iterations), "status": info.status,
+               "method": info.method, "seconds": time.perf_counter() - t0, "states": mp.n_states}
+        rows.append(row)
+        if progress is not None:
+            progress(k + 1, len(ps), row)
+    g0 = next((r["gamma"] for r in rows if r["p"] == 0.0), None)
+    for r in rows:
+        r["normalized"] = r["gamma"] / g0 if g0 and math.isfinite(r["gamma"]) else math.inf
+    return rows
+
+
+def crossover(rows: list[dict]) -> float | None:
+    """Smallest p at which γ(p) rises above γ(1) (linear interpolation), or None.
+
+    Above it the formation does worse with the lossy leader information
+    than with none (Fig 6.9's dashed line).
+    """
+    last = next((r for r in rows if r["p"] == 1.0), None)
+    if last is None or not math.isfinite(last["gamma"]):
+        return None
+    level = last["gamma"]
+    prev = None
+    for r in rows:
+        if r["p"] >= 1.0:
+            break
+        if prev is not None and prev["gamma"] < level <= r["gamma"]:
+            if not math.isfinite(r["gamma"]):
+                return r["p"]
+            return prev["p"] + (level - prev["gamma"]) * (r["p"] - prev["p"]) / (r["gamma"] - prev["gamma"])
+        prev = r
+    return None
+
+
+def second_moments(m, w: np.ndarray, steps: int, outputs: Sequence[int] | None = None) -> np.ndarray:
+    """E z_i(k)² for k = 0..steps of an i.i.d. MJLS from x(0) = 0 with a deterministic input w(k).
+
+    Mean μ(k) = E x(k) and second moment X(k) = E x(k)x(k)ᵀ obey (θ(k)
+    independent of x(k), Pr θ = j is p_j):
+    μ⁺ = Σ p_j (A_j μ + B_j w), X⁺ = Σ p_j (A_j X A_jᵀ + A_j μ wᵀB_jᵀ + B_j w μᵀA_jᵀ + B_j w wᵀB_jᵀ),
+    and E z zᵀ = Σ p_j (C_j X C_jᵀ + C_j μ wᵀD_jᵀ + D_j w μᵀC_jᵀ + D_j w wᵀD_jᵀ).
+
+    Parameters
+    ----------
+    w : ndarray, shape (steps + 1, n_inputs) or (n_inputs,)
+        The input (a constant if one-dimensional).
+    outputs : sequence of int, optional
+        Rows of z to return (default all).
+
+    Returns
+    -------
+    ndarray, shape (steps + 1, len(outputs))
+    """
+    if not m.is_iid:
+        raise AnalysisError("second_moments: i.i.d. modes only")
+    p = m.P[0]
+    W = np.broadcast_to(np.asarray(w, float), (steps + 1, m.n_inputs)) if np.ndim(w) == 1 else np.asarray(w, float)
+    rows = list(range(m.n_outputs)) if outputs is None else list(outputs)
+    n = m.n_states
+    mu, X = np.zeros(n), np.zeros((n, n))
+    out = np.zeros((steps + 1, len(rows)))
+    act = [j for j in range(m.n_modes) if p[j] > 0]
+    for k in range(steps + 1):
+        wk = W[k]
+        ez = np.zeros(len(rows))
+        for j in act:
+            C, D = m.C[j][rows], m.D[j][rows]
+            Cmu, Dw = C @ mu, D @ wk
+            ez += p[j] * (np.einsum("ij,jk,ik->i", C, X, C) + 2 * Cmu * Dw + Dw ** 2)
+        out[k] = ez
+        if k == steps:
+            break
+        mu_n, X_n = np.zeros(n), np.zeros((n, n))
+        for j in act:
+            A, Bw = m.A[j], m.B[j] @ wk
+            Amu = A @ mu
+            mu_n += p[j] * (Amu + Bw)
+            X_n += p[j] * (A @ X @ A.T + np.outer(Amu, Bw) + np.outer(Bw, Amu) + np.outer(Bw, Bw))
+        mu, X = mu_n, X_n
+    return out
