@@ -164,11 +164,28 @@ class _Group:
             out[mask] = val[mask]
         return out
 
+    def tabulate(self, h: float, n: int) -> None:
+        """Evaluate a pure time source on the whole grid t_k = k h, k < n, once (casadi calls are costly)."""
+        cb = self.cb
+        if self.stepper is not None or not (cb.time_varying and cb.n_u == 0 and cb.n_cont == 0
+                                             and cb.n_disc == 0 and self.n_modes == 1):
+            return
+        tk = (np.arange(n) * h).reshape(1, -1)
+        vals = np.asarray(cb.out_fn.map(n)(tk, np.zeros((0, n)), np.zeros((0, n)), np.zeros((0, n)),
+                                           np.zeros((1, n))), float).reshape(cb.n_y, n).T
+        self.table, self.h = vals, h
+
     def outputs(self, t, sig, theta):
         if self.stepper is not None:
             return self.stepper.outputs(t, sig, theta)
         if self.cb.n_y == 0:
             return
+        table = getattr(self, "table", None)
+        if table is not None:
+            k = int(round(t / self.h))
+            if k < table.shape[0]:
+                sig[self.out_idx] = table[k]
+                return
         if self.affine:
             U = sig[self.in_idx]
 
@@ -484,6 +501,8 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                            meta={"topology": d.source or d.name, "seed": seed, "sample_time": h,
                                  "formation": _formation_dict(d)})
         writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
+    for g in eng.groups:
+        g.tabulate(h, steps + 2)
     th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
     bar = Progress("co-simulating", steps, enabled=progress)
     try:
