@@ -47,3 +47,12 @@ def test_wheel_contains_the_topology_files(wheel):
 def test_wheel_declares_the_console_script(wheel):
     ep = next(n for n in wheel.namelist() if n.endswith("entry_points.txt"))
     assert "meshflight = meshflight.cli:main" in wheel.read(ep).decode()
+
+
+def test_topology_reference_lists_every_block_type():
+    # docs/topology.md's block reference is generated from the registry: regenerate with
+    # `python -m meshflight.docgen` when a block or parameter changes
+    from meshflight.docgen import BEGIN, END, blocks_markdown
+    text = (ROOT / "docs" / "topology.md").read_text(encoding="utf-8")
+    section = text[text.index(BEGIN) + len(BEGIN):text.index(END)].strip()
+    assert section == blocks_markdown().strip()
