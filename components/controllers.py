@@ -61,6 +61,7 @@ class TransferFunction(Block):
         Parameter("num", REQUIRED, kind="vector", doc="numerator coefficients, highest power first"),
         Parameter("den", [1.0], kind="vector", doc="denominator coefficients, highest power first"),
         Parameter("gain", 1.0, doc="scalar factor applied to num"),
+        Parameter("x0", None, kind="vector", doc="initial state of the realization (default zeros)", initial=True),
         Parameter("input_unit", "", kind="str", doc="unit of the input (empty: any)"),
         Parameter("output_unit", "", kind="str", doc="unit of the output (empty: any)"),
     )
@@ -70,8 +71,13 @@ class TransferFunction(Block):
         self.A, self.B, self.C, self.D = tf_realization(p["num"] * p["gain"], p["den"], self.name)
         self.declare_input("u", 1, p["input_unit"])
         self.declare_output("y", 1, p["output_unit"])
-        if self.A.shape[0]:
-            self.declare_continuous_state("x", self.A.shape[0])
+        n = self.A.shape[0]
+        x0 = np.zeros(n) if p["x0"] is None else p["x0"]
+        if len(x0) != n:
+            raise ParameterError(f"parameter 'x0' of block {self.name!r} (TransferFunction) needs {n} values "
+                                 f"(the order of den), got {len(x0)}", block=self.name)
+        if n:
+            self.declare_continuous_state("x", n, x0)
 
     def derivatives(self, t, xc, xd, u, theta):
         if not self.n_cont:
