@@ -146,10 +146,23 @@ def nominal_mode(m) -> int:
 
 
 def _linearize(diagram, inputs, outputs):
-    """The full linearization (no pruning of blocks, no reduction), so state names keep their blocks."""
+    """The full linearization (no pruning of blocks, no reduction), so state names keep their blocks.
+
+    ``[analysis] propagation_model = "continuous"`` analyses a sampled diagram
+    through its continuous design model (sampled static gains read as
+    continuous ones), as the thesis does for the sampled UAV mesh of
+    Chapter 6 (Fig 6.5: T_o(jω) of Eqs 6.1–6.4); the default ``"diagram"``
+    uses the diagram as it runs (discrete at z = e^{jωh} when sampled).
+    """
     import inspect
     from .linearize import linearize
     kw = {k: False for k in ("prune", "reduce") if k in inspect.signature(linearize).parameters}
+    model = (getattr(diagram, "analysis", None) or {}).get("propagation_model", "diagram")
+    if model not in ("diagram", "continuous"):
+        raise AnalysisError(f"[analysis] propagation_model must be \"diagram\" or \"continuous\", got {model!r}",
+                            file=diagram.source)
+    if model == "continuous":
+        kw["discrete"] = False
     return linearize(diagram, inputs=inputs, outputs=outputs, **kw)
 
 
@@ -345,16 +358,23 @@ class _Evaluator:
         # (|G_5| ~ 1e-20 at 100 rad/s); compare ratios only where every level is resolved
         mags = np.stack([np.abs(Gl[L][0]).max(axis=(1, 2)) for L in Ls])
         ok = np.all(mags > 1e-9 * np.abs(G0).max(axis=(1, 2)), axis=0)
+        # a ratio is resolved only where its divisor G_(L-1) is well conditioned: near a
+        # transmission zero of a level response (e.g. a lightly damped mode of the R-50 in
+        # Chapter 6) X G⁻¹ is round-off, so the consistency check skips those frequencies
+        conds = []
         for a, b in zip(Ls, Ls[1:]):
+            ca = np.linalg.cond(Gl[a][0]) if Gl[a][0].shape[1] > 1 else np.ones(len(omega))
             for Gb in Gl[b]:
                 Ts.append(_right_div(Gb, Gl[a][0]))
+                conds.append(ca)
             for Ga in Gl[a][1:]:      # vehicles of one level share their error (§3.4.1)
                 mismatch = max(mismatch, _rel(Ga[ok], Gl[a][0][ok]) if ok.any() else 0.0)
         if not Ts:
             return None, S, 0.0
         T = Ts[0]
-        for Tk in Ts[1:]:
-            mismatch = max(mismatch, _rel(Tk[ok], T[ok]) if ok.any() else 0.0)
+        for Tk, ck in zip(Ts[1:], conds[1:]):
+            good = ok & (ck < 1e8) & (conds[0] < 1e8)
+            mismatch = max(mismatch, _rel(Tk[good], T[good]) if good.any() else 0.0)
         return T, S, mismatch
 
 
