@@ -84,24 +84,27 @@ def layout(diagram, blocks=None) -> Layout:
 
 def stacked(blocks, mats: dict, lay: Layout):
     """Block-diagonal sparse matrices of the per-block linear models."""
-    def bd(key, rows, cols):
-        parts = []
+    dims = {"Acc": ("n_cont", "n_cont"), "Acd": ("n_cont", "n_disc"), "Bc": ("n_cont", "n_u"),
+            "Adc": ("n_disc", "n_cont"), "Add": ("n_disc", "n_disc"), "Bd": ("n_disc", "n_u"),
+            "Cc": ("n_y", "n_cont"), "Cd": ("n_y", "n_disc"), "D": ("n_y", "n_u")}
+    total = {"n_cont": lay.n_xc, "n_disc": lay.n_xd, "n_u": lay.n_u, "n_y": lay.n_y}
+    offs = {"n_cont": lay.xc, "n_disc": lay.xd, "n_u": lay.u, "n_y": lay.y}
+    S = {}
+    for key, (rk, ck) in dims.items():
+        rows, cols, vals = [], [], []
         for b in blocks:
-            M = mats[b.name][key]
-            parts.append(sp.csr_matrix(M.reshape(rows(b), cols(b))))
-        return sp.block_diag(parts, format="csr") if parts else sp.csr_matrix((0, 0))
-    nc = lambda b: b.n_cont
-    nd = lambda b: b.n_disc
-    nu = lambda b: sum(p.size for p in b.inputs.values())
-    ny = lambda b: sum(p.size for p in b.outputs.values())
-    S = {k: bd(k, r, c) for k, r, c in (("Acc", nc, nc), ("Acd", nc, nd), ("Bc", nc, nu), ("Adc", nd, nc),
-                                          ("Add", nd, nd), ("Bd", nd, nu), ("Cc", ny, nc), ("Cd", ny, nd),
-                                          ("D", ny, nu))}
-    for key, size in (("Acc", (lay.n_xc, lay.n_xc)), ("Acd", (lay.n_xc, lay.n_xd)), ("Bc", (lay.n_xc, lay.n_u)),
-                      ("Adc", (lay.n_xd, lay.n_xc)), ("Add", (lay.n_xd, lay.n_xd)), ("Bd", (lay.n_xd, lay.n_u)),
-                      ("Cc", (lay.n_y, lay.n_xc)), ("Cd", (lay.n_y, lay.n_xd)), ("D", (lay.n_y, lay.n_u))):
-        if S[key].shape != size:  # block_diag of empty parts loses the shape
-            S[key] = sp.csr_matrix(size)
+            r0, c0 = offs[rk][b.name], offs[ck][b.name]
+            nr, nc = r0.stop - r0.start, c0.stop - c0.start
+            if not nr or not nc:
+                continue
+            M = np.asarray(mats[b.name][key], float).reshape(nr, nc)
+            i, j = np.nonzero(M)
+            rows.append(i + r0.start)
+            cols.append(j + c0.start)
+            vals.append(M[i, j])
+        cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))
+        S[key] = sp.csr_matrix((cat(vals), (cat(rows).astype(np.intp), cat(cols).astype(np.intp))),
+                               shape=(total[rk], total[ck]))
     return S
 
 

@@ -34,16 +34,14 @@ class _Lines:
 
     def __init__(self, text: str):
         self.text = text.splitlines()
+        self._headers: dict[str, list[int]] = {}
 
     def array_item(self, array: str, index: int) -> int | None:
-        k = -1
-        pat = re.compile(r"^\s*\[\[\s*" + re.escape(array) + r"\s*\]\]")
-        for i, ln in enumerate(self.text, 1):
-            if pat.match(ln):
-                k += 1
-                if k == index:
-                    return i
-        return None
+        if array not in self._headers:
+            pat = re.compile(r"^\s*\[\[\s*" + re.escape(array) + r"\s*\]\]")
+            self._headers[array] = [i for i, ln in enumerate(self.text, 1) if pat.match(ln)]
+        hs = self._headers[array]
+        return hs[index] if index < len(hs) else None
 
     def key_in_item(self, array: str, index: int, key: str) -> int | None:
         start = self.array_item(array, index)
