@@ -40,7 +40,8 @@ def _compute(diagram):
     if diagram.formation.kind == "string":
         tde = disturbance_to_error(diagram, prop.omega, NS, strict=False)
         if prop.T is not None:
-            b, uni = uniform_bound(np.abs(prop.T[:, 0, 0]), tde["N"][1]["sigma"])
+            b, uni = uniform_bound(np.abs(prop.T[:, 0, 0]), tde["N"][1]["sigma"], prop.numbers["sigma_peak"],
+                                   tde["N"][1]["peak"])
             bound = {"curve": b, "uniform": uni}
     out = (prop, tde, bound)
     setattr(diagram, _CACHE_ATTR, out)

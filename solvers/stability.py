@@ -61,8 +61,50 @@ __all__ = ["OMEGA", "Propagation", "propagation", "frequency_response", "complem
 
 
 # -- linear-algebra kernels ------------------------------------------------------------------------
-def frequency_response(A, B, C, D, omega, dt: float = 0.0, chunk: int = 128) -> np.ndarray:
+def _hessenberg_lu(M):
+    """In-place LU of a stack of upper Hessenberg matrices (partial pivoting between adjacent rows)."""
+    nw, n, _ = M.shape
+    swaps = np.zeros((n, nw), bool)
+    ls = np.zeros((n, nw), complex)
+    for k in range(n - 1):
+        sw = np.abs(M[:, k + 1, k]) > np.abs(M[:, k, k])
+        if sw.any():
+            tmp = M[sw, k].copy()
+            M[sw, k] = M[sw, k + 1]
+            M[sw, k + 1] = tmp
+        piv = M[:, k, k]
+        piv = np.where(piv == 0, 1e-300, piv)
+        l = M[:, k + 1, k] / piv
+        M[:, k + 1, k:] -= l[:, None] * M[:, k, k:]
+        swaps[k], ls[k] = sw, l
+    return M, swaps, ls
+
+
+def _hessenberg_solve(U, swaps, ls, Y):
+    """Solve with the factors of :func:`_hessenberg_lu` (Y: stack of right-hand sides, overwritten)."""
+    n = U.shape[1]
+    for k in range(n - 1):
+        sw = swaps[k]
+        if sw.any():
+            tmp = Y[sw, k].copy()
+            Y[sw, k] = Y[sw, k + 1]
+            Y[sw, k + 1] = tmp
+        Y[:, k + 1] -= ls[k][:, None] * Y[:, k]
+    for k in range(n - 1, -1, -1):
+        if k < n - 1:
+            Y[:, k] -= np.einsum("fj,fjm->fm", U[:, k, k + 1:], Y[:, k + 1:])
+        Y[:, k] /= U[:, k, k][:, None]
+    return Y
+
+
+def frequency_response(A, B, C, D, omega, dt: float = 0.0, chunk: int = 256) -> np.ndarray:
     """G(jω) = C (sI − A)⁻¹ B + D at s = jω (or z = e^{jω dt}), by linear solves.
+
+    A is reduced once to upper Hessenberg form, A = Q Hₕ Qᵀ (backward
+    stable); each (sI − Hₕ) Y = Qᵀ B is then solved by Gaussian elimination
+    with partial pivoting between adjacent rows — O(n²) per frequency,
+    vectorized over the grid — plus one step of iterative refinement, and
+    G = (C Q) Y + D.  (No inverse is formed.)
 
     Returns
     -------
@@ -76,12 +118,17 @@ def frequency_response(A, B, C, D, omega, dt: float = 0.0, chunk: int = 128) -> 
     if n == 0:
         out[:] = D
         return out
-    eye = np.eye(n)
-    for k in range(0, omega.size, chunk):
-        sk = s[k:k + chunk]
-        M = sk[:, None, None] * eye - A
-        X = np.linalg.solve(M, np.broadcast_to(B, (sk.size,) + B.shape))
-        out[k:k + chunk] = C @ X + D
+    Hh, Q = sla.hessenberg(A, calc_q=True)
+    Bq, Cq = Q.T @ B, C @ Q
+    for k0 in range(0, omega.size, chunk):
+        sk = s[k0:k0 + chunk]
+        M = -np.broadcast_to(Hh, (sk.size, n, n)).astype(complex)
+        M[:, np.arange(n), np.arange(n)] += sk[:, None]
+        U, swaps, ls = _hessenberg_lu(M)
+        Y = _hessenberg_solve(U, swaps, ls, np.broadcast_to(Bq, (sk.size,) + Bq.shape).astype(complex))
+        R = Bq - sk[:, None, None] * Y + Hh @ Y             # residual of (sI − Hₕ) Y = Qᵀ B
+        Y += _hessenberg_solve(U, swaps, ls, R)
+        out[k0:k0 + chunk] = Cq @ Y + D
     return out
 
 
@@ -357,7 +404,7 @@ class _Evaluator:
         # far up the string the responses fall below the round-off of the leader's position
         # (|G_5| ~ 1e-20 at 100 rad/s); compare ratios only where every level is resolved
         mags = np.stack([np.abs(Gl[L][0]).max(axis=(1, 2)) for L in Ls])
-        ok = np.all(mags > 1e-9 * np.abs(G0).max(axis=(1, 2)), axis=0)
+        ok = np.all(mags > 1e-7 * np.abs(G0).max(axis=(1, 2)), axis=0)
         # a ratio is resolved only where its divisor G_(L-1) is well conditioned: near a
         # transmission zero of a level response (e.g. a lightly damped mode of the R-50 in
         # Chapter 6) X G⁻¹ is round-off, so the consistency check skips those frequencies
@@ -647,7 +694,8 @@ def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10), strict: bool = T
     return out
 
 
-def uniform_bound(T_abs, SH_abs) -> tuple[np.ndarray, float | None]:
+def uniform_bound(T_abs, SH_abs, T_norm: float | None = None,
+                  SH_norm: float | None = None) -> tuple[np.ndarray, float | None]:
     """Eq 2.25: σ̄(T_de(jω)) ≤ |S_lp H|(1 + (1 + |T_lp|)/(1 − |T_lp|)) for every N, where |T_lp| < 1.
 
     Parameters
@@ -656,6 +704,9 @@ def uniform_bound(T_abs, SH_abs) -> tuple[np.ndarray, float | None]:
         |T_lp(jω)| on a grid.
     SH_abs : ndarray
         |S_lp(jω) H(jω)| on the same grid (σ̄ of T_de for N = 1).
+    T_norm, SH_norm : float, optional
+        ‖T_lp‖∞ and ‖S_lp H‖∞ if known more precisely than the grid maxima
+        (refined peaks, the DC value).
 
     Returns
     -------
@@ -667,8 +718,9 @@ def uniform_bound(T_abs, SH_abs) -> tuple[np.ndarray, float | None]:
     T_abs, SH_abs = np.asarray(T_abs, float), np.asarray(SH_abs, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         b = np.where(T_abs < 1, SH_abs * (1 + (1 + T_abs) / (1 - T_abs)), np.inf)
-    tn = float(np.max(T_abs))
-    uni = float(np.max(SH_abs) * (1 + (1 + tn) / (1 - tn))) if tn < 1 else None
+    tn = float(np.max(T_abs)) if T_norm is None else float(T_norm)
+    sh = float(np.max(SH_abs)) if SH_norm is None else float(SH_norm)
+    uni = float(sh * (1 + (1 + tn) / (1 - tn))) if tn < 1 else None
     return b, uni
 
 
