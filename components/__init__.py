@@ -7,10 +7,11 @@ from .base import Block, Parameter, Port, State, REGISTRY, REQUIRED, block_type,
 from .vehicles import LagVehicle, PointMass
 from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
 from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel, SampleHold
+from .mjls_controller import Demux, MJLSController, Mux
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
 from .uav import MeshSpacingError, ReferenceFilter, ShimController, YamahaR50
 from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
-           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
+           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]

@@ -216,6 +216,8 @@ class Block:
         if not isinstance(name, str) or not name or "." in name:
             raise ParameterError(f"block name {name!r} must be a non-empty string without '.'", block=str(name))
         self.name = name
+        #: name of the channel whose mode θ this block reads (set by blocks that switch on it)
+        self.mode_of: str | None = None
         self.params = self._validate(params)
         self.inputs: dict[str, Port] = {}
         self.outputs: dict[str, Port] = {}
@@ -341,7 +343,7 @@ class Block:
         Initial-condition parameters are left out: they do not change the
         dynamics.
         """
-        items = []
+        items = [("mode_of", self.mode_of is not None)]
         for p in self.parameters:
             if p.initial:
                 continue

@@ -114,9 +114,12 @@ class _Group:
                                 dtype=np.intp).reshape(nb, cb.n_y)
         self.Xc = np.array([b.initial_continuous for b in blocks], float).reshape(nb, cb.n_cont)
         self.Xd = np.array([b.initial_discrete for b in blocks], float).reshape(nb, cb.n_disc)
-        self.n_modes = blocks[0].n_modes
-        self.theta_idx = (np.array([engine.channel_index[b.name] for b in blocks], dtype=np.intp)
-                          if self.n_modes > 1 else None)
+        # a channel reads its own mode; a block with ``mode_of`` reads that channel's mode
+        src = [b.name if b.n_modes > 1 else b.mode_of for b in blocks]
+        self.n_modes = (blocks[0].n_modes if blocks[0].n_modes > 1 else
+                        engine.d.blocks[src[0]].n_modes if src[0] is not None else 1)
+        self.theta_idx = (np.array([engine.channel_index[n] for n in src], dtype=np.intp)
+                          if src[0] is not None else None)
         h = engine.h
         # black-box blocks (FMUs) step themselves: numeric_group(blocks, h, in_idx, out_idx) returns
         # an object with outputs(t, sig, theta) and advance(t, sig, theta)

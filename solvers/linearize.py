@@ -113,7 +113,7 @@ def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[st
     """
     mats, methods = {}, set()
     for b in diagram.blocks.values():
-        th = modes.get(b.name, 0)
+        th = modes.get(b.name, modes.get(b.mode_of, 0) if b.mode_of else 0)
         if hasattr(b, "linearize_block"):
             if op is None:
                 op = _operating_point(diagram)

@@ -143,6 +143,12 @@ class Diagram:
                 if (bname, pname) not in self.connections and not port.optional:
                     raise self._err(TopologyError, f"{describe_port(blk, port)} is not connected",
                                     line=self.lines.get(bname), block=bname, port=pname)
+        for bname, blk in self.blocks.items():
+            src = getattr(blk, "mode_of", None)
+            if src is not None and (src not in self.blocks or self.blocks[src].n_modes < 2):
+                raise self._err(TopologyError, f"block {bname!r} ({blk.type_name}) reads the mode of channel "
+                                f"{src!r}, which is not a channel of the diagram",
+                                line=self.lines.get(bname), block=bname)
         self._check_loops()
         self._order()
         self._built = True
