@@ -25,7 +25,7 @@ from scipy.optimize import minimize_scalar
 
 from meshflight.errors import AnalysisError
 
-from .linearize import linearize, with_loss_probability
+from .linearize import linearize
 
 
 @dataclass
@@ -185,46 +185,83 @@ def reference_norms(m) -> dict:
     return out
 
 
-def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "riccati",
-               progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
-    """H∞ norm γ(p) of the lossy formation at each loss probability, serially with warm starts.
-
-    The model is linearized once (:func:`meshflight.linearize`); each point
-    sets the loss probability (:func:`~meshflight.solvers.linearize.with_loss_probability`)
-    and runs :func:`~meshflight.solvers.mjls.hinf_norm` with a bracket hint
-    extrapolated from the previous points (linear, then quadratic), which
-    the search tests but never trusts.
-
-    Returns
-    -------
-    list of dict
-        ``{"p", "gamma", "normalized" (γ/γ(0)), "tests", "seconds", "status", "method"}``.
-    """
-    from .mjls import hinf_norm
-    ps = [float(p) for p in ps]
+def _curve_chunk(mats, ps, tol, method, progress=None, offset=0, total=None):
+    """Serial, warm-started H∞ points of an i.i.d. two-mode MJLS (mode 0 = lost, 1 = received)."""
+    from .mjls import MJLS, hinf_norm
+    A, B, C, D, dt = mats
     rows: list[dict] = []
     for k, p in enumerate(ps):
-        mp = with_loss_probability(m, p)
+        mp = MJLS(A, B, C, D, [p, 1.0 - p], dt)
         kw = {}
         good = [r for r in rows if math.isfinite(r["gamma"])]
         if len(good) >= 2:
             xs = np.array([r["p"] for r in good[-3:]])
             ys = np.log([r["gamma"] for r in good[-3:]])
-            deg = min(len(xs) - 1, 2)
-            g = float(np.exp(np.polyval(np.polyfit(xs, ys, deg), p)))
+            g = float(np.exp(np.polyval(np.polyfit(xs, ys, min(len(xs) - 1, 2)), p)))
             spread = max(4 * tol, 0.5 * abs(np.log(good[-1]["gamma"] / good[-2]["gamma"])))
             kw["bracket"] = (g * math.exp(-spread), g * math.exp(spread))
             kw["gamma0"] = g
         elif good:
             kw["gamma0"] = good[-1]["gamma"]
         t0 = time.perf_counter()
-        info = hinf_norm(mp, method=method if p not in (0.0, 1.0) or method == "lmi" else "auto", tol=tol,
-                         return_info=True, **kw)
-        row = {"p": p, "gamma": float(info.gamma), "tests": int(info.iterations), "status": info.status,
+        info = hinf_norm(mp, method=method, tol=tol, return_info=True, **kw)
+        row = {"p": float(p), "gamma": float(info.gamma), "tests": int(info.iterations), "status": info.status,
                "method": info.method, "seconds": time.perf_counter() - t0, "states": mp.n_states}
         rows.append(row)
         if progress is not None:
-            progress(k + 1, len(ps), row)
+            progress(offset + k + 1, total or len(ps), row)
+    return rows
+
+
+def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "riccati", workers: int = 1,
+               progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+    """H∞ norm γ(p) of the lossy formation at each loss probability (Fig 6.9).
+
+    The diagram is linearized once (:func:`meshflight.linearize`); only the
+    mode probabilities depend on p.  Points run serially with warm starts:
+    :func:`~meshflight.solvers.mjls.hinf_norm` gets a bracket extrapolated
+    from the previous points (log-quadratic), which the search tests but
+    never trusts.  With ``workers > 1`` the grid is cut into that many
+    contiguous pieces, each swept (warm-started) in its own process — the
+    Riccati kernels run single-threaded, so two processes use two cores.
+
+    Parameters
+    ----------
+    m : MJLS
+        Two modes, i.i.d., mode 0 = leader packet lost, 1 = received (one
+        Bernoulli channel, as the linearizer orders them).
+    ps : sequence of float
+    tol : float
+        Relative tolerance of each γ.
+    method : {"riccati", "lmi", "auto"}
+    workers : int
+    progress : callable, optional
+        ``progress(k, n, row)`` after each point (serial) or each piece (parallel).
+
+    Returns
+    -------
+    list of dict
+        ``{"p", "gamma", "normalized" (γ/γ(p=0)), "tests", "seconds", "status", "method", "states"}``.
+    """
+    if m.n_modes != 2 or not m.is_iid:
+        raise AnalysisError("loss_curve: needs the two-mode i.i.d. MJLS of one Bernoulli channel")
+    ps = [float(p) for p in ps]
+    mats = (list(m.A), list(m.B), list(m.C), list(m.D), m.dt)
+    workers = max(1, min(int(workers), len(ps)))
+    if workers == 1:
+        rows = _curve_chunk(mats, ps, tol, method, progress)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+        cuts = np.array_split(np.arange(len(ps)), workers)
+        rows, done = [], 0
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = [pool.submit(_curve_chunk, mats, [ps[i] for i in c], tol, method) for c in cuts]
+            for f in futs:
+                part = f.result()
+                rows.extend(part)
+                done += len(part)
+                if progress is not None:
+                    progress(done, len(ps), part[-1])
     g0 = next((r["gamma"] for r in rows if r["p"] == 0.0), None)
     for r in rows:
         r["normalized"] = r["gamma"] / g0 if g0 and math.isfinite(r["gamma"]) else math.inf

@@ -1,0 +1,100 @@
+"""Benchmark: the packet-loss H∞ sweep of the 9-UAV MJLS (thesis Fig 6.9) and Riccati vs LMI.
+
+Measured in one run, so the ratios hold on any machine:
+
+* linearization of ``thesis/ch6_uav_mesh_leader.toml`` into the two-mode MJLS;
+* the 51-point sweep γ(p), p = 0 … 1 (Riccati, warm starts, tol 1e-3), serial
+  and with two worker processes;
+* Riccati against the LMI of Theorem 5.3 (cvxpy + Clarabel) at p = 0.3 on a
+  reduced 1×3 formation of the same vehicles (the LMI is out of reach at
+  ~140 states: > 600 s from n ≈ 80, design.md), their agreement and speed ratio;
+* Riccati at p = 0.3 on the full formation (tol 1e-4).
+
+Usage: ``python benchmarks/bench_uav_sweep.py [--quick]`` (quick: 11 points, no serial sweep).
+Writes ``benchmarks/results/uav_sweep.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+import meshflight as mf
+from meshflight.solvers import uav_analysis as ua
+from meshflight.solvers.mjls import MJLS, hinf_norm
+from meshflight.topologies import path
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _at(m, p):
+    return MJLS(list(m.A), list(m.B), list(m.C), list(m.D), [p, 1.0 - p], m.dt)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="11 sweep points, parallel sweep only")
+    ap.add_argument("--output", default=os.path.join(HERE, "results", "uav_sweep.json"))
+    args = ap.parse_args(argv)
+    out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                             "load_average": os.getloadavg()}, "quick": args.quick}
+
+    t0 = time.perf_counter()
+    m = mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml")))
+    out["linearize_s"] = time.perf_counter() - t0
+    out["states"] = m.n_states
+    print(f"linearize: {out['linearize_s']:.2f} s, {m.n_states} states, {m.n_modes} modes")
+
+    ps = np.linspace(0.0, 1.0, 11 if args.quick else 51)
+    t0 = time.perf_counter()
+    rows = ua.loss_curve(m, ps, tol=1e-3, workers=2)
+    out["sweep_parallel_s"] = time.perf_counter() - t0
+    out["sweep_points"] = len(ps)
+    out["crossover"] = ua.crossover(rows)
+    out["gamma_p0"], out["gamma_p1"] = rows[0]["gamma"], rows[-1]["gamma"]
+    out["tests_per_point"] = float(np.mean([r["tests"] for r in rows]))
+    print(f"{len(ps)}-point sweep, 2 processes: {out['sweep_parallel_s']:.1f} s "
+          f"({out['tests_per_point']:.1f} Riccati tests per point), crossover p = {out['crossover']}")
+    if not args.quick:
+        t0 = time.perf_counter()
+        ua.loss_curve(m, ps, tol=1e-3, workers=1)
+        out["sweep_serial_s"] = time.perf_counter() - t0
+        out["parallel_speedup"] = out["sweep_serial_s"] / out["sweep_parallel_s"]
+        print(f"{len(ps)}-point sweep, serial: {out['sweep_serial_s']:.1f} s "
+              f"(speed-up {out['parallel_speedup']:.2f}×)")
+    out["curve"] = [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "tests": r["tests"]}
+                    for r in rows]
+
+    t0 = time.perf_counter()
+    full = hinf_norm(_at(m, 0.3), method="riccati", tol=1e-4, return_info=True)
+    out["full_riccati_p03"] = {"gamma": full.gamma, "seconds": time.perf_counter() - t0, "tests": full.iterations}
+    print(f"9 UAVs, p = 0.3, Riccati tol 1e-4: γ = {full.gamma:.6g} in {out['full_riccati_p03']['seconds']:.1f} s")
+
+    small = mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml"),
+                                 overrides={"pattern.rows": 1, "pattern.cols": 3}))
+    ms = _at(small, 0.3)
+    t0 = time.perf_counter()
+    g_r = hinf_norm(ms, method="riccati", tol=1e-6)
+    t_r = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    g_l = hinf_norm(ms, method="lmi")
+    t_l = time.perf_counter() - t0
+    out["reduced_1x3"] = {"states": small.n_states, "p": 0.3, "riccati": g_r, "lmi": g_l,
+                          "relative_difference": abs(g_r - g_l) / g_l, "riccati_s": t_r, "lmi_s": t_l,
+                          "speed_ratio": t_l / t_r}
+    print(f"1x3 formation ({small.n_states} states), p = 0.3: Riccati {g_r:.7g} ({t_r:.2f} s), "
+          f"LMI {g_l:.7g} ({t_l:.1f} s): relative difference {abs(g_r - g_l) / g_l:.1e}, "
+          f"Riccati {t_l / t_r:.0f}× faster")
+    os.makedirs(os.path.dirname(args.output), exist_ok=True)
+    with open(args.output, "w", encoding="utf-8") as fh:
+        json.dump(out, fh, indent=2)
+    print(f"wrote {args.output}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
