@@ -215,6 +215,7 @@ def test_design_procedure_gives_lambda_To():
     assert p.numbers["sigma_peak"] == pytest.approx(des.Tlp_norm, rel=1e-6) and p.numbers["sigma_peak"] < 1
 
 
+@pytest.mark.slow
 def test_report_figures(tmp_path):
     from meshflight.propagation import propagation_json, propagation_sections
     d = load("ch3_mesh_leader")
