@@ -224,17 +224,20 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     say(f"extracting the MJLS of Fig 6.8 (policy {policy!r})")
     m = linearize(lead)
     lap("linearize", t0)
-    t0 = time.perf_counter()
-    say(f"single-mode H∞ norms at p = 0 and p = 1 (slycot AB13DD), {m.n_states} states")
-    refs = ua.reference_norms(m)
-    lap("reference_norms", t0)
+    refs = None
+    if not quick:       # the 'X' marks; the quick run keeps the Riccati end points only
+        t0 = time.perf_counter()
+        say(f"single-mode H∞ norms at p = 0 and p = 1 (slycot AB13DD), {m.n_states} states")
+        refs = ua.reference_norms(m)
+        lap("reference_norms", t0)
     ps = np.linspace(0.0, 1.0, 11 if quick else 51)
+    tol = 5e-3 if quick else 1e-3
     t0 = time.perf_counter()
     say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")
 
     def tick(k, n, row):
         say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g}, {row['tests']} tests, {row['seconds']:.1f} s")
-    rows = ua.loss_curve(m, ps, tol=1e-3, workers=min(2, os.cpu_count() or 1), progress=tick)
+    rows = ua.loss_curve(m, ps, tol=tol, workers=min(2, os.cpu_count() or 1), progress=tick)
     lap("hinf_sweep", t0)
     cross = ua.crossover(rows)
     plot_loss_curve(rows, fig("fig6_9_loss.png"), refs)
@@ -293,13 +296,15 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                       f"with {m.n_states} states, w = the leader's velocity command through F_c(s) = 1/(s + 0.01) "
                       f"(ZOH at 100 ms), z = every spacing error and every control effort "
                       f"({m.n_outputs} outputs). Lost-packet policy '{policy}'. The curve is the Riccati "
-                      f"bisection of Appendix C (relative tolerance 1e-3); the X marks are slycot's single-mode "
-                      f"H∞ norms at p = 0 and p = 1."
+                      f"bisection of Appendix C (relative tolerance {tol:g})"
+                      + ("; the X marks are slycot's single-mode H∞ norms at p = 0 and p = 1." if refs else
+                         " (quick run: no slycot cross-check).")
                       + (f"\n\nAbove p ≈ {cross:.3f} the formation does worse than with no leader information "
                          f"(thesis: about 0.50)." if cross is not None else
                          "\n\nNo crossover with γ(1) was found on this grid.")),
-                numbers={"states": m.n_states, "γ(0), Riccati": P(g0), "γ(0), slycot": P(refs["p0"]),
-                         "γ(1), Riccati": P(g1), "γ(1), slycot": P(refs["p1"]),
+                numbers={"states": m.n_states, "γ(0), Riccati": P(g0),
+                         "γ(0), slycot": P(refs["p0"]) if refs else None,
+                         "γ(1), Riccati": P(g1), "γ(1), slycot": P(refs["p1"]) if refs else None,
                          "γ(1)/γ(0)": P(g1 / g0), "crossover p (thesis ≈ 0.50)": P(cross) if cross else None,
                          "sweep points": len(ps), "sweep time, s": timings["hinf_sweep"]},
                 tables=[("normalized H∞ performance", ["p", "γ", "γ/γ(0)", "Riccati tests"],
