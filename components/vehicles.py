@@ -13,6 +13,9 @@ class LagVehicle(Block):
     H(s) = 1 / (s² (τ s + 1)): the commanded acceleration ``accel`` reaches
     the vehicle through a lag of time constant τ.  An input-reflected
     disturbance ``disturbance`` (Eq 2.18, X = H (U + D)) is optional.
+    ``leak`` > 0 moves the two integrator poles to s = −leak: the thesis
+    shifts the leader's marginal poles this way in §5.7.2 so that the
+    synthesis LMI is feasible.
 
     States: position (m), velocity (m/s), acceleration (m/s²).
     """
@@ -21,9 +24,13 @@ class LagVehicle(Block):
         Parameter("tau", 0.1, "s", doc="actuator time constant τ"),
         Parameter("x0", 0.0, "m", doc="initial position", initial=True),
         Parameter("v0", 0.0, "m/s", doc="initial velocity", initial=True),
+        Parameter("leak", 0.0, "1/s", doc="moves the two integrator poles to s = -leak (the pole shift of §5.7.2)"),
     )
 
     def setup(self):
+        if self.params["leak"] < 0:
+            from meshflight.errors import ParameterError
+            raise ParameterError(f"parameter 'leak' of block {self.name!r} (LagVehicle) must be ≥ 0", block=self.name)
         if self.params["tau"] <= 0:
             from meshflight.errors import ParameterError
             raise ParameterError(f"parameter 'tau' of block {self.name!r} (LagVehicle) must be positive, "
@@ -37,8 +44,8 @@ class LagVehicle(Block):
             self.declare_output(name, 1, unit, feedthrough=())
 
     def derivatives(self, t, xc, xd, u, theta):
-        tau = self.params["tau"]
-        return ca.vertcat(xc[1], xc[2], (u["accel"] + u["disturbance"] - xc[2]) / tau)
+        tau, eps = self.params["tau"], self.params["leak"]
+        return ca.vertcat(xc[1] - eps * xc[0], xc[2] - eps * xc[1], (u["accel"] + u["disturbance"] - xc[2]) / tau)
 
     def output(self, t, xc, xd, u, theta):
         return {"position": xc[0], "velocity": xc[1], "acceleration": xc[2]}

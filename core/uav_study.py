@@ -142,7 +142,7 @@ def _peaks(r, vehicles=FIG_VEHICLES) -> dict:
 
 
 def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy: str = "zero",
-              loss: float = 0.2, seed: int = 0) -> dict:
+              loss: float = 0.2, seed: int = 0, points: int | None = None) -> dict:
     """Run the whole Chapter 6 study and write its report into ``outdir``.
 
     Parameters
@@ -162,6 +162,8 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
         its predecessors with the full gain K).
     seed : int
         Seed of the packet-loss draws.
+    points : int, optional
+        Number of loss probabilities of the sweep (default 11 quick, 51 otherwise).
 
     Returns
     -------
@@ -230,7 +232,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
         say(f"single-mode H∞ norms at p = 0 and p = 1 (slycot AB13DD), {m.n_states} states")
         refs = ua.reference_norms(m)
         lap("reference_norms", t0)
-    ps = np.linspace(0.0, 1.0, 11 if quick else 51)
+    ps = np.linspace(0.0, 1.0, points if points else (11 if quick else 51))
     tol = 5e-3 if quick else 1e-3
     t0 = time.perf_counter()
     say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")

@@ -71,6 +71,9 @@ class Diagram:
         self.analysis: dict = {}
         self.formation = Formation()
         self.meta: dict = {}
+        #: inputs deliberately left open (a controller slot for synthesis); they read 0 in a run
+        self.open_inputs: set[tuple[str, str]] = set()
+        self.synthesis: dict = {}
         self._built = False
 
     # -- construction ------------------------------------------------------------
@@ -140,7 +143,8 @@ class Diagram:
             raise self._err(TopologyError, "the diagram has no blocks")
         for bname, blk in self.blocks.items():
             for pname, port in blk.inputs.items():
-                if (bname, pname) not in self.connections and not port.optional:
+                if (bname, pname) not in self.connections and not port.optional \
+                        and (bname, pname) not in self.open_inputs:
                     raise self._err(TopologyError, f"{describe_port(blk, port)} is not connected",
                                     line=self.lines.get(bname), block=bname, port=pname)
         for bname, blk in self.blocks.items():

@@ -26,7 +26,7 @@ from .diagram import Diagram, Formation
 
 TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connections", "analysis",
             "formation", "pattern", "vehicle", "controller", "leader", "leader_controller",
-            "follower_controller", "channel", "reference", "disturbance", "seed"}
+            "follower_controller", "channel", "reference", "disturbance", "seed", "synthesis"}
 
 
 class _Lines:
@@ -272,6 +272,21 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         for to in tos:
             d.connect(c["from"], to, line=line)
     d.analysis = dict(doc.get("analysis", {}))
+    syn = doc.get("synthesis")
+    if syn is not None:
+        if not isinstance(syn, dict):
+            raise TopologyError("[synthesis] must be a table with 'controls' and 'measurements'", file=source)
+        d.synthesis = dict(syn)
+        for ref in syn.get("controls", []):
+            b, _, port = str(ref).partition(".")
+            if b not in d.blocks or port not in d.blocks[b].inputs:
+                raise TopologyError(f"[synthesis] control {ref!r} is not an input port of the diagram "
+                                    "(the open slot the controller will drive)", file=source,
+                                    line=lines.table_key("synthesis", "controls"), block=b, port=port)
+            if (b, port) in d.connections:
+                raise TopologyError(f"[synthesis] control {ref!r} is connected; the controller slot must be left open",
+                                    file=source, line=lines.table_key("synthesis", "controls"), block=b, port=port)
+            d.open_inputs.add((b, port))
     d.meta = {k: doc[k] for k in ("description", "seed") if k in doc}
     d.meta["document"] = doc
     f = doc.get("formation")
