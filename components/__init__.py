@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from .base import Block, Parameter, Port, State, REGISTRY, REQUIRED, block_type, describe_port, register
 from .vehicles import LagVehicle, PointMass
-from .controllers import TransferFunction, Gain, Sum, SpacingError, tf_realization
+from .controllers import DiscreteStateSpace, TransferFunction, Gain, Sum, SpacingError, tf_realization
 from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel, SampleHold
 from .mjls_controller import Demux, MJLSController, Mux
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
@@ -14,4 +14,4 @@ from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatr
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
-           "tf_realization", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
+           "tf_realization", "DiscreteStateSpace", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]

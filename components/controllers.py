@@ -158,3 +158,37 @@ class SpacingError(Block):
 
     def output(self, t, xc, xd, u, theta):
         return {"e": u["ahead"] - u["own"] - dm(self.params["spacing"].reshape(-1, 1))}
+
+
+@register
+class DiscreteStateSpace(Block):
+    """Discrete-time LTI block at the communication step: x(k+1) = A x + B u, y = C x + D u."""
+
+    parameters = (
+        Parameter("A", REQUIRED, kind="matrix"), Parameter("B", REQUIRED, kind="matrix"),
+        Parameter("C", REQUIRED, kind="matrix"), Parameter("D", None, kind="matrix", doc="default zero"),
+        Parameter("x0", None, kind="vector", doc="initial state (default zeros)", initial=True),
+        Parameter("input_unit", "", kind="str"), Parameter("output_unit", "", kind="str"),
+    )
+
+    def setup(self):
+        p = self.params
+        A, B, C = p["A"], p["B"], p["C"]
+        n, m, q = A.shape[0], B.shape[1], C.shape[0]
+        D = np.zeros((q, m)) if p["D"] is None else p["D"]
+        if A.shape != (n, n) or B.shape[0] != n or C.shape[1] != n or D.shape != (q, m):
+            raise ParameterError(f"block {self.name!r} (DiscreteStateSpace): inconsistent sizes A {A.shape}, "
+                                 f"B {B.shape}, C {C.shape}, D {D.shape}", block=self.name)
+        self.D = D
+        x0 = np.zeros(n) if p["x0"] is None else p["x0"]
+        if len(x0) != n:
+            raise ParameterError(f"parameter 'x0' of block {self.name!r} needs {n} values", block=self.name)
+        self.declare_input("u", m, p["input_unit"])
+        self.declare_output("y", q, p["output_unit"], feedthrough=None if np.any(D) else ())
+        self.declare_discrete_state("x", n, x0)
+
+    def update(self, t, xc, xd, u, theta):
+        return dm(self.params["A"]) @ xd + dm(self.params["B"]) @ u["u"]
+
+    def output(self, t, xc, xd, u, theta):
+        return {"y": dm(self.params["C"]) @ xd + dm(self.D) @ u["u"]}

@@ -1,0 +1,161 @@
+"""``meshflight synthesize``: mode-dependent H∞ output feedback (Theorem 5.4) for a topology's open slot.
+
+The topology leaves the controller slot open (``[synthesis]`` controls and
+measurements); for each loss probability the Eq 5.9 plant is extracted from
+the diagram, the Eq 5.13 LMI is solved, the controller of Eq 5.17 rebuilt and
+its closed loop checked independently with :func:`meshflight.solvers.hinf_norm`.
+``-o`` writes the topology with the slot closed by an ``MJLSController`` block
+(the controller of the largest feasible p), ready to co-simulate with real
+packet losses.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from meshflight.errors import AnalysisError
+from meshflight.report import Section, StagedDir, write_report
+
+
+def synthesize_sweep(diagram, ps, progress=None):
+    """Synthesize at each p (increasing, warm-started); return rows and the results."""
+    from meshflight.solvers.plant import generalized_plant
+    from meshflight.solvers.progress import Progress
+    from meshflight.solvers.synthesis import hinf_synthesis
+    order = sorted(set(float(p) for p in ps) | {0.0})
+    bar = Progress("synthesis", len(order), enabled=progress)
+    results, warm = {}, None
+    for k, p in enumerate(order):
+        r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm)
+        results[p] = r
+        if r.status == "success":
+            warm = r
+        bar.update(k + 1, f"p={p:.3g} γ={r.gamma:.4g}")
+    bar.close()
+    g0 = results[0.0].gamma if results[0.0].status == "success" else math.inf
+    rows = []
+    for p in [float(x) for x in ps]:
+        r = results[p]
+        rows.append({"p": p, "gamma": r.gamma, "normalized": r.gamma / g0 if math.isfinite(g0) else math.inf,
+                     "closed_loop_gamma": r.closed_loop_gamma, "verified": bool(r.verified), "status": r.status,
+                     "message": r.message})
+    return rows, results
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, np.ndarray):
+        return _toml_value(v.tolist())
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def controller_topology(diagram, result, path: str, design_p: float) -> str:
+    """Write the diagram with its open slot closed by the synthesized ``MJLSController``."""
+    doc = dict(diagram.meta.get("document", {}))
+    syn = diagram.synthesis
+    chans = [c.name for c in diagram.channels]
+    if len(chans) != 1:
+        raise AnalysisError(f"the controller reads one channel's mode; the diagram has {len(chans)} channels",
+                            file=diagram.source)
+    c = result.controller
+    blocks = [dict(b) for b in doc.get("blocks", [])]
+    for b in blocks:   # the channel runs at the loss probability the controller was designed for
+        if b.get("name") == chans[0] and "p" in getattr(diagram.blocks[chans[0]], "params", {}):
+            b["params"] = dict(b.get("params", {}), p=float(design_p))
+    conns = [dict(x) for x in doc.get("connections", [])]
+    blocks.append({"name": "controller", "type": "MJLSController",
+                   "params": {"Ac": [a.tolist() for a in c.Ac], "Bc": [b.tolist() for b in c.Bc],
+                              "Cc": [m.tolist() for m in c.Cc], "channel": chans[0]}})
+    meas, ctrl = list(syn["measurements"]), list(syn["controls"])
+    size = lambda ref: diagram.blocks[ref.split(".")[0]].port(ref.split(".")[1]).size
+    if len(meas) == 1:
+        conns.append({"from": meas[0], "to": "controller.y"})
+    else:
+        blocks.append({"name": "controller_in", "type": "Mux", "params": {"sizes": [size(r) for r in meas]}})
+        conns += [{"from": r, "to": f"controller_in.u{k + 1}"} for k, r in enumerate(meas)]
+        conns.append({"from": "controller_in.y", "to": "controller.y"})
+    if len(ctrl) == 1:
+        conns.append({"from": "controller.u", "to": ctrl[0]})
+    else:
+        blocks.append({"name": "controller_out", "type": "Demux", "params": {"sizes": [size(r) for r in ctrl]}})
+        conns.append({"from": "controller.u", "to": "controller_out.u"})
+        conns += [{"from": f"controller_out.y{k + 1}", "to": r} for k, r in enumerate(ctrl)]
+    lines = [f"# {os.path.basename(diagram.source or diagram.name)} with the controller of Theorem 5.4",
+             f"# (gamma = {result.gamma:.6g}, closed-loop check {result.closed_loop_gamma:.6g}), written by "
+             "meshflight synthesize", ""]
+    for k in ("name", "description", "sample_time", "t_final"):
+        if k in doc:
+            lines.append(f"{k} = {_toml_value(doc[k])}")
+    for b in blocks:
+        lines += ["", "[[blocks]]", f"name = {_toml_value(b['name'])}", f"type = {_toml_value(b['type'])}"]
+        if b.get("params"):
+            lines.append(f"params = {_toml_value(b['params'])}")
+    for x in conns:
+        lines += ["", "[[connections]]", f"from = {_toml_value(x['from'])}", f"to = {_toml_value(x['to'])}"]
+    if diagram.analysis:
+        lines += ["", "[analysis]"] + [f"{k} = {_toml_value(v)}" for k, v in diagram.analysis.items()]
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def synthesize_command(diagram, args) -> int:
+    from meshflight.components.channels import BernoulliChannel
+    from meshflight.solvers.synthesis import plot_loss_curve
+    bern = [c for c in diagram.channels if isinstance(c, BernoulliChannel)]
+    if not bern:
+        raise AnalysisError("synthesis needs a BernoulliChannel in the diagram (the lossy link)", file=diagram.source)
+    ps = args.loss or [float(bern[0].params["p"])]
+    rows, results = synthesize_sweep(diagram, ps)
+    staged = StagedDir(args.report) if args.report else None
+    if staged:
+        with staged as tmp:
+            figs = []
+            if len(rows) > 1:
+                plot_loss_curve([r["p"] for r in rows], [r["normalized"] for r in rows],
+                                os.path.join(tmp, "synthesis_loss_curve.png"), title=diagram.name)
+                figs.append(("synthesis_loss_curve.png", "γ(p)/γ(0) of the optimal mode-dependent controller"))
+            sec = Section("Mode-dependent H∞ synthesis (Theorem 5.4)",
+                          "For each loss probability the plant of Eq 5.9 was extracted from the diagram, the LMI of "
+                          "Eq 5.13 solved and the controller of Eq 5.17 rebuilt; its closed loop was checked "
+                          "independently by the MJLS H∞ norm.",
+                          figures=figs, key="synthesis",
+                          tables=[("synthesis", ["p", "γ", "γ/γ(0)", "closed-loop γ", "verified", "status"],
+                                   [[r["p"], r["gamma"], r["normalized"], r["closed_loop_gamma"], r["verified"],
+                                     r["status"]] for r in rows])], data={"rows": rows})
+            write_report(tmp, f"meshflight synthesis: {diagram.name}", [sec], meta={"topology": diagram.source})
+    if args.output:
+        ok = [r for r in rows if r["status"] == "success"]
+        if not ok:
+            raise AnalysisError("no loss probability gave a controller: nothing to write", file=diagram.source)
+        best = max(ok, key=lambda r: r["p"])
+        controller_topology(diagram, results[best["p"]], args.output, best["p"])
+    if args.json:
+        clean = lambda v: v if not isinstance(v, float) or math.isfinite(v) else None
+        print(json.dumps({"synthesis": [{k: clean(v) for k, v in r.items()} for r in rows]}))
+    else:
+        print("      p          γ     γ/γ(0)   closed-loop γ  verified  status")
+        for r in rows:
+            print(f"  {r['p']:5.3f}  {r['gamma']:9.5g}  {r['normalized']:9.4g}  {r['closed_loop_gamma']:13.6g}  "
+                  f"{'yes' if r['verified'] else 'no ':>8}  {r['status']}")
+        if args.output:
+            print(f"controller topology: {args.output}")
+        if args.report:
+            print(f"report: {os.path.join(args.report, 'report.html')}")
+    return 0
