@@ -496,6 +496,8 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                 raise SimulationError(f"theta for {name!r} has {seq.shape[0]} entries, need {steps + 1}",
                                       file=d.source, block=name)
             prescribed[:, eng.channel_index[name]] = seq[:steps + 1]
+        given = np.zeros(len(eng.channels), bool)
+        given[[eng.channel_index[n] for n in theta]] = True
     writer = None
     if log:
         from .mcaplog import LogWriter
@@ -513,8 +515,7 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
             t = k * h
             if eng.channels:
                 if prescribed is not None:
-                    th = np.where(np.isin(np.arange(len(eng.channels)),
-                                          [eng.channel_index[n] for n in theta]), prescribed[k], th)
+                    th = np.where(given, prescribed[k], th)
                 thetas[k] = th
             eng.evaluate_outputs(t, sig, th)
             if not np.all(np.isfinite(sig)):

@@ -128,3 +128,13 @@ def test_loss_sweep_without_channel_is_an_error():
 def test_unknown_analysis_signal_is_an_error():
     with pytest.raises(mf.MeshflightError, match="no port 'bogus'"):
         mf.linearize(mf.load(path("thesis/ch2_predecessor.toml")), outputs=["e1.bogus"])
+
+
+def test_prescribed_theta_replays_a_realisation():
+    d = mf.load(text=scalar_loop(1, 0.3))
+    a = mf.simulate(d, 3.0, seed=5)
+    b = mf.simulate(d, 3.0, seed=99, theta={"ch0": a.modes["ch0"]})
+    np.testing.assert_array_equal(a["g0.y"], b["g0.y"])
+    # and the realisation follows the closed form x_k = prod(a_theta) x_0
+    x = np.cumprod(np.where(a.modes["ch0"] == 1, A_RECV, A_LOST))
+    np.testing.assert_allclose(a["g0.y"][1:], x[:-1], rtol=1e-10)
