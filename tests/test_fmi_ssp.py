@@ -54,6 +54,7 @@ def _swapped(d, work, version, interface):
     for (db, dp), (sb, sp) in d.connections.items():
         n.connect(f"{sb}.{sp}", f"{db}.{dp}")
     n.formation = d.formation
+    n.analysis = d.analysis
     return n.build()
 
 
@@ -189,3 +190,21 @@ def test_cli_command_functions(tmp_path, capsys):
     assert export_ssp_command(argparse.Namespace(topology=str(TOPO), output=str(s), set=[])) == 0
     assert zipfile.is_zipfile(s)
     assert str(s) in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("directional,tol", [(True, 1e-9), (False, 1e-6)])
+def test_platoon_with_fmu_vehicles_gives_the_same_linearization(platoon, work, directional, tol):
+    # issue 7: the MJLS of the FMU platoon equals the native one — 1e-9 with FMI directional derivatives,
+    # 1e-6 with central differences; the result says which method it used
+    import meshflight as mf
+    n = _swapped(platoon, work, 3, "me")
+    if not directional:
+        for b in n.blocks.values():
+            if isinstance(b, FmuBlock):
+                b.jacobian_method = "central"
+    native = mf.linearize(platoon, reduce=False, prune=False)
+    fmu = mf.linearize(n, reduce=False, prune=False)
+    assert fmu.jacobian_method == ("directional+exact" if directional else "central+exact")
+    for name in "ABCD":
+        a, b = getattr(native, name)[0], getattr(fmu, name)[0]
+        assert np.max(np.abs(a - b)) <= tol * max(1.0, np.max(np.abs(a))), name
