@@ -48,8 +48,23 @@ def tf_realization(num, den, block: str = "?"):
             np.atleast_2d(C).reshape(1, n), np.atleast_2d(D).reshape(1, 1))
 
 
+class _LTIRealization(Block):
+    """Continuous LTI block from a realization ``self.A, B, C, D`` with input ``u`` and output ``y``."""
+
+    def derivatives(self, t, xc, xd, u, theta):
+        if not self.n_cont:
+            return ca.SX(0, 1)
+        return dm(self.A) @ xc + dm(self.B) @ u["u"]
+
+    def output(self, t, xc, xd, u, theta):
+        y = dm(self.D) @ u["u"]
+        if self.n_cont:
+            y = y + dm(self.C) @ xc
+        return {"y": y}
+
+
 @register
-class TransferFunction(Block):
+class TransferFunction(_LTIRealization):
     """A proper SISO transfer function K(s) = num(s)/den(s), e.g. Eq 2.7.
 
     Coefficients are highest power first, as in python-control:
@@ -78,17 +93,6 @@ class TransferFunction(Block):
                                  f"(the order of den), got {len(x0)}", block=self.name)
         if n:
             self.declare_continuous_state("x", n, x0)
-
-    def derivatives(self, t, xc, xd, u, theta):
-        if not self.n_cont:
-            return ca.SX(0, 1)
-        return dm(self.A) @ xc + dm(self.B) @ u["u"]
-
-    def output(self, t, xc, xd, u, theta):
-        y = dm(self.D) @ u["u"]
-        if self.n_cont:
-            y = y + dm(self.C) @ xc
-        return {"y": y}
 
 
 @register

@@ -17,7 +17,7 @@ import numpy as np
 from meshflight.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register, dm
-from .controllers import tf_realization
+from .controllers import _LTIRealization, tf_realization
 
 #: H̃(s) of Eq 3.15: H(s) = (1/s²) [[1/(0.1s+1), 0.1/(s+1)], [0.2/(2s+1), 1/(0.2s+1)]]
 EQ_3_15_NUM = [[[1.0], [0.1]], [[0.2], [1.0]]]
@@ -105,7 +105,7 @@ def tfm_realization(num, den, block: str = "?", minimal: bool = False):
 
 
 @register
-class TransferFunctionMatrix(Block):
+class TransferFunctionMatrix(_LTIRealization):
     """A proper p×m transfer-function matrix G(s) = [num_ij(s)/den_ij(s)] (e.g. H̃ of Eq 3.15).
 
     ``num`` and ``den`` are lists of rows, each entry a coefficient list,
@@ -133,17 +133,6 @@ class TransferFunctionMatrix(Block):
         self.declare_output("y", self.C.shape[0], p["output_unit"])
         if self.A.shape[0]:
             self.declare_continuous_state("x", self.A.shape[0])
-
-    def derivatives(self, t, xc, xd, u, theta):
-        if not self.n_cont:
-            return ca.SX(0, 1)
-        return dm(self.A) @ xc + dm(self.B) @ u["u"]
-
-    def output(self, t, xc, xd, u, theta):
-        y = dm(self.D) @ u["u"]
-        if self.n_cont:
-            y = y + dm(self.C) @ xc
-        return {"y": y}
 
 
 @register

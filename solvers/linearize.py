@@ -277,19 +277,7 @@ def influencing_blocks(diagram, sig: Signals) -> set[str]:
     integrators when w replaces the leader's position).
     """
     replaced = {r for r in sig.inputs if r.split(".")[1] in diagram.blocks[r.split(".")[0]].outputs}
-    feeders: dict[str, set[str]] = {}
-    for (db, dp), (sb, spn) in diagram.connections.items():
-        if f"{sb}.{spn}" not in replaced:
-            feeders.setdefault(db, set()).add(sb)
-    keep: set[str] = set()
-    todo = [r.split(".")[0] for r in sig.outputs if r not in replaced]
-    while todo:
-        b = todo.pop()
-        if b in keep:
-            continue
-        keep.add(b)
-        todo.extend(feeders.get(b, ()))
-    return keep
+    return diagram.upstream([r.split(".")[0] for r in sig.outputs if r not in replaced], cut=replaced)
 
 
 def unobservable_subspace(As, Cs, tol: float = 1e-9) -> np.ndarray:

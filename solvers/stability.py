@@ -364,19 +364,7 @@ def _reached_from(diagram, ref: str) -> set[str]:
 
 def _reaching(diagram, ref: str, cut: str) -> set[str]:
     """Blocks that feed output ``ref``, the walk being cut at the replaced output ``cut``."""
-    feeders: dict[str, set[str]] = {}
-    for (db, _dp), (sb, sp) in diagram.connections.items():
-        if f"{sb}.{sp}" != cut:
-            feeders.setdefault(db, set()).add(sb)
-    seen: set[str] = set()
-    todo = [ref.split(".")[0]]
-    while todo:
-        b = todo.pop()
-        if b in seen:
-            continue
-        seen.add(b)
-        todo.extend(feeders.get(b, ()))
-    return seen
+    return diagram.upstream([ref.split(".")[0]], cut=[cut])
 
 
 def complementary_sensitivity(diagram):

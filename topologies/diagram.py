@@ -253,6 +253,23 @@ class Diagram:
         """Blocks with a mode process (network channels), in diagram order."""
         return [b for b in self.blocks.values() if b.n_modes > 1]
 
+    def upstream(self, roots, cut=()) -> set[str]:
+        """Blocks that feed the blocks ``roots`` through connections, not crossing the outputs in ``cut``."""
+        cut = set(cut)
+        feeders: dict[str, set[str]] = {}
+        for (db, _dp), (sb, spn) in self.connections.items():
+            if f"{sb}.{spn}" not in cut:
+                feeders.setdefault(db, set()).add(sb)
+        seen: set[str] = set()
+        todo = list(roots)
+        while todo:
+            b = todo.pop()
+            if b in seen:
+                continue
+            seen.add(b)
+            todo.extend(feeders.get(b, ()))
+        return seen
+
     def signal(self, ref: str) -> tuple[Block, Any]:
         """Resolve ``"block.port"`` to (block, port), output first."""
         b, p = self._split(ref, None)
