@@ -25,6 +25,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
+from . import _mjls_lowrank as _lr
+
 # ---------------------------------------------------------------------------
 # BLAS threads.  OpenBLAS with two threads on a loaded two-core machine made a
 # 150×150 product 6× and a Cholesky 20× slower than one thread (measured), so
@@ -91,6 +93,7 @@ def is_pd(X) -> bool:
 
 # ---------------------------------------------------------------------------
 # Generalized Stein equations  X − L(X) = R
+USE_LOWRANK = True             # i.i.d. modes with low-rank deviations: SMW Stein solves (_mjls_lowrank)
 DENSE_UNKNOWNS = 256           # n² (or N·n²) up to which the Kronecker matrix is formed; above, GMRES (measured faster from n ≈ 20)
 
 
@@ -134,7 +137,7 @@ class Stein:
             # is what GMRES has to recover) or with √p_ii Ā_i (coupled).
             mats = [sum(pj * Fj for pj, Fj in zip(p, F))] if iid else \
                    [math.sqrt(P[i, i]) * F[i] for i in range(self.N)]
-            self.schur = [sla.schur(M_, output="real") for M_ in mats]
+            self.schur = [_lr.SchurStein(M_) for M_ in mats]
 
     def apply(self, X):
         """L(X) for a list of unknowns."""
@@ -144,10 +147,7 @@ class Stein:
         return [Fi.T @ Ei @ Fi for Fi, Ei in zip(self.F, E)]
 
     def _stein1(self, k, R):
-        import slycot
-        T, U = self.schur[k]
-        out = slycot.sb03md57(T, U, -R, dico="D", job="X", fact="F", trana="N")
-        return out[2] / out[3]
+        return self.schur[k].solve(R)
 
     def solve(self, R, x0=None, rtol=1e-11, maxiter=400):
         """Solve X − L(X) = R (R: list of symmetric matrices)."""
@@ -195,13 +195,23 @@ def sms_by_lyapunov(A, P, p, iid) -> bool:
     positive operator; X = Σ_k Lᵏ(I)).  One Stein solve costs far less than
     the ARPACK eigenvalue at n = 150 (measured 50 ms against 1 s).
     """
+    X = lyapunov_solution(A, P, p, iid)
+    return X is not None and all(np.all(np.isfinite(x)) and is_pd(x) for x in X)
+
+
+def lyapunov_solution(A, P, p, iid):
+    """X − L(X) = I for the open loop (list of solutions), or None if the solve failed."""
     n = A[0].shape[0]
     try:
+        if iid and n * n > DENSE_UNKNOWNS and USE_LOWRANK:
+            factors = _lr.deviation_factors(list(A), p)
+            if factors is not None:
+                solver = _lr.ClosedLoopSolver(list(A), [np.zeros((n, 0))] * len(A), p, factors)
+                return [solver.solve(None, np.eye(n), rtol=1e-10)[0]]
         st = Stein(list(A), P, p, iid)
-        X = st.solve([np.eye(n)] * st.nu, rtol=1e-9)
+        return st.solve([np.eye(n)] * st.nu, rtol=1e-9)
     except (StopIteration, np.linalg.LinAlgError, ValueError):
-        return False
-    return all(np.all(np.isfinite(x)) and is_pd(x) for x in X)
+        return None
 
 
 # ---------------------------------------------------------------------------
@@ -232,6 +242,11 @@ class Game:
         else:
             self.H0 = H0
         self.nu = 1 if iid else self.N
+        self.lowrank = None
+        if iid and self.n * self.n > DENSE_UNKNOWNS and USE_LOWRANK:
+            factors = _lr.deviation_factors(self.AB, p)
+            if factors is not None:
+                self.lowrank = _lr.ClosedLoopSolver(A, B, p, factors)
 
     def expect(self, G):
         if self.iid:
@@ -272,7 +287,21 @@ class Game:
         return [a + b @ k for a, b, k in zip(self.A, self.B, K)]
 
     def stein(self, K):
+        if self.lowrank is not None:
+            return _LowRankStein(self.lowrank, K[0])
         return Stein(self.closed_loop(K), self.P, self.p, self.iid)
+
+
+class _LowRankStein:
+    """The :class:`Stein` interface on a shared :class:`_mjls_lowrank.ClosedLoopSolver`."""
+
+    def __init__(self, solver, K):
+        self.solver, self.K, self.iterations = solver, K, 0
+
+    def solve(self, R, x0=None, rtol=1e-11, maxiter=None):
+        X, its = self.solver.solve(self.K, R[0], rtol=min(rtol, 1e-9))
+        self.iterations += its
+        return [X]
 
 
 def newton_test(game: Game, gamma: float, G0=None, rtol=1e-10, maxit=60, want_slope=False):
@@ -346,15 +375,23 @@ def newton_test(game: Game, gamma: float, G0=None, rtol=1e-10, maxit=60, want_sl
                 newton=maxit, inner=inner)
 
 
-def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests=80):
+def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests=80, guess=None):
     """Safeguarded search for the smallest γ with a stabilizing solution.
 
     ``lo`` is a proven lower bound.  The Riccati solution has a fold at γ*
-    (tr G − tr G* ∝ √(γ − γ*)), so two certified points, each with
-    tr G and tr dG/dγ (one extra Stein solve), predict γ*
-    (:func:`_fold_estimate`); a prediction is then bracketed by tests at
-    γ̂(1 ± tol/3).  Whenever the prediction is unusable the step is a plain
-    (geometric) bisection, as in Appendix C.
+    (tr G(γ) ≈ t* − α√(γ − γ*) + β(γ − γ*)), so two certified points, each
+    with tr G and tr dG/dγ (one extra Stein solve), predict γ*
+    (:func:`_fold_estimate`).  A prediction is tested (the model errs high,
+    so the test is usually feasible and the next prediction closer), and
+    once it is within ``tol``/2 of the smallest certified γ the bracket is
+    closed by a test at hi·(1 − 0.9 tol).
+    Whenever the prediction is unusable the step is a plain (geometric)
+    bisection, as in Appendix C.
+
+    ``guess`` (e.g. the norm at a neighbouring sweep point) is straddled
+    first by tests at guess·(1 ± 0.45 tol): if it is within tol/2 of the norm
+    two tests decide.  ``hints`` are further points worth testing (a
+    bracket); every hint is tested, never trusted.
 
     Returns
     -------
@@ -368,6 +405,7 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
     best = None          # (gamma, G)
 
     def test(g):
+        nonlocal lo, hi, best
         G0 = best[1] if best is not None and best[0] > g else None
         r = newton_test(game, g, G0=G0, want_slope=True)
         stats["tests"] += 1
@@ -377,57 +415,99 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
             stats["undecided"] += 1
         if r["feasible"]:
             if hi is None or g < hi:
-                _set_hi(g, r["G"])
+                hi, best = g, (g, r["G"])
             if r.get("slope") is not None and r["slope"] < 0:
                 feas.append((g, r["trace"], r["slope"]))
         else:
-            _set_lo(g)
+            lo = max(lo, g)
         return r["feasible"]
 
-    def _set_hi(g, G):
-        nonlocal hi, best
-        hi, best = g, (g, G)
+    def closed():
+        return hi is not None and hi - lo <= tol * hi
 
-    def _set_lo(g):
-        nonlocal lo
-        lo = max(lo, g)
-
+    if guess is not None and np.isfinite(guess) and guess > 0:
+        # Straddle the guess, then walk away from it with doubling steps
+        # until the bracket closes or the walk turns (then the model phase).
+        d = 0.45 * tol
+        step = 2 * d
+        if guess * (1 + d) > lo and test(guess * (1 + d)):
+            g = guess * (1 - d)
+            while not closed() and g > lo and stats["tests"] < 6 and test(g):
+                step *= 2
+                g = hi * (1 - step)
+        else:
+            g = max(guess * (1 + d), lo) * (1 + step)
+            while not closed() and stats["tests"] < 6 and not test(g):
+                step *= 2
+                g = lo * (1 + step)
     for g in hints:
+        if closed():
+            break
         if g and np.isfinite(g) and g > lo and (hi is None or g < hi):
             test(g)
     # Expand upwards from the lower bound; after hints (a neighbouring sweep
     # point) the norm is usually within a few per cent, so start small.
-    step = 0.01 if stats["tests"] else 1.0
-    g = hi if hi is not None else (lo * (1.0 + step) if lo > 0 else 1.0)
+    step = max(2 * tol, 1e-3) if stats["tests"] else 1.0
+    g = lo * (1.0 + step) if lo > 0 else 1.0
     while best is None:
         if stats["tests"] > max_tests:
             raise RuntimeError("no feasible γ found while expanding the bracket")
         if not test(g):
-            step *= 4.0
-            g = max(g * (1.0 + step), lo * (1.0 + step))
-    trust = True
-    while hi - lo > tol * hi and stats["tests"] <= max_tests:
-        cand = None
-        pts = sorted(p for p in feas if p[0] >= hi)
-        if len(pts) >= 2:
-            g1, _, s1 = pts[0]
-            q = next((q for q in pts[1:] if q[0] - g1 > 0.5 * tol * g1), None)
-            if q is not None:
-                u1, u2 = 1.0 / s1 ** 2, 1.0 / q[2] ** 2
-                if u2 > u1:
-                    cand = g1 - u1 * (q[0] - g1) / (u2 - u1)
-        if cand is None or not (lo < cand < hi) or not trust:
+            step *= 2.0
+            g = max(g, lo) * (1.0 + step)
+    while not closed() and stats["tests"] <= max_tests:
+        cand = _fold_estimate(feas, lo, hi, tol)
+        width = hi - lo
+        if cand is None or not (lo < cand < hi):
             test(math.sqrt(lo * hi) if lo > 0 else 0.5 * hi)
-            trust = True
         elif hi - cand <= 0.5 * tol * hi:
-            test(max(hi * (1.0 - 0.9 * tol), lo))      # expected infeasible: closes the bracket
+            test(max(hi * (1.0 - 0.9 * tol), lo))       # expected infeasible: closes the bracket
         else:
-            # The fold model predicts from above (tr G has a positive linear
-            # term besides the square root; measured 1.5–2× short near γ*),
-            # so aim one predicted step further, never above the bisection point.
-            aim = cand - (hi - cand)
-            mid = math.sqrt(lo * hi) if lo > 0 else 0.5 * hi
-            # After a model step that turned out infeasible, bisect once.
-            trust = bool(test(max(min(aim, mid), 0.5 * (lo + cand))))
+            # The prediction errs high, so a test there is usually feasible
+            # and gives the next, closer point; keep clear of the bracket ends.
+            test(min(max(cand, lo + 0.05 * width), hi - 0.05 * width))
     stats.update(gamma=hi, lo=lo, hi=hi, G=best[1])
     return stats
+
+
+def _fold_estimate(feas, lo, hi, tol):
+    """γ* predicted from the two certified points nearest the fold.
+
+    Far from γ* (points more than 2 % apart) the four data tr G and
+    tr dG/dγ at both points fix t*, α, β and γ* of
+    tr G = t* − α√(γ−γ*) + β(γ−γ*); near it the slopes alone, with
+    1/(tr dG/dγ)² linear in γ, are the better model (measured on the
+    9-UAV MJLS: errors 4 % and 12 % of the distance to γ* respectively).
+    """
+    pts = sorted(p for p in feas if p[0] >= hi)
+    if len(pts) < 2:
+        return None
+    g1, t1, s1 = pts[0]
+    q = next((q for q in pts[1:] if q[0] - g1 > 0.25 * tol * g1), None)
+    if q is None:
+        return None
+    g2, t2, s2 = q
+    cand = None
+    if (g2 - g1) > 0.02 * g1:
+        def resid(gs):
+            e1, e2 = g1 - gs, g2 - gs
+            M = np.array([[-0.5 / math.sqrt(e1), 1.0], [-0.5 / math.sqrt(e2), 1.0]])
+            al, be = np.linalg.solve(M, [s1, s2])
+            return (t1 - t2) + al * (math.sqrt(e1) - math.sqrt(e2)) - be * (e1 - e2)
+        a = max(lo, 0.0)
+        xs = np.linspace(a, g1, 65)[:-1]
+        xs = np.append(xs, g1 - 1e-9 * g1)
+        try:
+            fs = [resid(x) for x in xs]
+            for k in range(len(xs) - 1, 0, -1):       # the root nearest g1
+                if np.sign(fs[k]) != np.sign(fs[k - 1]):
+                    from scipy.optimize import brentq
+                    cand = brentq(resid, xs[k - 1], xs[k], xtol=1e-3 * tol * g1)
+                    break
+        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+            cand = None
+    if cand is None:
+        u1, u2 = 1.0 / s1 ** 2, 1.0 / s2 ** 2
+        if u2 > u1:
+            cand = g1 - u1 * (g2 - g1) / (u2 - u1)
+    return cand

@@ -23,10 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 from meshflight.errors import AnalysisError, MeshflightError, SolverError
 
+from . import _mjls_lowrank as _lr
 from . import _mjls_riccati as _ric
 
 __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
@@ -231,6 +233,15 @@ class MJLS:
 # ---------------------------------------------------------------------------
 # Second-moment stability
 DENSE_SMS = 1200      # N·n² up to which the Kronecker matrix is formed
+SMS_MARGIN = 1e-9     # SMS iff radius < 1 − SMS_MARGIN (marginal systems are not SMS)
+
+
+def _congruence(a):
+    """S ↦ a S aᵀ for symmetric S; sparse products when a is large and sparse (UAV meshes: 1.4 % filled)."""
+    if a.shape[0] >= 200 and np.count_nonzero(a) < 0.05 * a.size:
+        s = sps.csr_matrix(a)
+        return lambda S: np.asarray(s @ np.asarray(s @ S).T)
+    return lambda S: a @ S @ a.T
 
 
 def second_moment_radius(m: MJLS) -> float:
@@ -241,7 +252,9 @@ def second_moment_radius(m: MJLS) -> float:
     vec V(k+1) = (Pᵀ ⊗ I_{n²}) blkdiag(A_i ⊗ A_i) vec V(k) (Costa & Fragoso
     1993).  For i.i.d. modes the operator collapses to Σ_j p_j A_j ⊗ A_j on
     S = Σ_j V_j (the operator of Theorem 5.2).  Dense eigenvalues for
-    N·n² ≤ 1200, ARPACK on the matrix-free map otherwise.
+    N·n² ≤ 1200, ARPACK on the matrix-free map otherwise (restricted to
+    symmetric V, where the Perron eigenvalue lies; the i.i.d. map uses the
+    low-rank mode deviations and sparse products when it can).
     """
     n = m.n_states
     if m.is_iid:
@@ -249,10 +262,24 @@ def second_moment_radius(m: MJLS) -> float:
         p = [m.P[0, j] for j in modes]
         A = [m.A[j] for j in modes]
         size = n * n
+        factors = _lr.deviation_factors(A, p) if size > DENSE_SMS else None
+        if factors is not None:
+            # Σ p_j A_j S A_jᵀ = Ā S Āᵀ + Σ_j U_j (VᵀSV) U_jᵀ: one product instead of N.
+            U, V = factors
+            mean = _congruence(sum(pj * a for pj, a in zip(p, A)))
 
-        def op(v):
-            S = v.reshape(n, n)
-            return sum(pj * (a @ S @ a.T) for pj, a in zip(p, A)).reshape(-1)
+            def op(v):
+                S = v.reshape(n, n)
+                S = 0.5 * (S + S.T)
+                Z = V.T @ S @ V
+                return (mean(S) + sum(u @ Z @ u.T for u in U)).reshape(-1)
+        else:
+            congs = [_congruence(a) for a in A]
+
+            def op(v):
+                S = v.reshape(n, n)
+                S = 0.5 * (S + S.T)
+                return sum(pj * c(S) for pj, c in zip(p, congs)).reshape(-1)
 
         def dense():
             return sum(pj * np.kron(a, a) for pj, a in zip(p, A))
@@ -260,9 +287,11 @@ def second_moment_radius(m: MJLS) -> float:
         A, P, N = m.A, m.P, m.n_modes
         size = N * n * n
 
+        congs = [_congruence(a) for a in A]
+
         def op(v):
             V = v.reshape(N, n, n)
-            AV = [a @ V[i] @ a.T for i, a in enumerate(A)]
+            AV = [c(0.5 * (V[i] + V[i].T)) for i, c in enumerate(congs)]
             return np.stack([sum(P[i, j] * AV[i] for i in range(N) if P[i, j]) for j in range(N)]).reshape(-1)
 
         def dense():
@@ -353,8 +382,11 @@ def sms(m: MJLS, certificate: bool = False):
     Returns
     -------
     stable : bool
-        True iff radius < 1 (SMS ⇔ mean-square ⇔ stochastic stability, Ji et
-        al. 1991, thesis §5.4).
+        True iff radius < 1 − 1e-9 (SMS ⇔ mean-square ⇔ stochastic
+        stability, Ji et al. 1991, thesis §5.4).  The margin ``SMS_MARGIN``
+        = 1e-9 is far above the rounding of the radius (~1e-14 relative) and
+        far below any designed stability margin, so a marginally stable
+        system (a mode on the unit circle, radius 1 − 2e-13) is not SMS.
     radius : float
         Spectral radius of the second-moment operator itself,
         ρ((Pᵀ ⊗ I_{n²}) blkdiag(A_i ⊗ A_i)); E‖x(k)‖² decays like radiusᵏ.
@@ -363,21 +395,55 @@ def sms(m: MJLS, certificate: bool = False):
         Only if ``certificate`` is True.
     """
     r = second_moment_radius(m)
-    stable = bool(r < 1.0)
+    stable = bool(r < 1.0 - SMS_MARGIN)
     if certificate:
         return stable, r, _sms_lmi(m)
     return stable, r
 
 
-def _fast_sms(m: MJLS) -> bool:
-    """SMS by the Lyapunov equation when it is cheaper than the radius."""
+def _fast_sms(m: MJLS, game=None) -> bool:
+    """SMS by the Lyapunov equation when it is cheaper than the radius.
+
+    X − L(X) = I has a positive definite solution iff ρ(L) < 1, and then
+    L(X) = X − I ⪯ (1 − 1/λmax(X)) X gives ρ ≤ 1 − 1/λmax(X) ≤ 1 − 1/‖X‖_F
+    (L positive).  So ‖X‖_F < 1/SMS_MARGIN certifies the margin of
+    :func:`sms`; a larger X is decided by the radius itself.
+    """
     if m.n_modes * m.n_states ** 2 <= DENSE_SMS:
         return sms(m)[0]
     modes = m._active()
+    n = m.n_states
+    with _ric.blas_threads(_ric.threads_for(n)):
+        try:
+            if game is not None and game.lowrank is not None:
+                X = [game.lowrank.solve(None, np.eye(n), rtol=1e-10)[0]]
+            elif m.is_iid:
+                X = _ric.lyapunov_solution([m.A[j] for j in modes], None, [m.P[0, j] for j in modes], True)
+            else:
+                X = _ric.lyapunov_solution(list(m.A), m.P, None, False)
+        except (StopIteration, np.linalg.LinAlgError, ValueError):
+            X = None
+    if X is None or not all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X):
+        return False
+    if max(np.linalg.norm(x) for x in X) < 1.0 / SMS_MARGIN:
+        return True
+    return sms(m)[0]
+
+
+def _riccati_game(m: MJLS):
+    """The disturbance game of C.16 (coupled form for general P) on the active modes."""
+    modes = m._active()
+    A = [m.A[j] for j in modes]
+    B = [m.B[j] for j in modes]
+    C = [m.C[j] for j in modes]
+    D = [m.D[j] for j in modes]
+    if m.is_iid:
+        p = np.array([m.P[0, j] for j in modes])
+        P = np.tile(p, (len(modes), 1))
+    else:
+        P, p = m.P, m.initial
     with _ric.blas_threads(_ric.threads_for(m.n_states)):
-        if m.is_iid:
-            return _ric.sms_by_lyapunov([m.A[j] for j in modes], None, [m.P[0, j] for j in modes], True)
-        return _ric.sms_by_lyapunov(list(m.A), m.P, None, False)
+        return _ric.Game(A, B, C, D, P, p, m.is_iid)
 
 
 # ---------------------------------------------------------------------------
@@ -528,12 +594,13 @@ def hinf_norm(m: MJLS, method: str = "auto", tol: float = 1e-4, return_info: boo
     if not tol > 0:
         raise MeshflightError(f"hinf_norm: tol must be positive, got {tol}")
     t0 = time.perf_counter()
-    stable, radius = _fast_sms(m), float("nan")
+    active = m._active()
+    game = _riccati_game(m) if method != "lmi" and not (m.is_iid and len(active) == 1) else None
+    stable, radius = _fast_sms(m, game), float("nan")
     if not stable:
         res = HinfResult(math.inf, "not_sms", method, 0, (math.inf, math.inf), radius,
                          time.perf_counter() - t0)
         return res if return_info else math.inf
-    active = m._active()
     if method == "auto" and m.is_iid and len(active) == 1:
         import control as ct
         j = active[0]
@@ -544,7 +611,7 @@ def hinf_norm(m: MJLS, method: str = "auto", tol: float = 1e-4, return_info: boo
     if method == "lmi":
         res = _hinf_lmi(m, radius, t0)
     else:
-        res = _hinf_riccati(m, tol, radius, t0, bracket, gamma0)
+        res = _hinf_riccati(m, tol, radius, t0, bracket, gamma0, game)
     return res if return_info else res.gamma
 
 
@@ -572,18 +639,9 @@ def _hinf_lmi(m, radius, t0):
     raise SolverError(f"hinf_norm(method='lmi'): Clarabel status {st!r}", status="numerical_trouble")
 
 
-def _hinf_riccati(m, tol, radius, t0, bracket, gamma0):
-    modes = m._active()
-    A = [m.A[j] for j in modes]
-    B = [m.B[j] for j in modes]
-    C = [m.C[j] for j in modes]
-    D = [m.D[j] for j in modes]
-    if m.is_iid:
-        p = np.array([m.P[0, j] for j in modes])
-        P = np.tile(p, (len(modes), 1))
-    else:
-        P, p = m.P, m.initial
-    game = _ric.Game(A, B, C, D, P, p, m.is_iid)
+def _hinf_riccati(m, tol, radius, t0, bracket, gamma0, game=None):
+    game = _riccati_game(m) if game is None else game
+    p, D = game.p, game.D
     # Necessary: V(G) ⪯ γ²I − Σ p_j D_jᵀD_j must be ⪰ 0 at G ⪰ 0.
     if m.is_iid:
         lo = math.sqrt(max(np.linalg.eigvalsh(sum(pj * d.T @ d for pj, d in zip(p, D))).max(), 0.0))
@@ -592,13 +650,13 @@ def _hinf_riccati(m, tol, radius, t0, bracket, gamma0):
     hints = []
     if bracket is not None:
         hints += [float(bracket[1]), float(bracket[0])]
-    if gamma0 is not None:
-        hints += [float(gamma0) * (1 + 4 * tol), float(gamma0) * (1 - 4 * tol)]
+    guess = float(gamma0) if gamma0 is not None else None
     with _ric.blas_threads(_ric.threads_for(m.n_states)):
-        if m.is_iid:
+        # The mean-system bound only seeds the search; hints make it redundant.
+        if m.is_iid and not hints and guess is None:
             lo = max(lo, _mean_lower_bound(m) * (1 - 1e-9))
         try:
-            out = _ric.gamma_search(game, lo, tol, hints=hints)
+            out = _ric.gamma_search(game, lo, tol, hints=hints, guess=guess)
         except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as e:
             raise SolverError(f"hinf_norm(method='riccati'): {e}", status="numerical_trouble") from e
     detail = {k: out[k] for k in ("newton", "inner", "undecided")}

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from meshflight.errors import MeshflightError
+from meshflight.solvers import _mjls_lowrank as lr
 from meshflight.solvers import _mjls_riccati as ric
 from meshflight.solvers.mjls import MJLS, HinfResult, h2_norm, hinf_norm, sms
 
@@ -246,3 +247,101 @@ def test_bad_matrices():
         hinf_norm(m, method="newton")
     with pytest.raises(MeshflightError, match="mode 5 does not exist"):
         m.mode(5)
+
+
+# --------------------------------------------------------------------------- low-rank Stein path
+def packet_loss_mjls(seed, n, p=0.4, rank=1, N=2, m=2, q=3):
+    """A_lost = A_recv + b cᵀ (rank ``rank``), the structure of a lossy channel; B, C, D differ too."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n)) / math.sqrt(n)
+    A *= 0.85 / np.abs(np.linalg.eigvals(A)).max()
+    b = 0.3 * rng.standard_normal((n, rank)) / math.sqrt(n)
+    c = rng.standard_normal((rank, n)) / math.sqrt(n)
+    Bm = rng.standard_normal((n, m))
+    As = [A + k * (b @ c) for k in range(N)]
+    Bs = [Bm + k * (b @ rng.standard_normal((rank, m))) for k in range(N)]
+    C = rng.standard_normal((q, n))
+    D = 0.1 * rng.standard_normal((q, m))
+    pv = np.full(N, (1 - p) / (N - 1))
+    pv[0] = p
+    return MJLS(As, Bs, [C] * N, [D] * N, pv, 0.1)
+
+
+@pytest.mark.parametrize("seed, n, rank, N", [(0, 20, 1, 2), (1, 24, 2, 2), (2, 20, 1, 3)])
+def test_lowrank_path_matches_lmi_and_generic(seed, n, rank, N, monkeypatch):
+    m = packet_loss_mjls(seed, n, rank=rank, N=N)
+    game = ric.Game(list(m.A), list(m.B), list(m.C), list(m.D), m.P, m.P[0], True)
+    # n² > 256: the low-rank SMW path; the rows [ΔA_j ΔB_j] span at most rank·(N − 1) directions
+    assert game.lowrank is not None and game.lowrank.U[0].shape[1] <= rank * (N - 1)
+    g_low = hinf_norm(m, method="riccati", tol=1e-6)
+    g_lmi = hinf_norm(m, method="lmi")                     # Theorem 5.3 (eq. 5.6) via Clarabel
+    assert g_low == pytest.approx(g_lmi, rel=1e-3)
+    monkeypatch.setattr(ric, "USE_LOWRANK", False)         # the generic path: GMRES + mean-closed-loop preconditioner
+    assert hinf_norm(m, method="riccati", tol=1e-6) == pytest.approx(g_low, rel=5e-6)
+
+
+def test_lowrank_inverse_matches_kronecker():
+    # X − F̄ᵀXF̄ − W (Σ U_jᵀXU_j) Wᵀ = R solved by SMW against the n² × n² Kronecker system (n = 7).
+    rng = np.random.default_rng(3)
+    n, r = 7, 2
+    F = rng.standard_normal((n, n))
+    F *= 0.7 / np.abs(np.linalg.eigvals(F)).max()
+    W = 0.3 * rng.standard_normal((n, r))
+    U = [0.4 * rng.standard_normal((n, r)) for _ in range(2)]
+    R = rng.standard_normal((n, n))
+    R = R + R.T
+    X = lr.LowRankInverse(F, W, U).solve(R)
+    K = np.eye(n * n) - np.kron(F.T, F.T) - sum(np.kron(W @ u.T, W @ u.T) for u in U)   # row-major vec
+    want = np.linalg.solve(K, R.reshape(-1)).reshape(n, n)
+    assert np.allclose(X, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
+
+
+def test_schur_stein_matches_scipy():
+    rng = np.random.default_rng(4)
+    n = 150
+    F = rng.standard_normal((n, n))
+    F *= 0.999 / np.abs(np.linalg.eigvals(F)).max()
+    R = rng.standard_normal((n, n))
+    R = R @ R.T
+    X = lr.SchurStein(F).solve(R)
+    assert np.abs(X - F.T @ X @ F - R).max() <= 1e-11 * np.abs(X).max()      # residual of X − FᵀXF = R
+    ref = __import__("scipy.linalg").linalg.solve_discrete_lyapunov(F.T, R)
+    assert np.allclose(X, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+
+
+def test_deviation_factors_rank():
+    rng = np.random.default_rng(5)
+    n = 30
+    A = rng.standard_normal((n, n))
+    b, c = rng.standard_normal((n, 1)), rng.standard_normal((1, n))
+    U, V = lr.deviation_factors([A, A + b @ c], [0.3, 0.7])
+    assert V.shape == (n, 1)
+    for j, (a, pj) in enumerate(zip([A, A + b @ c], [0.3, 0.7])):
+        mean = 0.3 * A + 0.7 * (A + b @ c)
+        assert np.allclose(U[j] @ V.T, math.sqrt(pj) * (a - mean), atol=1e-12 * np.abs(A).max())
+    assert lr.deviation_factors([A, A + rng.standard_normal((n, n))], [0.5, 0.5]) is None   # full rank
+
+
+# --------------------------------------------------------------------------- SMS margin
+def test_sms_marginal_mode_is_not_sms():
+    # One mode with ρ(A)² = 1 − 2e-13 (radius computed by hand): marginally stable, not SMS (SMS_MARGIN = 1e-9).
+    a = math.sqrt(1 - 2e-13)
+    m = MJLS([[[a]]], [[[1.0]]], [[[1.0]]], [[[0.0]]], [1.0])
+    stable, radius = sms(m)
+    assert radius == pytest.approx(1 - 2e-13, abs=1e-15) and not stable
+    m2 = MJLS([[[math.sqrt(1 - 2e-9)]]], [[[1.0]]], [[[1.0]]], [[[0.0]]], [1.0])   # radius 1 − 2e-9: SMS
+    assert sms(m2)[0]
+
+
+def test_hinf_marginal_large_system_is_inf():
+    # n = 30, two modes (N·n² > 1200: the Lyapunov SMS test of hinf_norm); one eigenvalue at √(1 − 2e-13).
+    rng = np.random.default_rng(6)
+    n = 30
+    Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    lam = np.linspace(0.2, 0.8, n)
+    lam[0] = math.sqrt(1 - 2e-13)
+    A = Q @ np.diag(lam) @ Q.T
+    B0 = rng.standard_normal((n, 1))
+    m = MJLS([A, A], [B0, 0.5 * B0], [np.ones((1, n))] * 2, [np.zeros((1, 1))] * 2, [0.5, 0.5], 1.0)
+    assert not sms(m)[0]
+    assert hinf_norm(m) == math.inf
