@@ -261,6 +261,9 @@ def second_moment_radius(m: MJLS) -> float:
         modes = m._active()
         p = [m.P[0, j] for j in modes]
         A = [m.A[j] for j in modes]
+        if len(modes) == 1:
+            # one mode occurs: the operator is S ↦ A S Aᵀ, whose spectral radius is ρ(A)² exactly
+            return float(np.max(np.abs(np.linalg.eigvals(A[0])))) ** 2 if n else 0.0
         size = n * n
         factors = _lr.deviation_factors(A, p) if size > DENSE_SMS else None
         if factors is not None:
