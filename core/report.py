@@ -147,6 +147,7 @@ def write_report(outdir: str, title: str, sections: list[Section], meta: dict | 
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(content)
         dst = os.path.join(outdir, name)
+        os.chmod(tmp, 0o644)   # mkstemp makes it private; a report is meant to be shared
         os.replace(tmp, dst)
         paths[name.split(".")[1]] = dst
     return paths
