@@ -1,7 +1,7 @@
 """The propagation part of ``meshflight analyze``: JSON numbers and report sections (Chapters 2 and 3).
 
 :func:`propagation_json` gives the numbers of ``analyze --json``
-(``{"propagation": {...}}``, keys in ``docs/api_propagation.md``);
+(``{"propagation": {...}}``, keys in ``docs/api.md``);
 :func:`propagation_sections` draws the figures of the report:
 
 * ``propagation_T_S.png``   — |T(jω)|, |S(jω)| of a string (Fig 2.4 / 2.7 / 2.13),
