@@ -6,7 +6,7 @@ Measured in one run, so the ratios hold on any machine:
 * the 51-point sweep γ(p), p = 0 … 1 (Riccati, warm starts, tol 1e-3), serial
   and with two worker processes;
 * Riccati against the LMI of Theorem 5.3 (cvxpy + Clarabel) at p = 0.3 on a
-  reduced 1×3 formation of the same vehicles (the LMI is out of reach at
+  reduced 1×4 formation of the same vehicles (the LMI is out of reach at
   ~140 states: > 600 s from n ≈ 80, design.md), their agreement and speed ratio;
 * Riccati at p = 0.3 on the full formation (tol 1e-4).
 
@@ -75,7 +75,7 @@ def main(argv=None) -> dict:
     print(f"9 UAVs, p = 0.3, Riccati tol 1e-4: γ = {full.gamma:.6g} in {out['full_riccati_p03']['seconds']:.1f} s")
 
     small = mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml"),
-                                 overrides={"pattern.rows": 1, "pattern.cols": 3}))
+                                 overrides={"pattern.rows": 1, "pattern.cols": 4}))   # v_1_3, v_1_4 read the channel
     ms = _at(small, 0.3)
     t0 = time.perf_counter()
     g_r = hinf_norm(ms, method="riccati", tol=1e-6)
@@ -83,10 +83,10 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     g_l = hinf_norm(ms, method="lmi")
     t_l = time.perf_counter() - t0
-    out["reduced_1x3"] = {"states": small.n_states, "p": 0.3, "riccati": g_r, "lmi": g_l,
+    out["reduced_1x4"] = {"states": small.n_states, "p": 0.3, "riccati": g_r, "lmi": g_l,
                           "relative_difference": abs(g_r - g_l) / g_l, "riccati_s": t_r, "lmi_s": t_l,
                           "speed_ratio": t_l / t_r}
-    print(f"1x3 formation ({small.n_states} states), p = 0.3: Riccati {g_r:.7g} ({t_r:.2f} s), "
+    print(f"1x4 formation ({small.n_states} states), p = 0.3: Riccati {g_r:.7g} ({t_r:.2f} s), "
           f"LMI {g_l:.7g} ({t_l:.1f} s): relative difference {abs(g_r - g_l) / g_l:.1e}, "
           f"Riccati {t_l / t_r:.0f}× faster")
     os.makedirs(os.path.dirname(args.output), exist_ok=True)

@@ -62,6 +62,9 @@ def t54():
 def t55():
     # T = 0.02 s makes the Eq 5.13 LMI too ill-conditioned to finish here in reasonable time (a single
     # point ran > 12 min on 2 cores); the knee's leftward shift is reproduced between T = 0.1 and 0.2 s.
+    if os.environ.get("MESHFLIGHT_REPRODUCE_SLOW") != "1":
+        return ("not computed by default: each §5.7.2 synthesis point takes minutes to tens of minutes on "
+                "2 cores; set MESHFLIGHT_REPRODUCE_SLOW=1 to run it"), None
     from meshflight.solvers.synthesis import loss_sweep
     from meshflight.solvers.thesis_examples import vehicle_following_example
     out = {}
