@@ -97,7 +97,7 @@ def run_targets(only: list[str] | None = None, progress: bool = True) -> list[Ou
         t0 = time.monotonic()
         try:
             val, ok = t.compute()
-            outcomes.append(Outcome(t, val, ok, time.monotonic() - t0))
+            outcomes.append(Outcome(t, str(val), None if ok is None else bool(ok), time.monotonic() - t0))
         except MeshflightError as e:
             outcomes.append(Outcome(t, "error", False, time.monotonic() - t0, str(e)))
     return outcomes
