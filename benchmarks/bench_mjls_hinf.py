@@ -15,7 +15,7 @@ the same run as the reference for the ratios:
   warm-started from the extrapolated neighbours (as solvers.uav_analysis
   does); the baseline's sweep is timed on its first ``--baseline-points``
   points only (it took 271 s for 51) and reported per point;
-* LMI vs Riccati agreement and speedup at n = 10, 30 (and 45 unless --quick);
+* LMI vs Riccati agreement and speedup at n = 10, 30 (and 45, 60 unless --quick);
 * with --large: SMS and one H∞ at n ≈ 1500 (block-diagonal stack of
   packet-loss loops with a sparse coupling and one shared lossy channel).
 
@@ -137,7 +137,7 @@ def sweep(make, ps, fn=hinf_norm, tol=1e-4):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="skip the LMI at n = 45")
+    ap.add_argument("--quick", action="store_true", help="skip the LMI at n = 45 and 60")
     ap.add_argument("--large", action="store_true", help="SMS and one H∞ at n ≈ 1500 (minutes)")
     ap.add_argument("--sweep-points", type=int, default=51)
     ap.add_argument("--baseline-points", type=int, default=3, help="baseline sweep points timed")
@@ -152,7 +152,7 @@ def main():
     rows = []
     print(f"{'n':>4} {'t_ric':>8} {'t_base':>8} {'t_lmi':>8} {'lmi/ric':>8} {'g_ric':>11} {'g_lmi':>11} "
           f"{'ric-lmi':>8} {'ric-base':>8}")
-    for n in ((10, 30) if args.quick else (10, 30, 45)):
+    for n in ((10, 30) if args.quick else (10, 30, 45, 60)):
         m = packet_loss(n, 0.5, seed=n)
         ric, t_r = timed(lambda: hinf_norm(m, method="riccati", return_info=True))
         base, t_b = timed(lambda: old.hinf_norm(m, method="riccati", return_info=True))
