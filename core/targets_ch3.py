@@ -1,8 +1,6 @@
 """Reproduction targets 3.1–3.5 (thesis Chapter 3, vehicle meshes), computed from the shipped topologies."""
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from meshflight.reproduce import Target
@@ -11,20 +9,8 @@ TOL = "1 % on norms, 3 % on frequencies"
 PRED, LEAD = "ch3_mesh_predecessor", "ch3_mesh_leader"
 
 
-def _close(got, want: float, rel: float) -> bool:
-    return got is not None and abs(got - want) <= rel * abs(want)
-
-
-@functools.lru_cache(maxsize=None)
-def _diagram(name: str, overrides: tuple = ()):
-    from meshflight.topologies import load, path
-    return load(path(f"thesis/{name}.toml"), overrides=dict(overrides))
-
-
-@functools.lru_cache(maxsize=None)
-def _prop(name: str) -> dict:
-    from meshflight.propagation import propagation_json
-    return propagation_json(_diagram(name))
+# the same loading and caching as Chapter 2's targets
+from meshflight.targets_ch2 import _close, _diagram, _prop  # noqa: E402
 
 
 def _vec(p) -> str:
