@@ -27,6 +27,17 @@ _FMI3_VAR = {
 }
 
 
+
+def _units_and_experiment(root, model, stop_time) -> None:
+    """UnitDefinitions and DefaultExperiment, the same in FMI 2 and FMI 3 model descriptions."""
+    units = _units(model)
+    if units:
+        ud = ET.SubElement(root, "UnitDefinitions")
+        for u in units:
+            ET.SubElement(ud, "Unit", name=u)
+    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time),
+                  stepSize=_fmt(model.sample_time))
+
 def _fmt(x: float) -> str:
     return repr(float(x))
 
@@ -56,13 +67,7 @@ def fmi3_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
         ET.SubElement(root, "CoSimulation", modelIdentifier=model_id, canGetAndSetFMUState="false",
                       canSerializeFMUState="false", providesDirectionalDerivatives="true",
                       canHandleVariableCommunicationStepSize="true", fixedInternalStepSize=_fmt(model.sample_time))
-    units = _units(model)
-    if units:
-        ud = ET.SubElement(root, "UnitDefinitions")
-        for u in units:
-            ET.SubElement(ud, "Unit", name=u)
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time),
-                  stepSize=_fmt(model.sample_time))
+    _units_and_experiment(root, model, stop_time)
     mv = ET.SubElement(root, "ModelVariables")
     for v in model.variables:
         attrs = dict(name=v.name, valueReference=str(v.vr))
@@ -112,13 +117,7 @@ def fmi2_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
         ET.SubElement(root, "CoSimulation", modelIdentifier=model_id, canHandleVariableCommunicationStepSize="true",
                       providesDirectionalDerivative="true", canGetAndSetFMUstate="false",
                       canSerializeFMUstate="false")
-    units = _units(model)
-    if units:
-        ud = ET.SubElement(root, "UnitDefinitions")
-        for u in units:
-            ET.SubElement(ud, "Unit", name=u)
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time),
-                  stepSize=_fmt(model.sample_time))
+    _units_and_experiment(root, model, stop_time)
     mv = ET.SubElement(root, "ModelVariables")
     listed = [v for v in model.variables if v.kind != "time"]
     index = {v.vr: k + 1 for k, v in enumerate(listed)}
