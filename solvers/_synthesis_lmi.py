@@ -300,7 +300,7 @@ class GammaSearch:
 _LADDER = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 
 
-def _initial_scale(modes, probs, solver, start, out: GammaSearch):
+def _initial_scale(modes, probs, solver, start, out: GammaSearch, tight: bool = False):
     """A first solution of Eq 5.13, accurate or not, to balance from.
 
     The disturbance is normalized by γ₀ from a ladder of scales (the warm
@@ -311,7 +311,7 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch):
     ladder = _LADDER if start is None or not np.isfinite(start[1]) else (start[1],) + _LADDER
     sol = None
     for g0 in ladder:
-        sol = min_gamma(transform(modes, T0, g0), probs, solver)
+        sol = min_gamma(transform(modes, T0, g0), probs, solver, tight=tight)
         out.solves += 1
         if sol.Y is not None and np.isfinite(sol.g) and sol.g > 0:
             return T0, g0, sol
@@ -322,31 +322,44 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch):
     return None
 
 
-def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
-    """Minimize γ², re-balancing (X, Y) and re-normalizing w until the solver
-    reports an accurate optimum at g ≈ 1 in the current coordinates."""
-    first = _initial_scale(modes, probs, solver, start, out)
+def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch, tight: bool = False):
+    """Minimize γ², re-balancing (X, Y) and re-normalizing w until two
+    successive accurate optima in the current coordinates agree to
+    gamma_tol/4.
+
+    The working tolerances (``tight=False``, 1e-8) suffice: after one
+    balancing step the solver reports an accurate optimum on every plant of
+    §5.7 except right at p*, where the tight ones (1e-10) are needed and
+    the margin root search of :func:`_bisect` takes over if they stall.
+    Some directions of X and Y do not affect γ (the uncontrollable, shifted
+    leader of §5.7.2), so they drift between solves while γ does not.
+    """
+    first = _initial_scale(modes, probs, solver, start, out, tight)
     if first is None:
         return None
     T0, g0, sol = first
     T, gam = T0, g0 * np.sqrt(sol.g)
-    best, misses = None, 0
+    best, misses, prev_ok = None, 0, False
     for _ in range(8):
         T = T @ balancing_transform(sol.X, sol.Y)
-        sol = min_gamma(transform(modes, T, gam), probs, solver)
+        sol = min_gamma(transform(modes, T, gam), probs, solver, tight=tight)
         out.solves += 1
         if sol.Y is None or not sol.g > 0:
             break
         new = gam * np.sqrt(sol.g)
-        misses = 0 if sol.status == "optimal" else misses + 1
+        ok = sol.status == "optimal"
+        misses = 0 if ok else misses + 1
         if misses >= 2 and best is None:
             gam = new
             break                       # stalled: leave it to the margin root search
-        if sol.status == "optimal":
+        if ok:
             sig = max(np.linalg.eigvalsh(_sym(sol.X))[-1], np.linalg.eigvalsh(_sym(sol.Y))[-1])
-            best = (new, T.copy(), sig, sol.solver_status)
-            if abs(np.sqrt(sol.g) - 1) < 0.1 * gamma_tol:
+            converged = prev_ok and abs(new / gam - 1) < 0.25 * gamma_tol
+            if best is None or new <= best[0] or converged:
+                best = (new, T.copy(), sig, sol.solver_status)
+            if converged:
                 break
+        prev_ok = ok
         gam = new
     if best is None:
         out.message = f"{solver} never reached an accurate optimum of Eq 5.13 (last: {sol.solver_status})"
@@ -435,17 +448,26 @@ def central_controller(modes, probs, T, gamma, solver="CLARABEL", sigma_max=None
     Solved in the balanced coordinates x = T x̃ and mapped back
     (A_c = T Ã_c T⁻¹, B_c = T B̃_c, C_c = C̃_c T⁻¹), so x_c has the meaning of
     the thesis' reconstruction (≈ −x on §5.7.1) whatever the scaling.
-    Returns (Ac, Bc, Cc, ok, solves).
+
+    The cap X, Y ≤ bound·I keeps the centre finite where the optimal set is
+    unbounded; it starts at 10·σ_max (σ_max: the largest eigenvalue of X, Y at
+    the optimum) and grows until the margin is positive.  A point the solver
+    calls inaccurate is used when its margin is positive: the caller's
+    independent closed-loop check decides.  Returns (Ac, Bc, Cc, ok, solves).
     """
     m2 = transform(modes, T, gamma)
-    bound = 1e4 if sigma_max is None else max(10.0, 100.0 * sigma_max)
-    sol = max_margin(m2, probs, 1.0, bound, solver)
-    if sol.status != "optimal":
-        return None, None, None, False, 1
-    Y, X = _sym(sol.Y), _sym(sol.X)
-    Mc = np.linalg.cond(np.linalg.inv(Y) - X)
-    if not np.isfinite(Mc) or Mc > 1e12:
-        return None, None, None, False, 1
-    Ac, Bc, Cc = reconstruct(sol, m2)
-    Ti = np.linalg.inv(T)
-    return [T @ a @ Ti for a in Ac], [T @ b for b in Bc], [c @ Ti for c in Cc], True, 1
+    base = 100.0 if sigma_max is None else max(1.0, float(sigma_max))
+    solves = 0
+    for factor in (10.0, 100.0, 1000.0):
+        sol = max_margin(m2, probs, 1.0, max(10.0, factor * base), solver)
+        solves += 1
+        if sol.Y is None or not np.isfinite(sol.margin) or not sol.margin > 0:
+            continue
+        Y, X = _sym(sol.Y), _sym(sol.X)
+        Mc = np.linalg.cond(np.linalg.inv(Y) - X)
+        if not np.isfinite(Mc) or Mc > 1e12:
+            continue
+        Ac, Bc, Cc = reconstruct(sol, m2)
+        Ti = np.linalg.inv(T)
+        return [T @ a @ Ti for a in Ac], [T @ b for b in Bc], [c @ Ti for c in Cc], True, solves
+    return None, None, None, False, solves
