@@ -59,21 +59,58 @@ def t54():
     return f"|B_c0| = {e1:.1g}; C_c0 vs C_c1 {e2:.1e}; A_c0 {e3:.1e}; A_c1 {e4:.1e} (relative)", ok
 
 
-def t55():
-    # T = 0.02 s makes the Eq 5.13 LMI too ill-conditioned to finish here in reasonable time (a single
-    # point ran > 12 min on 2 cores); the knee's leftward shift is reproduced between T = 0.1 and 0.2 s.
-    if os.environ.get("MESHFLIGHT_REPRODUCE_SLOW") != "1":
-        return ("not computed by default: each §5.7.2 synthesis point takes minutes to tens of minutes on "
-                "2 cores; set MESHFLIGHT_REPRODUCE_SLOW=1 to run it"), None
+FIG55_T = (0.02, 0.05, 0.1, 0.2)
+FIG55_P = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95)
+
+
+def fig55_curve(T: float, ps=FIG55_P) -> tuple[list, bool]:
+    """Normalized γ(p)/γ(0) of §5.7.2 at sample time T (FOH plant, shift 0.1 rad/s)."""
     from meshflight.solvers.synthesis import loss_sweep
     from meshflight.solvers.thesis_examples import vehicle_following_example
-    out = {}
-    for T in (0.1, 0.2):
-        sw = loss_sweep(lambda p, T=T: vehicle_following_example(p, T), [0.0, 0.8])
-        out[T] = float(sw.normalized[1]) if all(sw.verified) else float("nan")
-    ok = bool(out[0.2] > out[0.1] >= 1.0)
-    return (f"γ(0.8)/γ(0): {out[0.1]:.2f} at T = 0.1 s, {out[0.2]:.2f} at T = 0.2 s (knee moves left); "
-            "T = 0.02 s not computed (LMI too slow)"), ok
+    sw = loss_sweep(lambda p: vehicle_following_example(p, T), list(ps))
+    return [float(v) for v in sw.normalized], bool(all(sw.verified))
+
+
+def knee(ps, normalized, level: float = 2.0) -> float:
+    """Loss probability where the normalized curve first crosses ``level``
+    (linear interpolation; 1.0 if it never does)."""
+    for k in range(1, len(ps)):
+        a, b = normalized[k - 1], normalized[k]
+        if b >= level:
+            if not np.isfinite(b):
+                return float(ps[k - 1])
+            return float(ps[k - 1] + (level - a) / (b - a) * (ps[k] - ps[k - 1]))
+    return 1.0
+
+
+def t55():
+    # the four curves are independent: one process each (2 cores: ≈ 1 min)
+    from concurrent.futures import ProcessPoolExecutor
+    workers = max(1, min(len(FIG55_T), os.cpu_count() or 1))
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            res = list(ex.map(fig55_curve, FIG55_T))
+    else:
+        res = [fig55_curve(T) for T in FIG55_T]
+    curves = {T: c for T, (c, _) in zip(FIG55_T, res)}
+    verified = all(v for _, v in res)
+    knees = {T: knee(FIG55_P, c) for T, c in curves.items()}
+    try:
+        from meshflight.solvers.synthesis import plot_loss_curve
+        plot_loss_curve([list(FIG55_P)] * len(FIG55_T), [curves[T] for T in FIG55_T],
+                        os.path.join(_figdir(), "ch5_fig5_5.png"),
+                        title="§5.7.2: normalized H∞ vs loss probability (Fig 5.5)",
+                        labels=[f"T = {T:g} s" for T in FIG55_T], ylim=(0.9, 6))
+    except Exception:  # noqa: BLE001 - the figure is a courtesy
+        pass
+    i9 = FIG55_P.index(0.9)
+    ks = [knees[T] for T in FIG55_T]
+    ok = bool(verified and curves[0.02][i9] < 2.0 and all(a > b for a, b in zip(ks, ks[1:]))
+              and all(np.all(np.diff(c) >= -1e-3) for c in curves.values()))
+    return (f"γ(0.9)/γ(0) = {curves[0.02][i9]:.2f} at T = 0.02 s; knee (γ/γ(0) = 2) at p = "
+            + ", ".join(f"{knees[T]:.2f}" for T in FIG55_T)
+            + f" for T = {', '.join(f'{T:g}' for T in FIG55_T)} s; "
+            f"{'all verified' if verified else 'NOT all verified'}"), ok
 
 
 TARGETS = [
@@ -87,6 +124,6 @@ TARGETS = [
            "structure", t54, "meshflight synthesize topologies/thesis/ch5_second_order.toml --loss 0.12 -o c.toml",
            "2 %"),
     Target("5.5", "§5.7.2 (Fig 5.5): good up to p ≈ 0.9 at T = 0.02 s; knee moves left as T grows", "curve", t55,
-           "meshflight synthesize topologies/thesis/ch5_vehicle_following.toml --set sample_time=0.2 --loss 0:0.8:2",
+           "meshflight synthesize topologies/thesis/ch5_vehicle_following.toml --set sample_time=0.02 --loss 0:0.95:20",
            "shape"),
 ]

@@ -13,6 +13,7 @@ maps the results back.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -53,8 +54,12 @@ def solver_options(solver: str, tight: bool) -> dict:
 
 
 def _solve(prob: cp.Problem, solver: str, tight: bool) -> str:
+    """Solve and return cvxpy's status; an inaccurate solution is not warned
+    about (the callers classify it, and every controller is checked anyway)."""
     try:
-        prob.solve(solver=solver, **solver_options(solver, tight))
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            prob.solve(solver=solver, **solver_options(solver, tight))
     except cp.error.SolverError:
         return "solver_error"
     return prob.status

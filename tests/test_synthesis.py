@@ -208,13 +208,48 @@ def test_vehicle_following_plant():
     assert np.allclose(sorted(np.linalg.eigvals(lead).real)[1:], np.exp(-0.1 * 0.1), atol=1e-9)
 
 
-def test_vehicle_following_nominal_verified():
-    # §5.7.2 at p = 0, T = 0.1 s: the minimization stalls on this plant (unbounded
-    # optimal set), the margin root search must still give a verified controller.
-    # γ(0) = 1.0456 measured here (FOH, shift 0.1 rad/s); no thesis value printed.
-    r = hinf_synthesis(vehicle_following_example(0.0, 0.1))
+def _strictly_proper_hinf_optimum(mats):
+    """Optimal ‖·‖∞ of one LTI mode over strictly proper controllers, independently of
+    Eq 5.13: delay the measurement by one step (u = C_c x_c is K(z) = z⁻¹K'(z), K' proper),
+    map z = (1 + s)/(1 − s) (the bilinear map keeps the H∞ norm and the controller class)
+    and let slycot SB10AD (python-control's hinfsyn) find the continuous-time optimum."""
+    import control as ct
+    A, B1, B2, C1, D11, D12, C2, D21 = mats
+    n, nw, nu, nz, ny = A.shape[0], B1.shape[1], B2.shape[1], C1.shape[0], C2.shape[0]
+    Aa = np.block([[A, np.zeros((n, ny))], [C2, np.zeros((ny, ny))]])
+    B = np.hstack([np.vstack([B1, D21]), np.vstack([B2, np.zeros((ny, nu))])])
+    C = np.vstack([np.hstack([C1, np.zeros((nz, ny))]), np.hstack([np.zeros((ny, n)), np.eye(ny)])])
+    D = np.block([[D11, D12], [np.zeros((ny, nw)), np.zeros((ny, nu))]])
+    M = np.linalg.inv(np.eye(n + ny) + Aa)
+    P = ct.ss((Aa - np.eye(n + ny)) @ M, np.sqrt(2) * M @ B, np.sqrt(2) * C @ M, D - C @ M @ B)
+    return ct.hinfsyn(P, ny, nu)[2]
+
+
+@pytest.mark.parametrize("build", [lambda: second_order_example(0.0),
+                                   lambda: vehicle_following_example(0.0, 0.1),
+                                   lambda: vehicle_following_example(0.0, 0.02)],
+                         ids=["5.7.1", "5.7.2-T0.1", "5.7.2-T0.02"])
+def test_nominal_gamma_against_slycot_sb10ad(build):
+    # at p = 0 only the "received" mode occurs and Theorem 5.4 is the standard discrete H∞
+    # problem over strictly proper controllers: the LMI optimum must equal SB10AD's
+    # (measured: 11.52437, 1.045532, 0.968924) and the controller must achieve it
+    plant = build()
+    ref = _strictly_proper_hinf_optimum(plant.modes()[1])
+    r = hinf_synthesis(plant)
     assert r.status == "success" and r.verified, r.message
-    assert r.gamma_lmi == pytest.approx(1.0456, rel=1e-3)
+    assert r.gamma_lmi == pytest.approx(ref, rel=2e-4)
+    assert r.closed_loop_gamma == pytest.approx(ref, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_vehicle_following_methods_agree():
+    # ≈ 40 s (the margin root search takes ~15 solves); §5.7.2 at p = 0.5, T = 0.1 s: the minimization and the margin root search are two
+    # different searches on Eq 5.13 and must land on the same γ
+    plant = vehicle_following_example(0.5, 0.1)
+    a = hinf_synthesis(plant, method="minimize")
+    b = hinf_synthesis(plant, method="bisection")
+    assert a.verified and b.verified and a.method == "minimize" and b.method == "bisection"
+    assert a.gamma_lmi == pytest.approx(b.gamma_lmi, rel=3e-4)
 
 
 @pytest.mark.slow

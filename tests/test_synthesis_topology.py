@@ -87,12 +87,10 @@ def test_missing_slot_and_d22_errors(tmp_path):
         generalized_plant(mf.load(str(p)), 0.1)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(reason="the Eq 5.13 LMI of the ZOH topology plant at T = 0.1 s ends in numerical trouble "
-                          "(26 min on 2 cores); known open problem of the synthesis, see the issue note", strict=False)
 def test_vehicle_following_controller_cosimulated_with_losses(tmp_path):
-    # §5.7.2 from the topology (ZOH at T = 0.1 s, leader poles at s = -0.1): synthesize at p = 0.3 and
-    # check the closed loop is SMS and its co-simulated spacing error stays bounded under random losses
+    # issue 5 acceptance, §5.7.2 from the topology (ZOH at T = 0.1 s, leader poles at s = -0.1):
+    # synthesize at p = 0.3, check the closed loop is SMS (Theorem 5.2 via sms) and that the
+    # co-simulated spacing error stays bounded and decays under random Bernoulli losses (≈ 15 s)
     d = mf.load(path("thesis/ch5_vehicle_following.toml"))
     r = hinf_synthesis(generalized_plant(d, 0.3))
     assert r.status == "success" and r.verified
@@ -104,4 +102,6 @@ def test_vehicle_following_controller_cosimulated_with_losses(tmp_path):
     for seed in range(5):
         run = mf.simulate(closed, 60.0, seed=seed, record=["e.e"])
         e = run["e.e"]
+        lost = np.mean(run["ch.theta"] == 0)
+        assert 0.2 < lost < 0.4                              # Bernoulli losses at p = 0.3 happened
         assert np.max(np.abs(e)) < 10 and abs(e[-1]) < 0.05 * abs(e[0])
