@@ -209,14 +209,21 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
             held_rows.append(lay.port_y[src].start + c)
         nh = len(held_rows)
         N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(clay.n_u, nh))
-        # rows of E for C-set inputs
+        # rows of E for C-set inputs; C-set outputs replaced by w (F), as in the full solve above
         Ec = np.zeros((clay.n_u, nw))
+        Fc = np.zeros((clay.n_y, nw))
+        rep_c = np.zeros(clay.n_y, bool)
+        Ed, Fd = E.toarray(), F.toarray()
         for b in cset:
-            Ec[clay.u[b.name]] = E.toarray()[lay.u[b.name]]
-        HY = (CS["D"] @ N).toarray()
-        CYx = solve_outputs(CS["D"], CM, CS["Cc"])
-        CYh = solve_outputs(CS["D"], CM, HY)
-        CYw = solve_outputs(CS["D"], CM, CS["D"] @ sp.csr_matrix(Ec))
+            Ec[clay.u[b.name]] = Ed[lay.u[b.name]]
+            Fc[clay.y[b.name]] = Fd[lay.y[b.name]]
+            rep_c[clay.y[b.name]] = replaced[lay.y[b.name]]
+        keep_c = sp.diags((~rep_c).astype(float))
+        Dc_, Cc_ = keep_c @ CS["D"], keep_c @ CS["Cc"]
+        HY = (Dc_ @ N).toarray()
+        CYx = solve_outputs(Dc_, CM, Cc_)
+        CYh = solve_outputs(Dc_, CM, HY)
+        CYw = solve_outputs(Dc_, CM, (Dc_ @ sp.csr_matrix(Ec)).toarray() + Fc)
         BM = (CS["Bc"] @ CM).toarray()
         Ac = CS["Acc"].toarray() + BM @ CYx
         Bh = BM @ CYh + (CS["Bc"] @ N).toarray()

@@ -120,6 +120,26 @@ def test_continuous_linearization_matches_hand_transfer_functions():
             assert G[i, 0] == pytest.approx(want, rel=1e-9)
 
 
+def test_sampled_linearization_with_w_at_source_outputs_is_the_zoh_model():
+    # w enters at source outputs ("u1.y", "d2.y") that feed continuous LTI blocks: the sampled
+    # model must be python-control's ZOH discretization of the hand-built two-car model
+    # (regression: these columns of B came out zero)
+    tau, leak, T = 0.1, 0.1, 0.1
+    car = lambda eps: np.array([[-eps, 1, 0], [0, -eps, 1], [0, 0, -1 / tau]])
+    b = np.array([[0], [0], [1 / tau]])
+    A = np.block([[car(leak), np.zeros((3, 3))], [np.zeros((3, 3)), car(0.0)]])
+    B = np.block([[b, np.zeros((3, 2))], [np.zeros((3, 1)), 0.1 * b, b]])   # w = [u1, d2], u
+    C = np.array([[1.0, 0, 0, -1, 0, 0]])                                    # e = x1 - x2
+    ref = ct.c2d(ct.ss(A, B, C, 0), T, "zoh")
+    d = mf.load(path("thesis/ch5_vehicle_following.toml"))
+    m = mf.linearize(d, inputs=["u1.y", "d2.y", "control.u"], outputs=["e.e"])
+    assert m.dt == T
+    for k in range(m.n_modes):
+        for w in (0.05, 0.7, 3.0, 20.0):
+            z = np.exp(1j * w * T)
+            assert np.allclose(m.mode(k)(z), ref(z), rtol=1e-8, atol=1e-12)
+
+
 def test_loss_sweep_without_channel_is_an_error():
     with pytest.raises(mf.MeshflightError, match="no Bernoulli channel"):
         with_loss_probability(mf.linearize(mf.load(path("thesis/ch2_predecessor.toml"))), 0.5)
