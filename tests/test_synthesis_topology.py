@@ -12,7 +12,7 @@ import meshflight as mf
 from meshflight.solvers import hinf_norm, sms
 from meshflight.solvers.plant import generalized_plant
 from meshflight.solvers.synthesis import hinf_synthesis
-from meshflight.solvers.thesis_examples import second_order_example
+from meshflight.solvers.thesis_examples import second_order_example, vehicle_following_example
 from meshflight.topologies import path
 
 SECOND = path("thesis/ch5_second_order.toml")
@@ -26,6 +26,23 @@ def test_plant_from_topology_equals_the_thesis_plant(p):
         for i in range(2):
             np.testing.assert_allclose(getattr(a, name)[i], getattr(b, name)[i], atol=1e-14)
     np.testing.assert_allclose(a.P, [p, 1 - p])
+
+
+@pytest.mark.parametrize("T", [0.1, 0.02])
+def test_vehicle_following_plant_from_topology_equals_eq_5_19(T):
+    # §5.7.2: the topology's plant (the co-simulation's ZOH) against Eq 5.19 built by hand with the
+    # same discretization, per mode, as transfer functions from [w; u] to [z; y] (state bases may differ)
+    import control as ct
+    a = generalized_plant(mf.load(path("thesis/ch5_vehicle_following.toml"), overrides={"sample_time": T}), 0.3)
+    b = vehicle_following_example(0.3, T, discretization="zoh")
+    np.testing.assert_allclose(a.P, b.P)
+    for i in range(2):
+        sa, sb = (ct.ss(q.A[i], np.hstack([q.B1[i], q.B2[i]]), np.vstack([q.C1[i], q.C2[i]]),
+                        np.block([[q.D11[i], q.D12[i]], [q.D21[i], np.zeros((q.ny, q.nu))]]), T)
+                  for q in (a, b))
+        for w in (0.05, 1.0, 10.0):
+            z = np.exp(1j * w * T)
+            np.testing.assert_allclose(sa(z), sb(z), rtol=1e-7, atol=1e-10)
 
 
 def test_synthesize_cli_json_and_controller_topology(tmp_path):
