@@ -252,9 +252,8 @@ def test_vehicle_following_methods_agree():
     assert a.gamma_lmi == pytest.approx(b.gamma_lmi, rel=3e-4)
 
 
-@pytest.mark.slow
 def test_vehicle_following_T01_shape():
-    # ≈ 2–3 min: each §5.7.2 point is a 48×48 LMI solved 15–20 times
+    # ≈ 15 s: each §5.7.2 point is a 48×48 LMI solved 4–8 times
     # targets 5.5 / thesis Fig 5.5 at T = 0.1 s: normalized γ ≥ 1, increasing, knee
     # (design: 1.07 at p=0.5, 2.5 at 0.8, 3.8 at 0.9 with ZOH and a 1e-3 pole scaling;
     # FOH and the continuous-time shift change the numbers, so only the shape is asserted)
@@ -268,6 +267,7 @@ def test_vehicle_following_T01_shape():
 
 @pytest.mark.slow
 def test_fig_5_5_all_sample_times():
+    # ≈ 2 min (24 points)
     # targets 5.5 / thesis Fig 5.5: good up to p ≈ 0.9 at T = 0.02 s; knee moves left as T grows
     ps = [0.0, 0.5, 0.7, 0.8, 0.9, 0.95]
     curves = {}
@@ -277,6 +277,10 @@ def test_fig_5_5_all_sample_times():
         assert np.all(np.diff(sw.normalized) >= -1e-3) and np.all(sw.normalized >= 1 - 1e-3)
         curves[T] = dict(zip(ps, sw.normalized))
     assert curves[0.02][0.9] < 2.0                 # "good up to p ≈ 0.9 at T = 0.02 s"
+    assert curves[0.02][0.95] > 1.4 * curves[0.02][0.9]   # "... rapidly degrades above 0.9"
+    from meshflight.targets_ch5 import knee
+    knees = [knee(ps, [curves[T][p] for p in ps]) for T in (0.02, 0.05, 0.1, 0.2)]
+    assert knees[0] > 0.9 and all(a > b for a, b in zip(knees, knees[1:]))   # the knee moves left
     for a, b in [(0.02, 0.05), (0.05, 0.1), (0.1, 0.2)]:
         for p in (0.7, 0.8, 0.9):
             assert curves[b][p] > curves[a][p]     # longer T: worse at the same p
