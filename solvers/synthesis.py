@@ -200,6 +200,24 @@ class MJLSControllerMatrices:
     def n_c(self) -> int:
         return self.Ac[0].shape[0]
 
+    def with_input_map(self, M) -> "MJLSControllerMatrices":
+        """The same controller reading y through a map: B_c,i ← B_c,i M_i.
+
+        For a controller designed on a measurement y_d = M y (e.g. relative
+        coordinates, :data:`~meshflight.solvers.thesis_examples.RELATIVE_INPUT_MAP`)
+        that must run where the loop provides y.  ``M`` is one matrix or one per mode.
+        """
+        Ms = [np.atleast_2d(np.asarray(m, dtype=float)) for m in
+              (M if isinstance(M, (list, tuple)) else [M] * self.n_modes)]
+        if len(Ms) != self.n_modes:
+            raise MeshflightError(f"with_input_map: {len(Ms)} maps for {self.n_modes} modes")
+        for i, (b, m) in enumerate(zip(self.Bc, Ms)):
+            if m.shape[0] != b.shape[1]:
+                raise MeshflightError(f"with_input_map: the map of mode {i} has {m.shape[0]} rows, "
+                                      f"the controller reads {b.shape[1]} signals")
+        return MJLSControllerMatrices([a.copy() for a in self.Ac], [b @ m for b, m in zip(self.Bc, Ms)],
+                                      [c.copy() for c in self.Cc], self.dt)
+
     def mode(self, i: int):
         """Controller of mode i as a python-control ``StateSpace`` (D_c = 0)."""
         import control as ct

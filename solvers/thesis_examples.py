@@ -13,7 +13,7 @@ from meshflight.errors import MeshflightError
 from .synthesis import GeneralizedPlant
 
 __all__ = ["second_order_example", "vehicle_following_example", "SECOND_ORDER_A",
-           "vehicle_model"]
+           "vehicle_model", "relative_following_example", "RELATIVE_INPUT_MAP"]
 
 #: A of the randomly generated second-order model of §5.7.1 (eigenvalues −1.3739, 2.0946).
 SECOND_ORDER_A = np.array([[-0.2656, -2.2023], [-1.1878, 0.9863]])
@@ -95,6 +95,60 @@ def vehicle_following_example(p: float, T: float, shift: float = 0.1, *, tau: fl
     D21 = np.block([[np.zeros((3, 2)), eps_n * np.eye(3), Z3],
                     [np.zeros((3, 2)), Z3, eps_n * np.eye(3)]])
     return GeneralizedPlant.with_measurement_loss(A, B1, B2, C1, D11, D12, C2, D21, p, T,
+                                                  lost_rows=[0, 1, 2])
+
+
+#: Measurement map of :func:`relative_following_example` from the two-car loop's
+#: y = [x̄₁ (over the link); x̄₂]: y_rel = M y = [x̄₁ − x̄₂; a₂].
+RELATIVE_INPUT_MAP = np.block([[np.eye(3), -np.eye(3)], [np.zeros((1, 5)), np.ones((1, 1))]])
+
+
+def relative_following_example(p: float, T: float, *, tau: float = 0.1, eps_u: float = 1.0,
+                               eps_d: float = 0.1, eps_n: float = 0.1,
+                               discretization: str = "zoh") -> GeneralizedPlant:
+    """Vehicle following of §5.7.2 in relative coordinates: no pole shift needed.
+
+    Eq 5.19 carries the leader's absolute position and velocity, two
+    integrators that u₂ cannot move, so the thesis shifts them inside the unit
+    circle; a controller designed that way expects the leader to coast back to
+    rest and falls behind a leader that keeps its speed.  Here the state is
+    x = [r; a₂] with r = x̄₁ − x̄₂ (spacing error, relative velocity, relative
+    acceleration) and a₂ the follower's acceleration::
+
+        r̈_pos = r_acc,   τ ṙ_acc + r_acc = u₁ − u₂ − ε_d d₂,   τ ȧ₂ + a₂ = u₂ + ε_d d₂
+
+    Every mode left is controllable from u₂, so no shift is needed.  w = [u₁, d₂,
+    n₁ (3), n₂ (3)] as in Eq 5.19, z = [r_pos; ε_u u₂],
+    y = [θ(r + ε_n(n₁ − n₂)); a₂ + ε_n n₂,acc]: the same information as
+    Eq 5.19's y = [θ(x̄₁ + ε_n n₁); x̄₂ + ε_n n₂], less the follower's absolute
+    position and velocity, which do not matter for the spacing.  A controller
+    designed on this plant runs on the two-car loop through
+    ``controller.with_input_map(RELATIVE_INPUT_MAP)``.  ``discretization``:
+    "zoh" (default, the co-simulation's) or "foh".
+    """
+    _check_p(p)
+    if tau <= 0 or T <= 0:
+        raise MeshflightError(f"relative_following_example: tau and T must be positive, got {tau}, {T}")
+    if discretization not in ("foh", "zoh"):
+        raise MeshflightError(f"relative_following_example: discretization must be 'foh' or 'zoh', "
+                              f"got {discretization!r}")
+    Ac = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0],
+                   [0.0, 0.0, -1.0 / tau, 0.0], [0.0, 0.0, 0.0, -1.0 / tau]])
+    # inputs [u1, d2, u2]
+    Bc = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                   [1.0 / tau, -eps_d / tau, -1.0 / tau], [0.0, eps_d / tau, 1.0 / tau]])
+    Ad, Bd, *_ = ss.cont2discrete((Ac, Bc, np.eye(4), np.zeros((4, 3))), T, method=discretization)
+    B1 = np.hstack([Bd[:, :2], np.zeros((4, 6))])
+    B2 = Bd[:, 2:]
+    C1 = np.array([[1.0, 0, 0, 0], [0, 0, 0, 0]])
+    D11 = np.zeros((2, 8))
+    D12 = np.array([[0.0], [eps_u]])
+    C2 = np.eye(4)
+    D21 = np.zeros((4, 8))
+    D21[:3, 2:5] = eps_n * np.eye(3)
+    D21[:3, 5:8] = -eps_n * np.eye(3)
+    D21[3, 7] = eps_n
+    return GeneralizedPlant.with_measurement_loss(Ad, B1, B2, C1, D11, D12, C2, D21, p, T,
                                                   lost_rows=[0, 1, 2])
 
 

@@ -290,3 +290,15 @@ def test_plot_loss_curve(tmp_path, sweep_571):
     path = plot_loss_curve(sweep_571.p, sweep_571.normalized, tmp_path / "fig53.png",
                            "Fig 5.3")
     assert (tmp_path / "fig53.png").stat().st_size > 1000 and path
+
+
+def test_with_input_map_checks_sizes():
+    from meshflight.solvers.synthesis import MJLSControllerMatrices
+    c = MJLSControllerMatrices([np.eye(2)] * 2, [np.ones((2, 3))] * 2, [np.ones((1, 2))] * 2, 0.1)
+    M = np.arange(12.0).reshape(3, 4)
+    m = c.with_input_map(M)
+    assert np.allclose(m.Bc[1], np.ones((2, 3)) @ M) and m.Bc[1].shape == (2, 4)
+    with pytest.raises(MeshflightError, match="has 4 rows"):
+        c.with_input_map(np.ones((4, 4)))
+    with pytest.raises(MeshflightError, match="3 maps for 2 modes"):
+        c.with_input_map([M] * 3)

@@ -12,7 +12,8 @@ import meshflight as mf
 from meshflight.solvers import hinf_norm, sms
 from meshflight.solvers.plant import generalized_plant
 from meshflight.solvers.synthesis import hinf_synthesis
-from meshflight.solvers.thesis_examples import second_order_example, vehicle_following_example
+from meshflight.solvers.thesis_examples import (RELATIVE_INPUT_MAP, relative_following_example,
+                                                second_order_example, vehicle_following_example)
 from meshflight.topologies import path
 
 SECOND = path("thesis/ch5_second_order.toml")
@@ -122,3 +123,59 @@ def test_vehicle_following_controller_cosimulated_with_losses(tmp_path):
         lost = np.mean(run["ch.theta"] == 0)
         assert 0.2 < lost < 0.4                              # Bernoulli losses at p = 0.3 happened
         assert np.max(np.abs(e)) < 10 and abs(e[-1]) < 0.05 * abs(e[0])
+    # the caveat of the pole shift: the same controller behind a real leader (no shift) that
+    # accelerates to 20 m/s (Eq 2.8) falls far behind, it expects the leader to coast back to rest
+    run = mf.simulate(_moving_leader(out, tmp_path, leak=0.0), 60.0, seed=0, record=["e.e", "v1.velocity"])
+    assert run["v1.velocity"][-1] == pytest.approx(20.0, rel=1e-6) and abs(run["e.e"][-1]) > 50
+
+
+def _moving_leader(topo, tmp_path, leak):
+    """The closed-loop topology with the leader driven by the Eq 2.8 trapezoid (0 → 20 m/s)."""
+    text = open(topo).read().replace('type = "Constant"\nparams = { value = 0.0, unit = "m/s2" }',
+                                     'type = "LeadAcceleration"\nparams = { unit = "m/s2" }', 1)
+    assert "LeadAcceleration" in text
+    moving = tmp_path / "moving.toml"
+    moving.write_text(text)
+    return mf.load(str(moving), overrides={"v1.leak": leak})
+
+
+def test_relative_plant_equals_the_two_car_model():
+    # relative_following_example against python-control's ZOH model of the two unshifted cars:
+    # transfer functions from u1, d2 (ε_d = 0.1) and u2 to the spacing error x1 − x2
+    import control as ct
+    T, tau = 0.1, 0.1
+    car = np.array([[0, 1, 0], [0, 0, 1], [0, 0, -1 / tau]])
+    b = np.array([[0], [0], [1 / tau]])
+    A = np.block([[car, np.zeros((3, 3))], [np.zeros((3, 3)), car]])
+    B = np.block([[b, np.zeros((3, 2))], [np.zeros((3, 1)), 0.1 * b, b]])
+    ref = ct.c2d(ct.ss(A, B, [[1.0, 0, 0, -1, 0, 0]], 0), T, "zoh")
+    pl = relative_following_example(0.3, T)
+    rel = ct.ss(pl.A[1], np.hstack([pl.B1[1][:, :2], pl.B2[1]]), pl.C1[1][:1], 0, T)
+    for w in (0.05, 1.0, 10.0):
+        z = np.exp(1j * w * T)
+        np.testing.assert_allclose(rel(z), ref(z), rtol=1e-9)
+    assert np.allclose(np.abs(np.linalg.eigvals(pl.A[1])), [1, 1, np.exp(-1), np.exp(-1)])   # no shift
+
+
+def test_relative_design_follows_a_real_leader_under_losses(tmp_path):
+    # a controller designed in relative coordinates (no pole shift), deployed on the two-car topology
+    # with a real, unshifted leader: the closed loop the linearizer extracts from the topology is SMS and
+    # its H∞ norm is the synthesis' γ (the common motion is unobservable from z and reduced away);
+    # co-simulated through the Eq 2.8 manoeuvre with Bernoulli losses, the follower keeps up
+    import dataclasses
+    r = hinf_synthesis(relative_following_example(0.3, 0.1))
+    assert r.status == "success" and r.verified
+    d = mf.load(path("thesis/ch5_vehicle_following.toml"), overrides={"v1.leak": 0.0})
+    from meshflight.synthesize_cmd import controller_topology
+    out = tmp_path / "rel.toml"
+    controller_topology(d, dataclasses.replace(r, controller=r.controller.with_input_map(RELATIVE_INPUT_MAP)),
+                        str(out), 0.3)
+    m = mf.linearize(mf.load(str(out)))
+    assert sms(m)[0]
+    assert hinf_norm(m) == pytest.approx(r.closed_loop_gamma, rel=1e-3)
+    moving = _moving_leader(out, tmp_path, leak=0.0)
+    for seed in range(3):
+        run = mf.simulate(moving, 60.0, seed=seed, record=["e.e", "v1.velocity"])
+        assert 0.2 < np.mean(run["ch.theta"] == 0) < 0.4
+        assert run["v1.velocity"][-1] == pytest.approx(20.0, rel=1e-6)
+        assert np.max(np.abs(run["e.e"])) < 3.0 and abs(run["e.e"][-1]) < 1e-3
