@@ -17,6 +17,16 @@ from meshflight.errors import MeshflightError
 EXIT_USAGE = 2
 
 
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"--workers {text!r}: expected a whole number ≥ 0")
+    return n
+
+
 def _loss_spec(text: str):
     """Parse START:STOP:COUNT into a list of probabilities."""
     import numpy as np
@@ -98,6 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT", help="loss probabilities")
     s.add_argument("--report", metavar="DIR")
     s.add_argument("-o", "--output", metavar="CONTROLLER.toml", help="write the controller (largest p) as a topology")
+    s.add_argument("--workers", type=_workers, default=1, metavar="N",
+                   help="solve the loss probabilities in N local processes (0: one per core; default 1, "
+                        "which warm-starts each point from the previous one)")
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("export-fmu", help="export a block as an FMU")

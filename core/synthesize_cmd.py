@@ -20,20 +20,34 @@ from meshflight.errors import AnalysisError
 from meshflight.report import Section, StagedDir, write_report
 
 
-def synthesize_sweep(diagram, ps, progress=None):
-    """Synthesize at each p (increasing, warm-started); return rows and the results."""
+def synthesize_sweep(diagram, ps, progress=None, workers: int = 1):
+    """Synthesize at each p; return rows and the results.
+
+    ``workers`` = 1 solves in increasing p, each point warm-started from the
+    previous success; more (0: one per core) solves in local processes.
+    """
     from meshflight.solvers.plant import generalized_plant
     from meshflight.solvers.progress import Progress
     from meshflight.solvers.synthesis import hinf_synthesis
     order = sorted(set(float(p) for p in ps) | {0.0})
     bar = Progress("synthesis", len(order), enabled=progress)
     results, warm = {}, None
-    for k, p in enumerate(order):
-        r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm)
-        results[p] = r
-        if r.status == "success":
-            warm = r
-        bar.update(k + 1, f"p={p:.3g} γ={r.gamma:.4g}")
+    n = (os.cpu_count() or 1) if workers == 0 else workers
+    if n > 1 and len(order) > 1:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        plants = {p: generalized_plant(diagram, p) for p in order}
+        with ProcessPoolExecutor(max_workers=min(n, len(order))) as pool:
+            futs = {pool.submit(hinf_synthesis, plants[p]): p for p in order}
+            for k, f in enumerate(as_completed(futs)):
+                results[futs[f]] = r = f.result()
+                bar.update(k + 1, f"p={futs[f]:.3g} γ={r.gamma:.4g}")
+    else:
+        for k, p in enumerate(order):
+            r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm)
+            results[p] = r
+            if r.status == "success":
+                warm = r
+            bar.update(k + 1, f"p={p:.3g} γ={r.gamma:.4g}")
     bar.close()
     g0 = results[0.0].gamma if results[0.0].status == "success" else math.inf
     rows = []
@@ -122,7 +136,7 @@ def synthesize_command(diagram, args) -> int:
     if not bern:
         raise AnalysisError("synthesis needs a BernoulliChannel in the diagram (the lossy link)", file=diagram.source)
     ps = args.loss or [float(bern[0].params["p"])]
-    rows, results = synthesize_sweep(diagram, ps)
+    rows, results = synthesize_sweep(diagram, ps, workers=getattr(args, "workers", 1))
     staged = StagedDir(args.report) if args.report else None
     if staged:
         with staged as tmp:

@@ -80,20 +80,30 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
             bar.update(k + 1, f"p={p:.3g} gamma={r['gamma']:.4g}")
         bar.close()
     else:
-        jobs = [(m, p, channel, method, tol, None) for p in pts]
-        if hasattr(executor, "gather") and hasattr(executor, "map"):  # dask.distributed.Client
-            futs = executor.map(_point_star, jobs, pure=False)
-            rows = executor.gather(futs)
-        elif hasattr(executor, "map"):
-            rows = list(executor.map(_point_star, jobs))
-        else:
-            n = executor if isinstance(executor, int) else min(len(jobs), os.cpu_count() or 1)
-            with ProcessPoolExecutor(max_workers=n) as pool:
-                rows = list(pool.map(_point_star, jobs))
+        rows = map_jobs(_point_star, [(m, p, channel, method, tol, None) for p in pts], executor)
     g0 = rows[0]["gamma"]
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
     return rows[1:] if need0 else rows
+
+
+def map_jobs(fn, jobs: list, executor: Any) -> list:
+    """``[fn(job) for job in jobs]`` on an executor, in order.
+
+    ``executor``: ``"processes"`` or an int (a local process pool of that many
+    workers; ``"processes"`` uses one per core), a
+    ``concurrent.futures.Executor``, or a ``dask.distributed.Client``.
+    ``fn`` and the jobs must be picklable.
+    """
+    if hasattr(executor, "gather") and hasattr(executor, "map"):  # dask.distributed.Client
+        return list(executor.gather(executor.map(fn, jobs, pure=False)))
+    if hasattr(executor, "map"):
+        return list(executor.map(fn, jobs))
+    if executor == "processes" or (isinstance(executor, int) and not isinstance(executor, bool)):
+        n = executor if isinstance(executor, int) else (os.cpu_count() or 1)
+        with ProcessPoolExecutor(max_workers=max(1, min(n, len(jobs)))) as pool:
+            return list(pool.map(fn, jobs))
+    raise ValueError(f"executor must be 'processes', an int, an Executor or a dask Client, got {executor!r}")
 
 
 def crossover(rows: list[dict], level: float) -> float | None:

@@ -414,24 +414,36 @@ class LossSweep:
     results: list = field(repr=False, default_factory=list)
 
 
-def loss_sweep(build_plant: Callable[[float], GeneralizedPlant], ps: Sequence[float],
-               **synthesis_kw) -> LossSweep:
+def _synthesize_job(job):
+    plant, kw = job
+    return hinf_synthesis(plant, **kw)
+
+
+def loss_sweep(build_plant: Callable[[float], GeneralizedPlant], ps: Sequence[float], *,
+               executor=None, **synthesis_kw) -> LossSweep:
     """Synthesize at each loss probability p and normalize by γ(p = 0).
 
-    ``build_plant(p)`` returns the plant at loss probability p.  Points are
-    solved in increasing p, each warm-started from the previous feasible one;
-    after the first infeasible point the rest are reported infeasible only
-    if certified so.  γ(0) is computed if 0 is not among ``ps``.
+    ``build_plant(p)`` returns the plant at loss probability p.  Serially
+    (``executor=None``) points are solved in increasing p, each warm-started
+    from the previous feasible one.  ``executor`` ("processes", an int, a
+    ``concurrent.futures.Executor`` or a ``dask.distributed.Client``, see
+    :func:`meshflight.solvers.sweep.map_jobs`) solves them in parallel
+    without warm starts.  γ(0) is computed if 0 is not among ``ps``.
     """
     ps = np.asarray(ps, dtype=float)
     order = np.argsort(ps)
     results = [None] * ps.size
-    warm = None
-    for k in order:
-        r = hinf_synthesis(build_plant(float(ps[k])), warm_start=warm, **synthesis_kw)
-        results[k] = r
-        if r.status == "success":
-            warm = r
+    if executor is not None:
+        from .sweep import map_jobs
+        out = map_jobs(_synthesize_job, [(build_plant(float(p)), synthesis_kw) for p in ps], executor)
+        results = list(out)
+    else:
+        warm = None
+        for k in order:
+            r = hinf_synthesis(build_plant(float(ps[k])), warm_start=warm, **synthesis_kw)
+            results[k] = r
+            if r.status == "success":
+                warm = r
     zero = np.flatnonzero(ps == 0.0)
     if zero.size and results[zero[0]].status == "success":
         g0 = results[zero[0]].gamma

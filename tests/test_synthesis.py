@@ -302,3 +302,11 @@ def test_with_input_map_checks_sizes():
         c.with_input_map(np.ones((4, 4)))
     with pytest.raises(MeshflightError, match="3 maps for 2 modes"):
         c.with_input_map([M] * 3)
+
+
+def test_loss_sweep_on_an_executor_equals_the_serial_one(sweep_571):
+    sw = loss_sweep(second_order_example, [0.0, 0.05, 0.1], executor=2)
+    ref = dict(zip(sweep_571.p, sweep_571.normalized))
+    assert all(sw.verified)
+    for p, n in zip(sw.p, sw.normalized):
+        assert n == pytest.approx(ref[p], rel=3e-4)

@@ -179,3 +179,17 @@ def test_relative_design_follows_a_real_leader_under_losses(tmp_path):
         assert 0.2 < np.mean(run["ch.theta"] == 0) < 0.4
         assert run["v1.velocity"][-1] == pytest.approx(20.0, rel=1e-6)
         assert np.max(np.abs(run["e.e"])) < 3.0 and abs(run["e.e"][-1]) < 1e-3
+
+
+def test_parallel_synthesis_sweep_equals_the_serial_one():
+    from meshflight.synthesize_cmd import synthesize_sweep
+    d = mf.load(SECOND)
+    ps = [0.0, 0.05, 0.1]
+    serial, _ = synthesize_sweep(d, ps)
+    parallel, results = synthesize_sweep(d, ps, workers=2)
+    assert [r["p"] for r in parallel] == ps and all(r["verified"] for r in parallel)
+    for a, b in zip(serial, parallel):
+        assert b["gamma"] == pytest.approx(a["gamma"], rel=3e-4)   # both within gamma_tol of the LMI optimum
+    res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", SECOND, "--workers", "-1"],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "--workers" in res.stderr and len(res.stderr.strip().splitlines()) == 1
