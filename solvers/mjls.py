@@ -23,13 +23,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sps
-import scipy.sparse.linalg as spla
 
 from meshflight.errors import AnalysisError, MeshflightError, SolverError
 
-from . import _mjls_lowrank as _lr
 from . import _mjls_riccati as _ric
+from . import _mjls_structure as _st
+from ._mjls_structure import DENSE_SMS
 
 __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
            "second_moment_radius"]
@@ -232,87 +231,31 @@ class MJLS:
 
 # ---------------------------------------------------------------------------
 # Second-moment stability
-DENSE_SMS = 1200      # N·n² up to which the Kronecker matrix is formed
 SMS_MARGIN = 1e-9     # SMS iff radius < 1 − SMS_MARGIN (marginal systems are not SMS)
 
 
-def _congruence(a):
-    """S ↦ a S aᵀ for symmetric S; sparse products when a is large and sparse (UAV meshes: 1.4 % filled)."""
-    if a.shape[0] >= 200 and np.count_nonzero(a) < 0.05 * a.size:
-        s = sps.csr_matrix(a)
-        return lambda S: np.asarray(s @ np.asarray(s @ S).T)
-    return lambda S: a @ S @ a.T
-
-
-def second_moment_radius(m: MJLS) -> float:
+def second_moment_radius(m: MJLS, use_structure: bool = True) -> float:
     """Spectral radius of the second-moment operator of ``m``.
 
     With x(k+1) = A_θ(k) x(k) and V_j(k) = E[x(k)x(k)ᵀ 1{θ(k)=j}], the
     second moments obey V_j(k+1) = Σ_i p_ij A_i V_i(k) A_iᵀ, i.e.
     vec V(k+1) = (Pᵀ ⊗ I_{n²}) blkdiag(A_i ⊗ A_i) vec V(k) (Costa & Fragoso
     1993).  For i.i.d. modes the operator collapses to Σ_j p_j A_j ⊗ A_j on
-    S = Σ_j V_j (the operator of Theorem 5.2).  Dense eigenvalues for
-    N·n² ≤ 1200, ARPACK on the matrix-free map otherwise (restricted to
-    symmetric V, where the Perron eigenvalue lies; the i.i.d. map uses the
-    low-rank mode deviations and sparse products when it can).
+    S = Σ_j V_j (the operator of Theorem 5.2).
+
+    Parameters
+    ----------
+    m : MJLS
+        The system; only A_j and P matter.
+    use_structure : bool
+        When every A_j is block lower-triangular under one common
+        permutation (formation meshes: the strongly connected components of
+        the union sparsity graph), ρ is the largest radius of the diagonal
+        blocks' sub-MJLS, each computed alone (:mod:`._mjls_structure`, which
+        proves it).  False: the whole operator, dense eigenvalues for
+        N·n² ≤ 1200 and ARPACK on the matrix-free map otherwise.
     """
-    n = m.n_states
-    if m.is_iid:
-        modes = m._active()
-        p = [m.P[0, j] for j in modes]
-        A = [m.A[j] for j in modes]
-        if len(modes) == 1:
-            # one mode occurs: the operator is S ↦ A S Aᵀ, whose spectral radius is ρ(A)² exactly
-            return float(np.max(np.abs(np.linalg.eigvals(A[0])))) ** 2 if n else 0.0
-        size = n * n
-        factors = _lr.deviation_factors(A, p) if size > DENSE_SMS else None
-        if factors is not None:
-            # Σ p_j A_j S A_jᵀ = Ā S Āᵀ + Σ_j U_j (VᵀSV) U_jᵀ: one product instead of N.
-            U, V = factors
-            mean = _congruence(sum(pj * a for pj, a in zip(p, A)))
-
-            def op(v):
-                S = v.reshape(n, n)
-                S = 0.5 * (S + S.T)
-                Z = V.T @ S @ V
-                return (mean(S) + sum(u @ Z @ u.T for u in U)).reshape(-1)
-        else:
-            congs = [_congruence(a) for a in A]
-
-            def op(v):
-                S = v.reshape(n, n)
-                S = 0.5 * (S + S.T)
-                return sum(pj * c(S) for pj, c in zip(p, congs)).reshape(-1)
-
-        def dense():
-            return sum(pj * np.kron(a, a) for pj, a in zip(p, A))
-    else:
-        A, P, N = m.A, m.P, m.n_modes
-        size = N * n * n
-
-        congs = [_congruence(a) for a in A]
-
-        def op(v):
-            V = v.reshape(N, n, n)
-            AV = [c(0.5 * (V[i] + V[i].T)) for i, c in enumerate(congs)]
-            return np.stack([sum(P[i, j] * AV[i] for i in range(N) if P[i, j]) for j in range(N)]).reshape(-1)
-
-        def dense():
-            return np.kron(P.T, np.eye(n * n)) @ sla.block_diag(*[np.kron(a, a) for a in A])
-    with _ric.blas_threads(_ric.threads_for(n)):
-        if size <= DENSE_SMS:
-            return float(np.abs(np.linalg.eigvals(dense())).max())
-        L = spla.LinearOperator((size, size), matvec=op, dtype=float)
-        v0 = np.tile(np.eye(n).reshape(-1), size // (n * n))   # PSD start: the Perron vector is PSD
-        try:
-            vals = spla.eigs(L, k=3, which="LM", v0=v0, tol=1e-10, ncv=min(size - 1, 40), maxiter=5000,
-                             return_eigenvectors=False)
-        except spla.ArpackNoConvergence as e:
-            if len(e.eigenvalues) == 0:
-                raise SolverError("sms: ARPACK did not converge on the second-moment operator",
-                                  status="numerical_trouble") from e
-            vals = e.eigenvalues
-        return float(np.abs(vals).max())
+    return _st.second_moment_radius(m, use_structure)
 
 
 @dataclass
