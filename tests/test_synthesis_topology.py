@@ -136,7 +136,7 @@ def _moving_leader(topo, tmp_path, leak):
     assert "LeadAcceleration" in text
     moving = tmp_path / "moving.toml"
     moving.write_text(text)
-    return mf.load(str(moving), overrides={"v1.leak": leak})
+    return mf.load(str(moving), overrides={} if leak is None else {"v1.leak": leak})
 
 
 def test_relative_plant_equals_the_two_car_model():
@@ -193,3 +193,27 @@ def test_parallel_synthesis_sweep_equals_the_serial_one():
     res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", SECOND, "--workers", "-1"],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "--workers" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_relative_topology_synthesizes_a_controller_that_keeps_up(tmp_path):
+    # ch5_relative_following.toml is relative_following_example (exactly, as transfer functions); the
+    # CLI designs on it and the written loop, driven by the Eq 2.8 leader acceleration, keeps r bounded
+    import control as ct
+    topo = path("thesis/ch5_relative_following.toml")
+    a, b = generalized_plant(mf.load(topo), 0.3), relative_following_example(0.3, 0.1)
+    for i in range(2):
+        sa, sb = (ct.ss(q.A[i], np.hstack([q.B1[i], q.B2[i]]), np.vstack([q.C1[i], q.C2[i]]),
+                        np.block([[q.D11[i], q.D12[i]], [q.D21[i], np.zeros((q.ny, q.nu))]]), 0.1)
+                  for q in (a, b))
+        for w in (0.05, 1.0, 10.0):
+            np.testing.assert_allclose(sa(np.exp(0.1j * w)), sb(np.exp(0.1j * w)), rtol=1e-9, atol=1e-12)
+    out = tmp_path / "follow_rel.toml"
+    res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", topo, "--loss", "0:0.3:2",
+                          "-o", str(out), "--json"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(res.stdout)["synthesis"]
+    assert all(r["verified"] for r in rows)
+    run = mf.simulate(_moving_leader(out, tmp_path, leak=None), 60.0, seed=3, record=["rel.position"])
+    r = run["rel.position"]
+    assert 0.2 < np.mean(run["ch.theta"] == 0) < 0.4
+    assert np.max(np.abs(r)) < 3.0 and abs(r[-1]) < 1e-3
