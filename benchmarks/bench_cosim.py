@@ -3,6 +3,8 @@
 Design budget (design.md): identical native blocks ≥ 5 million vehicle-steps per second on 2 cores (the
 1000-car platoon under 1.5 s).  Baselines measured in the same run, so the figure is a ratio:
 
+* ``batch by batch``: the same master evaluating and advancing each batch of identical blocks with
+  its own numpy calls, i.e. without the sparse step of an all-affine diagram (solvers/_cosim_linear.py);
 * ``per_block``: the same platoon advanced one block at a time by a plain Python loop over the same
   ZOH matrices (what a master without batching does);
 * the exact method on a 6-car platoon (the whole LTI set as one system), per vehicle-step.
@@ -14,10 +16,12 @@ from __future__ import annotations
 import json
 import os
 import time
+from unittest import mock
 
 import numpy as np
 
 import meshflight as mf
+from meshflight.solvers import cosim
 from meshflight.solvers.cosim import zoh_matrices
 from meshflight.topologies import path
 
@@ -28,12 +32,14 @@ def platoon(n: int):
     return mf.load(path("thesis/ch2_predecessor.toml"), overrides={"pattern.followers": n, "sample_time": H})
 
 
-def batched(n: int) -> tuple[float, float]:
+def batched(n: int, sparse_step: bool = True):
+    """Seconds for the blockwise run, and the run (spacing errors of cars 10, n - 1, n)."""
     d = platoon(n)
-    t0 = time.perf_counter()
-    r = mf.simulate(d, T, method="blockwise", record=[f"e{n}.e", f"e{n - 1}.e"], progress=False)
-    dt = time.perf_counter() - t0
-    return dt, float(np.max(np.abs(r[f"e{n}.e"])))
+    with mock.patch.object(cosim, "linear_step", cosim.linear_step if sparse_step else lambda eng, steps: None):
+        t0 = time.perf_counter()
+        r = mf.simulate(d, T, method="blockwise", record=["e10.e", f"e{n - 1}.e", f"e{n}.e"], progress=False)
+        dt = time.perf_counter() - t0
+    return dt, r
 
 
 def per_block_loop(n: int, steps: int) -> float:
@@ -68,7 +74,13 @@ def exact_small() -> float:
 
 def main() -> dict:
     batched(10)                                   # warm-up: compile the block functions once
-    t_batch, peak = batched(N)
+    batched(10, sparse_step=False)
+    t_batch, r = batched(N)
+    t_groups, r_groups = batched(N, sparse_step=False)
+    t_batch = min(t_batch, batched(N)[0])         # the better of two runs each: the machine is shared
+    t_groups = min(t_groups, batched(N, sparse_step=False)[0])
+    agree = max(float(np.max(np.abs(r[n] - r_groups[n]))) / max(float(np.max(np.abs(r_groups[n]))), 1.0)
+                for n in r.names)
     steps = round(T / H)
     ref_steps = 300
     t_ref = per_block_loop(N, ref_steps) * steps / ref_steps
@@ -76,16 +88,20 @@ def main() -> dict:
     out = {
         "vehicles": N, "steps": steps, "vehicle_steps": vs,
         "batched_s": t_batch, "batched_vehicle_steps_per_s": vs / t_batch,
+        "batch_by_batch_s": t_groups, "batch_by_batch_vehicle_steps_per_s": vs / t_groups,
+        "speedup_vs_batch_by_batch": t_groups / t_batch, "max_rel_diff_vs_batch_by_batch": agree,
         "per_block_loop_s_extrapolated": t_ref, "speedup_vs_per_block_loop": t_ref / t_batch,
         "exact_method_us_per_vehicle_step_6cars": exact_small() * 1e6,
         "budget_vehicle_steps_per_s": 5e6, "meets_budget": vs / t_batch >= 5e6,
-        "peak_e_last": peak,
+        "peak_e10": float(np.max(np.abs(r["e10.e"]))),
+        "peak_e_last": float(np.max(np.abs(r[f"e{N}.e"]))),   # 0: in 60 s the wave does not reach car 1000
     }
     os.makedirs(os.path.join(os.path.dirname(__file__), "results"), exist_ok=True)
     with open(os.path.join(os.path.dirname(__file__), "results", "cosim.json"), "w") as fh:
         json.dump(out, fh, indent=2)
     print(f"{N}-car platoon, {T:g} s at {1 / H:g} Hz: {t_batch:.2f} s = {vs / t_batch / 1e6:.2f} M vehicle-steps/s "
-          f"(budget 5 M); per-block Python loop {t_ref:.1f} s → ×{t_ref / t_batch:.0f}")
+          f"(budget 5 M); batch by batch {t_groups:.2f} s → ×{t_groups / t_batch:.2f} (max rel. diff {agree:.1e}); "
+          f"per-block Python loop {t_ref:.1f} s → ×{t_ref / t_batch:.0f}")
     print(f"exact method (6 cars): {out['exact_method_us_per_vehicle_step_6cars']:.2f} µs per vehicle-step")
     return out
 

@@ -12,6 +12,10 @@ At each communication step t_k = k·h the master
    affine (LTI) blocks exactly by the matrix exponential of the block, other
    continuous states with a casadi CVODES integrator.
 
+When the method is blockwise and every batch is single-mode affine or a
+time source, steps 2 and 4 are a few sparse matrix products over all blocks
+at once (:mod:`._cosim_linear`), the same sums regrouped.
+
 The linearizer (:mod:`meshflight.solvers.linearize`) uses exactly these
 discretization and hold semantics, so an MJLS prediction and a Monte Carlo
 co-simulation of the same diagram agree.
@@ -30,6 +34,7 @@ import scipy.sparse as sp
 
 from meshflight.errors import MeshflightError, SimulationError
 
+from ._cosim_linear import linear_step
 from .interconnect import (EXACT_STATE_LIMIT, foh_matrices, is_lti_continuous, is_source, layout, routing,
                            solve_outputs, stacked)
 from .progress import Progress
@@ -436,6 +441,18 @@ class _Engine:
         for g in self.passes:
             g.outputs(t, sig, theta)
 
+    def advance(self, t, sig, theta):
+        """States from t to t + h with the signals of t held (sources first-order held by the exact set)."""
+        if self.exact is not None:
+            nxt = sig
+            if self.exact.sources:
+                nxt = sig.copy()
+                for g in self.exact.sources:
+                    g.outputs(t + self.h, nxt, theta)
+            self.exact.advance(t, sig, nxt)
+        for g in self.advancing:
+            g.advance(t, sig, theta)
+
 
 def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log: str | None = None,
              record: Iterable[str] | None = None, theta: dict[str, Any] | None = None,
@@ -508,6 +525,7 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
     for g in eng.groups:
         g.tabulate(h, steps + 2)
+    plan = linear_step(eng, steps)      # all-affine blockwise diagrams: a few sparse products per step
     th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
     bar = Progress("co-simulating", steps, enabled=progress)
     try:
@@ -517,25 +535,27 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                 if prescribed is not None:
                     th = np.where(given, prescribed[k], th)
                 thetas[k] = th
-            eng.evaluate_outputs(t, sig, th)
-            if not np.all(np.isfinite(sig)):
+            if plan is None:
+                eng.evaluate_outputs(t, sig, th)
+                rec[k] = sig[eng.record_idx]
+                finite = np.isfinite(sig).all()
+            else:
+                rec[k] = plan.outputs(k)
+                finite = plan.finite()
+                if not finite:
+                    sig = plan.signals()
+            if not finite:
                 bad = _first_nonfinite(eng, sig)
                 raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s", file=d.source,
                                       block=bad.split(".")[0], port=bad.split(".")[1])
-            rec[k] = sig[eng.record_idx]
             if writer is not None:
                 writer.write_step(t, rec[k], thetas[k])
             if k == steps:
                 break
-            if eng.exact is not None:
-                nxt = sig
-                if eng.exact.sources:
-                    nxt = sig.copy()
-                    for g in eng.exact.sources:
-                        g.outputs(t + h, nxt, th)
-                eng.exact.advance(t, sig, nxt)
-            for g in eng.advancing:
-                g.advance(t, sig, th)
+            if plan is not None:
+                plan.advance()
+            else:
+                eng.advance(t, sig, th)
             if eng.channels:
                 th = eng.draw_next(th, rng)
             bar.update(k + 1)

@@ -130,3 +130,87 @@ def test_cli_run_json_matches_api():
     assert [f["name"] for f in doc["followers"]] == ["v1", "v2", "v3", "v4", "v5"]
     api = mf.simulate(mf.load(path("thesis/ch2_predecessor.toml")), 40.0).followers()
     assert doc["followers"][4]["peak_spacing_error"] == pytest.approx(api[4]["peak_spacing_error"], rel=1e-12)
+
+
+def _platoon_by_hand(t_final: float, h: float = 0.01):
+    """The blockwise master's semantics written out for ch2_predecessor.toml (Eqs 2.2, 2.6-2.8).
+
+    Vehicles H(s) = 1/(s²(0.1s+1)) and controllers K1 = (2s+1)/(0.05s+1) = 40 - 780/(s+20), each
+    discretized alone with its input held (scipy's ZOH); at t_k every output is evaluated in
+    feedthrough order (positions, e_i = p_{i-1} - p_i - 5, u_i = K1 e_i), then every state advanced.
+    """
+    from scipy.signal import cont2discrete
+    Pv, Gv, *_ = cont2discrete((np.array([[0, 1, 0], [0, 0, 1], [0, 0, -10.0]]), np.array([[0], [0], [10.0]]),
+                                np.eye(3), np.zeros((3, 1))), h, method="zoh")
+    Pk, Gk, *_ = cont2discrete((np.array([[-20.0]]), np.array([[1.0]]), np.array([[-780.0]]), np.array([[40.0]])),
+                               h, method="zoh")
+    xv = np.array([[-5.0 * i, 0, 0] for i in range(6)])     # x0 = -i δ, at rest
+    xk = np.zeros(5)
+    steps = round(t_final / h)
+    e, u = np.zeros((steps + 1, 5)), np.zeros((steps + 1, 5))
+    for k in range(steps + 1):
+        e[k] = xv[:-1, 0] - xv[1:, 0] - 5.0
+        u[k] = -780.0 * xk + 40.0 * e[k]
+        a = np.concatenate([[lead_accel(k * h)], u[k]])
+        xk = Pk[0, 0] * xk + Gk[0, 0] * e[k]
+        xv = xv @ Pv.T + a[:, None] * Gv[:, 0]
+    return e, u
+
+
+def test_blockwise_master_equals_the_platoon_stepped_by_hand():
+    r = mf.simulate(mf.load(path("thesis/ch2_predecessor.toml")), 20.0, method="blockwise")
+    e, u = _platoon_by_hand(20.0)
+    for i in range(5):
+        assert np.max(np.abs(r[f"e{i + 1}.e"] - e[:, i])) < 1e-10 * np.max(np.abs(e[:, i]))
+        assert np.max(np.abs(r[f"k{i + 1}.y"] - u[:, i])) < 1e-10 * np.max(np.abs(u[:, i]))
+
+
+def _without_linear_step(monkeypatch):
+    import meshflight.solvers.cosim as cosim
+    monkeypatch.setattr(cosim, "linear_step", lambda eng, steps: None)
+
+
+@pytest.mark.parametrize("topo", ["thesis/ch2_bidirectional.toml", "thesis/ch2_leader_predecessor.toml",
+                                  "thesis/ch3_mesh_leader.toml", "thesis/ch6_uav_mesh_predecessor.toml"])
+def test_linear_step_agrees_with_the_batches(monkeypatch, topo):
+    # An all-affine diagram is stepped by a few sparse products (solvers/_cosim_linear.py); the reference is
+    # the same master evaluating batch by batch: equal to rounding (positions of ~300 m, gains of 40), every signal.
+    def run():
+        d = mf.load(path(topo))
+        car = next(b for b in d.blocks.values() if "disturbance" in b.inputs)
+        port = car.inputs["disturbance"]
+        d.add(Step("dist", t_step=2.0, final=0.5, direction=[1.0] * port.size, unit=port.unit))   # fed through Γ
+        d.connect("dist.y", f"{car.name}.disturbance")
+        return mf.simulate(d, 15.0, method="blockwise")
+    fast = run()
+    _without_linear_step(monkeypatch)
+    ref = run()
+    assert fast.names == ref.names
+    for n in ref.names:
+        scale = max(np.max(np.abs(ref[n])), 1.0)
+        assert np.max(np.abs(fast[n] - ref[n])) < 1e-10 * scale, n
+
+
+def test_linear_step_reports_a_diverging_signal_like_the_batches(monkeypatch):
+    # K with a pole at +1000/s: the first spacing error grows ~e^10 per step once the leader moves (t = 1 s),
+    # and the first signal to overflow is named, at the same instant, by both evaluations
+    d = lambda: mf.load(path("thesis/ch2_predecessor.toml"), overrides={"controller.den": [-0.001, 1.0]})
+    msgs = []
+    for patch in (False, True):
+        if patch:
+            _without_linear_step(monkeypatch)
+        with np.errstate(over="ignore", invalid="ignore"), \
+                pytest.raises(mf.errors.SimulationError, match="'k1.y' became non-finite") as err:
+            mf.simulate(d(), 5.0, method="blockwise")
+        msgs.append(str(err.value))
+    assert msgs[0] == msgs[1]
+
+
+def test_linear_step_is_used_only_for_single_mode_affine_diagrams():
+    from meshflight.solvers._cosim_linear import linear_step
+    from meshflight.solvers.cosim import _Engine
+    for topo, used in [("thesis/ch2_predecessor.toml", True), ("thesis/ch5_second_order.toml", False)]:
+        eng = _Engine(mf.load(path(topo)), None, "blockwise")
+        for g in eng.groups:
+            g.tabulate(eng.h, 12)
+        assert (linear_step(eng, 10) is not None) == used, topo

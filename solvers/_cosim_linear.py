@@ -1,0 +1,205 @@
+"""The blockwise step of an all-affine diagram as a few sparse matrix products.
+
+When every batch of a blockwise co-simulation is affine, time invariant and
+single-mode (vehicles, transfer functions, sums, gains) or a tabulated time
+source, one step of the master (:mod:`.cosim`: outputs in direct-feedthrough
+order, then every block advanced with its inputs held) is linear in one
+vector
+
+    v = [x | 1 | c | r | s],
+
+the block states x (block after block: xc then xd), the constant 1, the
+defaults c of unconnected inputs, the source values r(t_k) and the other
+signals s.  The signals are computed stage by stage: stage 0 from the
+states alone (y = C x + y0), stage i reading, through D, signals of earlier
+stages — each stage one matrix product, the same sums as the batched
+evaluation, so results agree to rounding (an equilibrium such as a zero
+spacing error stays exactly zero).  Then x_{k+1} = Φ x + Γ u + g0 is one more
+product.  That replaces a dozen small numpy calls per batch by one call per
+stage.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+#: a stage matrix with at most this many entries is kept dense (faster for small diagrams)
+_DENSE_ENTRIES = 40_000
+
+
+class LinearStep:
+    """Stage matrices, the update matrix and the vector v they act on."""
+
+    def __init__(self, v0: np.ndarray, n_x: int, stages: list, update, sig_cols: np.ndarray,
+                 record_cols: np.ndarray, r_cols: slice, sources: np.ndarray):
+        self.v = v0
+        self.n_x = n_x
+        self.stages = stages              # [(slice of v, matrix over v)], in evaluation order
+        self.update = update              # x_{k+1} = update @ v
+        self.sig_cols = sig_cols          # engine signal j is v[sig_cols[j]]
+        self.record_cols = record_cols
+        self.r_cols = r_cols
+        self.sources = sources            # r(t_k), k = 0 … steps + 1
+
+    def outputs(self, k: int) -> np.ndarray:
+        """Evaluate every signal at t_k; return the recorded ones."""
+        v = self.v
+        v[self.r_cols] = self.sources[k]
+        for rows, S in self.stages:
+            v[rows] = S @ v
+        return v[self.record_cols]
+
+    def finite(self) -> bool:
+        """True when every signal at t_k is finite (states that are no signal do not count)."""
+        return bool(np.isfinite(self.v).all() or np.isfinite(self.signals()).all())
+
+    def signals(self) -> np.ndarray:
+        """Every signal at t_k, laid out as the engine's ``sig``."""
+        return self.v[self.sig_cols]
+
+    def advance(self) -> None:
+        """Move to x_{k+1}, computed from x_k and the signals at t_k."""
+        self.v[:self.n_x] = self.update @ self.v
+
+
+def linear_step(eng, steps: int) -> LinearStep | None:
+    """The step of an engine whose batches are all single-mode affine or tabulated sources, else None.
+
+    ``eng`` is a :class:`~meshflight.solvers.cosim._Engine` without exact LTI set or channels, its
+    sources tabulated for ``steps + 2`` instants.
+    """
+    if eng.exact is not None or eng.channels:
+        return None
+    affine, sources = [], []
+    for g in eng.groups:
+        if g.stepper is None and getattr(g, "table", None) is not None and g.table.shape[0] >= steps + 2:
+            sources.append(g)
+        elif g.stepper is None and g.affine and g.n_modes == 1:
+            affine.append(g)
+        else:
+            return None
+    mats = {id(g): _block_matrices(g) for g in affine}
+
+    # columns of v: states, 1, input defaults, source values, then the other signals by stage
+    x_cols, k = {}, 0
+    for g in affine:
+        ns = g.cb.n_cont + g.cb.n_disc
+        x_cols[id(g)] = np.arange(k, k + g.nb * ns).reshape(g.nb, ns)
+        k += g.nb * ns
+    n_x, one = k, k
+    n_out = sum(sl.stop - sl.start for sl in eng.port_slice.values())
+    sig_cols = np.full(eng.n_sig, -1, np.intp)
+    sig_cols[n_out:] = np.arange(one + 1, one + 1 + eng.n_sig - n_out)
+    k = one + 1 + eng.n_sig - n_out
+    r0 = k
+    for g in sources:
+        sig_cols[g.out_idx] = k + np.arange(g.cb.n_y)      # identical sources share their values
+        k += g.cb.n_y
+    r_cols = slice(r0, k)
+
+    # stage of each pass: one after the latest stage it reads through D
+    stage_of_sig = np.full(eng.n_sig, -1)
+    stage = {}
+    for g in eng.passes:
+        if id(g) not in mats or g.cb.n_y == 0:
+            continue
+        D = mats[id(g)]["D"]
+        reads = g.in_idx[:, np.any(D, axis=0)] if g.cb.n_u else np.zeros((g.nb, 0), np.intp)
+        if (sig_cols[reads] == -1).any():
+            return None    # reads a later pass through D: not a composition of stages
+        stage[id(g)] = 1 + int(stage_of_sig[reads].max(initial=-1))
+        stage_of_sig[g.out_idx] = stage[id(g)]
+        sig_cols[g.out_idx] = -2                               # defined; column assigned below
+    if (sig_cols == -1).any():
+        return None
+    staged = sorted((stage[id(g)], i) for i, g in enumerate(affine) if id(g) in stage)
+    computed = {}
+    for _, i in staged:
+        g = affine[i]
+        copies = _state_copies(mats[id(g)])
+        for j, c in copies.items():           # outputs that are a state read its column (vehicle position …)
+            sig_cols[g.out_idx[:, j]] = x_cols[id(g)][:, c]
+        rest = [j for j in range(g.cb.n_y) if j not in copies]
+        if rest:
+            computed[id(g)] = rest
+            sig_cols[g.out_idx[:, rest]] = k + np.arange(g.nb * len(rest)).reshape(g.nb, len(rest))
+            k += g.nb * len(rest)
+    staged = [(t, i) for t, i in staged if id(affine[i]) in computed]
+    n_v = k
+
+    v0 = np.zeros(n_v)
+    for g in affine:
+        v0[x_cols[id(g)]] = np.hstack([g.Xc, g.Xd])
+    v0[one] = 1.0
+    v0[one + 1:r0] = eng.sig0[n_out:]
+    zero = np.zeros(n_v, bool)
+    zero[one + 1:r0] = v0[one + 1:r0] == 0.0          # inputs left at a zero default add nothing
+
+    def matrix(parts, rows: slice):
+        M = _assemble(parts, rows.start, rows.stop - rows.start, n_v, zero)
+        return M.toarray() if M.shape[0] * M.shape[1] <= _DENSE_ENTRIES else M
+
+    stages = []
+    for s in sorted({s for s, _ in staged}):
+        groups = [affine[i] for t, i in staged if t == s]
+        parts = []
+        for g in groups:
+            m, rest = mats[id(g)], computed[id(g)]
+            out = sig_cols[g.out_idx[:, rest]]
+            parts += [(out, m["C"][rest], x_cols[id(g)]), (out, m["y0"][rest, None], np.full((g.nb, 1), one))]
+            if g.cb.n_u:
+                parts.append((out, m["D"][rest], sig_cols[g.in_idx]))
+        lo = min(sig_cols[g.out_idx[:, computed[id(g)]]].min() for g in groups)
+        hi = max(sig_cols[g.out_idx[:, computed[id(g)]]].max() for g in groups) + 1
+        stages.append((slice(lo, hi), matrix(parts, slice(lo, hi))))
+    parts = []
+    for g in affine:
+        m, rows = mats[id(g)], x_cols[id(g)]
+        if rows.size:
+            parts += [(rows, m["W"], rows), (rows, m["w0"][:, None], np.full((g.nb, 1), one))]
+            if g.cb.n_u:
+                parts.append((rows, m["Wu"], sig_cols[g.in_idx]))
+    update = matrix(parts, slice(0, n_x))
+
+    R = np.hstack([g.table[:steps + 2] for g in sources]) if sources else np.zeros((steps + 2, 0))
+    return LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], r_cols, R)
+
+
+def _assemble(parts, row0: int, n_rows: int, n_cols: int, skip: np.ndarray) -> sp.csr_matrix:
+    """Sparse rows from per-block pieces: block b's row ``rows[b, i]`` gets ``mat[i, j]`` at column ``cols[b, j]``.
+
+    Entries in the columns flagged by ``skip`` (constant zeros) are left out.
+    """
+    R, C, V = [], [], []
+    for rows, mat, cols in parts:
+        i, j = np.nonzero(mat)
+        r, c = rows[:, i].ravel() - row0, cols[:, j].ravel()
+        keep = ~skip[c]
+        R.append(r[keep])
+        C.append(c[keep])
+        V.append(np.tile(mat[i, j], rows.shape[0])[keep])
+    cat = lambda xs, t: np.concatenate(xs).astype(t) if xs else np.zeros(0, t)
+    return sp.csr_matrix((cat(V, float), (cat(R, np.intp), cat(C, np.intp))), shape=(n_rows, n_cols))
+
+
+def _state_copies(m: dict) -> dict[int, int]:
+    """Outputs j that are exactly state c of the block (y_j = x_c): {j: c}."""
+    out = {}
+    for j in range(m["C"].shape[0]):
+        nz = np.flatnonzero(m["C"][j])
+        if len(nz) == 1 and m["C"][j, nz[0]] == 1.0 and m["y0"][j] == 0.0 and not np.any(m["D"][j]):
+            out[j] = int(nz[0])
+    return out
+
+
+def _block_matrices(g) -> dict:
+    """One block's output map and zero-order-hold update over its state [xc; xd]."""
+    cb, M = g.cb, g.mats[0]
+    nc, nd, nu, ny = cb.n_cont, cb.n_disc, cb.n_u, cb.n_y
+    shaped = lambda a, r, c: np.asarray(a, float).reshape(r, c)
+    C = np.hstack([shaped(M["CcT"], nc, ny).T, shaped(M["CdT"], nd, ny).T])
+    W = np.block([[shaped(M["PhiT"], nc, nc).T, shaped(M["GdT"], nd, nc).T],
+                  [shaped(M["AdcT"], nc, nd).T, shaped(M["AddT"], nd, nd).T]])
+    Wu = np.vstack([shaped(M["GuT"], nu, nc).T, shaped(M["BdT"], nu, nd).T])
+    w0 = np.concatenate([np.reshape(M["g0"], nc), np.reshape(M["d0"], nd)])
+    return dict(C=C, D=shaped(M["DT"], nu, ny).T, y0=np.reshape(M["y0"], ny), W=W, Wu=Wu, w0=w0)
