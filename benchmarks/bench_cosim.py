@@ -65,11 +65,12 @@ def per_block_loop(n: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def exact_small() -> float:
+def exact_small(sparse_step: bool = True) -> float:
     d = mf.load(path("thesis/ch2_predecessor.toml"))
-    t0 = time.perf_counter()
-    mf.simulate(d, T, progress=False)
-    return (time.perf_counter() - t0) / (6 * round(T / H))
+    with mock.patch.object(cosim, "linear_step", cosim.linear_step if sparse_step else lambda eng, steps: None):
+        t0 = time.perf_counter()
+        mf.simulate(d, T, progress=False)
+        return (time.perf_counter() - t0) / (6 * round(T / H))
 
 
 def main() -> dict:
@@ -91,7 +92,8 @@ def main() -> dict:
         "batch_by_batch_s": t_groups, "batch_by_batch_vehicle_steps_per_s": vs / t_groups,
         "speedup_vs_batch_by_batch": t_groups / t_batch, "max_rel_diff_vs_batch_by_batch": agree,
         "per_block_loop_s_extrapolated": t_ref, "speedup_vs_per_block_loop": t_ref / t_batch,
-        "exact_method_us_per_vehicle_step_6cars": exact_small() * 1e6,
+        "exact_method_us_per_vehicle_step_6cars": min(exact_small(), exact_small()) * 1e6,
+        "exact_method_batch_by_batch_us_per_vehicle_step_6cars": min(exact_small(False), exact_small(False)) * 1e6,
         "budget_vehicle_steps_per_s": 5e6, "meets_budget": vs / t_batch >= 5e6,
         "peak_e10": float(np.max(np.abs(r["e10.e"]))),
         "peak_e_last": float(np.max(np.abs(r[f"e{N}.e"]))),   # 0: in 60 s the wave does not reach car 1000
@@ -102,7 +104,8 @@ def main() -> dict:
     print(f"{N}-car platoon, {T:g} s at {1 / H:g} Hz: {t_batch:.2f} s = {vs / t_batch / 1e6:.2f} M vehicle-steps/s "
           f"(budget 5 M); batch by batch {t_groups:.2f} s → ×{t_groups / t_batch:.2f} (max rel. diff {agree:.1e}); "
           f"per-block Python loop {t_ref:.1f} s → ×{t_ref / t_batch:.0f}")
-    print(f"exact method (6 cars): {out['exact_method_us_per_vehicle_step_6cars']:.2f} µs per vehicle-step")
+    print(f"exact method (6 cars): {out['exact_method_us_per_vehicle_step_6cars']:.2f} µs per vehicle-step "
+          f"(batch by batch {out['exact_method_batch_by_batch_us_per_vehicle_step_6cars']:.2f})")
     return out
 
 

@@ -1,21 +1,24 @@
-"""The blockwise step of an all-affine diagram as a few sparse matrix products.
+"""The step of an all-affine diagram as a few sparse matrix products.
 
-When every batch of a blockwise co-simulation is affine, time invariant and
-single-mode (vehicles, transfer functions, sums, gains) or a tabulated time
-source, one step of the master (:mod:`.cosim`: outputs in direct-feedthrough
-order, then every block advanced with its inputs held) is linear in one
-vector
+When every batch is affine, time invariant and single-mode (vehicles,
+transfer functions, sums, gains) or a tabulated time source, one step of the
+master (:mod:`.cosim`: outputs in direct-feedthrough order, then every state
+advanced with the signals held) is linear in one vector
 
-    v = [x | 1 | c | r | s],
+    v = [x | 1 | c | r | dr | s],
 
 the block states x (block after block: xc then xd), the constant 1, the
-defaults c of unconnected inputs, the source values r(t_k) and the other
-signals s.  The signals are computed stage by stage: stage 0 from the
-states alone (y = C x + y0), stage i reading, through D, signals of earlier
-stages — each stage one matrix product, the same sums as the batched
-evaluation, so results agree to rounding (an equilibrium such as a zero
-spacing error stays exactly zero).  Then x_{k+1} = Φ x + Γ u + g0 is one more
-product.  That replaces a dozen small numpy calls per batch by one call per
+defaults c of unconnected inputs, the source values r(t_k), their slopes
+dr = (r(t_{k+1}) − r(t_k))/h (exact method only) and the other signals s.
+The signals are computed stage by stage: stage 0 from the states alone
+(y = C x + y0), stage i reading, through D, signals of earlier stages — each
+stage one matrix product with the sums of the batched evaluation, so results
+agree to rounding (an equilibrium such as a zero spacing error stays exactly
+zero).  Outputs that are a state (a vehicle's position) are not computed but
+read from x.  Then x_{k+1} is one more product: each block's zero-order-hold
+update (blockwise), or for the exact method the LTI set's Φ, Γz, Γf0, Γf1
+(:class:`~meshflight.solvers.cosim._ExactLTI`) beside the held blocks'
+updates.  That replaces a dozen small numpy calls per batch by one call per
 stage.
 """
 from __future__ import annotations
@@ -25,6 +28,8 @@ import scipy.sparse as sp
 
 #: a stage matrix with at most this many entries is kept dense (faster for small diagrams)
 _DENSE_ENTRIES = 40_000
+#: larger exact LTI sets keep their own dense Φ x (a sparse product over a dense Φ is slower)
+_EXACT_STATES = 200
 
 
 class LinearStep:
@@ -39,7 +44,7 @@ class LinearStep:
         self.sig_cols = sig_cols          # engine signal j is v[sig_cols[j]]
         self.record_cols = record_cols
         self.r_cols = r_cols
-        self.sources = sources            # r(t_k), k = 0 … steps + 1
+        self.sources = sources            # [r(t_k) | dr(t_k)] by row k
 
     def outputs(self, k: int) -> np.ndarray:
         """Evaluate every signal at t_k; return the recorded ones."""
@@ -65,10 +70,11 @@ class LinearStep:
 def linear_step(eng, steps: int) -> LinearStep | None:
     """The step of an engine whose batches are all single-mode affine or tabulated sources, else None.
 
-    ``eng`` is a :class:`~meshflight.solvers.cosim._Engine` without exact LTI set or channels, its
-    sources tabulated for ``steps + 2`` instants.
+    ``eng`` is a :class:`~meshflight.solvers.cosim._Engine` without channels, its sources tabulated for
+    ``steps + 2`` instants, its exact LTI set (if any) at most ``_EXACT_STATES`` states.
     """
-    if eng.exact is not None or eng.channels:
+    ex = eng.exact
+    if eng.channels or (ex is not None and ex.n > _EXACT_STATES):
         return None
     affine, sources = [], []
     for g in eng.groups:
@@ -96,6 +102,8 @@ def linear_step(eng, steps: int) -> LinearStep | None:
         sig_cols[g.out_idx] = k + np.arange(g.cb.n_y)      # identical sources share their values
         k += g.cb.n_y
     r_cols = slice(r0, k)
+    dr_cols = slice(k, k + (k - r0 if ex is not None and ex.f_idx.size else 0))   # (r_{k+1} - r_k)/h
+    k = dr_cols.stop
 
     # stage of each pass: one after the latest stage it reads through D
     stage_of_sig = np.full(eng.n_sig, -1)
@@ -153,16 +161,27 @@ def linear_step(eng, steps: int) -> LinearStep | None:
         hi = max(sig_cols[g.out_idx[:, computed[id(g)]]].max() for g in groups) + 1
         stages.append((slice(lo, hi), matrix(parts, slice(lo, hi))))
     parts = []
+    exact = set(map(id, ex.groups)) if ex is not None else set()
+    if ex is not None:                       # the LTI set as one system, sources first-order held
+        lti = np.empty(ex.n, np.intp)
+        for g, idx in zip(ex.groups, ex.x_idx):
+            lti[idx] = x_cols[id(g)].ravel()
+        lti = lti[None, :]
+        parts += [(lti, ex.Phi, lti), (lti, ex.g_const[:, None], np.array([[one]])),
+                  (lti, ex.Gz_held, sig_cols[ex.z_idx][None, :]), (lti, ex.Gf0, sig_cols[ex.f_idx][None, :]),
+                  (lti, ex.Gf1, (sig_cols[ex.f_idx] - r0 + dr_cols.start)[None, :])]
     for g in affine:
         m, rows = mats[id(g)], x_cols[id(g)]
-        if rows.size:
+        if rows.size and id(g) not in exact:
             parts += [(rows, m["W"], rows), (rows, m["w0"][:, None], np.full((g.nb, 1), one))]
             if g.cb.n_u:
                 parts.append((rows, m["Wu"], sig_cols[g.in_idx]))
     update = matrix(parts, slice(0, n_x))
 
     R = np.hstack([g.table[:steps + 2] for g in sources]) if sources else np.zeros((steps + 2, 0))
-    return LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], r_cols, R)
+    if dr_cols.stop > dr_cols.start:
+        R = np.hstack([R[:-1], (R[1:] - R[:-1]) / eng.h])
+    return LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], slice(r0, dr_cols.stop), R)
 
 
 def _assemble(parts, row0: int, n_rows: int, n_cols: int, skip: np.ndarray) -> sp.csr_matrix:

@@ -12,9 +12,9 @@ At each communication step t_k = k·h the master
    affine (LTI) blocks exactly by the matrix exponential of the block, other
    continuous states with a casadi CVODES integrator.
 
-When the method is blockwise and every batch is single-mode affine or a
-time source, steps 2 and 4 are a few sparse matrix products over all blocks
-at once (:mod:`._cosim_linear`), the same sums regrouped.
+When every batch is single-mode affine or a time source (no channels, no
+FMUs, no nonlinear blocks), steps 2 and 4 are a few sparse matrix products
+over all blocks at once (:mod:`._cosim_linear`), the same sums regrouped.
 
 The linearizer (:mod:`meshflight.solvers.linearize`) uses exactly these
 discretization and hold semantics, so an MJLS prediction and a Monte Carlo
@@ -525,7 +525,7 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
     for g in eng.groups:
         g.tabulate(h, steps + 2)
-    plan = linear_step(eng, steps)      # all-affine blockwise diagrams: a few sparse products per step
+    plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
     th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
     bar = Progress("co-simulating", steps, enabled=progress)
     try:

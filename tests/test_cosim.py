@@ -170,18 +170,20 @@ def _without_linear_step(monkeypatch):
     monkeypatch.setattr(cosim, "linear_step", lambda eng, steps: None)
 
 
+@pytest.mark.parametrize("method", ["blockwise", "exact"])
 @pytest.mark.parametrize("topo", ["thesis/ch2_bidirectional.toml", "thesis/ch2_leader_predecessor.toml",
                                   "thesis/ch3_mesh_leader.toml", "thesis/ch6_uav_mesh_predecessor.toml"])
-def test_linear_step_agrees_with_the_batches(monkeypatch, topo):
+def test_linear_step_agrees_with_the_batches(monkeypatch, topo, method):
     # An all-affine diagram is stepped by a few sparse products (solvers/_cosim_linear.py); the reference is
-    # the same master evaluating batch by batch: equal to rounding (positions of ~300 m, gains of 40), every signal.
+    # the same master evaluating batch by batch (and the exact LTI set by its own Φ, Γ): equal to rounding
+    # (spacing errors are differences of ~300 m positions, then times gains of 40), every signal.
     def run():
         d = mf.load(path(topo))
         car = next(b for b in d.blocks.values() if "disturbance" in b.inputs)
         port = car.inputs["disturbance"]
         d.add(Step("dist", t_step=2.0, final=0.5, direction=[1.0] * port.size, unit=port.unit))   # fed through Γ
         d.connect("dist.y", f"{car.name}.disturbance")
-        return mf.simulate(d, 15.0, method="blockwise")
+        return mf.simulate(d, 15.0, method=method)
     fast = run()
     _without_linear_step(monkeypatch)
     ref = run()
@@ -191,26 +193,34 @@ def test_linear_step_agrees_with_the_batches(monkeypatch, topo):
         assert np.max(np.abs(fast[n] - ref[n])) < 1e-10 * scale, n
 
 
-def test_linear_step_reports_a_diverging_signal_like_the_batches(monkeypatch):
-    # K with a pole at +1000/s: the first spacing error grows ~e^10 per step once the leader moves (t = 1 s),
-    # and the first signal to overflow is named, at the same instant, by both evaluations
+@pytest.mark.parametrize("method", ["blockwise", "exact"])
+def test_linear_step_reports_a_diverging_signal_like_the_batches(monkeypatch, method):
+    # K with a pole at +1000/s grows ~e^10 per step.  Blockwise, the equilibrium stays exactly zero until the
+    # leader moves (t = 1 s) and both evaluations name the same signal at the same instant.  The exact
+    # closed-loop Φ leaves rounding at the equilibrium, which diverges before; the instant agrees, the first of
+    # the overflowing states depends on the order of the sums.
     d = lambda: mf.load(path("thesis/ch2_predecessor.toml"), overrides={"controller.den": [-0.001, 1.0]})
     msgs = []
     for patch in (False, True):
         if patch:
             _without_linear_step(monkeypatch)
         with np.errstate(over="ignore", invalid="ignore"), \
-                pytest.raises(mf.errors.SimulationError, match="'k1.y' became non-finite") as err:
-            mf.simulate(d(), 5.0, method="blockwise")
+                pytest.raises(mf.errors.SimulationError, match="became non-finite at t = ") as err:
+            mf.simulate(d(), 5.0, method=method)
         msgs.append(str(err.value))
-    assert msgs[0] == msgs[1]
+    if method == "blockwise":
+        assert msgs[0] == msgs[1] and "'k1.y' became non-finite at t = 1.75 s" in msgs[0]
+    else:
+        assert msgs[0].split(" at t = ")[1] == msgs[1].split(" at t = ")[1]
 
 
 def test_linear_step_is_used_only_for_single_mode_affine_diagrams():
     from meshflight.solvers._cosim_linear import linear_step
     from meshflight.solvers.cosim import _Engine
-    for topo, used in [("thesis/ch2_predecessor.toml", True), ("thesis/ch5_second_order.toml", False)]:
-        eng = _Engine(mf.load(path(topo)), None, "blockwise")
+    for topo, method, used in [("thesis/ch2_predecessor.toml", "blockwise", True),
+                               ("thesis/ch2_predecessor.toml", "exact", True),
+                               ("thesis/ch5_second_order.toml", "blockwise", False)]:
+        eng = _Engine(mf.load(path(topo)), None, method)
         for g in eng.groups:
             g.tabulate(eng.h, 12)
         assert (linear_step(eng, 10) is not None) == used, topo
