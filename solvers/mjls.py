@@ -12,7 +12,7 @@ case of the thesis' packet-loss models (§5.3: P = [[p, 1−p], [p, 1−p]]).
 Public functions: :func:`sms` (second-moment stability, Theorems 5.1/5.2),
 :func:`hinf_norm` (Theorem 5.3 / Appendix C and the coupled bounded real
 lemma for general P) and :func:`h2_norm`.  Numerical kernels live in
-:mod:`._mjls_riccati`.
+:mod:`._mjls_riccati` and :mod:`._mjls_structure` (the second-moment radius).
 """
 from __future__ import annotations
 
@@ -254,6 +254,11 @@ def second_moment_radius(m: MJLS, use_structure: bool = True) -> float:
         blocks' sub-MJLS, each computed alone (:mod:`._mjls_structure`, which
         proves it).  False: the whole operator, dense eigenvalues for
         N·n² ≤ 1200 and ARPACK on the matrix-free map otherwise.
+
+    Returns
+    -------
+    float
+        ρ; the system is SMS iff ρ < 1 (:func:`sms` adds the margin).
     """
     return _st.second_moment_radius(m, use_structure)
 
