@@ -17,6 +17,16 @@ from meshflight.errors import MeshflightError
 EXIT_USAGE = 2
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = -1.0
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"--time-limit {text!r}: expected a positive number of seconds")
+    return v
+
+
 def _workers(text: str) -> int:
     try:
         n = int(text)
@@ -111,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_workers, default=1, metavar="N",
                    help="solve the loss probabilities in N local processes (0: one per core; default 1, "
                         "which warm-starts each point from the previous one)")
+    s.add_argument("--time-limit", type=_seconds, metavar="S",
+                   help="give up on a loss probability after S seconds (status numerical_trouble)")
     s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("export-fmu", help="export a block as an FMU")

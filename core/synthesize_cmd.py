@@ -20,11 +20,12 @@ from meshflight.errors import AnalysisError
 from meshflight.report import Section, StagedDir, write_report
 
 
-def synthesize_sweep(diagram, ps, progress=None, workers: int = 1):
+def synthesize_sweep(diagram, ps, progress=None, workers: int = 1, time_limit: float | None = None):
     """Synthesize at each p; return rows and the results.
 
     ``workers`` = 1 solves in increasing p, each point warm-started from the
     previous success; more (0: one per core) solves in local processes.
+    ``time_limit`` (seconds per point) is passed to ``hinf_synthesis``.
     """
     from meshflight.solvers.plant import generalized_plant
     from meshflight.solvers.progress import Progress
@@ -37,13 +38,13 @@ def synthesize_sweep(diagram, ps, progress=None, workers: int = 1):
         from concurrent.futures import ProcessPoolExecutor, as_completed
         plants = {p: generalized_plant(diagram, p) for p in order}
         with ProcessPoolExecutor(max_workers=min(n, len(order))) as pool:
-            futs = {pool.submit(hinf_synthesis, plants[p]): p for p in order}
+            futs = {pool.submit(hinf_synthesis, plants[p], time_limit=time_limit): p for p in order}
             for k, f in enumerate(as_completed(futs)):
                 results[futs[f]] = r = f.result()
                 bar.update(k + 1, f"p={futs[f]:.3g} γ={r.gamma:.4g}")
     else:
         for k, p in enumerate(order):
-            r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm)
+            r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm, time_limit=time_limit)
             results[p] = r
             if r.status == "success":
                 warm = r
@@ -136,7 +137,8 @@ def synthesize_command(diagram, args) -> int:
     if not bern:
         raise AnalysisError("synthesis needs a BernoulliChannel in the diagram (the lossy link)", file=diagram.source)
     ps = args.loss or [float(bern[0].params["p"])]
-    rows, results = synthesize_sweep(diagram, ps, workers=getattr(args, "workers", 1))
+    rows, results = synthesize_sweep(diagram, ps, workers=getattr(args, "workers", 1),
+                                     time_limit=getattr(args, "time_limit", None))
     staged = StagedDir(args.report) if args.report else None
     if staged:
         with staged as tmp:
@@ -168,6 +170,9 @@ def synthesize_command(diagram, args) -> int:
         for r in rows:
             print(f"  {r['p']:5.3f}  {r['gamma']:9.5g}  {r['normalized']:9.4g}  {r['closed_loop_gamma']:13.6g}  "
                   f"{'yes' if r['verified'] else 'no ':>8}  {r['status']}")
+        for r in rows:
+            if r["status"] != "success" and r["message"]:
+                print(f"  p = {r['p']:.3f}: {r['message']}")
         if args.output:
             print(f"controller topology: {args.output}")
         if args.report:

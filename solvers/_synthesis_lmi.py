@@ -13,6 +13,8 @@ maps the results back.
 """
 from __future__ import annotations
 
+import contextvars
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -53,9 +55,26 @@ def solver_options(solver: str, tight: bool) -> dict:
     return {}
 
 
+class TimeLimit(Exception):
+    """Raised between solves once the deadline set by :func:`deadline` has passed."""
+
+
+#: time.perf_counter() value after which no further SDP is started (None: no limit)
+_DEADLINE: contextvars.ContextVar = contextvars.ContextVar("synthesis_deadline", default=None)
+
+
+def deadline(seconds: float | None):
+    """Set the time budget of the solves that follow; returns the token for reset."""
+    return _DEADLINE.set(None if seconds is None else time.perf_counter() + float(seconds))
+
+
 def _solve(prob: cp.Problem, solver: str, tight: bool) -> str:
     """Solve and return cvxpy's status; an inaccurate solution is not warned
-    about (the callers classify it, and every controller is checked anyway)."""
+    about (the callers classify it, and every controller is checked anyway).
+    Raises :class:`TimeLimit` instead of starting a solve past the deadline."""
+    end = _DEADLINE.get()
+    if end is not None and time.perf_counter() > end:
+        raise TimeLimit()
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")

@@ -268,7 +268,7 @@ def hinf_synthesis(plant: GeneralizedPlant, *, gamma_tol: float = 1e-4, solver: 
                    fallback_solver: str | None = "SCS", method: str = "auto",
                    verify: bool = True, hinf_method: str = "auto",
                    warm_start: SynthesisResult | None = None,
-                   margin_tol: float = 1e-8) -> SynthesisResult:
+                   margin_tol: float = 1e-8, time_limit: float | None = None) -> SynthesisResult:
     """Optimal mode-dependent H∞ controller of Eq 5.10 by Theorem 5.4.
 
     Parameters
@@ -295,6 +295,10 @@ def hinf_synthesis(plant: GeneralizedPlant, *, gamma_tol: float = 1e-4, solver: 
         and γ start the iteration.
     margin_tol : float
         Stabilizability margins below −margin_tol count as infeasible.
+    time_limit : float, optional
+        Seconds after which no further SDP is started; the result is then
+        "numerical_trouble" with a message saying so (a badly conditioned
+        plant can otherwise take many minutes, e.g. §5.7.2 with a tiny shift).
 
     Returns
     -------
@@ -305,6 +309,20 @@ def hinf_synthesis(plant: GeneralizedPlant, *, gamma_tol: float = 1e-4, solver: 
     if method not in ("auto", "minimize", "bisection"):
         raise MeshflightError(f"hinf_synthesis: unknown method {method!r}")
     t0 = time.perf_counter()
+    token = _lmi.deadline(time_limit)
+    try:
+        return _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, hinf_method,
+                           warm_start, margin_tol)
+    except _lmi.TimeLimit:
+        return SynthesisResult(np.inf, None, np.inf, False, "numerical_trouble", solver=solver,
+                               wall_time=time.perf_counter() - t0,
+                               message=f"time limit of {time_limit:g} s reached before Eq 5.13 was solved")
+    finally:
+        _lmi._DEADLINE.reset(token)
+
+
+def _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, hinf_method,
+                warm_start, margin_tol) -> SynthesisResult:
     idx, modes, probs = _active(plant)
     margins = _lmi.stabilizability_margin(modes, probs, solver)
     res = SynthesisResult(np.inf, None, np.inf, False, "infeasible", solver=solver,

@@ -310,3 +310,12 @@ def test_loss_sweep_on_an_executor_equals_the_serial_one(sweep_571):
     assert all(sw.verified)
     for p, n in zip(sw.p, sw.normalized):
         assert n == pytest.approx(ref[p], rel=3e-4)
+
+
+def test_time_limit_gives_numerical_trouble_not_a_hang():
+    # §5.7.2 needs several SDPs of ~1 s each: a 0.2 s budget stops it after the first
+    r = hinf_synthesis(vehicle_following_example(0.3, 0.1), time_limit=0.2)
+    assert r.status == "numerical_trouble" and "time limit" in r.message and r.controller is None
+    from meshflight.solvers import _synthesis_lmi
+    assert _synthesis_lmi._DEADLINE.get() is None          # the budget does not leak into later calls
+    assert hinf_synthesis(second_order_example(0.05)).verified
