@@ -193,6 +193,9 @@ def test_parallel_synthesis_sweep_equals_the_serial_one():
     res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", SECOND, "--workers", "-1"],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "--workers" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", SECOND, "--time-limit", "0"],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "--time-limit" in res.stderr and len(res.stderr.strip().splitlines()) == 1
 
 
 def test_relative_topology_synthesizes_a_controller_that_keeps_up(tmp_path):
