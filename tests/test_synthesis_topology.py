@@ -49,9 +49,13 @@ def test_vehicle_following_plant_from_topology_equals_eq_5_19(T):
 def test_synthesize_cli_json_and_controller_topology(tmp_path):
     out = tmp_path / "ctrl.toml"
     res = subprocess.run([sys.executable, "-m", "meshflight.cli", "synthesize", SECOND, "--loss", "0:0.1:3",
-                          "-o", str(out), "--json"], capture_output=True, text=True)
+                          "-o", str(out), "--json", "--report", str(tmp_path / "rep")], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     rows = json.loads(res.stdout)["synthesis"]
+    # the report shows the controller written to -o (largest p), with B_c0 = 0 as in the thesis' Eq 5.18
+    rep = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert rep["controller"]["p"] == 0.1 and np.allclose(rep["controller"]["Bc"][0], 0.0)
+    assert "Controller at p = 0.1" in (tmp_path / "rep" / "report.html").read_text()
     assert [r["p"] for r in rows] == [0.0, 0.05, 0.1]
     assert all(r["verified"] and r["status"] == "success" for r in rows)
     # γ(0) = 11.52 and γ(0.1)/γ(0) = 2.25 from the hand-built plant (solvers.thesis_examples, tests/test_synthesis.py)
@@ -63,6 +67,7 @@ def test_synthesize_cli_json_and_controller_topology(tmp_path):
     d = mf.load(str(out), overrides={"plant.x0": [1.0, -1.0]})
     assert d.blocks["controller"].type_name == "MJLSController" and d.blocks["controller"].mode_of == "ch"
     assert d.blocks["ch"].params["p"] == pytest.approx(0.1)
+    assert np.allclose(d.blocks["controller"].params["Ac"], rep["controller"]["Ac"])
     # its linearization is the closed loop of Eq 5.11: SMS, and its H∞ norm is the synthesized γ
     m = mf.linearize(d, reduce=False)
     assert sms(m)[0]
