@@ -17,7 +17,7 @@ agree to rounding (an equilibrium such as a zero spacing error stays exactly
 zero).  Outputs that are a state (a vehicle's position) are not computed but
 read from x.  Then x_{k+1} is one more product: each block's zero-order-hold
 update (blockwise), or for the exact method the LTI set's Φ, Γz, Γf0, Γf1
-(:class:`~meshflight.solvers.cosim._ExactLTI`) beside the held blocks'
+(:class:`~meshflight.solvers._exact_lti.ExactLTI`) beside the held blocks'
 updates.  That replaces a dozen small numpy calls per batch by one call per
 stage.
 """
