@@ -194,6 +194,30 @@ def test_linear_step_agrees_with_the_batches(monkeypatch, topo, method):
 
 
 @pytest.mark.parametrize("method", ["blockwise", "exact"])
+def test_linear_step_with_discrete_blocks_agrees_with_the_batches(monkeypatch, method):
+    # Discrete states in the step matrix, and (exact method) signals held over the step into the LTI set:
+    # a 2-step DelayChannel from k3 and a DiscreteStateSpace on e2 (with feedthrough) disturb cars 5 and 4.
+    from meshflight.components import DelayChannel, DiscreteStateSpace
+
+    def run():
+        d = mf.load(path("thesis/ch2_predecessor.toml"))
+        d.add(DelayChannel("dl", steps=2, unit="m/s2"))
+        d.connect("k3.y", "dl.u")
+        d.connect("dl.y", "v5.disturbance")
+        d.add(DiscreteStateSpace("obs", A=[[0.9, 0.1], [0, 0.8]], B=[[0], [1.0]], C=[[0.1, 0.05]], D=[[0.03]],
+                                 input_unit="m", output_unit="m/s2"))
+        d.connect("e2.e", "obs.u")
+        d.connect("obs.y", "v4.disturbance")
+        return mf.simulate(d, 30.0, method=method)
+    fast = run()
+    _without_linear_step(monkeypatch)
+    ref = run()
+    assert np.max(np.abs(ref["obs.y"])) > 1.0 and np.max(np.abs(ref["dl.y"])) > 1.0
+    for n in ref.names:
+        assert np.max(np.abs(fast[n] - ref[n])) < 1e-10 * max(np.max(np.abs(ref[n])), 1.0), n
+
+
+@pytest.mark.parametrize("method", ["blockwise", "exact"])
 def test_linear_step_reports_a_diverging_signal_like_the_batches(monkeypatch, method):
     # K with a pole at +1000/s grows ~e^10 per step.  Blockwise, the equilibrium stays exactly zero until the
     # leader moves (t = 1 s) and both evaluations name the same signal at the same instant.  The exact
