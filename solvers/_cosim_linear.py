@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 #: a stage matrix with at most this many entries is kept dense (faster for small diagrams)
 _DENSE_ENTRIES = 40_000
-#: larger exact LTI sets keep their own dense Φ x (a sparse product over a dense Φ is slower)
+#: larger exact LTI sets keep their own dense Φ x: there Φ dominates the step, and as a sparse product it is no faster
 _EXACT_STATES = 200
 
 
