@@ -375,6 +375,18 @@ def newton_test(game: Game, gamma: float, G0=None, rtol=1e-10, maxit=60, want_sl
                 newton=maxit, inner=inner)
 
 
+# Growth of the relative step while walking away from a guess or up from the
+# lower bound: doubling while the step is a few tol (a neighbour's guess is
+# usually that close), then WALK_GROWTH-fold.  Doubling throughout took 15–25
+# infeasible tests to climb from γ(0) = 6.6 to γ(0.02) = 27 on the 9-UAV mesh;
+# overshooting costs less, since the fold model comes back down in a few tests.
+WALK_GROWTH = 4.0
+
+
+def _grow(step, tol):
+    return step * (2.0 if step < 4 * tol else WALK_GROWTH)
+
+
 def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests=80, guess=None):
     """Safeguarded search for the smallest γ with a stabilizing solution.
 
@@ -400,6 +412,7 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
     ``inner``, ``undecided``.
     """
     stats = dict(tests=0, newton=0, inner=0, undecided=0)
+    step = None          # relative step of the walk from the guess, continued by the expansion
     lo = max(lo, 0.0)
     feas = []            # (gamma, trace, slope) of certified points
     best = None          # (gamma, G)
@@ -426,19 +439,20 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
         return hi is not None and hi - lo <= tol * hi
 
     if guess is not None and np.isfinite(guess) and guess > 0:
-        # Straddle the guess, then walk away from it with doubling steps
-        # until the bracket closes or the walk turns (then the model phase).
+        # Straddle the guess, then walk away from it with steps growing
+        # WALK_GROWTH-fold until the bracket closes or the walk turns (then
+        # the model phase, which closes a wide bracket in a few tests).
         d = 0.45 * tol
         step = 2 * d
         if guess * (1 + d) > lo and test(guess * (1 + d)):
             g = guess * (1 - d)
             while not closed() and g > lo and stats["tests"] < 6 and test(g):
-                step *= 2
+                step = min(_grow(step, tol), 0.5)
                 g = hi * (1 - step)
         else:
             g = max(guess * (1 + d), lo) * (1 + step)
             while not closed() and stats["tests"] < 6 and not test(g):
-                step *= 2
+                step = _grow(step, tol)
                 g = lo * (1 + step)
     for g in hints:
         if closed():
@@ -447,13 +461,13 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
             test(g)
     # Expand upwards from the lower bound; after hints (a neighbouring sweep
     # point) the norm is usually within a few per cent, so start small.
-    step = max(2 * tol, 1e-3) if stats["tests"] else 1.0
+    step = (_grow(step, tol) if step else max(2 * tol, 1e-3)) if stats["tests"] else 1.0
     g = lo * (1.0 + step) if lo > 0 else 1.0
     while best is None:
         if stats["tests"] > max_tests:
             raise RuntimeError("no feasible γ found while expanding the bracket")
         if not test(g):
-            step *= 2.0
+            step = _grow(step, tol)
             g = max(g, lo) * (1.0 + step)
     while not closed() and stats["tests"] <= max_tests:
         cand = _fold_estimate(feas, lo, hi, tol)

@@ -374,7 +374,9 @@ def _fast_sms(m: MJLS, game=None) -> bool:
                 X = _ric.lyapunov_solution(list(m.A), m.P, None, False)
         except (StopIteration, np.linalg.LinAlgError, ValueError):
             X = None
-    if X is None or not all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X):
+        # Inside the single-thread block: a threaded Cholesky took 27 ms CPU, not 0.3 (n = 139, loaded cores).
+        pd = X is not None and all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X)
+    if not pd:
         return False
     if max(np.linalg.norm(x) for x in X) < 1.0 / SMS_MARGIN:
         return True

@@ -21,23 +21,119 @@ from .linearize import with_loss_probability
 from .progress import Progress
 
 
-def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: float | None) -> dict:
-    from .mjls import hinf_norm, sms
-    mp = with_loss_probability(m, p, channel)
+class _Models:
+    """The MJLS at each loss probability, the unobservable-subspace reduction done once.
+
+    :func:`~meshflight.solvers.linearize.with_loss_probability` reduces the
+    model again at every p (SVDs of the 139-state UAV mesh: ~1 s a point on
+    the loaded two-core machine), but the reduction only depends on which
+    modes can occur.  So each zero pattern of the transition matrix is
+    reduced once and later points only get their transition matrix.  The
+    reuse checks itself: the first point of each pattern compares the
+    transition matrix computed here with the linearizer's, and any mismatch
+    turns the reuse off.
+    """
+
+    def __init__(self, m, channel):
+        from meshflight.components.channels import BernoulliChannel
+        self.m, self.channel = m, channel
+        base = getattr(m, "unreduced", None) or m
+        chans = getattr(base, "channel_blocks", None) or []
+        self.chans = chans
+        self.bern = [c for c in chans if isinstance(c, BernoulliChannel) and (channel is None or c.name == channel)]
+        self.reduced: dict = {}
+        self.reuse = bool(self.bern)
+
+    def _transition(self, p):
+        P = np.ones((1, 1))
+        for c in self.chans:
+            P = np.kron(P, np.array([[p, 1 - p], [p, 1 - p]]) if c in self.bern else c.mode_transition())
+        return P[0].copy() if np.allclose(P, P[0:1, :]) else P
+
+    def at(self, p):
+        from .mjls import MJLS
+        if not (self.reuse and 0.0 <= p <= 1.0):
+            return with_loss_probability(self.m, p, self.channel)
+        P = self._transition(p)
+        key = (P.ndim, tuple(np.flatnonzero(np.asarray(P).reshape(-1) > 0)))
+        if key not in self.reduced:
+            r = with_loss_probability(self.m, p, self.channel)
+            if np.shape(r.P if P.ndim == 2 else r.P[0]) != P.shape or \
+                    not np.allclose(r.P if P.ndim == 2 else r.P[0], P, rtol=0, atol=1e-15):
+                self.reuse = False
+            self.reduced[key] = r
+            return r
+        r0 = self.reduced[key]
+        r = MJLS(A=list(r0.A), B=list(r0.B), C=list(r0.C), D=list(r0.D), P=P, dt=r0.dt)
+        for attr in ("input_names", "output_names", "state_names", "channels", "mode_labels", "jacobian_method",
+                     "source", "full_state_names", "channel_blocks", "mode_tuples", "basis", "unreduced"):
+            setattr(r, attr, getattr(r0, attr, None))
+        return r
+
+
+def _guess(rows: list[dict], p: float) -> float | None:
+    """γ(p) extrapolated from the last (up to) three finite points, quadratic in γ².
+
+    On the 9-UAV mesh γ² is nearly linear in p near p = 0 (γ rises from 6.6
+    to 27 by p = 0.02); the log-quadratic extrapolation missed p = 0.04 by
+    60 %, the γ² one by 1 %.  Each γ is only an upper bound within tol, so
+    the guess is a hint that the search tests, never trusts.
+    """
+    good = [(r["p"], r["gamma"]) for r in rows if math.isfinite(r["gamma"]) and r["gamma"] > 0]
+    if not good:
+        return None
+    xs = np.array([q for q, _ in good[-3:]])
+    ys = np.array([g for _, g in good[-3:]]) ** 2
+    if len(xs) == 1 or np.ptp(xs) == 0:
+        return float(good[-1][1])
+    g2 = float(np.polyval(np.polyfit(xs, ys, len(xs) - 1), p))
+    return math.sqrt(g2) if g2 > 0 and math.isfinite(g2) else float(good[-1][1])
+
+
+def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: float | None,
+           models: _Models | None = None) -> dict:
+    from .mjls import _hinf_riccati, _riccati_game, hinf_norm, sms
+    mp = (models or _Models(m, channel)).at(p)
     stable, radius = sms(mp)
     row: dict[str, Any] = {"p": float(p), "stable": bool(stable), "radius": float(radius), "states": mp.n_states}
     if not stable:
         row.update(gamma=math.inf, method=method, status="not_sms")
         return row
-    kw = {"gamma0": gamma0} if (gamma0 is not None and math.isfinite(gamma0)) else {}
-    info = hinf_norm(mp, method=method, tol=tol, return_info=True, **kw)
+    g0 = float(gamma0) if (gamma0 is not None and math.isfinite(gamma0)) else None
+    if method in ("auto", "riccati") and tol > 0 and len(mp._active()) > 1:
+        # SMS is settled above: go straight to the Riccati search, without
+        # hinf_norm's second SMS test (a Lyapunov solve and a Cholesky).
+        import time
+        info = _hinf_riccati(mp, tol, float(radius), time.perf_counter(), None, g0, _riccati_game(mp))
+    else:
+        kw = {"gamma0": g0} if g0 is not None else {}
+        info = hinf_norm(mp, method=method, tol=tol, return_info=True, **kw)
     row.update(gamma=float(info.gamma), method=str(getattr(info, "method", method)),
                status=str(getattr(info, "status", "success")))
     return row
 
 
+def _chunk(m, ps, channel, method, tol, progress=None) -> list[dict]:
+    """Serial points with warm starts: each search starts from the γ extrapolated from its neighbours."""
+    models = _Models(m, channel)
+    rows: list[dict] = []
+    for p in ps:
+        rows.append(_point(m, p, channel, method, tol, _guess(rows, p), models))
+        if progress is not None:
+            progress(rows[-1])
+    return rows
+
+
 def _point_star(args):
     return _point(*args)
+
+
+def _chunk_star(args):
+    # In a worker: one BLAS thread for everything (AB13DD, the reduction, the
+    # radius), as OMP_NUM_THREADS=1 would; the Riccati kernels already are.
+    from ._mjls_riccati import blas_threads
+    with blas_threads(1):
+        return _chunk(*args)
 
 
 def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: str = "auto", tol: float = 1e-4,
@@ -70,21 +166,40 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
     pts = ([0.0] if need0 else []) + ps
     rows: list[dict]
     if executor is None:
-        rows = []
         bar = Progress("loss sweep", len(pts), enabled=progress)
-        g = None
-        for k, p in enumerate(pts):
-            r = _point(m, p, channel, method, tol, g)
-            g = r["gamma"] if math.isfinite(r["gamma"]) else g
-            rows.append(r)
-            bar.update(k + 1, f"p={p:.3g} gamma={r['gamma']:.4g}")
+        done = [0]
+
+        def tick(r):
+            done[0] += 1
+            bar.update(done[0], f"p={r['p']:.3g} gamma={r['gamma']:.4g}")
+        rows = _chunk(m, pts, channel, method, tol, tick)
         bar.close()
     else:
-        rows = map_jobs(_point_star, [(m, p, channel, method, tol, None) for p in pts], executor)
+        # Contiguous pieces, one per worker, each swept serially with warm
+        # starts: single points cost ~4× more tests from a cold start.
+        k = max(1, min(_workers(executor), len(pts)))
+        pieces = [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
+        rows = [r for part in map_jobs(_chunk_star, [(m, q, channel, method, tol) for q in pieces], executor)
+                for r in part]
     g0 = rows[0]["gamma"]
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
     return rows[1:] if need0 else rows
+
+
+def _workers(executor: Any) -> int:
+    """How many jobs ``executor`` runs at once (a guess for Dask and unknown executors)."""
+    if isinstance(executor, int) and not isinstance(executor, bool):
+        return executor
+    if executor == "processes":
+        return os.cpu_count() or 1
+    n = getattr(executor, "_max_workers", None)                 # concurrent.futures pools
+    if isinstance(n, int) and n > 0:
+        return n
+    try:                                                          # dask.distributed.Client
+        return max(1, sum(w.get("nthreads", 1) for w in executor.scheduler_info()["workers"].values()))
+    except Exception:                                             # noqa: BLE001 – any other executor
+        return os.cpu_count() or 1
 
 
 def map_jobs(fn, jobs: list, executor: Any) -> list:
