@@ -3,14 +3,20 @@
 Measured in one run, so the ratios hold on any machine:
 
 * linearization of ``thesis/ch6_uav_mesh_leader.toml`` into the two-mode MJLS;
-* the 51-point sweep γ(p), p = 0 … 1 (Riccati, warm starts, tol 1e-3), serial
-  and with two worker processes;
+* the budget's sweep, :func:`meshflight.solvers.sweep.loss_sweep` (SMS and H∞
+  at 51 points p = 0 … 1, tol 1e-3), serial and on two processes, against the
+  per-point path it replaced (reduce the model at every p, SMS twice, start
+  the search from the previous γ, doubling walk), measured in the same run;
+* the 51-point Fig 6.9 curve of :func:`~meshflight.solvers.uav_analysis.loss_curve`
+  (Riccati, log-quadratic warm starts), serial and with two worker processes;
 * Riccati against the LMI of Theorem 5.3 (cvxpy + Clarabel) at p = 0.3 on a
   reduced 1×4 formation of the same vehicles (the LMI is out of reach at
   ~140 states: > 600 s from n ≈ 80, design.md), their agreement and speed ratio;
 * Riccati at p = 0.3 on the full formation (tol 1e-4).
 
-Usage: ``python benchmarks/bench_uav_sweep.py [--quick]`` (quick: 11 points, no serial sweep).
+Usage: ``python benchmarks/bench_uav_sweep.py [--quick]`` (quick: 11 points, no serial
+sweeps, no baseline).  Times are wall clock; ``load_average`` before and
+after shows how shared the two cores were.
 Writes ``benchmarks/results/uav_sweep.json``.
 """
 from __future__ import annotations
@@ -26,6 +32,7 @@ import numpy as np
 import meshflight as mf
 from meshflight.solvers import uav_analysis as ua
 from meshflight.solvers.mjls import MJLS, hinf_norm
+from meshflight.solvers.sweep import loss_sweep
 from meshflight.topologies import path
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -33,6 +40,26 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def _at(m, p):
     return MJLS(list(m.A), list(m.B), list(m.C), list(m.D), [p, 1.0 - p], m.dt)
+
+
+def _per_point_sweep(m, ps, tol):
+    """The sweep before the short cuts: each point reduced and SMS-tested again, guess = previous γ."""
+    from meshflight.solvers import _mjls_riccati as ric
+    from meshflight.solvers.linearize import with_loss_probability
+    from meshflight.solvers.mjls import sms
+    saved, ric.WALK_GROWTH = ric.WALK_GROWTH, 2.0
+    try:
+        rows, g = [], None
+        for p in ps:
+            mp = with_loss_probability(m, p)
+            stable, _ = sms(mp)
+            kw = {"gamma0": g} if g is not None else {}
+            gam = hinf_norm(mp, method="auto", tol=tol, **kw) if stable else float("inf")
+            g = gam if np.isfinite(gam) else g
+            rows.append({"p": float(p), "gamma": float(gam)})
+        return rows
+    finally:
+        ric.WALK_GROWTH = saved
 
 
 def main(argv=None) -> dict:
@@ -50,6 +77,27 @@ def main(argv=None) -> dict:
     print(f"linearize: {out['linearize_s']:.2f} s, {m.n_states} states, {m.n_modes} modes")
 
     ps = np.linspace(0.0, 1.0, 11 if args.quick else 51)
+    t0 = time.perf_counter()
+    sw = loss_sweep(m, ps, tol=1e-3, executor=2, progress=False)
+    out["loss_sweep_parallel_s"] = time.perf_counter() - t0
+    print(f"loss_sweep, {len(ps)} points, 2 processes: {out['loss_sweep_parallel_s']:.1f} s")
+    if not args.quick:
+        t0 = time.perf_counter()
+        sw1 = loss_sweep(m, ps, tol=1e-3, progress=False)
+        out["loss_sweep_serial_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        base = _per_point_sweep(m, ps, 1e-3)
+        out["per_point_baseline_s"] = time.perf_counter() - t0
+        out["loss_sweep_speedup_serial"] = out["per_point_baseline_s"] / out["loss_sweep_serial_s"]
+        out["loss_sweep_speedup_parallel"] = out["per_point_baseline_s"] / out["loss_sweep_parallel_s"]
+        out["loss_sweep_max_rel_diff"] = max(
+            abs(a["gamma"] - b["gamma"]) / b["gamma"] for a, b in zip(sw1 + sw, base + base)
+            if np.isfinite(b["gamma"]))
+        print(f"loss_sweep serial {out['loss_sweep_serial_s']:.1f} s; per-point baseline "
+              f"{out['per_point_baseline_s']:.1f} s (×{out['loss_sweep_speedup_serial']:.2f} serial, "
+              f"×{out['loss_sweep_speedup_parallel']:.2f} on 2 processes); γ within "
+              f"{out['loss_sweep_max_rel_diff']:.1e} of the baseline")
+    out["loss_sweep_curve"] = [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"]} for r in sw]
     t0 = time.perf_counter()
     rows = ua.loss_curve(m, ps, tol=1e-3, workers=2)
     out["sweep_parallel_s"] = time.perf_counter() - t0
@@ -89,6 +137,7 @@ def main(argv=None) -> dict:
     print(f"1x4 formation ({small.n_states} states), p = 0.3: Riccati {g_r:.7g} ({t_r:.2f} s), "
           f"LMI {g_l:.7g} ({t_l:.1f} s): relative difference {abs(g_r - g_l) / g_l:.1e}, "
           f"Riccati {t_l / t_r:.0f}× faster")
+    out["machine"]["load_average_after"] = os.getloadavg()
     os.makedirs(os.path.dirname(args.output), exist_ok=True)
     with open(args.output, "w", encoding="utf-8") as fh:
         json.dump(out, fh, indent=2)

@@ -75,9 +75,10 @@ def _guess(rows: list[dict], p: float) -> float | None:
     """γ(p) extrapolated from the last (up to) three finite points, quadratic in γ².
 
     On the 9-UAV mesh γ² is nearly linear in p near p = 0 (γ rises from 6.6
-    to 27 by p = 0.02); the log-quadratic extrapolation missed p = 0.04 by
-    60 %, the γ² one by 1 %.  Each γ is only an upper bound within tol, so
-    the guess is a hint that the search tests, never trusts.
+    to 27 by p = 0.02); from p = 0, 0.02, 0.04 the log-quadratic
+    extrapolation missed p = 0.06 by 60 %, the γ² one by 1 %.  Each γ is
+    only an upper bound within tol, so the guess is a hint that the search
+    tests, never trusts.
     """
     good = [(r["p"], r["gamma"]) for r in rows if math.isfinite(r["gamma"]) and r["gamma"] > 0]
     if not good:
