@@ -447,8 +447,8 @@ def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests
         if guess * (1 + d) > lo and test(guess * (1 + d)):
             g = guess * (1 - d)
             while not closed() and g > lo and stats["tests"] < 6 and test(g):
+                g = hi * (1 - step)             # the first step (2d) closes the bracket if infeasible
                 step = min(_grow(step, tol), 0.5)
-                g = hi * (1 - step)
         else:
             g = max(guess * (1 + d), lo) * (1 + step)
             while not closed() and stats["tests"] < 6 and not test(g):
