@@ -35,13 +35,15 @@ def synthesize_sweep(diagram, ps, progress=None, workers: int = 1, time_limit: f
     results, warm = {}, None
     n = (os.cpu_count() or 1) if workers == 0 else workers
     if n > 1 and len(order) > 1:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-        plants = {p: generalized_plant(diagram, p) for p in order}
-        with ProcessPoolExecutor(max_workers=min(n, len(order))) as pool:
-            futs = {pool.submit(hinf_synthesis, plants[p], time_limit=time_limit): p for p in order}
-            for k, f in enumerate(as_completed(futs)):
-                results[futs[f]] = r = f.result()
-                bar.update(k + 1, f"p={futs[f]:.3g} γ={r.gamma:.4g}")
+        from meshflight.solvers.sweep import map_jobs
+        from meshflight.solvers.synthesis import synthesize_job
+        done = []
+
+        def tick(k, r):
+            done.append(k)
+            bar.update(len(done), f"p={order[k]:.3g} γ={r.gamma:.4g}")
+        jobs = [(generalized_plant(diagram, p), {"time_limit": time_limit}) for p in order]
+        results = dict(zip(order, map_jobs(synthesize_job, jobs, n, on_done=tick)))
     else:
         for k, p in enumerate(order):
             r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm, time_limit=time_limit)

@@ -324,7 +324,7 @@ class GammaSearch:
 _LADDER = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 
 
-def _initial_scale(modes, probs, solver, start, out: GammaSearch, tight: bool = False):
+def _initial_scale(modes, probs, solver, start, out: GammaSearch):
     """A first solution of Eq 5.13, accurate or not, to balance from.
 
     The disturbance is normalized by γ₀ from a ladder of scales (the warm
@@ -335,7 +335,7 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch, tight: bool = 
     ladder = _LADDER if start is None or not np.isfinite(start[1]) else (start[1],) + _LADDER
     sol = None
     for g0 in ladder:
-        sol = min_gamma(transform(modes, T0, g0), probs, solver, tight=tight)
+        sol = min_gamma(transform(modes, T0, g0), probs, solver, tight=False)
         out.solves += 1
         if sol.Y is not None and np.isfinite(sol.g) and sol.g > 0:
             return T0, g0, sol
@@ -346,19 +346,19 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch, tight: bool = 
     return None
 
 
-def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch, tight: bool = False):
+def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
     """Minimize γ², re-balancing (X, Y) and re-normalizing w until two
     successive accurate optima in the current coordinates agree to
     gamma_tol/4.
 
-    The working tolerances (``tight=False``, 1e-8) suffice: after one
+    Clarabel's working tolerances (1e-8) suffice: after one
     balancing step the solver reports an accurate optimum on every plant of
     §5.7 except right at p*, where the tight ones (1e-10) are needed and
     the margin root search of :func:`_bisect` takes over if they stall.
     Some directions of X and Y do not affect γ (the uncontrollable, shifted
     leader of §5.7.2), so they drift between solves while γ does not.
     """
-    first = _initial_scale(modes, probs, solver, start, out, tight)
+    first = _initial_scale(modes, probs, solver, start, out)
     if first is None:
         return None
     T0, g0, sol = first
@@ -366,7 +366,7 @@ def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch, tight: b
     best, misses, prev_ok = None, 0, False
     for _ in range(8):
         T = T @ balancing_transform(sol.X, sol.Y)
-        sol = min_gamma(transform(modes, T, gam), probs, solver, tight=tight)
+        sol = min_gamma(transform(modes, T, gam), probs, solver, tight=False)
         out.solves += 1
         if sol.Y is None or not sol.g > 0:
             break

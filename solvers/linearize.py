@@ -33,7 +33,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from meshflight.errors import AnalysisError, MeshflightError
+from meshflight.errors import AnalysisError
 
 from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
 
@@ -188,7 +188,6 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
         return A, B, Cz[:, :lay.n_xc], Dz, lay, methods
     h = diagram.sample_time
     n = lay.n_xc + lay.n_xd
-    Xall = np.hstack([np.eye(lay.n_xc), np.zeros((lay.n_xc, lay.n_xd))])  # xc as a function of [xc; xd]
     A = np.zeros((n, n))
     B = np.zeros((n, nw))
     YX = np.hstack([Yx, Yd])        # all outputs at t_k as functions of [xc; xd]

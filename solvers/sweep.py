@@ -180,8 +180,16 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
         # starts: single points cost ~4× more tests from a cold start.
         k = max(1, min(_workers(executor), len(pts)))
         pieces = [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
-        rows = [r for part in map_jobs(_chunk_star, [(m, q, channel, method, tol) for q in pieces], executor)
+        bar = Progress("loss sweep", len(pts), enabled=progress)
+        done = [0]
+
+        def piece_done(_, part):
+            done[0] += len(part)
+            bar.update(done[0], f"{done[0]} of {len(pts)} points")
+        rows = [r for part in map_jobs(_chunk_star, [(m, q, channel, method, tol) for q in pieces], executor,
+                                       on_done=piece_done)
                 for r in part]
+        bar.close()
     g0 = rows[0]["gamma"]
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
@@ -203,23 +211,41 @@ def _workers(executor: Any) -> int:
         return os.cpu_count() or 1
 
 
-def map_jobs(fn, jobs: list, executor: Any) -> list:
+def map_jobs(fn, jobs: list, executor: Any, on_done=None) -> list:
     """``[fn(job) for job in jobs]`` on an executor, in order.
 
     ``executor``: ``"processes"`` or an int (a local process pool of that many
     workers; ``"processes"`` uses one per core), a
     ``concurrent.futures.Executor``, or a ``dask.distributed.Client``.
-    ``fn`` and the jobs must be picklable.
+    ``fn`` and the jobs must be picklable.  ``on_done(k, result)``, if given,
+    is called as each job k finishes (on a Dask client: after the gather), e.g.
+    to drive a progress bar.
     """
     if hasattr(executor, "gather") and hasattr(executor, "map"):  # dask.distributed.Client
-        return list(executor.gather(executor.map(fn, jobs, pure=False)))
-    if hasattr(executor, "map"):
-        return list(executor.map(fn, jobs))
+        out = list(executor.gather(executor.map(fn, jobs, pure=False)))
+        for k, r in enumerate(out):
+            if on_done is not None:
+                on_done(k, r)
+        return out
+    if hasattr(executor, "submit"):
+        return _submit_all(executor, fn, jobs, on_done)
     if executor == "processes" or (isinstance(executor, int) and not isinstance(executor, bool)):
         n = executor if isinstance(executor, int) else (os.cpu_count() or 1)
         with ProcessPoolExecutor(max_workers=max(1, min(n, len(jobs)))) as pool:
-            return list(pool.map(fn, jobs))
+            return _submit_all(pool, fn, jobs, on_done)
     raise ValueError(f"executor must be 'processes', an int, an Executor or a dask Client, got {executor!r}")
+
+
+def _submit_all(pool, fn, jobs, on_done) -> list:
+    from concurrent.futures import as_completed
+    futs = {pool.submit(fn, job): k for k, job in enumerate(jobs)}
+    out = [None] * len(jobs)
+    for f in as_completed(futs):
+        k = futs[f]
+        out[k] = f.result()
+        if on_done is not None:
+            on_done(k, out[k])
+    return out
 
 
 def crossover(rows: list[dict], level: float) -> float | None:

@@ -432,7 +432,8 @@ class LossSweep:
     results: list = field(repr=False, default_factory=list)
 
 
-def _synthesize_job(job):
+def synthesize_job(job):
+    """``hinf_synthesis(plant, **kw)`` for ``job = (plant, kw)`` (picklable, for executors)."""
     plant, kw = job
     return hinf_synthesis(plant, **kw)
 
@@ -453,7 +454,7 @@ def loss_sweep(build_plant: Callable[[float], GeneralizedPlant], ps: Sequence[fl
     results = [None] * ps.size
     if executor is not None:
         from .sweep import map_jobs
-        out = map_jobs(_synthesize_job, [(build_plant(float(p)), synthesis_kw) for p in ps], executor)
+        out = map_jobs(synthesize_job, [(build_plant(float(p)), synthesis_kw) for p in ps], executor)
         results = list(out)
     else:
         warm = None

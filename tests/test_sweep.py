@@ -63,3 +63,10 @@ def test_map_jobs_rejects_an_unknown_executor():
         map_jobs(abs, [1, 2], "cluster")
     assert map_jobs(abs, [-1, -2], 2) == [1, 2]
     assert np.all(np.array(map_jobs(abs, [-3], "processes")) == [3])
+
+
+def test_map_jobs_reports_each_finished_job_once():
+    seen = []
+    with ThreadPoolExecutor(2) as pool:
+        out = map_jobs(abs, [-1, -2, -3], pool, on_done=lambda k, r: seen.append((k, r)))
+    assert out == [1, 2, 3] and sorted(seen) == [(0, 1), (1, 2), (2, 3)]
