@@ -26,7 +26,7 @@ from typing import Any, ClassVar, Iterable, Sequence
 import casadi as ca
 import numpy as np
 
-from meshflight.errors import ParameterError, MeshflightError
+from meshflight.components.errors import ParameterError, MeshflightError
 
 REGISTRY: dict[str, type["Block"]] = {}
 
@@ -197,7 +197,7 @@ class Block:
         Block name, unique in its diagram.
     **params
         Parameter values; unknown names and missing required ones raise
-        :class:`~meshflight.errors.ParameterError`.
+        :class:`~meshflight.components.errors.ParameterError`.
     """
 
     type_name: ClassVar[str] = ""

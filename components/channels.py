@@ -17,7 +17,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from meshflight.errors import ParameterError
+from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register
 

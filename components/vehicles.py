@@ -29,10 +29,10 @@ class LagVehicle(Block):
 
     def setup(self):
         if self.params["leak"] < 0:
-            from meshflight.errors import ParameterError
+            from meshflight.components.errors import ParameterError
             raise ParameterError(f"parameter 'leak' of block {self.name!r} (LagVehicle) must be ≥ 0", block=self.name)
         if self.params["tau"] <= 0:
-            from meshflight.errors import ParameterError
+            from meshflight.components.errors import ParameterError
             raise ParameterError(f"parameter 'tau' of block {self.name!r} (LagVehicle) must be positive, "
                                  f"got {self.params['tau']}", block=self.name)
         self.declare_input("accel", 1, "m/s2")

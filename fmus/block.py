@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from meshflight.components.base import Block, Parameter, REQUIRED
-from meshflight.errors import FMUError
+from meshflight.components.errors import FMUError
 
 _REAL = ("Real", "Float64", "Float32")
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")

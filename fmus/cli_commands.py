@@ -10,7 +10,7 @@ import argparse
 import os
 import sys
 
-from meshflight.errors import FMUError
+from meshflight.components.errors import FMUError
 
 
 def _load(args: argparse.Namespace):

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from meshflight.errors import FMUError
+from meshflight.components.errors import FMUError
 
 C_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "c")
 

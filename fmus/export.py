@@ -27,7 +27,7 @@ import zipfile
 
 import numpy as np
 
-from meshflight.errors import FMUError
+from meshflight.components.errors import FMUError
 
 from .codegen import C_DIR, BlockModel, compile_library, platform_dirs
 from .modeldesc import fmi2_model_description, fmi3_model_description

@@ -23,7 +23,7 @@ import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 
-from meshflight.errors import FMUError, MeshflightError
+from meshflight.components.errors import FMUError, MeshflightError
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}

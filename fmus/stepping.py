@@ -24,7 +24,7 @@ import weakref
 
 import numpy as np
 
-from meshflight.errors import FMUError
+from meshflight.components.errors import FMUError
 
 _UNZIPPED: dict[tuple[str, float], str] = {}
 _STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 from ._freqresp import frequency_response
 from .stability import OMEGA, _formation, _leader_split, _model, _refine_peak, closed_loop_poles

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshflight.errors import AnalysisError, MeshflightError
+from meshflight.components.errors import AnalysisError, MeshflightError
 
 from ._estimation_system import LossySystem, _probability, _riccati, _spectral_radius, critical_loss_rate
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshflight.errors import MeshflightError
+from meshflight.components.errors import MeshflightError
 
 # --------------------------------------------------------------------------- checks
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 
 def _hessenberg_lu(M):

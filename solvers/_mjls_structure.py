@@ -53,7 +53,7 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
-from meshflight.errors import MeshflightError, SolverError
+from meshflight.components.errors import MeshflightError, SolverError
 
 from . import _mjls_lowrank as _lr
 from . import _mjls_riccati as _ric

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from meshflight.errors import MeshflightError, SimulationError
+from meshflight.components.errors import MeshflightError, SimulationError
 
 from ._cosim_linear import linear_step
 from ._exact_lti import ExactLTI

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from meshflight.errors import MeshflightError
+from meshflight.components.errors import MeshflightError
 
 from ._estimation_moments import (BoundednessThreshold, ExpectedCovariance, boundedness_threshold,
                                   counterexample_443, expected_prediction_covariance, growth_factor)

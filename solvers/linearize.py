@@ -33,7 +33,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
 

@@ -18,7 +18,7 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Channel, Message, Schema, Metadata
 from mcap.writer import Writer
 
-from meshflight.errors import MeshflightError
+from meshflight.components.errors import MeshflightError
 
 SCHEMA = {
     "type": "object",

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from meshflight.errors import AnalysisError, MeshflightError, SolverError
+from meshflight.components.errors import AnalysisError, MeshflightError, SolverError
 
 from . import _mjls_riccati as _ric
 from . import _mjls_structure as _st

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 from .linearize import _resolve, linearize, with_loss_probability
 

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 #: default frequency grid (rad/s): 0.6 % spacing, peaks then refined locally
 OMEGA = np.logspace(-2, 2, 1601)

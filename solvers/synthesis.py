@@ -24,7 +24,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from meshflight.errors import MeshflightError, SolverError
+from meshflight.components.errors import MeshflightError, SolverError
 from . import _synthesis_lmi as _lmi
 
 __all__ = ["GeneralizedPlant", "MJLSControllerMatrices", "SynthesisResult", "LossSweep",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal as ss
 
-from meshflight.errors import MeshflightError
+from meshflight.components.errors import MeshflightError
 from .synthesis import GeneralizedPlant
 
 __all__ = ["second_order_example", "vehicle_following_example", "SECOND_ORDER_A",

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import minimize_scalar
 
-from meshflight.errors import AnalysisError
+from meshflight.components.errors import AnalysisError
 
 from .linearize import linearize
 

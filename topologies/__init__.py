@@ -17,7 +17,7 @@ def path(rel: str) -> str:
     """Absolute path of a shipped topology, e.g. ``path("thesis/ch2_predecessor.toml")``."""
     p = os.path.join(HERE, rel)
     if not os.path.exists(p):
-        from meshflight.errors import TopologyError
+        from meshflight.components.errors import TopologyError
         raise TopologyError(f"no shipped topology {rel!r}", file=p)
     return p
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from meshflight.components import Block, describe_port
-from meshflight.errors import AlgebraicLoopError, ConnectionError_, MeshflightError, TopologyError
+from meshflight.components.errors import AlgebraicLoopError, ConnectionError_, MeshflightError, TopologyError
 
 
 def _units_compatible(a: str, b: str) -> bool:

@@ -20,7 +20,7 @@ import tomllib
 from typing import Any
 
 from meshflight.components import block_type
-from meshflight.errors import MeshflightError, TopologyError
+from meshflight.components.errors import MeshflightError, TopologyError
 
 from .diagram import Diagram, Formation
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from meshflight.errors import TopologyError
+from meshflight.components.errors import TopologyError
 
 PATTERNS: dict[str, Callable[[dict, str | None], dict]] = {}
 

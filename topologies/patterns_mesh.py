@@ -30,7 +30,7 @@ leader pattern ``el_i_j``, ``kl_i_j``, ``u_i_j`` (the sum of both controls).
 """
 from __future__ import annotations
 
-from meshflight.errors import TopologyError
+from meshflight.components.errors import TopologyError
 
 from .patterns import Builder, _controller, get, pattern, spec
 

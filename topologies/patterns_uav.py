@@ -24,7 +24,7 @@ The ``[channel]`` policy decides what a follower does with a lost packet:
 """
 from __future__ import annotations
 
-from meshflight.errors import TopologyError
+from meshflight.components.errors import TopologyError
 
 from .patterns import Builder, get, pattern, spec
 
