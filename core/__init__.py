@@ -8,16 +8,46 @@
 """
 from __future__ import annotations
 
-from . import errors
-from .errors import MeshflightError
-from meshflight import components, topologies, solvers
-from meshflight.topologies import load, Diagram
-from meshflight.solvers.cosim import simulate, SimulationResult
-from meshflight.solvers.linearize import linearize
-from meshflight.solvers.mcaplog import read_log
-from meshflight.solvers.mjls import MJLS
+import importlib
 
 __version__ = "0.1.0"
 
+# The face is lazy (PEP 562): every ``import meshflight.<layer>`` runs this file
+# first, so importing the solvers here would make ``import meshflight.components``
+# load the co-simulation and the MJLS code.  A name is imported on first use.
+_SUBPACKAGES = ("errors", "components", "topologies", "solvers", "fmus")
+_LAZY = {
+    "MeshflightError": "meshflight.errors",
+    "load": "meshflight.topologies", "Diagram": "meshflight.topologies",
+    "simulate": "meshflight.solvers.cosim", "SimulationResult": "meshflight.solvers.cosim",
+    "linearize": "meshflight.solvers.linearize",
+    "read_log": "meshflight.solvers.mcaplog",
+    "MJLS": "meshflight.solvers.mjls",
+}
+
 __all__ = ["load", "simulate", "linearize", "read_log", "MJLS", "Diagram", "SimulationResult",
            "MeshflightError", "errors", "components", "topologies", "solvers", "__version__"]
+
+
+def _install_plugins():
+    # The FMI/SSP layer registers its file loaders (.ssp, .ssd) and the "FMU" block
+    # type with the topology loader; the face, which knows every layer, makes sure
+    # it has done so before it hands out the loader.
+    importlib.import_module("meshflight.fmus")
+
+
+def __getattr__(name):
+    if name in _SUBPACKAGES:
+        value = importlib.import_module(f"{__name__}.{name}")
+    elif name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    if name in ("load", "topologies"):
+        _install_plugins()
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBPACKAGES))
