@@ -11,7 +11,7 @@ and FMI 3 wrappers (``fmus/c/mf_core.h``), and writes
 * ``mf_model.h`` — sizes, offsets, start values, and for LTI blocks the exact
   zero-order-hold matrices Φ = e^{A h}, Γ = ∫₀ʰ e^{As} ds [B, A_d, f0]
   for the communication step h (the master's own discretization,
-  :func:`meshflight.solvers.cosim.zoh_matrices`).
+  :func:`meshflight.components.discretize.zoh_matrices`).
 
 :func:`compile_library` builds the shared library with the system C compiler.
 """
@@ -196,7 +196,7 @@ class BlockModel:
 
     # -- the exact ZOH step of an LTI block -----------------------------------------------------
     def _step_matrices(self):
-        from meshflight.solvers.cosim import zoh_matrices
+        from meshflight.components.discretize import zoh_matrices
         nx, nu, nxd = self.nx, self.nu, self.nxd
         self.Phi = np.zeros((nx, nx))
         self.Gu, self.Gd, self.g0 = np.zeros((nx, nu)), np.zeros((nx, nxd)), np.zeros(nx)

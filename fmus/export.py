@@ -7,7 +7,7 @@ co-simulation FMU steps with a fixed internal step equal to the export
 communication step h (the topology's ``sample_time``):
 
 * LTI blocks: the exact zero-order-hold step x⁺ = Φ x + Γ u of the master
-  (:func:`meshflight.solvers.cosim.zoh_matrices`), computed at export time;
+  (:func:`meshflight.components.discretize.zoh_matrices`), computed at export time;
   a doStep of m·h takes m such sub-steps;
 * other blocks: RK4, ``rk4_substeps`` per h (inputs held);
 * a step that is not a multiple of h: ⌈H/h⌉ equal RK4 sub-steps.

@@ -29,24 +29,14 @@ from typing import Any, Iterable
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
+from meshflight.components.discretize import zoh_matrices
 from meshflight.components.errors import MeshflightError, SimulationError
 
 from ._cosim_linear import linear_step
 from ._exact_lti import ExactLTI
 from .interconnect import EXACT_STATE_LIMIT, is_lti_continuous
 from .progress import Progress
-
-
-def zoh_matrices(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretization: Φ = e^{Ah}, Γ = ∫₀ʰ e^{As} ds B."""
-    n, m = A.shape[0], B.shape[1]
-    M = np.zeros((n + m, n + m))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = sla.expm(M * h)
-    return E[:n, :n], E[:n, n:]
 
 
 @dataclass

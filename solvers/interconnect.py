@@ -23,9 +23,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+
+from meshflight.components.discretize import foh_matrices  # noqa: F401  (imported from here by the master and linearizer)
 
 #: above this many states in the LTI continuous set the master advances
 #: blocks one by one (Gauss–Seidel, batched) instead of as one system
@@ -146,17 +147,3 @@ def solve_outputs(D: sp.spmatrix, M: sp.spmatrix, rhs: np.ndarray | sp.spmatrix)
     return lu.solve(rhs)
 
 
-def foh_matrices(A: np.ndarray, Bz: np.ndarray, Bf: np.ndarray, h: float):
-    """Exact discretization with zero-order-held inputs ``Bz`` and first-order-held inputs ``Bf``.
-
-    Returns Φ, Γz, Γf0, Γf1 with x⁺ = Φx + Γz z_k + Γf0 r_k + Γf1 (r_{k+1} − r_k)/h.
-    """
-    n, mz, mf = A.shape[0], Bz.shape[1], Bf.shape[1]
-    N = n + mz + 2 * mf
-    Mx = np.zeros((N, N))
-    Mx[:n, :n] = A
-    Mx[:n, n:n + mz] = Bz
-    Mx[:n, n + mz:n + mz + mf] = Bf
-    Mx[n + mz:n + mz + mf, n + mz + mf:] = np.eye(mf)
-    E = sla.expm(Mx * h)
-    return (E[:n, :n], E[:n, n:n + mz], E[:n, n + mz:n + mz + mf], E[:n, n + mz + mf:])
