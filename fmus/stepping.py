@@ -20,6 +20,7 @@ import atexit
 import ctypes
 import os
 import shutil
+import warnings
 import weakref
 
 import numpy as np
@@ -366,6 +367,12 @@ def _free_all(instances) -> None:
 def linearize_fmu(block, xc: np.ndarray, u: np.ndarray) -> dict:
     """Jacobians of an FmuBlock at (xc, u): directional derivatives if provided, else central differences.
 
+    Directional derivatives are trusted only after a check: the first time a block is
+    linearized they are compared with central differences at the operating point, and if any
+    entry disagrees (beyond ``1e-4 (1 + |J|)`` plus the differences' rounding error) meshflight
+    warns, naming the entry, and uses central differences for that block from then on
+    (``block.jacobian_method`` becomes ``"central"``).
+
     Returns the matrices of :meth:`~meshflight.components.base.CompiledBlock.affine`
     — ``dxc = Acc xc + Bc u + f0``, ``y = Cc xc + D u + y0`` (offsets chosen so
     the affine model is exact at the operating point) — plus ``method``.
@@ -391,41 +398,73 @@ def linearize_fmu(block, xc: np.ndarray, u: np.ndarray) -> dict:
         y0 = inst.get_outputs(0.0)
         f0 = inst.get_derivatives(0.0) if nx else np.zeros(0)
         ny = y0.size
+        z0 = np.concatenate([xc, u])
         method = block.jacobian_method
         if method == "directional":
-            unknowns = [d.valueReference for _, d in info.states] + inst.vr_y.tolist()
-            knowns = [s.valueReference for s, _ in info.states] + inst.vr_u.tolist()
-            J = np.zeros((nx + ny, nx + nu))
-            for j in range(nx + nu):
-                seed = np.zeros(1)
-                seed[0] = 1.0
-                J[:, j] = inst.directional(unknowns, [knowns[j]], seed)
+            J = _directional_jacobian(block, inst, nx, nu, ny)
+            if not getattr(block, "_directional_checked", False):
+                Jc, steps = _central_jacobian(inst, instance, iface, nx, z0)
+                inst.set_inputs(u)
+                if nx and iface == "me":
+                    inst.set_states(xc, 0.0)
+                scale = np.abs(np.concatenate([f0, y0]))[:, None]
+                tol = 1e-4 * (1.0 + np.abs(Jc)) + 1e3 * np.finfo(float).eps * (1.0 + scale) / steps[None, :]
+                bad = np.abs(J - Jc) > tol
+                block._directional_checked = True
+                if bad.any():
+                    i, j = np.argwhere(bad)[0]
+                    rows = [f"der({n})" for n in state_names[:nx]] + [v.name for p in block.output_ports.values()
+                                                                        for v, _ in p["vars"]]
+                    cols = state_names[:nx] + [v.name for p in block.input_ports.values() for v, _ in p["vars"]]
+                    warnings.warn(f"block {block.name!r} ({os.path.basename(info.path)}): the FMU's directional "
+                                  f"derivative d {rows[i]} / d {cols[j]} = {J[i, j]:.6g} disagrees with central "
+                                  f"differences ({Jc[i, j]:.6g}) at the operating point ({int(bad.sum())} of "
+                                  f"{bad.size} entries disagree); using central differences for this block",
+                                  stacklevel=3)
+                    block.jacobian_method = method = "central"
+                    J = Jc
         else:
-            J = np.zeros((nx + ny, nx + nu))
-            z0 = np.concatenate([xc, u])
-            for j in range(nx + nu):
-                step = 1e-6 * max(1.0, abs(z0[j]))
-                cols = []
-                for sgn in (1.0, -1.0):
-                    z = z0.copy()
-                    z[j] += sgn * step
-                    if iface == "me":
-                        inst.set_inputs(z[nx:])
-                        if nx:
-                            inst.set_states(z[:nx], 0.0)
-                        cols.append(np.concatenate([inst.get_derivatives(0.0) if nx else np.zeros(0),
-                                                    inst.get_outputs(0.0)]))
-                    else:
-                        other = instance(z[:nx], z[nx:])
-                        try:
-                            cols.append(np.concatenate([other.get_derivatives(0.0) if nx else np.zeros(0),
-                                                        other.get_outputs(0.0)]))
-                        finally:
-                            other.free()
-                J[:, j] = (cols[0] - cols[1]) / (2 * step)
+            J, _ = _central_jacobian(inst, instance, iface, nx, z0)
     finally:
         inst.free()
     Acc, Bc, Cc, D = J[:nx, :nx], J[:nx, nx:], J[nx:, :nx], J[nx:, nx:]
     return dict(Acc=Acc, Acd=np.zeros((nx, 0)), Bc=Bc, Adc=np.zeros((0, nx)), Add=np.zeros((0, 0)),
                 Bd=np.zeros((0, nu)), Cc=Cc, Cd=np.zeros((ny, 0)), D=D,
                 f0=f0 - Acc @ xc - Bc @ u, g0=np.zeros(0), y0=y0 - Cc @ xc - D @ u, method=method)
+
+
+def _directional_jacobian(block, inst, nx: int, nu: int, ny: int) -> np.ndarray:
+    info = block.info
+    unknowns = [d.valueReference for _, d in info.states] + inst.vr_y.tolist()
+    knowns = [s.valueReference for s, _ in info.states] + inst.vr_u.tolist()
+    J = np.zeros((nx + ny, nx + nu))
+    for j in range(nx + nu):
+        J[:, j] = inst.directional(unknowns, [knowns[j]], np.ones(1))
+    return J
+
+
+def _central_jacobian(inst, instance, iface: str, nx: int, z0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """∂(ẋ, y)/∂(x, u) by central differences, step 1e-6·max(1, |z|); also returns the steps."""
+    cols_all, steps = [], np.zeros(z0.size)
+    for j in range(z0.size):
+        step = steps[j] = 1e-6 * max(1.0, abs(z0[j]))
+        cols = []
+        for sgn in (1.0, -1.0):
+            z = z0.copy()
+            z[j] += sgn * step
+            if iface == "me":
+                inst.set_inputs(z[nx:])
+                if nx:
+                    inst.set_states(z[:nx], 0.0)
+                cols.append(np.concatenate([inst.get_derivatives(0.0) if nx else np.zeros(0), inst.get_outputs(0.0)]))
+            else:
+                other = instance(z[:nx], z[nx:])
+                try:
+                    cols.append(np.concatenate([other.get_derivatives(0.0) if nx else np.zeros(0),
+                                                other.get_outputs(0.0)]))
+                finally:
+                    other.free()
+        cols_all.append((cols[0] - cols[1]) / (2 * step))
+    n_rows = cols_all[0].size if cols_all else nx + inst.n_y
+    J = np.column_stack(cols_all) if cols_all else np.zeros((n_rows, 0))
+    return J, steps

@@ -108,3 +108,32 @@ def test_time_event_and_step_events_match_fmpy(bball):
     finally:
         inst.free()
     assert [t for t, kind in inst.events if kind == "time"] == [pytest.approx(1.0, abs=1e-12)]
+
+
+# -- directional derivatives ----------------------------------------------------------------
+A_LAG = 0.3   # lag.xml start value of a: der(x) = (u - x) / a, y = x
+
+
+@pytest.mark.parametrize("wrong", [False, True])
+def test_wrong_directional_derivative_is_caught_and_replaced(tmp_path, wrong):
+    path = build_fmu("lag", tmp_path, defines=("WRONG_DERIVATIVE",) if wrong else (),
+                     fmu_name="lag_wrong" if wrong else "lag")
+    b = FmuBlock("lag", path=path)
+    assert b.jacobian_method == "directional"
+    x, u = np.array([0.5]), np.array([0.2])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lin = b.linearize_block(x, np.zeros(0), u, 0)
+    msgs = [str(w.message) for w in caught]
+    # closed form: A = -1/a, B = 1/a, C = 1 (y = x), D = 0
+    np.testing.assert_allclose(lin["Acc"], [[-1 / A_LAG]], rtol=1e-8)
+    np.testing.assert_allclose(lin["Bc"], [[1 / A_LAG]], rtol=1e-8)
+    np.testing.assert_allclose(lin["Cc"], [[1.0]], atol=1e-8)
+    np.testing.assert_allclose(lin["D"], [[0.0]], atol=1e-8)
+    if wrong:
+        assert len(msgs) == 1 and "d y / d x = 0" in msgs[0] and "central differences (1)" in msgs[0]
+        assert lin["method"] == b.jacobian_method == "central"
+        lin2 = b.linearize_block(x, np.zeros(0), u, 0)     # checked once: no second warning, still central
+        assert lin2["method"] == "central"
+    else:
+        assert msgs == [] and lin["method"] == "directional"
