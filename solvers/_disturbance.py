@@ -13,7 +13,7 @@ import numpy as np
 from meshflight.components.errors import AnalysisError
 
 from ._freqresp import frequency_response
-from .stability import OMEGA, _formation, _leader_split, _model, _refine_peak, closed_loop_poles
+from ._formation_loop import OMEGA, _formation, _leader_split, _model, _refine_peak, closed_loop_poles
 
 
 def rebuild_string(diagram, followers: int):
