@@ -22,11 +22,16 @@ from typing import Any
 from meshflight.components import block_type
 from meshflight.components.errors import MeshflightError, TopologyError
 
+from meshflight.components.limits import limits
+
 from .diagram import Diagram, Formation
+from .schema import check_depth, check_values, expect, kind_name, short, unknown_key
 
 TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connections", "analysis",
             "formation", "pattern", "vehicle", "controller", "leader", "leader_controller",
-            "follower_controller", "channel", "reference", "disturbance", "seed", "synthesis"}
+            "follower_controller", "channel", "reference", "disturbance", "synthesis"}
+CONNECTION_KEYS = {"from", "to"}
+FORMATION_KEYS = {"kind", "pattern", "leader", "followers", "info"}
 
 
 class _Lines:
@@ -131,33 +136,53 @@ def apply_overrides(doc: dict, overrides: dict[str, Any], source: str | None) ->
     return doc
 
 
-def read_toml(path: str) -> tuple[dict, str]:
-    """Read and parse a TOML file, turning syntax errors into :class:`TopologyError` with the line."""
+def parse_toml(text: str, source: str | None) -> dict:
+    """Parse TOML text; every failure of the parser is a :class:`TopologyError` with the line."""
+    cap = limits().max_file_bytes
+    if len(text) > cap:
+        raise TopologyError(f"topology text has {len(text)} characters (limit max_file_bytes = {cap})", file=source)
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as e:
-        raise TopologyError(f"cannot read topology file: {e.strerror}", file=path) from None
-    text = raw.decode("utf-8", errors="replace")
-    try:
-        return tomllib.loads(text), text
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"line (\d+)", str(e))
-        raise TopologyError(f"TOML syntax error: {e}", file=path, line=int(m.group(1)) if m else None) from None
+        raise TopologyError(f"TOML syntax error: {e}", file=source, line=int(m.group(1)) if m else None) from None
+    except ValueError as e:  # an integer beyond Python's digit limit for str -> int
+        m = re.search(r"\d{4000,}", text)
+        line = text.count("\n", 0, m.start()) + 1 if m else None
+        raise TopologyError(f"number out of range ({str(e).split(':')[0]}); integers must lie within ±2^53",
+                            file=source, line=line) from None
+    except RecursionError:
+        raise TopologyError(f"arrays and tables are nested too deeply (limit max_depth = {limits().max_depth})",
+                            file=source) from None
 
 
-def _check_finite(obj: Any, where: str, source: str | None, lines: _Lines) -> None:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        m = re.match(r"(blocks|connections)\[(\d+)\]\.(?:params\.)?([A-Za-z_0-9]+)", where)
-        line = lines.key_in_item(m.group(1), int(m.group(2)), m.group(3)) if m else lines.table_key(
-            where.split(".")[0], where.split(".")[-1])
-        raise TopologyError(f"{where} is not a finite number ({obj})", file=source, line=line)
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            _check_finite(v, f"{where}.{k}" if where else k, source, lines)
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            _check_finite(v, f"{where}[{i}]" if where else f"[{i}]", source, lines)
+def read_toml(path: str) -> tuple[dict, str]:
+    """Read and parse a TOML file, turning syntax errors into :class:`TopologyError` with the line.
+
+    Only regular files are read (a FIFO or ``/dev/zero`` would block or never end), and only up to
+    the ``max_file_bytes`` limit.
+    """
+    import stat
+    cap = limits().max_file_bytes
+    try:
+        st = os.stat(path)
+        if stat.S_ISDIR(st.st_mode):
+            raise TopologyError("is a directory, not a topology file", file=path)
+        if not stat.S_ISREG(st.st_mode):
+            raise TopologyError("is not a regular file (a pipe or device cannot be a topology)", file=path)
+        if st.st_size > cap:
+            raise TopologyError(f"topology file has {st.st_size} bytes (limit max_file_bytes = {cap}; raise it "
+                                "with MESHFLIGHT_MAX_FILE_BYTES)", file=path)
+        with open(path, "rb") as fh:
+            raw = fh.read(cap + 1)
+    except OSError as e:
+        raise TopologyError(f"cannot read topology file: {e.strerror or e}", file=path) from None
+    except ValueError as e:  # an embedded NUL in the path
+        raise TopologyError(f"cannot read topology file: {e}", file=repr(path)) from None
+    if len(raw) > cap:
+        raise TopologyError(f"topology file is larger than max_file_bytes = {cap}", file=path)
+    text = raw.decode("utf-8", errors="replace")
+    return parse_toml(text, path), text
 
 
 def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None = None, *,
@@ -183,25 +208,38 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
     TopologyError
         Naming the file, the line where it is known, the block and the port.
     """
+    if path is not None and not isinstance(path, (str, os.PathLike)):
+        raise TopologyError(f"topology path must be a string or path, got {kind_name(path)} ({short(path)})")
+    if text is not None and not isinstance(text, str):
+        raise TopologyError(f"topology text must be a string, got {kind_name(text)}")
     source = os.fspath(path) if path is not None else "<string>"
+    if not isinstance(source, str):
+        raise TopologyError(f"topology path must be text, got {kind_name(source)} ({short(source)})")
+    if overrides is not None:
+        if not isinstance(overrides, dict):
+            raise TopologyError(f"overrides must be a dict of dotted keys and values, got {kind_name(overrides)}",
+                                file=source)
+        bad = [k for k in overrides if not isinstance(k, str)]
+        if bad:
+            raise TopologyError(f"override key {short(bad[0])} must be a string such as 'vehicle.tau'", file=source)
     if text is None and source.lower().endswith((".ssp", ".ssd")):
         from meshflight.fmus.ssp import load_ssp
         return load_ssp(source, overrides=overrides)
     if text is None:
         doc, text = read_toml(source)
     else:
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            m = re.search(r"line (\d+)", str(e))
-            raise TopologyError(f"TOML syntax error: {e}", file=source, line=int(m.group(1)) if m else None) from None
+        doc = parse_toml(text, source)
     lines = _Lines(text)
     try:
+        check_depth(doc, source)
+        check_depth(overrides or {}, source)
         doc = apply_overrides(doc, overrides or {}, source)
-        _check_finite(doc, "", source, lines)
+        check_values(doc, source, lines)
         unknown = sorted(set(doc) - TOP_KEYS)
         if unknown:
-            raise TopologyError(f"unknown top-level key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})",
+            hint = ("; the seed of the loss process is an argument: run --seed N or simulate(d, seed=N)"
+                    if unknown[0] == "seed" else "")
+            raise TopologyError(unknown_key("top level", unknown[0], TOP_KEYS) + hint,
                                 line=lines.table_key(unknown[0], unknown[0]))
         if "pattern" in doc:
             from .patterns import expand
@@ -209,6 +247,8 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         d = build_explicit(doc, source, lines)
     except MeshflightError as e:
         raise e.with_file(source) from None
+    except RecursionError:
+        raise TopologyError("the document is nested too deeply", file=source) from None
     return d
 
 
@@ -229,18 +269,36 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
     lines = lines or _Lines("")
     d = Diagram(sample_time=_number(doc, "sample_time", 0.01, source, lines),
                 t_final=_number(doc, "t_final", None, source, lines),
-                name=str(doc.get("name", os.path.splitext(os.path.basename(source or "diagram"))[0])),
+                name=expect(doc.get("name", os.path.splitext(os.path.basename(source or "diagram"))[0]), str,
+                            "name", source, lines.table_key("name", "name")),
                 source=source)
+    for key in ("description",):
+        if key in doc:
+            expect(doc[key], str, key, source, lines.table_key(key, key))
     blocks = doc.get("blocks", [])
-    if not isinstance(blocks, list) or not blocks:
+    if not isinstance(blocks, list):
+        raise TopologyError(f"blocks must be an array of tables ([[blocks]]), got {kind_name(blocks)}",
+                            file=source, line=lines.table_key("blocks", "blocks"))
+    if not blocks:
         raise TopologyError("a topology needs [[blocks]] (or a [pattern])", file=source)
+    cap = limits().max_blocks
+    if len(blocks) > cap:
+        raise TopologyError(f"the diagram has {len(blocks)} blocks (limit max_blocks = {cap}; raise it with "
+                            "--max-blocks or MESHFLIGHT_MAX_BLOCKS)", file=source)
     for i, b in enumerate(blocks):
-        line = lines.array_item("blocks", i) if not b.get("_line") else b["_line"]
-        if not isinstance(b, dict) or "name" not in b or "type" not in b:
+        if not isinstance(b, dict):
+            raise TopologyError(f"block #{i + 1} must be a table with 'name' and 'type', got {kind_name(b)} "
+                                f"({short(b)})", file=source, line=lines.array_item("blocks", i))
+        line = b.get("_line") or lines.array_item("blocks", i)
+        if "name" not in b or "type" not in b:
             raise TopologyError(f"block #{i + 1} needs 'name' and 'type'", file=source, line=line)
+        expect(b["name"], str, f"block #{i + 1}: name", source, lines.key_in_item("blocks", i, "name") or line)
+        expect(b["type"], str, f"block {b['name']!r}: type", source,
+               lines.key_in_item("blocks", i, "type") or line, block=b["name"])
         extra = sorted(set(b) - {"name", "type", "params", "_line"})
         if extra:
-            raise TopologyError(f"block {b['name']!r}: unknown key {extra[0]!r} (use params = {{...}})",
+            raise TopologyError(unknown_key(f"block {b['name']!r}", extra[0], {"name", "type", "params"}) +
+                                " (block parameters go in params = {...})",
                                 file=source, line=line, block=b["name"])
         try:
             cls = block_type(b["type"]) if b["type"] != "FMU" else _fmu_type()
@@ -264,14 +322,28 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         except TypeError as e:
             raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
         d.add(blk, line=line)
-    for i, c in enumerate(doc.get("connections", [])):
+    conns = doc.get("connections", [])
+    if not isinstance(conns, list):
+        raise TopologyError(f"connections must be an array of tables ([[connections]]), got {kind_name(conns)} "
+                            f"({short(conns)})", file=source, line=lines.table_key("connections", "connections"))
+    for i, c in enumerate(conns):
+        if not isinstance(c, dict):
+            raise TopologyError(f"connection #{i + 1} must be a table with 'from' and 'to', got {kind_name(c)} "
+                                f"({short(c)})", file=source, line=lines.array_item("connections", i))
         line = c.get("_line") or lines.key_in_item("connections", i, "to")
-        if not isinstance(c, dict) or "from" not in c or "to" not in c:
+        extra = sorted(set(c) - CONNECTION_KEYS - {"_line"})
+        if extra:
+            raise TopologyError(unknown_key(f"connection #{i + 1}", extra[0], CONNECTION_KEYS), file=source,
+                                line=lines.key_in_item("connections", i, extra[0]) or line)
+        if "from" not in c or "to" not in c:
             raise TopologyError(f"connection #{i + 1} needs 'from' and 'to'", file=source, line=line)
+        expect(c["from"], str, f"connection #{i + 1}: from", source, line)
         tos = c["to"] if isinstance(c["to"], list) else [c["to"]]
         for to in tos:
+            expect(to, str, f"connection #{i + 1}: to", source, line)
             d.connect(c["from"], to, line=line)
-    d.analysis = dict(doc.get("analysis", {}))
+    d.analysis = dict(expect(doc.get("analysis", {}), dict, "[analysis]", source,
+                             lines.table_key("analysis", "analysis")))
     syn = doc.get("synthesis")
     if syn is not None:
         if not isinstance(syn, dict):
@@ -287,15 +359,44 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
                 raise TopologyError(f"[synthesis] control {ref!r} is connected; the controller slot must be left open",
                                     file=source, line=lines.table_key("synthesis", "controls"), block=b, port=port)
             d.open_inputs.add((b, port))
-    d.meta = {k: doc[k] for k in ("description", "seed") if k in doc}
+    d.meta = {k: doc[k] for k in ("description",) if k in doc}
     d.meta["document"] = doc
     f = doc.get("formation")
-    if isinstance(f, dict):
-        d.formation = Formation(kind=f.get("kind", "string"), pattern=f.get("pattern", ""),
-                                leader=dict(f.get("leader", {})), followers=list(f.get("followers", [])),
-                                info=dict(f.get("info", {})))
+    if f is not None:
+        d.formation = _formation(f, d, source, lines)
     d.build()
     return d
+
+
+def _formation(f: Any, d: Diagram, source: str | None, lines: _Lines) -> Formation:
+    """Check a ``[formation]`` table: every follower names its spacing error and control output."""
+    line = lines.table_key("formation", "formation")
+    expect(f, dict, "[formation]", source, line)
+    extra = sorted(set(f) - FORMATION_KEYS)
+    if extra:
+        raise TopologyError(unknown_key("[formation]", extra[0], FORMATION_KEYS), file=source, line=line)
+    kind = expect(f.get("kind", "string"), str, "[formation] kind", source, line)
+    pattern = expect(f.get("pattern", ""), str, "[formation] pattern", source, line)
+    leader = expect(f.get("leader", {}), dict, "[formation] leader", source, line)
+    info = expect(f.get("info", {}), dict, "[formation] info", source, line)
+    followers = expect(f.get("followers", []), list, "[formation] followers (an array of tables)", source, line)
+    for i, fo in enumerate(followers):
+        what = f"[formation] follower #{i + 1}"
+        expect(fo, dict, what, source, line)
+        for key in ("name", "spacing_error", "control"):
+            if key not in fo:
+                raise TopologyError(f"{what} needs {key!r} (name, spacing_error and control)", file=source, line=line)
+        for key, v in fo.items():
+            if key in ("name", "spacing_error", "control", "position", "disturbance"):
+                expect(v, str, f"{what}: {key}", source, line)
+        expect(fo["name"], str, f"{what}: name", source, line)
+        for key in ("spacing_error", "control", "position"):
+            if key in fo:
+                b, _, port = fo[key].partition(".")
+                if b not in d.blocks or port not in d.blocks[b].outputs:
+                    raise TopologyError(f"{what} ({fo['name']!r}): {key} {fo[key]!r} is not an output port of the "
+                                        "diagram", file=source, line=line, block=b, port=port)
+    return Formation(kind=kind, pattern=pattern, leader=dict(leader), followers=list(followers), info=dict(info))
 
 
 def _fmu_type():

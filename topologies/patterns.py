@@ -24,6 +24,26 @@ from meshflight.components.errors import TopologyError
 PATTERNS: dict[str, Callable[[dict, str | None], dict]] = {}
 
 
+class _Tracked(dict):
+    """The ``[pattern]`` table, remembering which keys the generator read (the rest are unknown keys)."""
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.read: set = set()
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return super().get(key, default)
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+    def __contains__(self, key):
+        self.read.add(key)
+        return super().__contains__(key)
+
+
 def pattern(name: str):
     """Decorator registering a pattern generator ``fn(doc, source) -> explicit doc``."""
     def deco(fn):
@@ -36,15 +56,28 @@ def expand(doc: dict, source: str | None) -> dict:
     """Expand a patterned topology document into the explicit form."""
     from . import patterns_mesh  # noqa: F401  (registers the mesh patterns)
     from . import patterns_uav  # noqa: F401  (registers the UAV mesh patterns of Chapter 6)
+    from .schema import suggest
     pat = doc.get("pattern")
     if not isinstance(pat, dict) or "kind" not in pat:
         raise TopologyError("[pattern] needs a 'kind' (one of: " + ", ".join(sorted(PATTERNS)) + ")", file=source)
     kind = pat["kind"]
+    if not isinstance(kind, str):
+        raise TopologyError(f"[pattern] kind must be a string (one of: {', '.join(sorted(PATTERNS))}), "
+                            f"got {kind!r}"[:300], file=source)
     if kind not in PATTERNS:
-        raise TopologyError(f"unknown pattern kind {kind!r} (known: {', '.join(sorted(PATTERNS))})", file=source)
-    if doc.get("blocks"):
-        raise TopologyError("a file with [pattern] must not also list [[blocks]]", file=source)
-    return PATTERNS[kind](doc, source)
+        raise TopologyError(f"unknown pattern kind {kind!r}{suggest(kind, PATTERNS)} "
+                            f"(known: {', '.join(sorted(PATTERNS))})", file=source)
+    if doc.get("blocks") or "connections" in doc:
+        raise TopologyError("a file with [pattern] must not also list [[blocks]] or [[connections]]", file=source)
+    doc = dict(doc)
+    doc["pattern"] = tracked = _Tracked(pat)
+    out = PATTERNS[kind](doc, source)
+    unread = sorted(set(pat) - tracked.read - {"kind"})
+    if unread:
+        used = sorted(tracked.read & set(pat) | {"kind"})
+        raise TopologyError(f"[pattern]: unknown key {unread[0]!r}{suggest(unread[0], tracked.read)} (kind {kind!r} "
+                            f"does not read it; keys used: {', '.join(used)})", file=source)
+    return out
 
 
 def spec(doc: dict, table: str, default_type: str | None, source: str | None) -> tuple[str, dict]:
@@ -64,15 +97,37 @@ def spec(doc: dict, table: str, default_type: str | None, source: str | None) ->
 
 
 def get(pat: dict, key: str, default: Any, kind: type | tuple, source: str | None, *, positive: bool = False):
+    """``[pattern] key``, type-checked; an integer is a count and is bounded by the ``max_blocks`` limit."""
+    from meshflight.components.limits import limits
     v = pat.get(key, default)
     if v is None:
         raise TopologyError(f"[pattern] needs {key!r}", file=source)
     if isinstance(v, bool) or not isinstance(v, kind):
-        raise TopologyError(f"[pattern] {key} must be {getattr(kind, '__name__', 'a number')}, got {v!r}",
+        raise TopologyError(f"[pattern] {key} must be {getattr(kind, '__name__', 'a number')}, got {v!r}"[:300],
                             file=source)
     if positive and v <= 0:
         raise TopologyError(f"[pattern] {key} must be positive, got {v!r}", file=source)
+    if kind is int and v > limits().max_blocks:
+        raise TopologyError(f"[pattern] {key} = {v} exceeds the limit max_blocks = {limits().max_blocks} (raise it "
+                            "with --max-blocks or MESHFLIGHT_MAX_BLOCKS)", file=source)
     return v
+
+
+def bound_blocks(count: int, what: str, source: str | None) -> None:
+    """Refuse a pattern that would expand to more than ``max_blocks`` vehicles."""
+    from meshflight.components.limits import limits
+    if count > limits().max_blocks:
+        raise TopologyError(f"[pattern] {what} = {count} vehicles exceeds the limit max_blocks = "
+                            f"{limits().max_blocks} (raise it with --max-blocks or MESHFLIGHT_MAX_BLOCKS)",
+                            file=source)
+
+
+def number_in(pat: dict, key: str, default: float, lo: float, hi: float, source: str | None) -> float:
+    """``[pattern] key`` as a number in [lo, hi] (booleans and strings are errors)."""
+    v = pat.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+        raise TopologyError(f"[pattern] {key} must be a number in [{lo:g}, {hi:g}], got {v!r}"[:300], file=source)
+    return float(v)
 
 
 class Builder:
@@ -104,7 +159,10 @@ class Builder:
 def _controller(b: Builder, name: str, typ: str, params: dict, gain: float = 1.0) -> str:
     p = dict(params)
     if gain != 1.0:
-        p["gain"] = p.get("gain", 1.0) * gain
+        g = p.get("gain", 1.0)
+        if isinstance(g, bool) or not isinstance(g, (int, float)):
+            raise TopologyError(f"[controller] gain must be a number, got {g!r}"[:300], block=name)
+        p["gain"] = g * gain
     return b.block(name, typ, **p)
 
 
@@ -146,9 +204,7 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
             kltype, klparams = spec(doc, "leader_controller", ctype, source)
             gp, gl = 1.0, 1.0
         else:
-            lam = 0.5 if lam is None else float(lam)
-            if not 0.0 <= lam <= 1.0:
-                raise TopologyError(f"[pattern] lambda must be in [0, 1], got {lam}", file=source)
+            lam = number_in(pat, "lambda", 0.5, 0.0, 1.0, source)
             kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
     leader_signal = "v0.position"
     if "channel" in doc:

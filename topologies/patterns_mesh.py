@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from meshflight.components.errors import TopologyError
 
-from .patterns import Builder, _controller, get, pattern, spec
+from .patterns import Builder, _controller, bound_blocks, get, pattern, spec
 
 
 def _vector(pat: dict, key: str, default, source: str | None) -> list[float]:
@@ -48,6 +48,7 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     rows = get(pat, "rows", None, int, source, positive=True)
     cols = get(pat, "cols", None, int, source, positive=True)
+    bound_blocks(rows * cols, "rows × cols", source)
     if rows * cols < 2:
         raise TopologyError(f"[pattern] a mesh needs at least one follower (rows × cols ≥ 2), got {rows}×{cols}",
                             file=source)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from meshflight.components.errors import TopologyError
 
-from .patterns import Builder, get, pattern, spec
+from .patterns import Builder, bound_blocks, get, pattern, spec
 
 MEASUREMENT_UNIT = "ft,ft,ft,rad,ft/s,ft/s,ft/s,rad/s"
 POSE_RATE_UNIT = "ft/s,ft/s,ft/s,rad/s"
@@ -48,6 +48,7 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     rows = get(pat, "rows", 3, int, source, positive=True)
     cols = get(pat, "cols", 3, int, source, positive=True)
+    bound_blocks(rows * cols, "rows × cols", source)
     if rows * cols < 2:
         raise TopologyError("[pattern] a formation needs at least two vehicles (rows × cols ≥ 2)", file=source)
     dR = _vec4(pat, "spacing_row", [-10.0, 0.0, 0.0, 0.0], source)     # δ^R
@@ -62,7 +63,11 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
             raise TopologyError(f"[controller] {forbidden} is set by the pattern (use [pattern] lambda and "
                                 f"[channel] policy)", file=source)
     ref = dict(DEFAULT_REFERENCE)
-    ref.update(doc.get("reference", {}) or {})
+    given = doc.get("reference", {})
+    if not isinstance(given, dict):
+        raise TopologyError(f"[reference] must be a table (pole, times, values, direction), got {given!r}"[:300],
+                            file=source)
+    ref.update(given)
     unknown = sorted(set(ref) - set(DEFAULT_REFERENCE))
     if unknown:
         raise TopologyError(f"[reference] has unknown key {unknown[0]!r} (keys: pole, times, values, direction)",
