@@ -5,14 +5,11 @@ import json
 import math
 import os
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from meshflight.errors import AnalysisError  # noqa: E402
-from meshflight.report import Section, StagedDir, write_report  # noqa: E402
+from meshflight._pyplot import plt
+from meshflight.errors import AnalysisError
+from meshflight.report import Section, StagedDir, write_report
 
 
 def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=None) -> dict:

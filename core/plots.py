@@ -1,13 +1,11 @@
-"""Time-domain plots of co-simulation runs (Fig 2.6 style): control inputs and spacing errors."""
+"""Figures the CLI writes: time-domain plots of co-simulation runs (Fig 2.6 style) and H∞ loss curves (Fig 5.3/5.5)."""
 from __future__ import annotations
 
 import os
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ._pyplot import plt
 
 
 def _components(arr: np.ndarray) -> list[np.ndarray]:
@@ -93,3 +91,32 @@ def _plot_all(result, outdir: str, title: str | None) -> list[str]:
     fig.savefig(p, dpi=100)
     plt.close(fig)
     return [p]
+
+
+def plot_loss_curve(ps, normalized, path, title: str = "", *, labels=None, ylim=None):
+    """Plot normalized H∞ vs loss probability (Fig 5.3 / 5.5 style) to ``path``.
+
+    ``normalized`` may be one curve or a list of curves (with ``labels``).
+    Infinite values (infeasible points) are left out.  (Moved here from
+    :mod:`meshflight.solvers.synthesis`: solvers compute, the face draws.)
+    """
+    curves = normalized if (len(normalized) and np.ndim(normalized[0]) == 1) else [normalized]
+    pss = ps if (len(ps) and np.ndim(ps[0]) == 1) else [ps] * len(curves)
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for k, (x, y) in enumerate(zip(pss, curves)):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        ok = np.isfinite(y)
+        ax.plot(x[ok], y[ok], marker=".", label=None if labels is None else labels[k])
+    ax.set_xlabel("packet loss probability p")
+    ax.set_ylabel("normalized H∞ performance γ(p)/γ(0)")
+    if ylim:
+        ax.set_ylim(*ylim)
+    ax.grid(True, alpha=0.3)
+    if title:
+        ax.set_title(title)
+    if labels is not None:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -17,13 +17,10 @@ from __future__ import annotations
 import math
 import os
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from meshflight.report import Section  # noqa: E402
+from meshflight._pyplot import plt
+from meshflight.report import Section
 
 NS = (1, 2, 5, 10)
 _CACHE_ATTR = "_meshflight_propagation"

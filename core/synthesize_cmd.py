@@ -160,7 +160,7 @@ def _controller_section(rows, results) -> list:
 
 def synthesize_command(diagram, args) -> int:
     from meshflight.components.channels import BernoulliChannel
-    from meshflight.solvers.synthesis import plot_loss_curve
+    from meshflight.plots import plot_loss_curve
     bern = [c for c in diagram.channels if isinstance(c, BernoulliChannel)]
     if not bern:
         raise AnalysisError("synthesis needs a BernoulliChannel in the diagram (the lossy link)", file=diagram.source)

@@ -32,9 +32,8 @@ def t42():
     pc = float(est.critical_loss_rate(s.A, s.C))
     ok = abs(thr - 1 / 16) <= 0.01 / 16
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from meshflight._pyplot import pyplot
+        plt = pyplot()
         fig, ax = plt.subplots(figsize=(6, 4))
         for p in (0.03, 0.05, 0.0625, 0.08, 0.12):
             r = est.expected_prediction_covariance(s.A, s.B, s.C, s.V, s.W, p, 18, method="exact", merge_rtol=1e-6)

@@ -28,7 +28,8 @@ def t52():
 
 
 def t53():
-    from meshflight.solvers.synthesis import loss_sweep, plot_loss_curve
+    from meshflight.plots import plot_loss_curve
+    from meshflight.solvers.synthesis import loss_sweep
     from meshflight.solvers.thesis_examples import second_order_example
     ps = [0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.105, 0.11, 0.115, 0.12]
     sw = loss_sweep(second_order_example, ps)
@@ -96,7 +97,7 @@ def t55():
     verified = all(v for _, v in res)
     knees = {T: knee(FIG55_P, c) for T, c in curves.items()}
     try:
-        from meshflight.solvers.synthesis import plot_loss_curve
+        from meshflight.plots import plot_loss_curve
         plot_loss_curve([list(FIG55_P)] * len(FIG55_T), [curves[T] for T in FIG55_T],
                         os.path.join(_figdir(), "ch5_fig5_5.png"),
                         title="§5.7.2: normalized H∞ vs loss probability (Fig 5.5)",

@@ -37,10 +37,8 @@ LEADER = "thesis/ch6_uav_mesh_leader.toml"
 
 
 def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    from meshflight._pyplot import pyplot
+    return pyplot()
 
 
 def plot_time_responses(results: dict, filename: str, vehicles=FIG_VEHICLES) -> str:

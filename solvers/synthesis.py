@@ -28,7 +28,7 @@ from meshflight.components.errors import MeshflightError, SolverError
 from . import _synthesis_lmi as _lmi
 
 __all__ = ["GeneralizedPlant", "MJLSControllerMatrices", "SynthesisResult", "LossSweep",
-           "hinf_synthesis", "loss_sweep", "critical_loss_probability", "plot_loss_curve"]
+           "hinf_synthesis", "loss_sweep", "critical_loss_probability"]
 
 _NAMES = ("A", "B1", "B2", "C1", "D11", "D12", "C2", "D21")
 
@@ -506,34 +506,3 @@ def critical_loss_probability(build_plant: Callable[[float], GeneralizedPlant], 
             raise SolverError(f"critical_loss_probability: SDP failed at p = {mid}")
         lo, hi = (mid, hi) if m > 0 else (lo, mid)
     return 0.5 * (lo + hi)
-
-
-def plot_loss_curve(ps, normalized, path, title: str = "", *, labels=None, ylim=None):
-    """Plot normalized H∞ vs loss probability (Fig 5.3 / 5.5 style) to ``path``.
-
-    ``normalized`` may be one curve or a list of curves (with ``labels``).
-    Infinite values (infeasible points) are left out.
-    """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    curves = normalized if (len(normalized) and np.ndim(normalized[0]) == 1) else [normalized]
-    pss = ps if (len(ps) and np.ndim(ps[0]) == 1) else [ps] * len(curves)
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    for k, (x, y) in enumerate(zip(pss, curves)):
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        ok = np.isfinite(y)
-        ax.plot(x[ok], y[ok], marker=".", label=None if labels is None else labels[k])
-    ax.set_xlabel("packet loss probability p")
-    ax.set_ylabel("normalized H∞ performance γ(p)/γ(0)")
-    if ylim:
-        ax.set_ylim(*ylim)
-    ax.grid(True, alpha=0.3)
-    if title:
-        ax.set_title(title)
-    if labels is not None:
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path

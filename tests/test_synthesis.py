@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from meshflight.errors import MeshflightError
+from meshflight.plots import plot_loss_curve
 from meshflight.solvers.synthesis import (GeneralizedPlant, MJLSControllerMatrices,
-                                          critical_loss_probability, hinf_synthesis, loss_sweep,
-                                          plot_loss_curve)
+                                          critical_loss_probability, hinf_synthesis, loss_sweep)
 from meshflight.solvers.thesis_examples import (SECOND_ORDER_A, second_order_example,
                                                 vehicle_following_example)
 
