@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from meshflight.components.errors import ParameterError, MeshflightError
+from meshflight.components.limits import limits
 
 REGISTRY: dict[str, type["Block"]] = {}
 
@@ -134,6 +135,28 @@ def describe_port(block: "Block", port: Port) -> str:
     return f"{kind} {port.name!r} ({port.size}, {port.unit}) of block {block.name!r} ({block.type_name})"
 
 
+def _short(v: Any, n: int = 60) -> str:
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 64:
+        return f"an integer of {int(v.bit_length() * 0.30103) + 1} digits"
+    try:
+        r = repr(v)
+    except (ValueError, RecursionError):
+        return type(v).__name__
+    return r if len(r) <= n else r[:n - 3] + "..."
+
+
+def _has_bool(value: Any) -> bool:
+    """True if a (nested) list holds a boolean; a boolean is not a number (issue 18)."""
+    stack = [value]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, (bool, np.bool_)):
+            return True
+        if isinstance(v, (list, tuple)):
+            stack.extend(v)
+    return False
+
+
 def _validate_value(block: str, btype: str, p: Parameter, value: Any) -> Any:
     where = f"parameter {p.name!r} of block {block!r} ({btype})"
 
@@ -155,18 +178,26 @@ def _validate_value(block: str, btype: str, p: Parameter, value: Any) -> Any:
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ParameterError(f"{where} must be an integer, got {value!r}", block=block)
+            raise ParameterError(f"{where} must be an integer, got {_short(value)}", block=block)
+        if abs(int(value)) > limits().max_int:
+            raise ParameterError(f"{where} is out of range (integers must lie within ±2^53)", block=block)
         return int(value)
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{where} must be a number, got {value!r}", block=block)
-        return finite(float(value))
+            raise ParameterError(f"{where} must be a number, got {_short(value)}", block=block)
+        try:
+            return finite(float(value))
+        except OverflowError:
+            raise ParameterError(f"{where} is out of range for a float", block=block) from None
     if kind in ("vector", "matrix"):
+        if _has_bool(value):
+            raise ParameterError(f"{where} must be numeric; booleans are not numbers, got {_short(value)}",
+                                 block=block)
         try:
             arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ParameterError(f"{where} must be a numeric {'list' if kind == 'vector' else 'list of lists'}, "
-                                 f"got {value!r}", block=block) from None
+                                 f"got {_short(value)}", block=block) from None
         if isinstance(value, (bool, str)) or arr.dtype == object:
             raise ParameterError(f"{where} must be numeric, got {value!r}", block=block)
         if kind == "vector":
@@ -178,7 +209,9 @@ def _validate_value(block: str, btype: str, p: Parameter, value: Any) -> Any:
             if arr.ndim != 2:
                 raise ParameterError(f"{where} must be a list of rows, got {value!r}", block=block)
         if not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{where} must be finite, got {value!r}", block=block)
+            raise ParameterError(f"{where} must be finite, got {_short(value)}", block=block)
+        if arr.size > limits().max_size:
+            raise ParameterError(f"{where} has {arr.size} entries (limit max_size = {limits().max_size})", block=block)
         return arr
     raise ParameterError(f"{where} has an unknown kind {kind!r}", block=block)
 
@@ -235,9 +268,12 @@ class Block:
         spec = {p.name: p for p in self.parameters}
         unknown = sorted(set(given) - set(spec))
         if unknown:
+            import difflib
             known = ", ".join(spec) or "none"
-            raise ParameterError(f"unknown parameter {unknown[0]!r} for block {self.name!r} ({self.type_name}); "
-                                 f"its parameters are: {known}", block=self.name)
+            close = difflib.get_close_matches(unknown[0], list(spec), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ParameterError(f"unknown parameter {unknown[0]!r} for block {self.name!r} ({self.type_name})"
+                                 f"{hint}; its parameters are: {known}", block=self.name)
         out = {}
         for p in self.parameters:
             if p.name in given:
@@ -257,7 +293,7 @@ class Block:
                       default: float = 0.0) -> Port:
         """Declare an input port (see :class:`Port`)."""
         self._check_new(name, self.inputs, "input")
-        port = Port(name, int(size), unit, "in", None, optional, float(default))
+        port = Port(name, self._bounded(size, f"input {name!r}"), unit, "in", None, optional, float(default))
         self.inputs[name] = port
         return port
 
@@ -266,25 +302,42 @@ class Block:
         """Declare an output port; ``feedthrough`` lists the inputs it reads directly."""
         self._check_new(name, self.outputs, "output")
         ft = None if feedthrough is None else tuple(feedthrough)
-        port = Port(name, int(size), unit, "out", ft)
+        port = Port(name, self._bounded(size, f"output {name!r}"), unit, "out", ft)
         self.outputs[name] = port
         return port
 
     def declare_continuous_state(self, name: str, size: int = 1, initial: Any = 0.0, unit: str = "1") -> State:
         """Declare a slice of the continuous state with its initial value."""
-        st = State(name, int(size), self.n_cont, unit)
+        st = State(name, self._bounded(size, f"continuous state {name!r}"), self.n_cont, unit)
         self.continuous_states[name] = st
         self.n_cont += st.size
-        self._x0c.append(np.broadcast_to(np.asarray(initial, float), (st.size,)).copy())
+        self._x0c.append(self._initial(initial, st))
         return st
 
     def declare_discrete_state(self, name: str, size: int = 1, initial: Any = 0.0, unit: str = "1") -> State:
         """Declare a slice of the discrete state (updated once per communication step)."""
-        st = State(name, int(size), self.n_disc, unit)
+        st = State(name, self._bounded(size, f"discrete state {name!r}"), self.n_disc, unit)
         self.discrete_states[name] = st
         self.n_disc += st.size
-        self._x0d.append(np.broadcast_to(np.asarray(initial, float), (st.size,)).copy())
+        self._x0d.append(self._initial(initial, st))
         return st
+
+    def _bounded(self, size: Any, what: str) -> int:
+        n = int(size)
+        if n > limits().max_size:
+            raise ParameterError(f"block {self.name!r} ({self.type_name}): {what} has {n} entries (limit "
+                                 f"max_size = {limits().max_size}; raise it with MESHFLIGHT_MAX_SIZE)", block=self.name)
+        return n
+
+    def _initial(self, initial: Any, st: State) -> np.ndarray:
+        # an initial value of the wrong length is a parameter error, not a numpy broadcast error
+        try:
+            return np.broadcast_to(np.asarray(initial, float), (st.size,)).copy()
+        except (ValueError, TypeError):
+            got = np.size(initial) if not isinstance(initial, str) else initial
+            raise ParameterError(f"initial value of state {st.name!r} of block {self.name!r} ({self.type_name}) "
+                                 f"has {got} entries, need {st.size}",
+                                 block=self.name) from None
 
     def _check_new(self, name: str, table: dict, what: str) -> None:
         if name in table:

@@ -20,6 +20,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register
+from .limits import limits
 
 POLICIES = ("hold", "zero", "flag")
 
@@ -144,6 +145,11 @@ class DelayChannel(Block):
         if d < 0 or n < 1:
             raise ParameterError(f"block {self.name!r} (DelayChannel): steps must be ≥ 0 and size ≥ 1",
                                  block=self.name)
+        cap = limits().max_size
+        if d * n > cap:
+            raise ParameterError(f"parameter 'steps' of block {self.name!r} (DelayChannel): a delay of {d} steps "
+                                 f"× size {n} exceeds the limit max_size = {cap} buffered values (raise it with "
+                                 "MESHFLIGHT_MAX_SIZE)", block=self.name)
         self.declare_input("u", n, self.params["unit"])
         self.declare_output("y", n, self.params["unit"], feedthrough=() if d else None)
         if d:

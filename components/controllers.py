@@ -30,13 +30,21 @@ def tf_realization(num, den, block: str = "?"):
         raise ParameterError(f"transfer function of block {block!r} is improper: numerator degree "
                              f"{len(num) - 1} > denominator degree {len(den) - 1}", block=block)
     n = len(den) - 1
-    if n == 0:
-        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[-1]]])
-    # controllable canonical form (the same realization as scipy.signal.tf2ss)
-    num = np.concatenate([np.zeros(n + 1 - len(num)), num]) / den[0]
-    a = den / den[0]
-    d = num[0]
-    b = num[1:] - d * a[1:]
+    with np.errstate(all="ignore"):  # a tiny leading coefficient overflows: say so below, print no warning
+        if n == 0:
+            D0 = np.array([[num[-1] / den[-1]]])
+            if not np.all(np.isfinite(D0)):
+                raise ParameterError(f"transfer function of block {block!r} has a non-finite gain "
+                                     f"(num/den = {num[-1]!r}/{den[-1]!r})", block=block)
+            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), D0
+        # controllable canonical form (the same realization as scipy.signal.tf2ss)
+        num = np.concatenate([np.zeros(n + 1 - len(num)), num]) / den[0]
+        a = den / den[0]
+        d = num[0]
+        b = num[1:] - d * a[1:]
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.isfinite(d)):
+        raise ParameterError(f"parameter 'den' of block {block!r} (TransferFunction): the leading coefficient "
+                             f"{float(den[0])!r} is too small for the others (normalizing by it overflows)", block=block)
     A = np.zeros((n, n))
     A[0, :] = -a[1:]
     A[1:, :-1] = np.eye(n - 1)
