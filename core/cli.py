@@ -144,7 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(args):
-    from meshflight.topologies import load, parse_overrides
+    from meshflight import load  # the face's load: SSP and FMU support registered
+    from meshflight.topologies import parse_overrides
     return load(args.topology, overrides=parse_overrides(args.set))
 
 
