@@ -9,6 +9,10 @@ import os
 
 from .diagram import Diagram, Formation
 from .loader import load, parse_overrides, apply_overrides
+# Importing the package registers every pattern generator, as importing meshflight.components
+# registers every block: the mesh (Chapter 3) and UAV (Chapter 6) patterns build on the helpers
+# of patterns.py, which therefore cannot import them itself without an import cycle.
+from . import patterns_mesh, patterns_uav  # noqa: F401
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

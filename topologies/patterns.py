@@ -54,8 +54,6 @@ def pattern(name: str):
 
 def expand(doc: dict, source: str | None) -> dict:
     """Expand a patterned topology document into the explicit form."""
-    from . import patterns_mesh  # noqa: F401  (registers the mesh patterns)
-    from . import patterns_uav  # noqa: F401  (registers the UAV mesh patterns of Chapter 6)
     from .schema import suggest
     pat = doc.get("pattern")
     if not isinstance(pat, dict) or "kind" not in pat:

@@ -22,7 +22,7 @@ import sys
 from typing import Any, Iterable
 
 from meshflight.components.limits import limits
-from meshflight.errors import TopologyError
+from meshflight.components.errors import TopologyError
 
 
 def suggest(word: Any, choices: Iterable[str]) -> str:
