@@ -20,6 +20,7 @@ import os
 import re
 import shutil
 import tempfile
+import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 
@@ -34,6 +35,7 @@ _BASE = {"m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "A": {"A": 1}, "K": {"K"
 
 ET.register_namespace("ssd", NS["ssd"])
 ET.register_namespace("ssc", NS["ssc"])
+ET.register_namespace("ssv", "http://ssp-standard.org/SSP1/SystemStructureParameterValues")
 
 
 def base_unit(unit: str) -> dict[str, int] | None:
@@ -88,6 +90,17 @@ def system_structure(diagram, fmu_names: dict[str, str]) -> bytes:
                         attrs["unit"] = p.unit
                         units.add(p.unit)
                     ET.SubElement(c, q("ssc", "Real"), attrs)
+        starts = getattr(b, "start_values", None) if getattr(b, "is_fmu", False) else None
+        if starts:
+            # an FmuBlock's start values are not in its FMU file: bind them, or the archive would lose them
+            ssv = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+            pb = ET.SubElement(ET.SubElement(comp, q("ssd", "ParameterBindings")), q("ssd", "ParameterBinding"))
+            ps = ET.SubElement(ET.SubElement(pb, q("ssd", "ParameterValues")), f"{{{ssv}}}ParameterSet",
+                               version="1.0", name=f"{name}_start_values")
+            params = ET.SubElement(ps, f"{{{ssv}}}Parameters")
+            for var, val in starts.items():
+                ET.SubElement(ET.SubElement(params, f"{{{ssv}}}Parameter", name=var), f"{{{ssv}}}Real",
+                              value=repr(float(val)))
     connections = ET.SubElement(system, q("ssd", "Connections"))
     for (db, dp), (sb, sp) in d.connections.items():
         size = d.blocks[db].inputs[dp].size
@@ -135,6 +148,12 @@ def export_ssp(diagram, path: str) -> str:
     fmus, names = {}, {}
     for name, b in d.blocks.items():
         if getattr(b, "is_fmu", False):
+            if "cs" not in b.info.interfaces():
+                # SSP masters (libcosim, fmpy.ssp) step co-simulation FMUs only; packing this one would
+                # give an archive they cannot run
+                raise FMUError(f"block {name!r}: its FMU is model exchange only; an SSP archive needs "
+                               "co-simulation FMUs (export the model as a co-simulation FMU, or wrap it in one)",
+                               file=b.params["path"], block=name)
             fmus[name] = b.params["path"]
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
@@ -230,15 +249,30 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         if b not in names or not var:
             raise FMUError(f"override {k!r}: no component {b!r} (components: {', '.join(sorted(names))})", file=path)
         per_block.setdefault(b, {})[var] = v
+    from .ssp_bindings import binding_values, resolve_inside
+    from .ssp_connections import connect_elements
+    # system-level bindings (hierarchical names "component.variable") win over component-level ones
+    system_bound: dict[str, dict] = {}
+    for k, val in binding_values(system, base, path, f"system {system.get('name')!r}").items():
+        b, _, var = k.partition(".")
+        if b not in names or not var:
+            warnings.warn(f"{path}: the system's parameter binding {k!r} matches no component variable; ignored "
+                          "(SSP 1.0)", stacklevel=2)
+            continue
+        system_bound.setdefault(b, {})[var] = val
     for c in comps:
         name, src = c.get("name"), c.get("source")
         if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
             raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
-        fmu = os.path.join(base, src)
+        fmu = resolve_inside(base, src, f"component {name!r}", path)
         info = FmuInfo(fmu)
-        given = per_block.get(name, {})
+        bound = binding_values(c, base, path, f"component {name!r}")
+        bound.update(system_bound.get(name, {}))
+        use_native = bool(native and info.meta.get("type"))
+        given = _bound_starts(bound, info, name, path, use_native)
+        given.update(per_block.get(name, {}))       # the user's overrides win over the archive's bindings
         try:
-            if native and info.meta.get("type"):
+            if use_native:
                 params = dict(info.meta["params"])
                 params.update(given)
                 blk = block_type(info.meta["type"])(name, **params)
@@ -249,17 +283,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         except MeshflightError as e:
             raise FMUError(f"component {name!r}: {e.detail}", file=path, block=name) from None
         d.add(blk)
-    for c in system.findall("ssd:Connections/ssd:Connection", NS):
-        sb, sc, db, dc = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
-        if sb is None or db is None:
-            raise FMUError(f"connection {sc!r} -> {dc!r} uses a system connector; not supported", file=path)
-        sp, dp = re.sub(r"\[\d+\]$", "", sc), re.sub(r"\[\d+\]$", "", dc)
-        if (db, dp) in d.connections:
-            continue  # the other elements of a vector port
-        try:
-            d.connect(f"{sb}.{sp}", f"{db}.{dp}")
-        except MeshflightError as e:
-            raise FMUError(e.detail, file=path, block=e.block, port=e.port) from None
+    connect_elements(d, system.findall("ssd:Connections/ssd:Connection", NS), path)
     fm = meta.get("formation")
     if fm:
         d.formation = Formation(kind=fm.get("kind", "none"), pattern=fm.get("pattern", ""), leader=fm.get("leader", {}),
@@ -270,3 +294,37 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         return d.build()
     except MeshflightError as e:
         raise e.with_file(path) from None
+
+
+def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict:
+    """Start values (or, for a native rebuild, block parameters) from a component's parameter bindings."""
+    from .block import _REAL
+    aliases = {v: k for k, v in info.meta.get("initial_parameters", {}).items()}
+    params = info.meta.get("params", {})
+    out, ignored = {}, []
+    for name, (value, unit) in bound.items():
+        var = info.by_name.get(name)
+        if var is None:
+            ignored.append(name)
+            continue
+        if var.type not in _REAL:
+            raise FMUError(f"component {comp!r}: parameter binding {name!r} targets a {var.type} variable; only "
+                           "real variables can be bound", file=path, block=comp)
+        var_unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
+        if unit and var_unit and unit != var_unit:
+            raise FMUError(f"component {comp!r}: parameter binding {name!r} is given in {unit!r} but the variable "
+                           f"is in {var_unit!r}; unit conversion of bindings is not supported", file=path, block=comp)
+        if not native:
+            out[name] = value
+        elif name in aliases:
+            out[aliases[name]] = value
+        elif name in params:
+            out[name] = value
+        else:
+            raise FMUError(f"component {comp!r}: parameter binding {name!r} has no counterpart among the native "
+                           f"block's parameters ({', '.join(sorted(params))}); load with ssp.native=false to bind "
+                           "it on the FMU", file=path, block=comp)
+    if ignored:
+        warnings.warn(f"{path}: parameter bindings of component {comp!r} match no variable of its FMU and are "
+                      f"ignored (SSP 1.0): {', '.join(sorted(ignored))}", stacklevel=3)
+    return out

@@ -1,0 +1,134 @@
+"""SSP connections between scalar connectors, turned into port connections of a Diagram.
+
+An SSD connects scalars: a vector port ``accel`` of size n appears as connectors
+``accel[1]`` … ``accel[n]``.  When every element of an input port comes from the
+same element of one output port (``y[i] → accel[i]``), the two ports are
+connected directly.  Otherwise — elements swapped (``y[1] → accel[2]``), taken
+from several ports, or a scalar feeding one element — the elements are routed
+through a static selection: a native ``Gain`` whose matrix K has one 1 per row
+(``accel = K y``), fed by a ``Mux`` when the elements come from several ports.
+Both are exact, have no state and linearize exactly.
+
+Refused, naming the connector: an input element connected twice, a vector input
+of which only some elements are connected, a whole vector output connected to
+one element, and connections carrying a transformation.
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from meshflight.components.errors import FMUError, MeshflightError
+
+_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+def _split(connector: str) -> tuple[str, int | None]:
+    m = _INDEXED.match(connector)
+    return (m.group(1), int(m.group(2))) if m else (connector, None)
+
+
+def connect_elements(d, connections: list, ssp: str) -> None:
+    """Add SSD connections to diagram ``d`` (blocks already added).
+
+    Parameters
+    ----------
+    d : Diagram
+    connections : list of ssd:Connection elements
+    ssp : str
+        The archive, for messages.
+    """
+    from meshflight.components import block_type
+    from meshflight.topologies.diagram import _units_compatible
+    by_port: dict[tuple[str, str], dict[int | None, tuple[str, str, int | None, str]]] = {}
+    for c in connections:
+        sb, sc, db, dc = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
+        label = f"{sb}.{sc} -> {db}.{dc}"
+        if sb is None or db is None:
+            raise FMUError(f"connection {label} uses a system connector; not supported", file=ssp)
+        extra = [e.tag.split("}")[-1] for e in c if e.tag.split("}")[-1] not in ("Annotations", "ConnectionGeometry")]
+        if extra:
+            raise FMUError(f"connection {label} carries a {extra[0]}; transformations on connections are not "
+                           "supported", file=ssp, block=db, port=dc)
+        sp, si = _split(sc)
+        dp, di = _split(dc)
+        slot = by_port.setdefault((db, dp), {})
+        if di in slot:
+            raise FMUError(f"connector {db}.{dc} is connected twice (from {slot[di][3]} and from {sb}.{sc})",
+                           file=ssp, block=db, port=dp)
+        slot[di] = (sb, sp, si, f"{sb}.{sc}")
+    for (db, dp), slot in by_port.items():
+        sources = {(sb, sp) for sb, sp, _, _ in slot.values()}
+        identity = len(sources) == 1 and all(si == di for di, (_, _, si, _) in slot.items())
+        try:
+            inp = d.blocks[db].port(dp, "in") if db in d.blocks else None
+        except MeshflightError:
+            inp = None
+        if inp is not None and inp.size == 1 and set(slot) == {None} and slot[None][2] is not None:
+            slot = {1: slot[None]}          # a scalar input fed by one element of a vector output
+            identity = False
+        whole = inp is None or (identity and (set(slot) == {None} or set(slot) == set(range(1, inp.size + 1))))
+        if whole:
+            # the ordinary case (or an unknown block or port, which connect() reports)
+            sb, sp, _, _ = next(iter(slot.values()))
+            try:
+                d.connect(f"{sb}.{sp}", f"{db}.{dp}")
+            except MeshflightError as e:
+                raise FMUError(e.detail, file=ssp, block=e.block, port=e.port) from None
+            continue
+        n = inp.size
+        missing = sorted(set(range(1, n + 1)) - set(k for k in slot if k is not None))
+        if missing or None in slot:
+            which = f"{dp}[{missing[0]}]" if missing else dp
+            raise FMUError(f"connector {db}.{which} is not connected while other elements of input {db}.{dp} are; "
+                           "a vector input is connected whole or not at all", file=ssp, block=db, port=dp)
+        # sources in order of first use, each an output port of some size
+        order: list[tuple[str, str]] = []
+        for k in range(1, n + 1):
+            key = slot[k][:2]
+            if key not in order:
+                order.append(key)
+        offsets, total, unit = {}, 0, ""
+        for sb, sp in order:
+            try:
+                out = d.blocks[sb].port(sp, "out")
+            except (KeyError, MeshflightError):
+                raise FMUError(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", file=ssp,
+                               block=sb, port=sp) from None
+            if not _units_compatible(out.unit, inp.unit):
+                raise FMUError(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})",
+                               file=ssp, block=db, port=dp)
+            if unit and out.unit and not _units_compatible(out.unit, unit):
+                raise FMUError(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})",
+                               file=ssp, block=db, port=dp)
+            unit = unit or out.unit
+            offsets[(sb, sp)] = (total, out.size)
+            total += out.size
+        K = np.zeros((n, total))
+        for k in range(1, n + 1):
+            sb, sp, si, label = slot[k]
+            off, size = offsets[(sb, sp)]
+            if si is None and size > 1:
+                raise FMUError(f"connection {label} -> {db}.{dp}[{k}]: a vector output of size {size} cannot feed "
+                               "one element", file=ssp, block=db, port=dp)
+            j = 1 if si is None else si
+            if not 1 <= j <= size:
+                raise FMUError(f"connection {label} -> {db}.{dp}[{k}]: output {sb}.{sp} has {size} elements",
+                               file=ssp, block=sb, port=sp)
+            K[k - 1, off + j - 1] = 1.0
+        stem = f"{db}_{dp}_ssp"
+        gain = f"{stem}_select"
+        if gain in d.blocks or f"{stem}_mux" in d.blocks:
+            raise FMUError(f"cannot route the elements of {db}.{dp}: a component is named {gain!r}", file=ssp)
+        d.add(block_type("Gain")(gain, k=K, input_unit=unit or inp.unit, output_unit=inp.unit))
+        if len(order) == 1:
+            sb, sp = order[0]
+            d.connect(f"{sb}.{sp}", f"{gain}.u")
+        else:
+            mux = f"{stem}_mux"
+            d.add(block_type("Mux")(mux, sizes=[offsets[o][1] for o in order], unit=unit))
+            for i, (sb, sp) in enumerate(order):
+                d.connect(f"{sb}.{sp}", f"{mux}.u{i + 1}")
+            d.connect(f"{mux}.y", f"{gain}.u")
+        d.connect(f"{gain}.y", f"{db}.{dp}")
