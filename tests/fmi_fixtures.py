@@ -16,20 +16,30 @@ RESOURCES = os.path.join(os.path.dirname(__file__), "resources", "fmi_events")
 
 
 def build_fmu(name: str, out_dir, *, defines: tuple[str, ...] = (), fmu_name: str | None = None) -> str:
-    """Compile ``<name>.c`` with ``<name>.xml`` into ``out_dir/<fmu_name or name>.fmu`` (FMI 2, linux64)."""
+    """Compile ``<name>.c`` with ``<name>.xml`` into ``out_dir/<fmu_name or name>.fmu``.
+
+    The FMI version is read from the XML: FMI 2 goes to ``binaries/linux64``, FMI 3 to
+    ``binaries/x86_64-linux`` and is linked with meshflight's ``fmus/c/fmi3_stubs.c``.
+    """
     gcc = shutil.which("gcc")
     if gcc is None:
         pytest.skip("gcc is not installed: the C test FMUs cannot be built")
     import fmpy
     headers = os.path.join(os.path.dirname(fmpy.__file__), "c-code")
+    xml = os.path.join(RESOURCES, f"{name}.xml")
+    with open(xml) as fh:
+        fmi3 = 'fmiVersion="3.0"' in fh.read()
     out_dir = str(out_dir)
     so = os.path.join(out_dir, f"{fmu_name or name}_{name}.so")
-    cmd = [gcc, "-shared", "-fPIC", "-O1", "-I", headers, *[f"-D{d}" for d in defines],
-           os.path.join(RESOURCES, f"{name}.c"), "-o", so]
+    sources = [os.path.join(RESOURCES, f"{name}.c")]
+    if fmi3:
+        sources.append(os.path.join(os.path.dirname(RESOURCES), "..", "..", "fmus", "c", "fmi3_stubs.c"))
+    cmd = [gcc, "-shared", "-fPIC", "-O1", "-I", headers, "-I", RESOURCES, *[f"-D{d}" for d in defines],
+           *sources, "-o", so]
     subprocess.run(cmd, check=True, capture_output=True)
     path = os.path.join(out_dir, f"{fmu_name or name}.fmu")
     with zipfile.ZipFile(path, "w") as zf:
-        zf.write(os.path.join(RESOURCES, f"{name}.xml"), "modelDescription.xml")
-        zf.write(so, f"binaries/linux64/{name}.so")
+        zf.write(xml, "modelDescription.xml")
+        zf.write(so, f"binaries/{'x86_64-linux' if fmi3 else 'linux64'}/{name}.so")
         zf.write(os.path.join(RESOURCES, f"{name}.c"), f"sources/{name}.c")
     return path

@@ -24,9 +24,10 @@ H = 0.01          # communication step
 G, E = 9.81, 0.8  # bball.xml start values of g and e; h(0) = 1 m, v(0) = 0
 
 
-@pytest.fixture(scope="module")
-def bball(tmp_path_factory):
-    return build_fmu("bball", tmp_path_factory.mktemp("bball"))
+@pytest.fixture(scope="module", params=["bball", "bball3"], ids=["fmi2", "fmi3"])
+def bball(request, tmp_path_factory):
+    """The same ball as an FMI 2.0 and an FMI 3.0 model-exchange FMU."""
+    return build_fmu(request.param, tmp_path_factory.mktemp(request.param))
 
 
 def _fmpy(path, t_final=3.0, **starts):
