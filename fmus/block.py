@@ -226,6 +226,11 @@ class FmuBlock(Block):
             raise FMUError(f"block {self.name!r}: coupling must be 'direct' or 'after_step', got "
                            f"{self.params['coupling']!r}", file=path, block=self.name)
         self.jacobian_method = "directional" if info.provides_directional(want) else "central"
+        for v in info.md.modelVariables:
+            # clocks tick partitions the master would have to activate; stepping past them would be wrong
+            if v.type == "Clock":
+                raise FMUError(f"block {self.name!r}: variable {v.name!r} is a Clock; clocked FMUs (FMI 3 clocks) "
+                               "are not supported", file=path, block=self.name)
         self.input_ports, self.output_ports = _ports(info, "input"), _ports(info, "output")
         # an FMU input has a start value, so it may stay unconnected, unless meshflight exported
         # the FMU from a block whose input was required

@@ -138,3 +138,20 @@ def test_wrong_directional_derivative_is_caught_and_replaced(tmp_path, wrong):
         assert lin2["method"] == "central"
     else:
         assert msgs == [] and lin["method"] == "directional"
+
+
+def test_clocked_fmu_is_refused_naming_the_clock(tmp_path):
+    import zipfile
+    from meshflight.errors import FMUError
+    src = build_fmu("bball3", tmp_path)
+    dst = tmp_path / "clocked.fmu"
+    clock = ('<Clock name="tick" valueReference="50" causality="local" variability="discrete" '
+             'intervalVariability="constant" intervalDecimal="0.1"/>\n  </ModelVariables>')
+    with zipfile.ZipFile(src) as zi, zipfile.ZipFile(dst, "w") as zo:
+        for item in zi.infolist():
+            data = zi.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"</ModelVariables>", clock.encode())
+            zo.writestr(item, data)
+    with pytest.raises(FMUError, match=r"clocked\.fmu: block 'ball': variable 'tick' is a Clock"):
+        FmuBlock("ball", path=str(dst))

@@ -236,3 +236,20 @@ def test_fmublock_start_values_travel_as_bindings(work):
     back = load_ssp(f, native=False)
     assert back.blocks["v"].start_values == {"x.position": -10.0}
     assert simulate(back, 0.1)["v.position"][0] == -10.0       # x0 of the block above
+
+
+def test_cli_export_ssp_of_a_model_exchange_only_fmu_exits_2(work):
+    import subprocess
+    import sys
+    from meshflight.fmus.export import export_fmu
+    export_fmu(LagVehicle("v", tau=TAU), str(work / "cli_me.fmu"), fmi_version=2, interface="me", sample_time=H)
+    topo = work / "me_topo.toml"
+    topo.write_text('name = "me_topo"\nsample_time = 0.01\n\n[[blocks]]\nname = "u"\ntype = "Constant"\n'
+                    'params = { value = 1.0, unit = "m/s2" }\n\n[[blocks]]\nname = "v"\ntype = "FMU"\n'
+                    'params = { path = "cli_me.fmu" }\n\n[[connections]]\nfrom = "u.y"\nto = "v.accel"\n')
+    r = subprocess.run([sys.executable, "-m", "meshflight.cli", "export-ssp", str(topo), "-o", str(work / "x.ssp")],
+                       capture_output=True, text=True, env={**os.environ})
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cli_me.fmu" in lines[0] and "block 'v'" in lines[0]
+    assert "model exchange only" in lines[0]
