@@ -247,7 +247,15 @@ class FmuInstance:
                 break
             t_end = t1 if te is None or te >= t1 - tol_end else te
             if self.nx == 0:
-                t, event = t_end, None
+                # no states: indicators can still depend on time; look for a crossing over [t, t_end]
+                zn = self.get_indicators(t_end, x)
+                crossed = (sign != 0) & (zn * sign <= 0)
+                if crossed.any():
+                    _, tb = self._locate(lambda tt: x, t, t_end, crossed, sign)
+                    t, event = tb, "state"
+                else:
+                    sign = np.where(sign == 0, np.sign(zn), sign)
+                    t, event = t_end, None
             else:
                 solver = DOP853(f, t, x, t_end, rtol=1e-10, atol=1e-12)
                 event = None
