@@ -237,6 +237,11 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
             meta = json.loads(a[0].text or "{}")
     stop = root.find("ssd:DefaultExperiment", NS)
     t_final = meta.get("t_final") or (float(stop.get("stopTime")) if stop is not None and stop.get("stopTime") else None)
+    if stop is not None and float(stop.get("startTime") or 0.0) != 0.0:
+        # meshflight's master starts every run at t = 0; shifting the experiment silently would move
+        # every time event and source of the archive
+        raise FMUError(f"DefaultExperiment startTime = {stop.get('startTime')} s is not supported (meshflight "
+                       "simulates from t = 0)", file=path)
     d = Diagram(sample_time=float(meta.get("sample_time", 0.01)), t_final=t_final,
                 name=root.get("name") or os.path.splitext(os.path.basename(path))[0], source=path)
     comps = system.findall("ssd:Elements/ssd:Component", NS)

@@ -253,3 +253,9 @@ def test_cli_export_ssp_of_a_model_exchange_only_fmu_exits_2(work):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "cli_me.fmu" in lines[0] and "block 'v'" in lines[0]
     assert "model exchange only" in lines[0]
+
+
+def test_nonzero_start_time_is_refused(pair_ssp, work):
+    f = edit_ssd(pair_ssp, work / "start.ssp", lambda s: s.replace('startTime="0.0"', 'startTime="5.0"'))
+    with pytest.raises(FMUError, match=r"start\.ssp: DefaultExperiment startTime = 5.0 s is not supported"):
+        load_ssp(f)
