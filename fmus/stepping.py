@@ -78,6 +78,11 @@ class FmuInstance:
         self.vr_u = np.array([v.valueReference for p in block.input_ports.values() for v, _ in p["vars"]], np.uint32)
         self.vr_y = np.array([v.valueReference for p in block.output_ports.values() for v, _ in p["vars"]], np.uint32)
         self.n_u = sum(p["size"] for p in block.input_ports.values())
+        # discrete inputs of a model-exchange FMU may only be set in event mode (FMI 2.0 §3.2.3, FMI 3.0 §3.2)
+        disc = [(v.variability == "discrete", n) for p in block.input_ports.values() for v, n in p["vars"]]
+        self._u_disc_var = np.array([d for d, _ in disc], bool)
+        self._u_disc = np.array([d for d, n in disc for _ in range(n)], bool)
+        self._u_disc_last: np.ndarray | None = None
         self.n_y = sum(p["size"] for p in block.output_ports.values())
         if info.version == 2:
             self._call("SetupExperiment", lambda: self.fmu.setupExperiment(startTime=0.0))
@@ -163,9 +168,26 @@ class FmuInstance:
 
     # -- values ------------------------------------------------------------------------------
     def set_inputs(self, u: np.ndarray) -> None:
-        if self.n_u:
-            self._call("SetReal" if self.info.version == 2 else "SetFloat64",
-                       lambda: self._set(self.vr_u.tolist(), u.tolist()))
+        """Set the inputs; for model exchange, a change of a discrete input is an event (set in event mode)."""
+        if not self.n_u:
+            return
+        what = "SetReal" if self.info.version == 2 else "SetFloat64"
+        u = np.asarray(u, float)
+        if self.interface != "me" or not self._u_disc.any():
+            self._call(what, lambda: self._set(self.vr_u.tolist(), u.tolist()))
+            return
+        cont, cont_var = ~self._u_disc, ~self._u_disc_var
+        if cont.any():
+            self._call(what, lambda: self._set(self.vr_u[cont_var].tolist(), u[cont].tolist()))
+        ud = u[self._u_disc]
+        if self._u_disc_last is not None and np.array_equal(ud, self._u_disc_last):
+            return
+        self._call("EnterEventMode", self.fmu.enterEventMode)
+        self._call(what, lambda: self._set(self.vr_u[self._u_disc_var].tolist(), ud.tolist()))
+        self._event_iteration()
+        self._call("EnterContinuousTimeMode", self.fmu.enterContinuousTimeMode)
+        self._u_disc_last = ud.copy()
+        self.events.append((float(self.t), "input"))
 
     def get_outputs(self, t: float) -> np.ndarray:
         if not self.n_y:

@@ -112,7 +112,7 @@ def test_time_event_and_step_events_match_fmpy(bball):
 
 
 # -- directional derivatives ----------------------------------------------------------------
-A_LAG = 0.3   # lag.xml start value of a: der(x) = (u - x) / a, y = x
+A_LAG = 0.3   # lag.xml start value of a: der(x) = (k u - x) / a, y = x, x(0) = 0.5, k(0) = 1
 
 
 @pytest.mark.parametrize("wrong", [False, True])
@@ -121,16 +121,16 @@ def test_wrong_directional_derivative_is_caught_and_replaced(tmp_path, wrong):
                      fmu_name="lag_wrong" if wrong else "lag")
     b = FmuBlock("lag", path=path)
     assert b.jacobian_method == "directional"
-    x, u = np.array([0.5]), np.array([0.2])
+    x, u = np.array([0.5]), np.array([0.2, 1.0])     # inputs (u, k)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         lin = b.linearize_block(x, np.zeros(0), u, 0)
     msgs = [str(w.message) for w in caught]
-    # closed form: A = -1/a, B = 1/a, C = 1 (y = x), D = 0
+    # closed form of der(x) = (k u - x)/a, y = x at u = 0.2, k = 1: A = -1/a, B = [k/a, u/a], C = 1, D = 0
     np.testing.assert_allclose(lin["Acc"], [[-1 / A_LAG]], rtol=1e-8)
-    np.testing.assert_allclose(lin["Bc"], [[1 / A_LAG]], rtol=1e-8)
+    np.testing.assert_allclose(lin["Bc"], [[1 / A_LAG, 0.2 / A_LAG]], rtol=1e-8)
     np.testing.assert_allclose(lin["Cc"], [[1.0]], atol=1e-8)
-    np.testing.assert_allclose(lin["D"], [[0.0]], atol=1e-8)
+    np.testing.assert_allclose(lin["D"], [[0.0, 0.0]], atol=1e-8)
     if wrong:
         assert len(msgs) == 1 and "d y / d x = 0" in msgs[0] and "central differences (1)" in msgs[0]
         assert lin["method"] == b.jacobian_method == "central"
@@ -155,3 +155,22 @@ def test_clocked_fmu_is_refused_naming_the_clock(tmp_path):
             zo.writestr(item, data)
     with pytest.raises(FMUError, match=r"clocked\.fmu: block 'ball': variable 'tick' is a Clock"):
         FmuBlock("ball", path=str(dst))
+
+
+def test_discrete_input_of_a_model_exchange_fmu_is_set_in_event_mode(tmp_path):
+    # lag.c returns fmi2Error when its discrete input k is set in continuous-time mode (FMI 2.0)
+    from meshflight.components import Constant, Step
+    path = build_fmu("lag", tmp_path)
+    d = Diagram(sample_time=H, name="lag")
+    d.add(Constant("u", value=1.0))
+    d.add(Step("k", t_step=0.505, initial=1.0, final=2.0))   # k = 2 from the grid point t = 0.51 s on
+    d.add(FmuBlock("lag", path=path))
+    d.connect("u.y", "lag.u")
+    d.connect("k.y", "lag.k")
+    r = simulate(d.build(), 1.0)
+    t = r.time
+    # closed form: x' = (k - x)/a, x(0) = 0.5; k = 1 before 0.51 s, 2 after
+    x1 = 1.0 - 0.5 * np.exp(-t / A_LAG)
+    x51 = 1.0 - 0.5 * np.exp(-0.51 / A_LAG)
+    x2 = 2.0 + (x51 - 2.0) * np.exp(-(t - 0.51) / A_LAG)
+    np.testing.assert_allclose(r["lag.y"], np.where(t < 0.51 - 1e-9, x1, x2), atol=1e-8)

@@ -1,15 +1,16 @@
 /* A first-order lag, FMI 2.0 model exchange with directional derivatives:
- *   der(x) = (u - x) / a,   y = x.
+ *   der(x) = (k u - x) / a,   y = x,   k a discrete input (settable only outside continuous-time mode,
+ *   as FMI 2.0 requires: fmi2SetReal of k in continuous-time mode returns fmi2Error).
  * Compiled with -DWRONG_DERIVATIVE it reports d y / d x = 0 (the true value is 1): the
  * linearization cross-check fixture of tests/test_fmi_events.py.
- * Value references: 0 x, 1 der(x), 2 u, 3 y, 4 a.
+ * Value references: 0 x, 1 der(x), 2 u, 3 y, 4 a, 5 k.
  */
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
 
-typedef struct { double r[5]; } Lag;
-static void eval(Lag *m) { m->r[1] = (m->r[2] - m->r[0]) / m->r[4]; m->r[3] = m->r[0]; }
+typedef struct { double r[6]; int continuous; } Lag;
+static void eval(Lag *m) { m->r[1] = (m->r[5] * m->r[2] - m->r[0]) / m->r[4]; m->r[3] = m->r[0]; }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -19,7 +20,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     Lag *m;
     if (type != fmi2ModelExchange) return NULL;
     m = (Lag *)calloc(1, sizeof(Lag));
-    m->r[0] = 0.5; m->r[4] = 0.3;
+    m->r[0] = 0.5; m->r[4] = 0.3; m->r[5] = 1.0;
     eval(m);
     return m;
 }
@@ -31,12 +32,15 @@ fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
 fmi2Status fmi2Reset(fmi2Component c) { return fmi2Error; }
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     Lag *m = (Lag *)c; size_t i; eval(m);
-    for (i = 0; i < n; i++) { if (vr[i] > 4) return fmi2Error; v[i] = m->r[vr[i]]; }
+    for (i = 0; i < n; i++) { if (vr[i] > 5) return fmi2Error; v[i] = m->r[vr[i]]; }
     return fmi2OK;
 }
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Lag *m = (Lag *)c; size_t i;
-    for (i = 0; i < n; i++) { if (vr[i] > 4 || vr[i] == 1 || vr[i] == 3) return fmi2Error; m->r[vr[i]] = v[i]; }
+    for (i = 0; i < n; i++) {
+        if (vr[i] > 5 || vr[i] == 1 || vr[i] == 3 || (vr[i] == 5 && m->continuous)) return fmi2Error;
+        m->r[vr[i]] = v[i];
+    }
     eval(m);
     return fmi2OK;
 }
@@ -53,9 +57,10 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { return fmi2Error; }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { return fmi2Error; }
 
-/* d(unknown)/d(known) of the Jacobian [[-1/a, 1/a], [1, 0]] over (der(x), y) x (x, u) */
+/* d(unknown)/d(known) of the Jacobian [[-1/a, k/a, u/a], [1, 0, 0]] over (der(x), y) x (x, u, k) */
 static double jac(Lag *m, fmi2ValueReference unknown, fmi2ValueReference known) {
-    if (unknown == 1) return known == 0 ? -1.0 / m->r[4] : known == 2 ? 1.0 / m->r[4] : 0.0;
+    if (unknown == 1) return known == 0 ? -1.0 / m->r[4] : known == 2 ? m->r[5] / m->r[4]
+                           : known == 5 ? m->r[2] / m->r[4] : 0.0;
 #ifdef WRONG_DERIVATIVE
     if (unknown == 3) return 0.0;
 #else
@@ -72,12 +77,12 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     }
     return fmi2OK;
 }
-fmi2Status fmi2EnterEventMode(fmi2Component c) { return fmi2OK; }
+fmi2Status fmi2EnterEventMode(fmi2Component c) { ((Lag *)c)->continuous = 0; return fmi2OK; }
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *ev) {
     memset(ev, 0, sizeof(*ev));
     return fmi2OK;
 }
-fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return fmi2OK; }
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { ((Lag *)c)->continuous = 1; return fmi2OK; }
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean p, fmi2Boolean *enter, fmi2Boolean *term) {
     *enter = fmi2False; *term = fmi2False; return fmi2OK;
 }
