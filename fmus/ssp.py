@@ -93,6 +93,11 @@ def system_structure(diagram, fmu_names: dict[str, str]) -> bytes:
         starts = getattr(b, "start_values", None) if getattr(b, "is_fmu", False) else None
         if starts:
             # an FmuBlock's start values are not in its FMU file: bind them, or the archive would lose them
+            local = sorted(v for v in starts if b.info.by_name[v].causality not in ("parameter", "input"))
+            if local:
+                warnings.warn(f"block {name!r}: start values of {', '.join(local)} (not parameters) are written as "
+                              "a ParameterBinding; meshflight applies it, but libcosim and fmpy.ssp were measured "
+                              "to ignore such bindings (see docs/fmi.md)", stacklevel=3)
             ssv = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
             pb = ET.SubElement(ET.SubElement(comp, q("ssd", "ParameterBindings")), q("ssd", "ParameterBinding"))
             ps = ET.SubElement(ET.SubElement(pb, q("ssd", "ParameterValues")), f"{{{ssv}}}ParameterSet",

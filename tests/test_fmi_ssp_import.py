@@ -230,7 +230,8 @@ def test_fmublock_start_values_travel_as_bindings(work):
     d.add(Constant("u", value=1.0, unit="m/s2"))
     d.add(FmuBlock("v", path=cs, x0=-10.0))
     d.connect("u.y", "v.accel")
-    f = export_ssp(d.build(), str(work / "starts.ssp"))
+    with pytest.warns(UserWarning, match=r"block 'v': start values of x.position \(not parameters\)"):
+        f = export_ssp(d.build(), str(work / "starts.ssp"))
     with zipfile.ZipFile(f) as zf:
         assert re.search(rb'<ssv:Parameter name="x.position">\s*<ssv:Real value="-10.0"', zf.read("SystemStructure.ssd"))
     back = load_ssp(f, native=False)
