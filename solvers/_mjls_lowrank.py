@@ -260,34 +260,48 @@ class ClosedLoopSolver:
         return K.shape == self.Kref.shape and np.array_equal(K, self.Kref)
 
     def solve(self, K, R, rtol=1e-10):
-        """Returns (X, iterations)."""
+        """Returns (X, iterations).
+
+        The residual test is a backward error: ‖R − (X − L(X))‖_F ≤ rtol ·
+        (‖R‖_F + ‖X‖_F).  A residual relative to ‖R‖ alone cannot be met
+        when ‖X‖ ≫ ‖R‖ (ρ(L) near 1, e.g. a held signal that integrates while
+        packets are lost): rounding in X − L(X) is ~ε‖X‖.  Treating that
+        unreachable tolerance as a failed solve made the Newton test call a
+        feasible γ infeasible (issue 11).
+        """
         if self.ref is None or self.stale:
             self._rebuild(K)
         apply = self.operator(K)
         exact = self._same(K)
         budget = 2 if exact else self._budget()
-        t0 = time.perf_counter()
         X, its, ok = _gmres(apply, self.ref.solve, R, rtol, budget)
-        self.t_iter = (time.perf_counter() - t0) / max(its, 1)
         if not ok and not exact:
             self._rebuild(K)
             X, its2, ok = _gmres(apply, self.ref.solve, R, rtol, 4)
             its += its2
         if not ok:
-            raise StopIteration(f"low-rank Stein solve: residual above {rtol:g} after rebuild")
+            raise np.linalg.LinAlgError(f"low-rank Stein solve: backward error above {rtol:g} after rebuild")
         if not exact and its > max(2, budget // 2):
             self.stale = True           # the next gain gets a fresh reference
         return X, its
 
     def _budget(self):
-        # GMRES iterations worth one rebuild (≥ 3): rebuild time / iteration time.
-        if self.t_iter is None:
-            return 8
-        return int(min(30, max(3, self.ref.seconds / self.t_iter)))
+        # GMRES iterations worth one rebuild, from a flop model (never from
+        # timings: a budget read off the clock made the iteration, and so the
+        # answer, differ from run to run).  A rebuild is a Schur form (~25 n³)
+        # plus r(r+1)/2 + 1 Stein solves (~6 n³ each); an iteration is one
+        # preconditioner solve and one operator application (~10 n³).
+        k = self.ref.r * (self.ref.r + 1) // 2 + 1
+        return int(min(30, max(3, round((25 + 6 * k) / 10))))
 
 
 def _gmres(apply, prec, R, rtol, maxiter):
-    """Right-preconditioned GMRES on n×n matrices (true residual ‖R − A X‖_F ≤ rtol ‖R‖_F)."""
+    """Right-preconditioned GMRES on n×n matrices.
+
+    Converged when the true backward error ‖R − A X‖_F ≤ rtol (‖R‖_F + ‖X‖_F)
+    (A = I − L has norm ≥ about 1, so this is the attainable accuracy of the
+    product; see :meth:`ClosedLoopSolver.solve`).  Returns (X, iterations, ok).
+    """
     bnorm = np.linalg.norm(R)
     if bnorm == 0.0:
         return np.zeros_like(R), 0, True
@@ -308,12 +322,14 @@ def _gmres(apply, prec, R, rtol, maxiter):
         e1[0] = bnorm
         y, *_ = np.linalg.lstsq(H[:k + 2, :k + 1], e1, rcond=None)
         est = np.linalg.norm(H[:k + 2, :k + 1] @ y - e1)
-        if est <= 0.5 * rtol * bnorm or H[k + 1, k] <= 1e-14 * bnorm or k == maxiter - 1:
-            X = sum(yi * z for yi, z in zip(y, Zs))
+        X = sum(yi * z for yi, z in zip(y, Zs))
+        scale = bnorm + np.linalg.norm(X)
+        last = H[k + 1, k] <= 1e-14 * bnorm or k == maxiter - 1
+        if est <= 0.5 * rtol * scale or last:
             res = np.linalg.norm(R - apply(X))
-            if res <= rtol * bnorm:
+            if res <= rtol * scale:
                 return _sym(X), k + 1, True
-            if H[k + 1, k] <= 1e-14 * bnorm or k == maxiter - 1:
+            if last:
                 return _sym(X), k + 1, False
         Vs.append(w / H[k + 1, k])
     return _sym(X), maxiter, False

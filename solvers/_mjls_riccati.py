@@ -182,9 +182,11 @@ class Stein:
                              M=M, callback=cb, callback_type="pr_norm")
         self.iterations += count[0]
         if info != 0:
-            res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
-            if not np.isfinite(res) or res > 1e-6:
-                raise StopIteration(f"GMRES did not converge (info={info}, residual {res:.2e})")
+            # Backward error, as in _mjls_lowrank._gmres: a residual relative
+            # to ‖R‖ alone is unreachable when ‖X‖ ≫ ‖R‖ (ρ(L) near 1).
+            res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b) + np.linalg.norm(x), 1e-300)
+            if not np.isfinite(res) or res > max(1e3 * rtol, 1e-9):
+                raise np.linalg.LinAlgError(f"GMRES did not converge (info={info}, backward error {res:.2e})")
         return [sym(X) for X in split(x)]
 
 
@@ -210,7 +212,7 @@ def lyapunov_solution(A, P, p, iid):
                 return [solver.solve(None, np.eye(n), rtol=1e-10)[0]]
         st = Stein(list(A), P, p, iid)
         return st.solve([np.eye(n)] * st.nu, rtol=1e-9)
-    except (StopIteration, np.linalg.LinAlgError, ValueError):
+    except (np.linalg.LinAlgError, ValueError):
         return None
 
 
@@ -247,6 +249,21 @@ class Game:
             factors = _lr.deviation_factors(self.AB, p)
             if factors is not None:
                 self.lowrank = _lr.ClosedLoopSolver(A, B, p, factors)
+
+    def perturbed(self, E) -> "Game":
+        """The same game with E ≻ 0 added to the state weight (CᵀC → CᵀC + E).
+
+        A stabilizing solution G of the perturbed equation satisfies
+        G − F(G) = E ≻ 0 for the original one: the strict Theorem 5.3
+        inequality that certifies an upper bound (:mod:`._hinf_certificate`).
+        """
+        g = Game.__new__(Game)
+        g.__dict__.update(self.__dict__)
+        n = self.n
+        g.H0 = [h.copy() for h in self.H0]
+        for h in g.H0:
+            h[:n, :n] += E
+        return g
 
     def expect(self, G):
         if self.iid:
@@ -304,224 +321,109 @@ class _LowRankStein:
         return [X]
 
 
-def newton_test(game: Game, gamma: float, G0=None, rtol=1e-10, maxit=60, want_slope=False):
+
+
+def _undecided(reason, it, inner):
+    return dict(feasible=None, G=None, reason=reason, newton=it, inner=inner, policy=None)
+
+
+def newton_test(game: Game, gamma: float, G0=None, K0=None, rtol=1e-10, maxit=60, want_slope=False):
     """Decide ‖S‖∞ < γ by Newton's method on the Riccati equation.
 
-    Starting below the minimal solution (G0 = 0, or the solution for a larger
-    γ), the Newton iterates increase monotonically towards it because F is
-    convex and monotone in G (the Kleinman argument run from below).  The
-    test fails (γ ≤ ‖S‖∞) when a V = γ²I − Hww loses positive definiteness
-    (thesis Lemmas C.3/C.4), when an increment is not positive semidefinite
-    (the linearized closed loop is not SMS), or when G grows without bound
-    (Lemma C.5).  A converged solution is accepted only after the closed
-    loop under the worst-case disturbance is shown SMS: X − L(X) = I must
-    have a positive definite solution.
+    Newton's method here is policy iteration for the disturbance: with
+    K_k the worst-case gain for G_k, G_{k+1} is the exact value (the cost
+    E Σ ‖z‖² − γ²‖w‖² as a quadratic form in x) of the policy w = K_k x,
+    found by one generalized Stein solve.  Started from G0 = 0 (K = 0, the
+    SMS open loop) or from the value of a policy at a larger γ, the values
+    increase (F is convex and monotone) and stay below the stabilizing
+    solution when it exists (thesis Lemmas C.3–C.5; Dragan, Morozan &
+    Stoica 2010).  So:
+
+    * feasible (True): a fixed point whose closed loop is SMS (X − L(X) = I
+      has a positive definite solution) — the stabilizing solution;
+    * infeasible (False): V = γ²I − Hww loses positive definiteness at the
+      value of a policy (that policy is a disturbance with gain above γ, the
+      witness of :mod:`._hinf_certificate`), or an increment is indefinite /
+      a Stein solve has a non-definite solution (ρ(L) ≥ 1), or the values
+      grow without bound (Lemma C.5);
+    * undecided (None): a linear solve failed numerically, or no decision
+      within ``maxit`` steps.  Never read as infeasible: that conflation made
+      the test flip between feasible and infeasible along γ (issue 11).
+
+    Parameters
+    ----------
+    game : Game
+    gamma : float
+    G0, K0 : list of arrays, optional
+        A starting value and the policy it is the value of (at a γ ≥ this one).
+    want_slope : bool
+        Also return ``slope`` = d tr G / dγ at a feasible point (one Stein solve).
 
     Returns
     -------
-    dict with keys ``feasible`` (True/False/None for undecided), ``G``,
-    ``reason``, ``newton``, ``inner`` and, if feasible and ``want_slope``,
-    ``slope`` = tr dG/dγ.
+    dict with ``feasible`` (True/False/None), ``G``, ``K``, ``reason``,
+    ``newton``, ``inner``, ``policy`` (the gain whose value is the last
+    iterate: the lower-bound witness when infeasible) and, when feasible,
+    ``trace`` and optionally ``slope``.
     """
     n, nu = game.n, game.nu
-    G = [np.zeros((n, n)) for _ in range(nu)] if G0 is None else [g.copy() for g in G0]
+    if G0 is None:
+        G = [np.zeros((n, n)) for _ in range(nu)]
+        policy = [np.zeros((game.m, n)) for _ in range(nu)]
+    else:
+        G = [g.copy() for g in G0]
+        policy = None if K0 is None else [k.copy() for k in K0]
     inner = 0
-    scale = 1.0
+    prev = math.inf
     for it in range(1, maxit + 1):
         F, K, ok = game.step(G, gamma)
         if not ok:
             return dict(feasible=False, G=None, reason="V not positive definite (Lemma C.3/C.4)",
-                        newton=it, inner=inner)
+                        newton=it, inner=inner, policy=policy)
         R = [sym(f - g) for f, g in zip(F, G)]
         rn = max(np.abs(r).max() for r in R)
         scale = max(1.0, max(np.abs(f).max() for f in F))
         if not np.isfinite(rn) or scale > 1e14:
             return dict(feasible=False, G=None, reason="Riccati iterates unbounded (Lemma C.5)",
-                        newton=it, inner=inner)
-        if rn <= rtol * scale:
+                        newton=it, inner=inner, policy=policy)
+        try:
+            st = game.stein(K)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            return _undecided(f"Stein factorization failed: {e}", it, inner)
+        # Converged: the residual is below rtol, or it has stopped falling at
+        # the rounding floor (quadratic convergence ended above a tight rtol).
+        if rn <= rtol * scale or (rn <= 1e-8 * scale and rn > 0.25 * prev):
             try:
-                st = game.stein(K)
-                Y = st.solve([np.eye(n)] * nu, rtol=1e-8)
+                Y = st.solve([np.eye(n)] * nu, rtol=1e-10)
                 inner += st.iterations
-            except (StopIteration, np.linalg.LinAlgError, ValueError):
-                return dict(feasible=False, G=None, reason="closed loop not SMS", newton=it, inner=inner)
-            if not all(is_pd(y) for y in Y):
-                return dict(feasible=False, G=None, reason="closed loop not SMS", newton=it, inner=inner)
+            except (np.linalg.LinAlgError, ValueError) as e:
+                return _undecided(f"closed-loop Lyapunov solve failed: {e}", it, inner)
+            if not all(np.all(np.isfinite(y)) and is_pd(y) for y in Y):
+                return dict(feasible=False, G=None, reason="fixed point not stabilizing: closed loop not SMS",
+                            newton=it, inner=inner, policy=policy)
             res = dict(feasible=True, G=F, K=K, reason="stabilizing solution", newton=it, inner=inner,
-                       trace=float(sum(np.trace(f) for f in F)))
+                       trace=float(sum(np.trace(f) for f in F)), policy=K)
             if want_slope:
                 try:
-                    dG = st.solve([2.0 * gamma * (k.T @ k) for k in K], rtol=1e-5)
+                    dG = st.solve([2.0 * gamma * (k.T @ k) for k in K], rtol=1e-6)
                     inner += st.iterations
                     res["slope"] = -float(sum(np.trace(d) for d in dG))
-                except (StopIteration, np.linalg.LinAlgError, ValueError):
+                except (np.linalg.LinAlgError, ValueError):
                     pass
             res["inner"] = inner
             return res
         try:
-            st = game.stein(K)
-            dG = st.solve(R, rtol=1e-7)     # inexact Newton: the next residual absorbs the error
+            dG = st.solve(R, rtol=1e-8)     # inexact Newton: the next residual absorbs the error
             inner += st.iterations
-        except (StopIteration, np.linalg.LinAlgError, ValueError):
-            return dict(feasible=False, G=None, reason="linearized closed loop not SMS", newton=it, inner=inner)
-        # Monotonicity: the increment must be ⪰ 0 (up to rounding).
+        except (np.linalg.LinAlgError, ValueError) as e:
+            return _undecided(f"Newton step: Stein solve failed: {e}", it, inner)
+        # R ⪰ 0 at every iterate (convexity), so dG = (I − L)⁻¹R ⪰ 0 when ρ(L) < 1.
         for d in dG:
-            shift = 1e-6 * max(1.0, np.abs(d).max()) + 1e-12 * scale   # 10× the GMRES rtol
-            if not is_pd(d + shift * np.eye(n)):
+            shift = 1e-6 * max(1.0, np.abs(d).max()) + 1e-12 * scale   # well above the solve's error
+            if not np.all(np.isfinite(d)) or not is_pd(d + shift * np.eye(n)):
                 return dict(feasible=False, G=None, reason="Newton increment indefinite: closed loop not SMS",
-                            newton=it, inner=inner)
+                            newton=it, inner=inner, policy=policy)
         G = [g + d for g, d in zip(G, dG)]
-    return dict(feasible=None, G=None, reason=f"no decision after {maxit} Newton steps",
-                newton=maxit, inner=inner)
-
-
-# Growth of the relative step while walking away from a guess or up from the
-# lower bound: doubling while the step is a few tol (a neighbour's guess is
-# usually that close), then WALK_GROWTH-fold.  Doubling throughout took 15–25
-# infeasible tests to climb from γ(0) = 6.6 to γ(0.02) = 27 on the 9-UAV mesh;
-# overshooting costs less, since the fold model comes back down in a few tests.
-WALK_GROWTH = 4.0
-
-
-def _grow(step, tol):
-    return step * (2.0 if step < 4 * tol else WALK_GROWTH)
-
-
-def gamma_search(game: Game, lo: float, tol: float, hints=(), hi=None, max_tests=80, guess=None):
-    """Safeguarded search for the smallest γ with a stabilizing solution.
-
-    ``lo`` is a proven lower bound.  The Riccati solution has a fold at γ*
-    (tr G(γ) ≈ t* − α√(γ − γ*) + β(γ − γ*)), so two certified points, each
-    with tr G and tr dG/dγ (one extra Stein solve), predict γ*
-    (:func:`_fold_estimate`).  A prediction is tested (the model errs high,
-    so the test is usually feasible and the next prediction closer), and
-    once it is within ``tol``/2 of the smallest certified γ the bracket is
-    closed by a test at hi·(1 − 0.9 tol).
-    Whenever the prediction is unusable the step is a plain (geometric)
-    bisection, as in Appendix C.
-
-    ``guess`` (e.g. the norm at a neighbouring sweep point) is straddled
-    first by tests at guess·(1 ± 0.45 tol): if it is within tol/2 of the norm
-    two tests decide.  ``hints`` are further points worth testing (a
-    bracket); every hint is tested, never trusted.
-
-    Returns
-    -------
-    dict with ``gamma`` (the smallest certified γ, an upper bound within
-    ``tol`` relative of the infimum), ``lo``, ``hi``, ``tests``, ``newton``,
-    ``inner``, ``undecided``.
-    """
-    stats = dict(tests=0, newton=0, inner=0, undecided=0)
-    step = None          # relative step of the walk from the guess, continued by the expansion
-    lo = max(lo, 0.0)
-    feas = []            # (gamma, trace, slope) of certified points
-    best = None          # (gamma, G)
-
-    def test(g):
-        nonlocal lo, hi, best
-        G0 = best[1] if best is not None and best[0] > g else None
-        r = newton_test(game, g, G0=G0, want_slope=True)
-        stats["tests"] += 1
-        stats["newton"] += r["newton"]
-        stats["inner"] += r["inner"]
-        if r["feasible"] is None:
-            stats["undecided"] += 1
-        if r["feasible"]:
-            if hi is None or g < hi:
-                hi, best = g, (g, r["G"])
-            if r.get("slope") is not None and r["slope"] < 0:
-                feas.append((g, r["trace"], r["slope"]))
-        else:
-            lo = max(lo, g)
-        return r["feasible"]
-
-    def closed():
-        return hi is not None and hi - lo <= tol * hi
-
-    if guess is not None and np.isfinite(guess) and guess > 0:
-        # Straddle the guess, then walk away from it with steps growing
-        # WALK_GROWTH-fold until the bracket closes or the walk turns (then
-        # the model phase, which closes a wide bracket in a few tests).
-        d = 0.45 * tol
-        step = 2 * d
-        if guess * (1 + d) > lo and test(guess * (1 + d)):
-            g = guess * (1 - d)
-            while not closed() and g > lo and stats["tests"] < 6 and test(g):
-                g = hi * (1 - step)             # the first step (2d) closes the bracket if infeasible
-                step = min(_grow(step, tol), 0.5)
-        else:
-            g = max(guess * (1 + d), lo) * (1 + step)
-            while not closed() and stats["tests"] < 6 and not test(g):
-                step = _grow(step, tol)
-                g = lo * (1 + step)
-    for g in hints:
-        if closed():
-            break
-        if g and np.isfinite(g) and g > lo and (hi is None or g < hi):
-            test(g)
-    # Expand upwards from the lower bound; after hints (a neighbouring sweep
-    # point) the norm is usually within a few per cent, so start small.
-    step = (_grow(step, tol) if step else max(2 * tol, 1e-3)) if stats["tests"] else 1.0
-    g = lo * (1.0 + step) if lo > 0 else 1.0
-    while best is None:
-        if stats["tests"] > max_tests:
-            raise RuntimeError("no feasible γ found while expanding the bracket")
-        if not test(g):
-            step = _grow(step, tol)
-            g = max(g, lo) * (1.0 + step)
-    while not closed() and stats["tests"] <= max_tests:
-        cand = _fold_estimate(feas, lo, hi, tol)
-        width = hi - lo
-        if cand is None or not (lo < cand < hi):
-            test(math.sqrt(lo * hi) if lo > 0 else 0.5 * hi)
-        elif hi - cand <= 0.5 * tol * hi:
-            test(max(hi * (1.0 - 0.9 * tol), lo))       # expected infeasible: closes the bracket
-        else:
-            # The prediction errs high, so a test there is usually feasible
-            # and gives the next, closer point; keep clear of the bracket ends.
-            test(min(max(cand, lo + 0.05 * width), hi - 0.05 * width))
-    stats.update(gamma=hi, lo=lo, hi=hi, G=best[1])
-    return stats
-
-
-def _fold_estimate(feas, lo, hi, tol):
-    """γ* predicted from the two certified points nearest the fold.
-
-    Far from γ* (points more than 2 % apart) the four data tr G and
-    tr dG/dγ at both points fix t*, α, β and γ* of
-    tr G = t* − α√(γ−γ*) + β(γ−γ*); near it the slopes alone, with
-    1/(tr dG/dγ)² linear in γ, are the better model (measured on the
-    9-UAV MJLS: errors 4 % and 12 % of the distance to γ* respectively).
-    """
-    pts = sorted(p for p in feas if p[0] >= hi)
-    if len(pts) < 2:
-        return None
-    g1, t1, s1 = pts[0]
-    q = next((q for q in pts[1:] if q[0] - g1 > 0.25 * tol * g1), None)
-    if q is None:
-        return None
-    g2, t2, s2 = q
-    cand = None
-    if (g2 - g1) > 0.02 * g1:
-        def resid(gs):
-            e1, e2 = g1 - gs, g2 - gs
-            M = np.array([[-0.5 / math.sqrt(e1), 1.0], [-0.5 / math.sqrt(e2), 1.0]])
-            al, be = np.linalg.solve(M, [s1, s2])
-            return (t1 - t2) + al * (math.sqrt(e1) - math.sqrt(e2)) - be * (e1 - e2)
-        a = max(lo, 0.0)
-        xs = np.linspace(a, g1, 65)[:-1]
-        xs = np.append(xs, g1 - 1e-9 * g1)
-        try:
-            fs = [resid(x) for x in xs]
-            for k in range(len(xs) - 1, 0, -1):       # the root nearest g1
-                if np.sign(fs[k]) != np.sign(fs[k - 1]):
-                    from scipy.optimize import brentq
-                    cand = brentq(resid, xs[k - 1], xs[k], xtol=1e-3 * tol * g1)
-                    break
-        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
-            cand = None
-    if cand is None:
-        u1, u2 = 1.0 / s1 ** 2, 1.0 / s2 ** 2
-        if u2 > u1:
-            cand = g1 - u1 * (g2 - g1) / (u2 - u1)
-    return cand
+        policy = K
+        prev = rn
+    return _undecided(f"no decision after {maxit} Newton steps", maxit, inner)

@@ -17,21 +17,19 @@ lemma for general P) and :func:`h2_norm`.  Numerical kernels live in
 from __future__ import annotations
 
 import math
-import time
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from meshflight.components.errors import AnalysisError, MeshflightError, SolverError
 
 from . import _mjls_riccati as _ric
 from . import _mjls_structure as _st
 from ._mjls_structure import DENSE_SMS
+from .hinf import HinfResult, hinf_norm, verify_certificate
 
 __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
-           "second_moment_radius"]
+           "second_moment_radius", "verify_certificate"]
 
 _PROB_TOL = 1e-9
 
@@ -385,240 +383,8 @@ def _fast_sms(m: MJLS, game=None) -> bool:
 
 def _riccati_game(m: MJLS):
     """The disturbance game of C.16 (coupled form for general P) on the active modes."""
-    modes = m._active()
-    A = [m.A[j] for j in modes]
-    B = [m.B[j] for j in modes]
-    C = [m.C[j] for j in modes]
-    D = [m.D[j] for j in modes]
-    if m.is_iid:
-        p = np.array([m.P[0, j] for j in modes])
-        P = np.tile(p, (len(modes), 1))
-    else:
-        P, p = m.P, m.initial
-    with _ric.blas_threads(_ric.threads_for(m.n_states)):
-        return _ric.Game(A, B, C, D, P, p, m.is_iid)
-
-
-# ---------------------------------------------------------------------------
-# H∞ norm
-@dataclass
-class HinfResult:
-    """Outcome of :func:`hinf_norm`, status never hidden.
-
-    Attributes
-    ----------
-    gamma : float
-        The H∞ norm (``inf`` when not SMS).  For ``"riccati"`` the smallest γ
-        certified by a stabilizing Riccati solution, within ``tol`` relative
-        of the infimum.
-    status : str
-        ``"success"``, ``"not_sms"``, ``"infeasible"`` or
-        ``"numerical_trouble"``.
-    method : str
-        ``"riccati"``, ``"lmi"`` or ``"lti"`` (one effective mode: slycot AB13DD).
-    iterations : int
-        Riccati tests (bisection steps) or solver iterations.
-    bracket : tuple of float
-        (lower, upper) bounds on the norm at exit.
-    radius : float
-        Second-moment spectral radius.
-    seconds : float
-        Wall time.
-    detail : dict
-        Newton and GMRES counts, solver status strings.
-    """
-    gamma: float
-    status: str
-    method: str
-    iterations: int = 0
-    bracket: tuple = (0.0, math.inf)
-    radius: float = float("nan")
-    seconds: float = 0.0
-    detail: dict = field(default_factory=dict)
-
-    def __float__(self):
-        return float(self.gamma)
-
-
-def _mean_lower_bound(m: MJLS) -> float:
-    """A lower bound on the i.i.d. H∞ norm from the mean dynamics.
-
-    θ(k) is independent of x(k), so E x obeys the LTI system
-    (Ā, B̄, C̄, D̄) = Σ_j p_j (A_j, B_j, C_j, D_j), and E‖z‖² ≥ ‖E z‖²: any
-    gain of the mean system at any frequency bounds ‖S‖∞ from below.
-    """
-    p = m.P[0]
-    Ab, Bb, Cb, Db = (sum(pj * M for pj, M in zip(p, Ms)) for Ms in (m.A, m.B, m.C, m.D))
-    n = m.n_states
-    lam = np.linalg.eigvals(Ab)
-    ws = np.concatenate([np.linspace(0.0, np.pi, 17), np.abs(np.angle(lam[np.abs(lam) > 0.5]))[:64]])
-    best = 0.0
-    H, Q = sla.hessenberg(Ab, calc_q=True)
-    Bh, Ch = Q.T @ Bb, Cb @ Q
-    for w in ws:
-        X = sla.solve(np.exp(1j * w) * np.eye(n) - H, Bh)
-        best = max(best, np.linalg.norm(Ch @ X + Db, 2))
-    return float(best)
-
-
-def _lmi_hinf(m: MJLS):
-    """min γ² subject to eq. 5.6 (i.i.d.) or the coupled bounded real lemma."""
-    import cvxpy as cp
-    n, w = m.n_states, m.n_inputs
-    M = [np.block([[a, b], [c, d]]) for a, b, c, d in zip(m.A, m.B, m.C, m.D)]
-    q = m.n_outputs
-    g2 = cp.Variable(nonneg=True)
-
-    cons = []
-    if m.is_iid:
-        G = cp.Variable((n, n), symmetric=True)
-        W = cp.bmat([[G, np.zeros((n, q))], [np.zeros((q, n)), np.eye(q)]])
-        R = cp.bmat([[G, np.zeros((n, w))], [np.zeros((w, n)), g2 * np.eye(w)]]) - \
-            sum(m.P[0, j] * (M[j].T @ W @ M[j]) for j in m._active())
-        cons += [0.5 * (R + R.T) >> 0, G >> 0]
-        Gs = [G]
-    else:
-        Gs = [cp.Variable((n, n), symmetric=True) for _ in range(m.n_modes)]
-        for i in range(m.n_modes):
-            Ei = sum(m.P[i, j] * Gs[j] for j in range(m.n_modes) if m.P[i, j])
-            W = cp.bmat([[Ei, np.zeros((n, q))], [np.zeros((q, n)), np.eye(q)]])
-            R = cp.bmat([[Gs[i], np.zeros((n, w))], [np.zeros((w, n)), g2 * np.eye(w)]]) - M[i].T @ W @ M[i]
-            cons += [0.5 * (R + R.T) >> 0, Gs[i] >> 0]
-    prob = cp.Problem(cp.Minimize(g2), cons)
-    try:
-        with warnings.catch_warnings():      # the status string carries it; see _hinf_lmi
-            warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as e:
-        raise SolverError(f"hinf_norm(method='lmi'): Clarabel failed: {e}", status="numerical_trouble") from e
-    return prob, g2
-
-
-def hinf_norm(m: MJLS, method: str = "auto", tol: float = 1e-4, return_info: bool = False, *,
-              bracket=None, gamma0=None):
-    """H∞ norm of an MJLS.
-
-    Definitions (x(0) = 0, ‖z‖²_2E = E Σ_k z(k)ᵀz(k), thesis eq. 5.3):
-
-    * i.i.d. modes (p_ij = p_j): θ(0) ~ p and
-      ‖S‖∞ = sup_w ‖z‖_2E / ‖w‖_2 over disturbances w(k) that may depend on
-      θ(0), …, θ(k−1) but not on θ(k) — the quantity characterized by
-      Theorem 5.3 (LMI eq. 5.6) and the Riccati equation C.16.  Restricting
-      w to deterministic sequences (Definition 2 read literally) can give a
-      smaller number; the thesis' necessity proof (Lemma C.5) uses such
-      state-feedback disturbances.
-    * general P: the mode-dependent bounded real lemma (Costa & do Val 1996;
-      Seiler & Sengupta 2003): sup over θ(0) and over w(k) depending on
-      θ(0), …, θ(k) of ‖z‖_2E/‖w‖_2, i.e. the worst initial mode.  LMI:
-      G_i ⪰ 0, [A_i B_i; C_i D_i]ᵀ diag(Σ_j p_ij G_j, I)[·] ⪯ diag(G_i, γ²I).
-
-    Parameters
-    ----------
-    m : MJLS
-    method : {"auto", "riccati", "lmi"}
-        ``"riccati"``: search on γ with a Newton test of the Riccati
-        equation (C.16, Appendix C; coupled form for general P).  ``"lmi"``:
-        minimize γ² subject to eq. 5.6 with cvxpy + Clarabel (cross-checks,
-        n ≲ 60).  ``"auto"``: slycot AB13DD when only one mode can occur,
-        else ``"riccati"``.
-    tol : float
-        Relative width of the final bracket on γ (Riccati).
-    return_info : bool
-        Return an :class:`HinfResult` instead of a float.
-    bracket : (float, float), optional
-        Hints (lower, upper) from a neighbouring sweep point; both are tested,
-        never trusted.
-    gamma0 : float, optional
-        A single hint, e.g. the norm at the previous sweep point.
-
-    Returns
-    -------
-    float or HinfResult
-        ``inf`` when the system is not SMS.
-
-    Raises
-    ------
-    SolverError
-        status ``"numerical_trouble"``: the LMI solver or the Riccati search
-        failed; no number is returned in that case.
-    """
-    if method not in ("auto", "lmi", "riccati"):
-        raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
-    if not tol > 0:
-        raise MeshflightError(f"hinf_norm: tol must be positive, got {tol}")
-    t0 = time.perf_counter()
-    active = m._active()
-    game = _riccati_game(m) if method != "lmi" and not (m.is_iid and len(active) == 1) else None
-    stable, radius = _fast_sms(m, game), float("nan")
-    if not stable:
-        res = HinfResult(math.inf, "not_sms", method, 0, (math.inf, math.inf), radius,
-                         time.perf_counter() - t0)
-        return res if return_info else math.inf
-    if method == "auto" and m.is_iid and len(active) == 1:
-        import control as ct
-        j = active[0]
-        sys = ct.ss(m.A[j], m.B[j], m.C[j], m.D[j], True if m.dt is None else m.dt)
-        g = float(ct.norm(sys, p="inf"))
-        res = HinfResult(g, "success", "lti", 1, (g, g), radius, time.perf_counter() - t0)
-        return res if return_info else g
-    if method == "lmi":
-        res = _hinf_lmi(m, radius, t0)
-    else:
-        res = _hinf_riccati(m, tol, radius, t0, bracket, gamma0, game)
-    return res if return_info else res.gamma
-
-
-def _hinf_lmi(m, radius, t0):
-    with _ric.blas_threads(_ric.threads_for(m.n_states)):
-        prob, g2 = _lmi_hinf(m)
-    st = prob.status
-    detail = dict(solver_status=st, solver="CLARABEL", solve_time=prob.solver_stats.solve_time)
-    iters = prob.solver_stats.num_iters or 0
-    if st == "optimal_inaccurate" and g2.value is not None:
-        # Accept only if the returned G satisfies eq. 5.6 (non-strictly) to rounding.
-        worst = min(float(np.linalg.eigvalsh(_ric.sym(c.args[0].value if hasattr(c.args[0], "value") else c.args[0]))
-                          .min()) for c in prob.constraints)
-        scale = max(1.0, float(g2.value))
-        detail["lmi_min_eig"] = worst
-        if worst >= -1e-6 * scale:
-            st = "optimal"
-    if st == "optimal" and g2.value is not None:
-        g = math.sqrt(max(float(g2.value), 0.0))
-        return HinfResult(g, "success", "lmi", iters, (g, g), radius, time.perf_counter() - t0, detail)
-    if st in ("infeasible", "infeasible_inaccurate"):
-        # SMS was established first, so eq. 5.6 must be feasible for large γ.
-        raise SolverError(f"hinf_norm(method='lmi'): Clarabel reports {st} for an SMS system",
-                          status="numerical_trouble")
-    raise SolverError(f"hinf_norm(method='lmi'): Clarabel status {st!r}", status="numerical_trouble")
-
-
-def _hinf_riccati(m, tol, radius, t0, bracket, gamma0, game=None):
-    game = _riccati_game(m) if game is None else game
-    p, D = game.p, game.D
-    # Necessary: V(G) ⪯ γ²I − Σ p_j D_jᵀD_j must be ⪰ 0 at G ⪰ 0.
-    if m.is_iid:
-        lo = math.sqrt(max(np.linalg.eigvalsh(sum(pj * d.T @ d for pj, d in zip(p, D))).max(), 0.0))
-    else:
-        lo = max(math.sqrt(max(np.linalg.eigvalsh(d.T @ d).max(), 0.0)) for d in D)
-    hints = []
-    if bracket is not None:
-        hints += [float(bracket[1]), float(bracket[0])]
-    guess = float(gamma0) if gamma0 is not None else None
-    with _ric.blas_threads(_ric.threads_for(m.n_states)):
-        # The mean-system bound only seeds the search; hints make it redundant.
-        if m.is_iid and not hints and guess is None:
-            lo = max(lo, _mean_lower_bound(m) * (1 - 1e-9))
-        try:
-            out = _ric.gamma_search(game, lo, tol, hints=hints, guess=guess)
-        except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as e:
-            raise SolverError(f"hinf_norm(method='riccati'): {e}", status="numerical_trouble") from e
-    detail = {k: out[k] for k in ("newton", "inner", "undecided")}
-    g = float(out["gamma"])
-    if out["hi"] - out["lo"] > tol * out["hi"] * 1.0001:
-        raise SolverError(f"hinf_norm(method='riccati'): bracket [{out['lo']:.6g}, {out['hi']:.6g}] did not "
-                          f"shrink to tol={tol} in {out['tests']} tests", status="numerical_trouble")
-    return HinfResult(g, "success", "riccati", out["tests"], (out["lo"], out["hi"]), radius,
-                      time.perf_counter() - t0, detail)
+    from .hinf import _game
+    return _game(m)
 
 
 # ---------------------------------------------------------------------------

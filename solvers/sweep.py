@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Sequence
 
 import numpy as np
 
+from .hinf import HinfWarning
 from .linearize import with_loss_probability
 from .progress import Progress
 
@@ -93,24 +95,20 @@ def _guess(rows: list[dict], p: float) -> float | None:
 
 def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: float | None,
            models: _Models | None = None) -> dict:
-    from .mjls import _hinf_riccati, _riccati_game, hinf_norm, sms
+    from .mjls import hinf_norm, sms
     mp = (models or _Models(m, channel)).at(p)
     stable, radius = sms(mp)
     row: dict[str, Any] = {"p": float(p), "stable": bool(stable), "radius": float(radius), "states": mp.n_states}
     if not stable:
-        row.update(gamma=math.inf, method=method, status="not_sms")
+        row.update(gamma=math.inf, method=method, status="not_sms", bracket=[math.inf, math.inf])
         return row
     g0 = float(gamma0) if (gamma0 is not None and math.isfinite(gamma0)) else None
-    if method in ("auto", "riccati") and tol > 0 and len(mp._active()) > 1:
-        # SMS is settled above: go straight to the Riccati search, without
-        # hinf_norm's second SMS test (a Lyapunov solve and a Cholesky).
-        import time
-        info = _hinf_riccati(mp, tol, float(radius), time.perf_counter(), None, g0, _riccati_game(mp))
-    else:
-        kw = {"gamma0": g0} if g0 is not None else {}
-        info = hinf_norm(mp, method=method, tol=tol, return_info=True, **kw)
-    row.update(gamma=float(info.gamma), method=str(getattr(info, "method", method)),
-               status=str(getattr(info, "status", "success")))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HinfWarning)        # the row's status carries it
+        info = hinf_norm(mp, method=method, tol=tol, gamma0=g0)
+    row.update(gamma=float(info), method=info.method, status=info.status, bracket=list(info.bracket))
+    if info.status != "success":
+        row["reason"] = info.detail.get("reason", "")
     return row
 
 
@@ -173,13 +171,10 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
         def tick(r):
             done[0] += 1
             bar.update(done[0], f"p={r['p']:.3g} gamma={r['gamma']:.4g}")
-        rows = _chunk(m, pts, channel, method, tol, tick)
+        rows = [r for q in _pieces(pts) for r in _chunk(m, q, channel, method, tol, tick)]
         bar.close()
     else:
-        # Contiguous pieces, one per worker, each swept serially with warm
-        # starts: single points cost ~4× more tests from a cold start.
-        k = max(1, min(_workers(executor), len(pts)))
-        pieces = [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
+        pieces = _pieces(pts)
         bar = Progress("loss sweep", len(pts), enabled=progress)
         done = [0]
 
@@ -194,6 +189,22 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
     return rows[1:] if need0 else rows
+
+
+PIECE = 13     # points per warm-started piece
+
+
+def _pieces(pts: list) -> list[list]:
+    """Contiguous pieces of the sweep, each swept serially with warm starts.
+
+    The split depends on the points only, never on the executor, so that
+    serial runs, process pools and Dask compute exactly the same searches and
+    give the same rows bit for bit (issue 11: warm starts that depended on the
+    worker count gave different rows).  Single points cost ~4× more tests from
+    a cold start, so pieces are long; 13 points make 4 pieces of a 51-point sweep.
+    """
+    k = max(1, math.ceil(len(pts) / PIECE))
+    return [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
 
 
 def _workers(executor: Any) -> int:

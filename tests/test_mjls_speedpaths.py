@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import meshflight as mf
+from meshflight.solvers import _hinf_search as hsearch
 from meshflight.solvers import _mjls_riccati as ric
 from meshflight.solvers import sweep
 from meshflight.solvers.linearize import with_loss_probability
@@ -64,7 +65,7 @@ def test_far_guess_gives_the_cold_result_in_fewer_tests(factor, monkeypatch):
     cold = hinf_norm(m, method="riccati", tol=1e-4)
     fast = hinf_norm(m, method="riccati", tol=1e-4, gamma0=factor * cold, return_info=True)
     assert fast.gamma == pytest.approx(cold, rel=1e-4)       # both certified within tol of the norm
-    monkeypatch.setattr(ric, "WALK_GROWTH", 2.0)             # the doubling walk it replaced
+    monkeypatch.setattr(hsearch, "WALK_GROWTH", 2.0)             # the doubling walk it replaced
     slow = hinf_norm(m, method="riccati", tol=1e-4, gamma0=factor * cold, return_info=True)
     assert slow.gamma == pytest.approx(cold, rel=1e-4)
     assert fast.iterations <= slow.iterations
@@ -78,6 +79,6 @@ def test_pieces_on_an_executor_give_the_serial_rows(uav_1x4):
     assert [r["p"] for r in rows] == ps
     for a, b in zip(serial, rows):
         assert b["radius"] == pytest.approx(a["radius"], rel=1e-12)
-        assert b["gamma"] == pytest.approx(a["gamma"], rel=2e-4)        # two certificates within tol
+        assert b["gamma"] == a["gamma"] and b["bracket"] == a["bracket"]   # the same searches, bit for bit
     assert rows[0]["normalized"] == 1.0
     assert sweep._workers(2) == 2 and sweep._workers(ThreadPoolExecutor(3)) == 3

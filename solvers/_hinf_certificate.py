@@ -1,0 +1,427 @@
+"""Certificates for the H∞ norm of an MJLS, both ways, and their independent checks.
+
+Upper bound ‖S‖∞ < γ_hi (thesis Theorem 5.3; the mode-dependent bounded
+real lemma for general P): matrices G_i ≻ 0 with the strict inequality
+
+    Λ_i = diag(G_i, γ²I) − M_iᵀ diag(E_i(G), I) M_i ≻ 0,
+    M_i = [[A_i, B_i], [C_i, D_i]],  E_i(G) = Σ_j p_ij G_j
+
+(i.i.d. modes: one G and Λ = diag(G, γ²I) − Σ_j p_j M_jᵀ diag(G, I) M_j).
+They come from the Riccati equation with the state weight raised by εI,
+whose stabilizing solution has G − F(G) = εI ≻ 0.  The check assembles Λ
+from the MJLS matrices alone and asks for eigenvalues above a rounding
+threshold; it never looks at the iteration that produced G.
+
+Lower bound ‖S‖∞ ≥ γ_lo: an explicit disturbance.  w(0) = w₀ (in the
+worst initial mode i₀ for general P), then w(k) = K_θ x(k) — the policy
+whose value the Newton test found to violate γ²I − Hww ≻ 0.  When the
+closed loop under K is SMS, its energies are exact quadratic forms,
+
+    E Σ‖z‖² = w₀ᵀ(Σ p D_jᵀD_j + Σ p B_jᵀ P_z B_j) w₀,
+    E Σ‖w‖² = w₀ᵀ(I + Σ p B_jᵀ P_w B_j) w₀,
+
+with P_z, P_w the solutions of P − L_K(P) = (C + DK)ᵀ(C + DK) and KᵀK.
+The best w₀ is a generalized eigenvector.  The check re-solves these
+Stein equations, computes their residuals with plain products and bounds
+the error of every quadratic form by ‖residual‖₂ · (I − L_K)⁻¹(I) (a
+positive operator's inverse is monotone), so γ_lo is a bound even with
+the rounding of the solves.  Nothing here is public API.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import _mjls_riccati as _ric
+
+EPS = np.finfo(float).eps
+ROUNDING = 100.0          # the check's margin, in units of ε·size·scale
+
+
+@dataclass(frozen=True)
+class UpperCertificate:
+    """‖S‖∞ < ``gamma`` (strict Theorem 5.3 inequality).
+
+    Attributes
+    ----------
+    gamma : float
+    G : tuple of ndarray
+        One matrix for i.i.d. modes, else one per mode.
+    eps : float
+        The relative ε of the weight ε·s·I added to make the inequality strict.
+    min_eig : float
+        Smallest eigenvalue of the diagonally scaled Λ_i and G_i (the worst one).
+    threshold : float
+        The scaled rounding bound that eigenvalue must exceed.
+    passed : bool
+    kind : str
+        ``"lmi"`` (G_i and the Theorem 5.3 inequality) or ``"pencil"`` (one
+        mode: no eigenvalue of the symplectic pencil of γ²I − G~G on the
+        unit circle; ``min_eig`` is then the smallest distance ||z| − 1|).
+    """
+    gamma: float
+    G: tuple = field(repr=False)
+    eps: float
+    min_eig: float
+    threshold: float
+    passed: bool
+    kind: str = "lmi"
+
+
+@dataclass(frozen=True)
+class LowerCertificate:
+    """‖S‖∞ ≥ ``gamma``: the disturbance w(0) = ``w0``, then w(k) = K x(k).
+
+    Attributes
+    ----------
+    gamma : float
+        √((E‖z‖² − error)/(E‖w‖² + error)), the certified gain of the disturbance.
+    K : tuple of ndarray
+        The policy: one gain (i.i.d.; w(k) may not depend on θ(k)) or one per mode.
+    w0 : ndarray
+        The first disturbance sample (unit norm).
+    mode : int or None
+        The initial mode θ(0) for general P; None for i.i.d. (θ(0) ~ p).
+    energy_z, energy_w : float
+        E Σ‖z(k)‖² and Σ E‖w(k)‖² of that disturbance.
+    error : float
+        Bound on the rounding error of either energy.
+    passed : bool
+        The closed loop under K is SMS and the bound is positive.
+    schedule : tuple
+        Gains used before K (w(1) uses the last entry, …, see :func:`check_lower`).
+    """
+    gamma: float
+    K: tuple = field(repr=False)
+    w0: np.ndarray = field(repr=False)
+    mode: int | None
+    energy_z: float
+    energy_w: float
+    error: float
+    passed: bool
+    schedule: tuple = field(default=(), repr=False)
+
+
+@dataclass(frozen=True)
+class HinfCertificate:
+    """Both sides of an H∞ answer; either may be None when not obtained."""
+    upper: UpperCertificate | None
+    lower: LowerCertificate | None
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.upper and self.upper.passed and self.lower and self.lower.passed)
+
+
+class _Modes:
+    """The matrices the checks use, read from the MJLS alone (active modes)."""
+
+    def __init__(self, m):
+        modes = m._active()
+        self.iid = m.is_iid
+        self.A = [m.A[j] for j in modes]
+        self.B = [m.B[j] for j in modes]
+        self.C = [m.C[j] for j in modes]
+        self.D = [m.D[j] for j in modes]
+        if self.iid:
+            self.p = np.array([m.P[0, j] for j in modes])
+            self.P = np.tile(self.p, (len(modes), 1))
+        else:
+            self.P, self.p = m.P, m.initial
+        self.N = len(modes)
+        self.n, self.m = self.B[0].shape
+        self.M = [np.block([[a, b], [c, d]]) for a, b, c, d in zip(self.A, self.B, self.C, self.D)]
+
+    def expect(self, G):
+        if self.iid:
+            return [G[0]] * self.N
+        return [sum(self.P[i, j] * G[j] for j in range(self.N) if self.P[i, j]) for i in range(self.N)]
+
+
+# ---------------------------------------------------------------------------
+# Upper bound
+LD = np.longdouble
+EPS_LD = float(np.finfo(LD).eps)      # 1.1e-19 on x86-64 (80-bit), 1.9e-34 where long double is quad
+
+
+def lmi_matrices(md: _Modes, G, gamma, dtype=float):
+    """The assembled Λ (one per unknown) of the strict Theorem 5.3 inequality."""
+    m, q = md.m, md.C[0].shape[0]
+    M = [np.asarray(Mj, dtype=dtype) for Mj in md.M]
+    G = [np.asarray(g, dtype=dtype) for g in G]
+    E = md.expect(G)
+
+    def bd(X, k, v):
+        out = np.zeros((X.shape[0] + k, X.shape[0] + k), dtype=dtype)
+        out[:X.shape[0], :X.shape[0]] = X
+        out[X.shape[0]:, X.shape[0]:] = v * np.eye(k, dtype=dtype)
+        return out
+    g2 = np.asarray(gamma, dtype=dtype) ** 2
+    if md.iid:
+        L = bd(G[0], m, g2)
+        W = bd(E[0], q, 1)
+        for pj, Mj in zip(md.p, M):
+            L = L - np.asarray(pj, dtype=dtype) * (Mj.T @ W @ Mj)
+        return [0.5 * (L + L.T)]
+    out = []
+    for i, Mj in enumerate(M):
+        L = bd(G[i], m, g2) - Mj.T @ bd(E[i], q, 1) @ Mj
+        out.append(0.5 * (L + L.T))
+    return out
+
+
+def _abs_lmi(md: _Modes, G, gamma):
+    """Entrywise bound |diag(G, γ²I)| + Σ |M|ᵀ diag(|E(G)|, I) |M| of the terms of Λ."""
+    m, q = md.m, md.C[0].shape[0]
+    aM = [np.abs(M) for M in md.M]
+    E = md.expect([np.abs(g) for g in G])
+    if md.iid:
+        S = sum(pj * (a.T @ sla.block_diag(E[0], np.eye(q)) @ a) for pj, a in zip(md.p, aM))
+        return [sla.block_diag(np.abs(G[0]), gamma * gamma * np.eye(m)) + S]
+    return [sla.block_diag(np.abs(g), gamma * gamma * np.eye(m)) + a.T @ sla.block_diag(e, np.eye(q)) @ a
+            for g, a, e in zip(G, aM, E)]
+
+
+def _scaled_margin(L, bound):
+    """(λmin of D^{-½} L D^{-½}, the bound it must exceed); D = diag L.
+
+    ``L`` is assembled in long double, ``bound`` is its entrywise rounding
+    bound.  Positive definiteness is invariant under the congruence; the
+    scaled matrix is rounded to double (error ε|Ls|) and its eigenvalues
+    computed with backward error ~(n+m)ε‖Ls‖ (LAPACK); the entries' own
+    error is ≤ ‖D^{-½} bound D^{-½}‖₂ (a nonnegative matrix: its Perron value).
+    """
+    k = L.shape[0]
+    if k == 0:
+        return math.inf, 0.0
+    d = np.diag(L)
+    if not np.all(d > 0):
+        return -math.inf, 0.0
+    s = 1.0 / np.sqrt(d)
+    Ls = np.asarray(L * s[:, None] * s[None, :], dtype=float)
+    sf = np.asarray(s, dtype=float)
+    Bs = bound * sf[:, None] * sf[None, :]
+    lam = np.linalg.eigvalsh(Ls)
+    rounding = np.linalg.eigvalsh(0.5 * (Bs + Bs.T))[-1] + EPS * np.linalg.norm(Ls) \
+        + 4 * k * EPS * max(abs(lam[0]), abs(lam[-1]))
+    return float(lam[0]), float(rounding)
+
+
+def check_upper(m, G, gamma, eps=0.0) -> UpperCertificate:
+    """Verify ‖S‖∞ < γ from G alone (strict Theorem 5.3 inequality, G ≻ 0).
+
+    Each Λ_i is assembled from the MJLS matrices in long double (the
+    inequality is a small difference of large terms near the norm), scaled
+    by its diagonal, and its smallest eigenvalue compared with the rounding
+    bound (2(n+m+q) + 2N + 4)·ε_ld·|terms| of the assembly plus that of the
+    eigenvalue computation (:func:`_scaled_margin`).
+    """
+    md = _Modes(m)
+    G = [_ric.sym(np.asarray(g, dtype=float)) for g in G]
+    if len(G) != (1 if md.iid else md.N) or any(g.shape != (md.n, md.n) for g in G) \
+            or not all(np.all(np.isfinite(g)) for g in G):
+        return UpperCertificate(float(gamma), tuple(G), eps, -math.inf, 0.0, False)
+    q = md.C[0].shape[0]
+    c = 1.01 * (2 * (md.n + md.m + q) + 2 * md.N + 4) * EPS_LD
+    worst, thr, ok = math.inf, 0.0, True
+    pairs = list(zip(lmi_matrices(md, G, gamma, LD), _abs_lmi(md, G, gamma))) + \
+        [(np.asarray(g, dtype=LD), np.abs(g)) for g in G]
+    for L, A in pairs:
+        lam, b = _scaled_margin(L, c * A)
+        ok = ok and lam > b
+        if lam - b < worst - thr:
+            worst, thr = lam, b
+    return UpperCertificate(float(gamma), tuple(G), float(eps), float(worst), float(thr), bool(ok))
+
+
+def upper_certificate(game, m, gamma, G_hint=None) -> UpperCertificate | None:
+    """Solve a perturbed Riccati equation at γ and check its solution.
+
+    The state weight is raised by E = ε·s·I with s the largest diagonal entry
+    of G − Hxx(G) at the unperturbed solution, so that G − F(G) = E ≻ 0.
+    Near the norm the solution is very sensitive to E (on the lossy platoon
+    the closed loop has ρ ≈ 0.999 there, and ε = 1e-6 already has no
+    solution 1e-5 above the norm), so ε is tried from 1e-8 down and up.
+    None when no strict solution was found (the caller tries a larger γ).
+    """
+    md = _Modes(m)
+    r = _ric.newton_test(game, gamma, rtol=1e-14)
+    if not r["feasible"]:
+        return None
+    L = lmi_matrices(md, r["G"], gamma)
+    s = max(float(np.diag(Li)[:md.n].max()) for Li in L) if md.n else 1.0
+    s = s if s > 0 else 1.0
+    last = check_upper(m, r["G"], gamma, 0.0)
+    if last.passed:
+        return last
+    for eps in (1e-8, 1e-6, 1e-10, 1e-7, 1e-9, 1e-5, 1e-12):
+        r = _ric.newton_test(game.perturbed(eps * s * np.eye(md.n)), gamma, rtol=1e-14)
+        if not r["feasible"]:
+            continue
+        c = check_upper(m, r["G"], gamma, eps)
+        if c.passed:
+            return c
+        last = c if c.min_eig - c.threshold > last.min_eig - last.threshold else last
+    return last
+
+
+def check_upper_pencil(m, gamma) -> UpperCertificate:
+    """‖G‖∞ < γ for a single-mode (LTI) MJLS, by the pencil of γ²I − G(e^{-iω})ᵀG(e^{iω}).
+
+    With z x = Ax + Bw, p = zAᵀp + Cᵀ(Cx + Dw) and γ²w = Dᵀ(Cx + Dw) + zBᵀp,
+    the pencil z·E − F (x, p, w) has an eigenvalue z = e^{iω} exactly when γ
+    is a singular value of G(e^{iω}) (Boyd, Balakrishnan & Kabamba 1989, in
+    discrete time).  With A Schur stable and γ²I − G(1)ᵀG(1) ≻ 0, no
+    unit-circle eigenvalue means γ²I − G~G ≻ 0 at every ω, i.e. ‖G‖∞ < γ.
+    Near the norm the eigenvalues leave the circle like √(γ − ‖G‖∞), far
+    above rounding, which is why this check is used for one mode.
+    """
+    md = _Modes(m)
+    if md.N != 1:
+        return UpperCertificate(float(gamma), (), 0.0, -math.inf, 0.0, False, "pencil")
+    A, B, C, D = md.A[0], md.B[0], md.C[0], md.D[0]
+    n, k = md.n, md.m
+    if n and np.abs(np.linalg.eigvals(A)).max() >= 1 - 1e-12:
+        return UpperCertificate(float(gamma), (), 0.0, -math.inf, 0.0, False, "pencil")
+    G1 = D + C @ np.linalg.solve(np.eye(n) - A, B) if n else D
+    if np.linalg.eigvalsh(gamma * gamma * np.eye(k) - G1.T @ G1)[0] <= 0:
+        return UpperCertificate(float(gamma), (), 0.0, -math.inf, 0.0, False, "pencil")
+    Z, I = np.zeros, np.eye
+    E = np.block([[I(n), Z((n, n)), Z((n, k))], [Z((n, n)), -A.T, Z((n, k))], [Z((k, n)), B.T, Z((k, k))]])
+    F = np.block([[A, Z((n, n)), B], [C.T @ C, -I(n), C.T @ D], [-D.T @ C, Z((k, n)), gamma * gamma * I(k) - D.T @ D]])
+    z = sla.eigvals(F, E)
+    z = z[np.isfinite(z)]
+    dist = float(np.abs(np.abs(z) - 1.0).min()) if z.size else math.inf
+    threshold = 1e-8
+    return UpperCertificate(float(gamma), (), 0.0, dist, threshold, bool(dist > threshold), "pencil")
+
+
+# ---------------------------------------------------------------------------
+# Lower bound
+class _Policy:
+    """Closed-loop maps of a disturbance policy w(k) = K_θ x(k) (one K for i.i.d. modes)."""
+
+    def __init__(self, md: _Modes, K):
+        self.md = md
+        Kc = [K[0]] * md.N if md.iid else list(K)
+        self.F = [a + b @ k for a, b, k in zip(md.A, md.B, Kc)]
+        CK = [c + d @ k for c, d, k in zip(md.C, md.D, Kc)]
+        if md.iid:
+            self.Qz = [_ric.sym(sum(pj * ck.T @ ck for pj, ck in zip(md.p, CK)))]
+            self.Qw = [K[0].T @ K[0]]
+        else:
+            self.Qz = [ck.T @ ck for ck in CK]
+            self.Qw = [k.T @ k for k in Kc]
+
+    def L(self, X):
+        """X ↦ E[F_θᵀ X_θ' F_θ] (the value recursion's linear part)."""
+        md = self.md
+        if md.iid:
+            return [_ric.sym(sum(pj * f.T @ X[0] @ f for pj, f in zip(md.p, self.F)))]
+        E = md.expect(X)
+        return [_ric.sym(f.T @ e @ f) for f, e in zip(self.F, E)]
+
+
+def _tail(md: _Modes, K, game):
+    """P_z, P_w, X_I of following K forever, and the residual norms of their Stein equations."""
+    pol = _Policy(md, K)
+    nu = 1 if md.iid else md.N
+    st = game.stein(list(K))
+    rhs = (pol.Qz, pol.Qw, [np.eye(md.n)] * nu)
+    sols = [st.solve(list(Q), rtol=1e-11) for Q in rhs]
+    res = []
+    for X, Q in zip(sols, rhs):
+        LX = pol.L(X)
+        res.append(max(np.linalg.norm(_ric.sym(x - lx - q), 2) for x, lx, q in zip(X, LX, Q)))
+    return sols, res
+
+
+def check_lower(m, K, schedule=(), game=None) -> LowerCertificate:
+    """The certified gain of the best disturbance of this shape (module docstring).
+
+    w(0) = w₀; then the gains of ``schedule`` (last entry first: w(1) uses
+    schedule[-1], …, w(len) uses schedule[0]); then ``K`` forever.  The
+    energies are propagated backward from the exact tail values with the
+    stored gains, together with the chain of (I − L_K)⁻¹(I) that bounds the
+    effect of the tail's residual.
+    """
+    md = _Modes(m)
+    K = [np.asarray(k, dtype=float) for k in K]
+    if game is None:
+        game = _ric.Game(md.A, md.B, md.C, md.D, md.P, md.p, md.iid)
+    fail = LowerCertificate(0.0, tuple(K), np.zeros(md.m), None, math.nan, math.nan, math.inf, False)
+    try:
+        (Z, W, X), (rz, rw, rI) = _tail(md, K, game)
+    except (np.linalg.LinAlgError, ValueError):
+        return fail
+    if not all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X) or rI >= 0.5:
+        return fail                      # the tail is not shown SMS: its energies are unknown
+    X = [x / (1.0 - rI) for x in X]      # ⪰ (I − L_K)⁻¹(I), rounding included
+    for Kj in schedule:
+        pol = _Policy(md, [np.asarray(k, dtype=float) for k in Kj])
+        Z = [lz + q for lz, q in zip(pol.L(Z), pol.Qz)]
+        W = [lw + q for lw, q in zip(pol.L(W), pol.Qw)]
+        X = pol.L(X)
+    EZ, EW, EX = md.expect(Z), md.expect(W), md.expect(X)
+    # Rounding of the backward products: ~ε·size per step, relative to the values.
+    steps = len(schedule) + 1
+    starts = [None] if md.iid else list(range(md.N))
+    best = fail
+    for i0 in starts:
+        js, wt = (range(md.N), md.p) if i0 is None else ([i0], {i0: 1.0})
+        Az = _ric.sym(sum(wt[j] * (md.D[j].T @ md.D[j] + md.B[j].T @ EZ[j] @ md.B[j]) for j in js))
+        Bw = _ric.sym(np.eye(md.m) + sum(wt[j] * md.B[j].T @ EW[j] @ md.B[j] for j in js))
+        Bx = sum(wt[j] * md.B[j].T @ EX[j] @ md.B[j] for j in js)
+        lam, vec = sla.eigh(Az, Bw)
+        w0 = vec[:, -1] / np.linalg.norm(vec[:, -1])
+        ez, ew = float(w0 @ Az @ w0), float(w0 @ Bw @ w0)
+        err = float(max(rz, rw) * (w0 @ Bx @ w0)) + 64 * steps * md.n * EPS * (abs(ez) + abs(ew))
+        g2 = (ez - err) / (ew + err)
+        if g2 > 0 and math.sqrt(g2) > best.gamma:
+            best = LowerCertificate(math.sqrt(g2), tuple(K), w0, i0, ez, ew, err, True,
+                                    tuple(tuple(k) for k in schedule))
+    return best
+
+
+def policy_value(game, K, gamma):
+    """Value matrix of following K forever at γ (E Σ ‖z‖² − γ²‖w‖² as a form in x)."""
+    md_p, md_i = game.p, game.iid
+    A, B, C, D = game.A, game.B, game.C, game.D
+    N = len(A)
+    Kc = [K[0]] * N if md_i else list(K)
+    if md_i:
+        Q = sum(pj * (c + d @ k).T @ (c + d @ k) for pj, c, d, k in zip(md_p, C, D, Kc)) - gamma ** 2 * K[0].T @ K[0]
+        Qs = [_ric.sym(Q)]
+    else:
+        Qs = [_ric.sym((c + d @ k).T @ (c + d @ k) - gamma ** 2 * k.T @ k) for c, d, k in zip(C, D, Kc)]
+    return game.stein(list(K)).solve(Qs, rtol=1e-11)
+
+
+def lower_witness(game, m, gamma, K_start, max_steps=20000) -> LowerCertificate | None:
+    """A disturbance with gain above γ, by value iteration from a policy's value.
+
+    From G = value of ``K_start`` (an SMS policy, e.g. the last one of a
+    Newton test that broke down at γ), G ← F(G) is the value of one more
+    greedy stage in front; it increases (F(G) ⪰ G for a policy's value) and,
+    γ being below the norm, eventually V = γ²I − Hww(G) loses positive
+    definiteness (the finite-horizon game is unbounded).  The recorded
+    greedy gains and the tail K_start are then checked by
+    :func:`check_lower`.  None when no breakdown within ``max_steps``.
+    """
+    try:
+        G = policy_value(game, K_start, gamma)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    schedule = []
+    for _ in range(max_steps + 1):
+        F, K, ok = game.step(G, gamma)
+        if not ok:
+            return check_lower(m, K_start, schedule, game)
+        if not all(np.all(np.isfinite(f)) for f in F):
+            return None
+        schedule.append(K)
+        G = F
+    return None

@@ -1,0 +1,325 @@
+"""The H∞ norm of an MJLS, certified both ways or refused.
+
+:func:`hinf_norm` finds the norm by one of three methods (slycot AB13DD for
+a single effective mode, the Theorem 5.3 LMI, the Riccati search of
+Appendix C) and then certifies a bracket [γ_lo, γ_hi] around it with
+:mod:`._hinf_certificate`: G_i ≻ 0 satisfying the strict Theorem 5.3
+inequality at γ_hi, and an explicit disturbance with gain γ_lo, both
+verified by checks that read only the MJLS matrices.  ``success`` means
+both passed and γ_hi/γ_lo − 1 ≤ tol; anything else is reported as
+``numerical_trouble`` with the bracket that was certified (and a warning),
+never as a plain number.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+import scipy.linalg as sla
+
+from meshflight.components.errors import MeshflightError
+
+from . import _hinf_certificate as _cert
+from . import _mjls_riccati as _ric
+from ._hinf_search import GammaSearch
+
+__all__ = ["HinfResult", "hinf_norm", "verify_certificate"]
+
+
+class HinfWarning(UserWarning):
+    """An H∞ result that is not ``success``: the number is a bound, not the norm."""
+
+
+class HinfResult(float):
+    """Outcome of :func:`hinf_norm`: a float (γ) that carries its evidence.
+
+    ``float(r)``, arithmetic and comparisons use γ.  For ``success`` γ lies
+    in the certified bracket and the bracket is within ``tol``.
+
+    Attributes
+    ----------
+    gamma : float
+        The norm (``inf`` when not SMS); with ``numerical_trouble`` the best
+        certified upper bound (``inf`` if none).
+    bracket : tuple of float
+        (γ_lo, γ_hi): certified lower and upper bounds.
+    status : str
+        ``"success"``, ``"not_sms"`` or ``"numerical_trouble"``.
+    method : str
+        ``"riccati"``, ``"lmi"``, ``"lti"`` (one effective mode: slycot
+        AB13DD) or ``"static"`` (no states: z = D w).
+    certificate : HinfCertificate or None
+        ``.upper`` (G_i, the eigenvalue check) and ``.lower`` (the
+        disturbance, its energies); see :func:`verify_certificate`.
+    iterations : int
+        Riccati tests or solver iterations.
+    seconds : float
+        Wall time, certificates included.
+    detail : dict
+        Counts (Newton steps, Stein iterations, undecided tests), solver
+        status strings, ``certificate_seconds``, and ``reason`` when not
+        ``success``.
+    """
+
+    def __new__(cls, gamma, status, method, bracket=(0.0, math.inf), certificate=None,
+                iterations=0, seconds=0.0, detail=None):
+        self = super().__new__(cls, gamma)
+        self.status, self.method = status, method
+        self.bracket = (float(bracket[0]), float(bracket[1]))
+        self.certificate = certificate
+        self.iterations, self.seconds = int(iterations), float(seconds)
+        self.detail = dict(detail or {})
+        return self
+
+    @property
+    def gamma(self) -> float:
+        return float(self)
+
+    def __repr__(self):
+        return (f"HinfResult(gamma={float(self)!r}, status={self.status!r}, method={self.method!r}, "
+                f"bracket=({self.bracket[0]!r}, {self.bracket[1]!r}))")
+
+    def __reduce__(self):
+        return (HinfResult, (float(self), self.status, self.method, self.bracket, self.certificate,
+                             self.iterations, self.seconds, self.detail))
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no matrices)."""
+        return dict(gamma=float(self), status=self.status, method=self.method, bracket=list(self.bracket),
+                    certified=bool(self.certificate is not None and self.certificate.passed),
+                    iterations=self.iterations, seconds=self.seconds)
+
+
+def verify_certificate(m, certificate) -> tuple[bool, bool]:
+    """Re-run the independent checks of a :class:`HinfCertificate` on ``m``.
+
+    Returns
+    -------
+    (upper_ok, lower_ok) : bool, bool
+        ``upper_ok``: the stored G satisfy the strict Theorem 5.3
+        inequality at the stored γ_hi (eigenvalues of the assembled matrix
+        above the rounding threshold).  ``lower_ok``: the stored policy
+        re-evaluated on ``m`` gives a disturbance with gain ≥ the stored γ_lo.
+    """
+    up = certificate.upper
+    lo = certificate.lower
+    if up is None:
+        up_ok = False
+    elif up.kind == "pencil":
+        up_ok = _cert.check_upper_pencil(m, up.gamma).passed
+    else:
+        up_ok = _cert.check_upper(m, up.G, up.gamma, up.eps).passed
+    lo_ok = False
+    if lo is not None:
+        again = _cert.check_lower(m, lo.K, lo.schedule)
+        lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-9))
+    return up_ok, lo_ok
+
+
+# ---------------------------------------------------------------------------
+def _game(m):
+    """The disturbance game of C.16 (coupled form for general P) on the active modes."""
+    modes = m._active()
+    A, B, C, D = ([M[j] for j in modes] for M in (m.A, m.B, m.C, m.D))
+    if m.is_iid:
+        p = np.array([m.P[0, j] for j in modes])
+        P = np.tile(p, (len(modes), 1))
+    else:
+        P, p = m.P, m.initial
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        return _ric.Game(A, B, C, D, P, p, m.is_iid)
+
+
+def _d_bound(m):
+    """‖D‖-type lower bound: V(0) = γ²I − E DᵀD must be ≻ 0 (the first step of C.16)."""
+    if m.is_iid:
+        return math.sqrt(max(np.linalg.eigvalsh(sum(m.P[0, j] * m.D[j].T @ m.D[j] for j in m._active())).max(), 0.0))
+    return max(math.sqrt(max(np.linalg.eigvalsh(d.T @ d).max(), 0.0)) for d in m.D)
+
+
+def _mean_lower_bound(m) -> float:
+    """A lower bound on the i.i.d. H∞ norm from the mean dynamics.
+
+    θ(k) is independent of x(k), so E x obeys the LTI system
+    (Ā, B̄, C̄, D̄) = Σ_j p_j (A_j, B_j, C_j, D_j), and E‖z‖² ≥ ‖E z‖²: any
+    gain of the mean system at any frequency bounds ‖S‖∞ from below.
+    """
+    p = m.P[0]
+    Ab, Bb, Cb, Db = (sum(pj * M for pj, M in zip(p, Ms)) for Ms in (m.A, m.B, m.C, m.D))
+    n = m.n_states
+    lam = np.linalg.eigvals(Ab)
+    ws = np.concatenate([np.linspace(0.0, np.pi, 17), np.abs(np.angle(lam[np.abs(lam) > 0.5]))[:64]])
+    best = 0.0
+    H, Q = sla.hessenberg(Ab, calc_q=True)
+    Bh, Ch = Q.T @ Bb, Cb @ Q
+    for w in ws:
+        X = sla.solve(np.exp(1j * w) * np.eye(n) - H, Bh)
+        best = max(best, np.linalg.norm(Ch @ X + Db, 2))
+    return float(best)
+
+
+def _static(m, t0):
+    """No states: z = D_θ w, so ‖S‖∞ is a matrix norm, exactly."""
+    g = _d_bound(m)
+    return HinfResult(g, "success", "static", (g, g), None, 0, time.perf_counter() - t0,
+                      dict(reason="no states: the norm of E DᵀD, computed exactly"))
+
+
+def _lti(m, t0):
+    import control as ct
+    j = m._active()[0]
+    sys = ct.ss(m.A[j], m.B[j], m.C[j], m.D[j], True if m.dt is None else m.dt)
+    return float(ct.norm(sys, p="inf"))
+
+
+def _lmi(m):
+    from . import _hinf_lmi
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        return _hinf_lmi.solve(m)
+
+
+def _search(m, game, tol, bracket, gamma0):
+    lo = _d_bound(m)
+    hints = [] if bracket is None else [float(bracket[1]), float(bracket[0])]
+    guess = float(gamma0) if gamma0 is not None else None
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        if m.is_iid and not hints and guess is None:
+            lo = max(lo, _mean_lower_bound(m) * (1 - 1e-9))
+        return GammaSearch(game, lo, tol).run(hints=hints, guess=guess)
+
+
+def _certify(m, game, lo, hi, tol, G_hint=None):
+    """Certified bracket from the search's bracket (lo infeasible, hi feasible).
+
+    Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
+    (the closer the harder: the margin shrinks with the distance to the
+    norm).  Lower: a disturbance at lo, found by value iteration from the
+    last policy of the Newton test that broke down there; if lo is too close
+    to the norm for the iteration to break down in time, a little lower.
+    Returns (HinfCertificate, reason or None).
+    """
+    up = low = None
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        for k in (0.1, 0.25, 0.45):
+            if game.N == 1 and game.iid:
+                up = _cert.check_upper_pencil(m, hi * (1 + k * tol))
+                if up.passed:
+                    break
+            up = _cert.upper_certificate(game, m, hi * (1 + k * tol), G_hint)
+            if up is not None and up.passed:
+                break
+        top = up.gamma if up is not None and up.passed else hi
+        floor = top / (1 + 0.98 * tol)
+        for target in (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor):
+            if target <= 0 or (low is not None and low.passed):
+                break
+            r = _ric.newton_test(game, target)
+            if r["feasible"]:
+                continue
+            start = r.get("policy") or [np.zeros((game.m, game.n)) for _ in range(game.nu)]
+            c = _cert.lower_witness(game, m, target, start)
+            if c is not None and (low is None or c.gamma > low.gamma):
+                low = c
+    cert = _cert.HinfCertificate(up, low)
+    if up is None or not up.passed:
+        return cert, "no strict Theorem 5.3 certificate found for the upper bound"
+    if low is None or not low.passed:
+        return cert, "no disturbance found that certifies the lower bound"
+    if up.gamma / low.gamma - 1 > tol:
+        return cert, f"certified bracket [{low.gamma:.6g}, {up.gamma:.6g}] wider than tol={tol:g}"
+    return cert, None
+
+
+def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
+              bracket=None, gamma0=None) -> HinfResult:
+    """H∞ norm of an MJLS, with a certificate both ways.
+
+    Definitions (x(0) = 0, ‖z‖²_2E = E Σ_k z(k)ᵀz(k), thesis eq. 5.3):
+
+    * i.i.d. modes (p_ij = p_j): θ(0) ~ p and
+      ‖S‖∞ = sup_w ‖z‖_2E / ‖w‖_2 over disturbances w(k) that may depend on
+      θ(0), …, θ(k−1) but not on θ(k) — the quantity characterized by
+      Theorem 5.3 (LMI eq. 5.6) and the Riccati equation C.16.
+    * general P: the mode-dependent bounded real lemma (Costa & do Val 1996;
+      Seiler & Sengupta 2003): sup over θ(0) and over w(k) depending on
+      θ(0), …, θ(k) of ‖z‖_2E/‖w‖_2, i.e. the worst initial mode.
+
+    Parameters
+    ----------
+    m : MJLS
+    method : {"auto", "riccati", "lmi"}
+        ``"riccati"``: search on γ with a Newton test of the Riccati
+        equation (C.16, Appendix C; coupled form for general P).  ``"lmi"``:
+        minimize γ² subject to eq. 5.6 with cvxpy + Clarabel (n ≲ 60).
+        ``"auto"``: slycot AB13DD when only one mode can occur, else
+        ``"riccati"``.  Every method's answer is certified the same way.
+    tol : float
+        Relative width of the certified bracket: ``success`` needs
+        γ_hi/γ_lo − 1 ≤ tol.
+    return_info : ignored
+        Kept for old callers: the result is always an :class:`HinfResult`.
+    bracket : (float, float), optional
+        Hints (lower, upper) from a neighbouring sweep point; tested, never trusted.
+    gamma0 : float, optional
+        A single hint, e.g. the norm at the previous sweep point.
+
+    Returns
+    -------
+    HinfResult
+        float-like γ with ``.bracket``, ``.status``, ``.method``,
+        ``.certificate``.  ``inf`` with status ``not_sms`` when the system
+        is not SMS.  Status ``numerical_trouble`` (and an
+        :class:`HinfWarning`) when the bracket could not be certified to
+        ``tol``: then γ is the certified upper bound, ``inf`` if none.
+    """
+    from .mjls import _fast_sms
+    if method not in ("auto", "lmi", "riccati"):
+        raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
+    if not (isinstance(tol, (int, float)) and 0 < tol < 1):
+        raise MeshflightError(f"hinf_norm: tol must be a number in (0, 1), got {tol!r}")
+    t0 = time.perf_counter()
+    if m.n_states == 0:
+        return _static(m, t0)
+    game = _game(m)
+    if not _fast_sms(m, game):
+        return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
+                          time.perf_counter() - t0, dict(reason="not second-moment stable"))
+    detail, iters = {}, 0
+    try:
+        if method == "lmi":
+            gamma, detail = _lmi(m)
+            iters, used = detail.get("iterations", 0), "lmi"
+        elif method == "auto" and m.is_iid and len(m._active()) == 1:
+            gamma, used = _lti(m, t0), "lti"
+        else:
+            gamma, used = None, "riccati"
+        # Every method ends with the Riccati search (around its answer, a few
+        # tests), whose bracket the certificates start from.
+        out = _search(m, game, tol, bracket, gamma0 if gamma is None else gamma)
+        if gamma is None:
+            gamma, iters = float(out["gamma"]), out["tests"]
+        detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")}, riccati_tests=out["tests"])
+    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, iters,
+                                  time.perf_counter() - t0, dict(detail, reason=str(e))))
+    t1 = time.perf_counter()
+    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"])
+    detail["certificate_seconds"] = time.perf_counter() - t1
+    lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
+    hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
+    if reason is None and not (lo <= gamma * (1 + 1e-12) and gamma <= hi * (1 + 1e-12)):
+        reason = f"the {used} value {gamma:.6g} lies outside its certified bracket [{lo:.6g}, {hi:.6g}]"
+    seconds = time.perf_counter() - t0
+    if reason is None:
+        return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)
+    detail["reason"] = reason
+    return _refuse(HinfResult(hi, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
+
+
+def _refuse(res: HinfResult) -> HinfResult:
+    warnings.warn(f"hinf_norm: {res.detail.get('reason')}; returning the certified upper bound "
+                  f"{float(res):.6g} with status 'numerical_trouble' (bracket {res.bracket})",
+                  HinfWarning, stacklevel=3)
+    return res
