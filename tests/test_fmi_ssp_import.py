@@ -99,9 +99,12 @@ def test_inline_parameter_binding_changes_the_result(pair_ssp, work):
     ref = simulate(pair(tau_a=0.3))                   # the native diagram with τ_a = 0.3
     plain = simulate(load_ssp(pair_ssp))
     np.testing.assert_allclose(_positions(r), _positions(ref), atol=1e-12)
-    # the binding matters: with τ = 0.3 instead of 0.1 car a lags by 1·(0.3 - 0.1) = 0.2 m at 2 s
-    # (unit step in acceleration through 1/(τs + 1): the position lags by ≈ a·τ·t)
-    assert abs(plain["a.position"][-1] - r["a.position"][-1]) > 0.15
+    # the binding matters: a unit acceleration command through 1/(s²(τs + 1)) from rest gives
+    # x(t) = t²/2 − τt + τ²(1 − e^(−t/τ)), so at t = 2 s car a is 0.320 m behind its τ = 0.1 self
+    x = lambda t, tau: t * t / 2 - tau * t + tau ** 2 * (1 - np.exp(-t / tau))
+    assert abs(r["a.position"][-1] - x(T_FINAL, 0.3)) < 1e-9          # exact ZOH of a constant input
+    assert abs(plain["a.position"][-1] - x(T_FINAL, TAU)) < 1e-9
+    assert abs((plain["a.position"][-1] - r["a.position"][-1]) - 0.3201) < 1e-4
     np.testing.assert_allclose(r["b.position"], plain["b.position"], atol=1e-12)
     # as a black-box FMU the binding becomes the FMU's start value of tau
     fr = load_ssp(bound, native=False)
@@ -158,7 +161,9 @@ def test_swapped_element_connections_are_followed(pair_ssp, work):
     ref = simulate(pair(direction=(-2.0, 1.0)))      # the native diagram with the two commands swapped
     r = simulate(d)
     np.testing.assert_allclose(_positions(r), _positions(ref), atol=1e-12)
-    assert r["a.acceleration"][-1] < -1.5 and r["b.acceleration"][-1] > 0.9   # a now gets -2 m/s2, b 1 m/s2
+    # a now gets −2 m/s², b 1 m/s²: the lag's acceleration is command·(1 − e^(−t/τ))
+    lag = 1 - np.exp(-T_FINAL / TAU)
+    assert abs(r["a.acceleration"][-1] + 2 * lag) < 1e-9 and abs(r["b.acceleration"][-1] - lag) < 1e-9
     # the same through black-box FMUs
     rf = simulate(load_ssp(swapped, native=False))
     np.testing.assert_allclose(_positions(rf), _positions(simulate(pair(direction=(-2.0, 1.0)),
@@ -197,8 +202,10 @@ def test_libcosim_agrees_on_binding_and_swap(pair_ssp, work):
     r = simulate(load_ssp(both, native=False, coupling="after_step"))
     # libcosim's values after step k are meshflight's at t_{k+1} (docs/fmi.md, step conventions)
     np.testing.assert_allclose(np.array(rows), _positions(r)[1:], atol=1e-9)
-    # and the binding and the swap both took effect there: a is slower (τ = 0.3) and goes backwards
-    assert rows[-1][0] < -2.0 and rows[-1][1] > 1.0
+    # and the binding and the swap both took effect there: from rest, x(t) = c (t²/2 − τt + τ²(1 − e^(−t/τ)))
+    # gives −2.980 m for a (c = −2, τ = 0.3) and 1.810 m for b (c = 1, τ = 0.1) at 2 s; the Jacobi master
+    # delivers the command one step late, which moves them by less than c·h·t = 0.04 m
+    assert abs(rows[-1][0] + 2.980) < 0.05 and abs(rows[-1][1] - 1.810) < 0.05
 
 
 # -- archive boundaries and export -------------------------------------------------------------
