@@ -267,3 +267,16 @@ def test_nonzero_start_time_is_refused(pair_ssp, work):
     f = edit_ssd(pair_ssp, work / "start.ssp", lambda s: s.replace('startTime="0.0"', 'startTime="5.0"'))
     with pytest.raises(FMUError, match=r"start\.ssp: DefaultExperiment startTime = 5.0 s is not supported"):
         load_ssp(f)
+
+
+def test_system_binding_with_prefix_wins_over_component_binding(pair_ssp, work):
+    tau_02 = _inline_set('<ssv:Parameter name="tau"><ssv:Real value="0.2"/></ssv:Parameter>')
+    system = _inline_set(TAU_03).replace("<ssd:ParameterBinding>", '<ssd:ParameterBinding prefix="a.">')
+
+    def edit(ssd):
+        ssd = _bind("a", tau_02)(ssd)
+        return ssd.replace("<ssd:Elements>", f"<ssd:ParameterBindings>{system}</ssd:ParameterBindings><ssd:Elements>",
+                           1)
+    f = edit_ssd(pair_ssp, work / "system.ssp", edit)
+    # SSP 1.0: bindings at a higher level of the hierarchy take precedence → τ_a = 0.3
+    np.testing.assert_allclose(_positions(simulate(load_ssp(f))), _positions(simulate(pair(tau_a=0.3))), atol=1e-12)
