@@ -280,3 +280,27 @@ def test_system_binding_with_prefix_wins_over_component_binding(pair_ssp, work):
     f = edit_ssd(pair_ssp, work / "system.ssp", edit)
     # SSP 1.0: bindings at a higher level of the hierarchy take precedence → τ_a = 0.3
     np.testing.assert_allclose(_positions(simulate(load_ssp(f))), _positions(simulate(pair(tau_a=0.3))), atol=1e-12)
+
+
+def test_elements_gathered_from_two_outputs_are_routed(pair_ssp, work):
+    # s.u[2] now comes from car a's acceleration: car b follows a's acceleration instead of -2 m/s²
+    def edit(ssd):
+        return ssd.replace('startElement="c" startConnector="y[2]" endElement="s" endConnector="u[2]"',
+                           'startElement="a" startConnector="acceleration" endElement="s" endConnector="u[2]"')
+    d = load_ssp(edit_ssd(pair_ssp, work / "gathered.ssp", edit))
+    assert {"s_u_ssp_mux", "s_u_ssp_select"} <= set(d.blocks)
+    ref = Diagram(sample_time=H, t_final=T_FINAL, name="ref")       # the same wiring, built natively
+    ref.add(Constant("c", value=1.0, direction=[1.0, -2.0], unit="m/s2"))
+    ref.add(block_type("Demux")("s", sizes=[1, 1], unit="m/s2"))
+    ref.add(LagVehicle("a", tau=TAU))
+    ref.add(LagVehicle("b", tau=TAU))
+    ref.connect("c.y", "s.u")
+    ref.connect("s.y1", "a.accel")
+    ref.connect("a.acceleration", "b.accel")
+    np.testing.assert_allclose(_positions(simulate(d)), _positions(simulate(ref.build())), atol=1e-12)
+
+    def bad_unit(ssd):
+        return ssd.replace('startElement="c" startConnector="y[2]" endElement="s" endConnector="u[2]"',
+                           'startElement="a" startConnector="position" endElement="s" endConnector="u[2]"')
+    with pytest.raises(FMUError, match=r"mismatched units connecting a.position \(m\) to s.u \(m/s2\)"):
+        load_ssp(edit_ssd(pair_ssp, work / "gathered_bad.ssp", bad_unit))
