@@ -304,3 +304,19 @@ def test_elements_gathered_from_two_outputs_are_routed(pair_ssp, work):
                            'startElement="a" startConnector="position" endElement="s" endConnector="u[2]"')
     with pytest.raises(FMUError, match=r"mismatched units connecting a.position \(m\) to s.u \(m/s2\)"):
         load_ssp(edit_ssd(pair_ssp, work / "gathered_bad.ssp", bad_unit))
+
+
+def test_connection_with_a_transformation_is_refused(pair_ssp, work):
+    def edit(ssd):
+        old = 'endElement="a" endConnector="accel" />'
+        return ssd.replace(old, 'endElement="a" endConnector="accel"><ssc:LinearTransformation factor="2"/>'
+                                "</ssd:Connection>")
+    with pytest.raises(FMUError, match=r"connection s.y1 -> a.accel carries a LinearTransformation"):
+        load_ssp(edit_ssd(pair_ssp, work / "transform.ssp", edit))
+
+
+def test_swapped_archive_exports_again(pair_ssp, work):
+    d = load_ssp(edit_ssd(pair_ssp, work / "swapped2.ssp", _swap))
+    again = export_ssp(d, str(work / "again.ssp"))
+    ref = simulate(pair(direction=(-2.0, 1.0)))
+    np.testing.assert_allclose(_positions(simulate(load_ssp(again))), _positions(ref), atol=1e-12)
