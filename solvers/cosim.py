@@ -32,6 +32,7 @@ import numpy as np
 
 from meshflight.components.discretize import zoh_matrices
 from meshflight.components.errors import MeshflightError, SimulationError
+from meshflight.components.limits import limits
 
 from ._cosim_linear import linear_step
 from ._exact_lti import ExactLTI
@@ -396,11 +397,33 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
     -------
     SimulationResult
     """
+    if not hasattr(diagram, "build"):
+        raise SimulationError(f"simulate needs a Diagram (from meshflight.load), got {type(diagram).__name__}")
     d = diagram.build()
     t_final = d.t_final if t_final is None else t_final
-    t_final = 10.0 if t_final is None else float(t_final)
+    if t_final is not None and (isinstance(t_final, bool) or not isinstance(t_final, (int, float, np.integer,
+                                                                                      np.floating))):
+        raise SimulationError(f"t_final must be a positive number, got {type(t_final).__name__} {t_final!r}"[:200],
+                              file=d.source)
+    try:
+        t_final = 10.0 if t_final is None else float(t_final)
+    except OverflowError:
+        t_final = math.inf
     if not math.isfinite(t_final) or t_final <= 0:
         raise SimulationError(f"t_final must be a positive number, got {t_final}", file=d.source)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise SimulationError(f"seed must be a whole number ≥ 0 (or None), got {seed!r}"[:200], file=d.source)
+    if method not in ("auto", "exact", "blockwise"):
+        raise SimulationError(f"method must be 'auto', 'exact' or 'blockwise', got {method!r}"[:200], file=d.source)
+    if log is not None:
+        from .mcaplog import check_log_path
+        log = check_log_path(log)
+    lim = limits()
+    h = d.sample_time
+    if t_final / h > lim.max_steps:
+        raise SimulationError(f"t_final / sample_time = {t_final:g} / {h:g} s is {t_final / h:.3g} steps (limit "
+                              f"max_steps = {lim.max_steps}; raise it with --max-steps or MESHFLIGHT_MAX_STEPS)",
+                              file=d.source)
     eng = _Engine(d, record, method)
     h = eng.h
     steps = int(round(t_final / h))
@@ -409,6 +432,10 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
     rng = np.random.default_rng(seed)
     sig = eng.sig0.copy()
     nrec = len(eng.record_idx)
+    if (steps + 1) * max(nrec, 1) > lim.max_values:
+        raise SimulationError(f"{steps + 1} steps × {nrec} recorded signals is {(steps + 1) * nrec:.3g} values "
+                              f"(limit max_values = {lim.max_values}, about {lim.max_values * 8 / 1e9:.1f} GB); "
+                              "shorten t_final, record fewer signals, or raise MESHFLIGHT_MAX_VALUES", file=d.source)
     rec = np.empty((steps + 1, nrec))
     thetas = np.zeros((steps + 1, len(eng.channels)), np.intp)
     prescribed = None
@@ -418,7 +445,7 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
             if name not in eng.channel_index:
                 raise SimulationError(f"theta given for {name!r}, which is not a channel of the diagram",
                                       file=d.source, block=name)
-            seq = np.asarray(seq, np.intp)
+            seq = _mode_sequence(seq, name, eng.channels[eng.channel_index[name]].n_modes, d.source)
             if seq.shape[0] < steps + 1:
                 raise SimulationError(f"theta for {name!r} has {seq.shape[0]} entries, need {steps + 1}",
                                       file=d.source, block=name)
@@ -433,12 +460,13 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                            meta={"topology": d.source or d.name, "seed": seed, "sample_time": h,
                                  "formation": _formation_dict(d)})
         writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
-    for g in eng.groups:
-        g.tabulate(h, steps + 2)
-    plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
-    th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
-    bar = Progress("co-simulating", steps, enabled=progress)
+    bar = None
     try:
+        for g in eng.groups:
+            g.tabulate(h, steps + 2)
+        plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
+        th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
+        bar = Progress("co-simulating", steps, enabled=progress)
         for k in range(steps + 1):
             t = k * h
             if eng.channels:
@@ -469,10 +497,21 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
             if eng.channels:
                 th = eng.draw_next(th, rng)
             bar.update(k + 1)
-    finally:
-        bar.close()
+    except KeyboardInterrupt:  # SIGINT (and SIGTERM/SIGHUP from the CLI): keep the log, finalized
         if writer is not None:
-            writer.close()
+            writer.commit()
+            writer = None
+        raise
+    except BaseException:      # a failed run leaves no log behind
+        if writer is not None:
+            writer.abort()
+            writer = None
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    if writer is not None:
+        writer.commit()
     time = np.arange(steps + 1) * h
     signals, j = {}, 0
     for r in eng.record_names:
@@ -485,6 +524,24 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                             {"topology": d.source or d.name, "seed": seed, "sample_time": h, "t_final": steps * h,
                              "method": eng.method,
                              "formation": _formation_dict(d)})
+
+
+def _mode_sequence(seq: Any, name: str, n_modes: int, source: str | None) -> np.ndarray:
+    """A prescribed mode sequence: whole numbers in 0 … n_modes − 1 (0.7 or 5 is an error, not truncated)."""
+    try:
+        arr = np.asarray(seq, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise SimulationError(f"theta for {name!r} must be a sequence of mode numbers", file=source,
+                              block=name) from None
+    if arr.ndim != 1 or arr.size == 0:
+        raise SimulationError(f"theta for {name!r} must be a flat sequence of mode numbers, got shape {arr.shape}",
+                              file=source, block=name)
+    bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0) | (arr > n_modes - 1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise SimulationError(f"theta for {name!r}: entry {k} is {arr[k]!r}; modes of this channel are the whole "
+                              f"numbers 0 … {n_modes - 1}", file=source, block=name)
+    return arr.astype(np.intp)
 
 
 def _first_nonfinite(eng: _Engine, sig: np.ndarray) -> str:

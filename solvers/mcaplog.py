@@ -3,8 +3,12 @@
 Every signal ``"block.port"`` is its own topic; each message is
 ``{"t": seconds, "value": [numbers]}`` so Foxglove can plot ``value[0]``.
 Channel modes are topics ``"<channel>.theta"`` with ``{"t", "value": [θ]}``.
-The log is written unchunked and flushed every step, so a run that dies
-half-way leaves a file that :func:`read_log` reads up to its last step.
+The log is written unchunked and flushed every step to ``<log>.partial``
+and moved to ``<log>`` when the run ends: on success, or on an interrupt
+(SIGINT, SIGTERM, SIGHUP), after writing the footer.  A run that fails with an
+error removes it, so a failed run leaves nothing behind (issue 18); a run
+killed outright (SIGKILL) leaves ``<log>.partial``, which :func:`read_log`
+reads up to its last complete step.
 Floats are written with ``repr`` precision, so values round-trip exactly.
 """
 from __future__ import annotations
@@ -31,13 +35,51 @@ SCHEMA = {
 }
 
 
+PARTIAL = ".partial"
+
+
+def check_log_path(path) -> str:
+    """Validate an output log path before any work starts; return it as a string.
+
+    Raises
+    ------
+    MeshflightError
+        If the path is not text, is a directory, or its folder cannot be created or written.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise MeshflightError(f"log path must be a string or path, got {type(path).__name__}")
+    path = os.fspath(path)
+    if not isinstance(path, str) or not path or "\0" in path:
+        raise MeshflightError(f"log path {path!r} is not a valid file name")
+    if os.path.isdir(path):
+        raise MeshflightError("the log path is a directory; give a file name such as run.mcap", file=path)
+    parent = os.path.dirname(os.path.abspath(path))
+    probe = parent
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise MeshflightError(f"cannot write the log: {probe!r} is a file, not a folder", file=path)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise MeshflightError(f"cannot write the log: folder {probe!r} is not writable", file=path)
+    return path
+
+
 class LogWriter:
-    """Incremental MCAP writer used by :func:`meshflight.solvers.cosim.simulate`."""
+    """Incremental MCAP writer used by :func:`meshflight.solvers.cosim.simulate`.
+
+    Writes ``path + ".partial"``; :meth:`commit` finishes the file and moves it to ``path``,
+    :meth:`abort` removes it.
+    """
 
     def __init__(self, path: str, names: list[str], units: dict[str, str], channels: list[str], meta: dict):
+        path = check_log_path(path)
         d = os.path.dirname(os.path.abspath(path))
-        os.makedirs(d, exist_ok=True)
-        self.fh = open(path, "wb")
+        try:
+            os.makedirs(d, exist_ok=True)
+            self.fh = open(path + PARTIAL, "wb")
+        except OSError as e:
+            raise MeshflightError(f"cannot write the log: {e.strerror or e}", file=path) from None
+        self.path, self.partial = path, path + PARTIAL
         self.w = Writer(self.fh, use_chunking=False)
         self.w.start(profile="", library="meshflight")
         schema_id = self.w.register_schema("meshflight.Signal", "jsonschema", json.dumps(SCHEMA).encode())
@@ -72,10 +114,30 @@ class LogWriter:
         self.fh.flush()
 
     def close(self) -> None:
+        if self.fh.closed:
+            return
         try:
             self.w.finish()
         finally:
             self.fh.close()
+
+    def commit(self) -> None:
+        """Write the footer and move the log into place."""
+        self.close()
+        try:
+            os.replace(self.partial, self.path)
+        except OSError as e:
+            raise MeshflightError(f"cannot move the finished log into place: {e.strerror or e}", file=self.path) from None
+
+    def abort(self) -> None:
+        """Close and remove the log: a failed run leaves no output behind."""
+        try:
+            self.fh.close()
+        finally:
+            try:
+                os.unlink(self.partial)
+            except FileNotFoundError:
+                pass
 
 
 def read_log(path: str):

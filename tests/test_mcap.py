@@ -60,12 +60,15 @@ def test_read_log_returns_the_same_result(logged):
 
 
 def test_killed_run_leaves_a_readable_log(tmp_path):
-    log = tmp_path / "killed.mcap"
+    # a run killed outright (SIGKILL) cannot move its log into place: it stays at <log>.partial
+    # (issue 18: only a finished or interrupted run's log reaches <log>)
+    target = tmp_path / "killed.mcap"
+    log = tmp_path / "killed.mcap.partial"
     script = textwrap.dedent(f"""
         import meshflight as mf
         from meshflight.topologies import path
         d = mf.load(path("thesis/ch2_predecessor.toml"), overrides={{"sample_time": 0.001}})
-        mf.simulate(d, 10000.0, log={str(log)!r}, progress=False)
+        mf.simulate(d, 10000.0, log={str(target)!r}, progress=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script])
     try:
@@ -76,6 +79,7 @@ def test_killed_run_leaves_a_readable_log(tmp_path):
     finally:
         proc.wait()
     assert proc.returncode != 0
+    assert not target.exists()
     back = mf.read_log(str(log))
     n = len(back.time)
     assert n > 10
