@@ -10,7 +10,8 @@ from __future__ import annotations
 import importlib
 
 _LAZY = {
-    "MJLS": "mjls", "sms": "mjls", "hinf_norm": "mjls", "h2_norm": "mjls",
+    "MJLS": "mjls", "sms": "mjls", "hinf_norm": "hinf", "h2_norm": "mjls",
+    "HinfResult": "hinf", "verify_certificate": "hinf",
     "GeneralizedPlant": "synthesis", "hinf_synthesis": "synthesis",
     "critical_loss_rate": "estimation",
     "simulate": "cosim", "SimulationResult": "cosim",

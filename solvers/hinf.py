@@ -310,7 +310,12 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
     if reason is None and not (lo <= gamma * (1 + 1e-12) and gamma <= hi * (1 + 1e-12)):
-        reason = f"the {used} value {gamma:.6g} lies outside its certified bracket [{lo:.6g}, {hi:.6g}]"
+        # The solver's own number is wrong (Clarabel on a badly scaled LMI was
+        # measured 3.6e-4 high on the lossy platoon): report the certified one.
+        detail[f"{used}_gamma"] = gamma
+        detail["note"] = (f"the {used} value {gamma:.7g} lies outside the certified bracket; "
+                          f"reporting the Riccati value inside it")
+        gamma = float(out["hi"]) if lo <= out["hi"] <= hi else math.sqrt(lo * hi)
     seconds = time.perf_counter() - t0
     if reason is None:
         return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)

@@ -39,7 +39,12 @@ def _as_mats(name, mats, n_modes=None):
         mats = [mats]
     out = []
     for j, M in enumerate(mats):
-        M = np.array(M, dtype=float)
+        if np.iscomplexobj(M):
+            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) is complex; an MJLS has real matrices")
+        try:
+            M = np.array(M, dtype=float)
+        except (TypeError, ValueError) as e:
+            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) is not a numeric matrix: {e}") from None
         if M.ndim == 1:
             M = M.reshape(1, -1) if name in ("C",) else M.reshape(-1, 1)
         if M.ndim != 2:
@@ -145,10 +150,15 @@ class MJLS:
                 if M.shape != shape:
                     raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) has shape {M.shape}; expected {shape}"
                                           f" (n_states={n}, n_inputs={m}, n_outputs={q} from mode 0)")
+        if dt is not None and not (isinstance(dt, (int, float, np.floating, np.integer)) and not isinstance(dt, bool)
+                                   and math.isfinite(dt) and dt >= 0):
+            # dt = 0 marks a continuous-time model (python-control's convention; the linearizer's too)
+            raise MeshflightError(f"MJLS: dt must be None, 0 (continuous time) or a positive finite number "
+                                  f"of seconds, got {dt!r}")
         P = _check_prob(P, N)
         self._p_vector = P.ndim == 1
         self.P = np.tile(P, (N, 1)) if P.ndim == 1 else P
-        self.dt = dt
+        self.dt = None if dt is None else float(dt)
         self.is_iid = bool(np.all(np.abs(self.P - self.P[0]) <= 1e-12))
         if initial is None:
             self.initial = self.P[0].copy() if self.is_iid else _stationary(self.P)
@@ -343,11 +353,46 @@ def sms(m: MJLS, certificate: bool = False):
     certificate : SMSCertificate
         Only if ``certificate`` is True.
     """
+    if m.n_states == 0:
+        return (True, 0.0, SMSCertificate("success", [], math.inf, "no states")) if certificate else (True, 0.0)
     r = second_moment_radius(m)
     stable = bool(r < 1.0 - SMS_MARGIN)
+    if stable and r > 1.0 - NEAR_ONE:
+        stable = _lyapunov_certified(m)
     if certificate:
         return stable, r, _sms_lmi(m)
     return stable, r
+
+
+NEAR_ONE = 1e-6       # radii this close to 1 need a Lyapunov certificate to count as SMS
+
+
+def _lyapunov_certified(m: MJLS) -> bool:
+    """SMS near ρ = 1, decided by a Lyapunov certificate checked independently.
+
+    X − L(X) = I is solved and its residual E = X − L(X) − I computed with
+    plain products; X ≻ 0 and ‖E‖₂ < 1/2 give X − L(X) ⪰ I/2 ≻ 0, the
+    Lyapunov inequality of Theorems 5.1/5.2.  When the test fails the
+    radius is too close to 1 to decide, and the system is not reported SMS
+    (with a warning).
+    """
+    import warnings
+    modes = m._active()
+    A = [m.A[j] for j in modes]
+    p = np.array([m.P[0, j] for j in modes]) if m.is_iid else None
+    X = _ric.lyapunov_solution(A, None if m.is_iid else m.P, p, m.is_iid)
+    ok = False
+    if X is not None and all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X):
+        if m.is_iid:
+            LX = [sum(pj * a.T @ X[0] @ a for pj, a in zip(p, A))]
+        else:
+            LX = [a.T @ sum(m.P[i, j] * X[j] for j in range(m.n_modes)) @ a for i, a in enumerate(A)]
+        res = max(np.linalg.norm(_ric.sym(x - lx) - np.eye(m.n_states), 2) for x, lx in zip(X, LX))
+        ok = bool(res < 0.5)
+    if not ok:
+        warnings.warn("sms: the second-moment radius is within 1e-6 of 1 and no Lyapunov certificate "
+                      "could be verified; reported as not SMS (undecided)", RuntimeWarning, stacklevel=3)
+    return ok
 
 
 def _fast_sms(m: MJLS, game=None) -> bool:
@@ -410,8 +455,21 @@ def h2_norm(m: MJLS) -> float:
     float
         ``inf`` when the system is not SMS.
     """
+    if m.n_states == 0:
+        if m.is_iid:
+            return math.sqrt(sum(m.P[0, j] * np.trace(m.D[j].T @ m.D[j]) for j in m._active()))
+        return math.sqrt(sum(m.initial[i] * np.trace(m.D[i].T @ m.D[i]) for i in range(m.n_modes)))
     if not _fast_sms(m):
         return math.inf
+    # ‖(αB, βC, αβD)‖₂ = αβ‖(B, C, D)‖₂: scale first so that a large B or C cannot overflow.
+    alpha = max(1.0, max(float(np.abs(b).max(initial=0.0)) for b in m.B))
+    beta = max(1.0, max(float(np.abs(c).max(initial=0.0)) for c in m.C))
+    scaled = MJLS(list(m.A), [b / alpha for b in m.B], [c / beta for c in m.C],
+                  [(d / alpha) / beta for d in m.D], m.P, m.dt, initial=m.initial)
+    return _h2(scaled) * alpha * beta
+
+
+def _h2(m: MJLS) -> float:
     n = m.n_states
     with _ric.blas_threads(_ric.threads_for(n)):
         try:
