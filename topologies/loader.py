@@ -17,7 +17,7 @@ import math
 import os
 import re
 import tomllib
-from typing import Any
+from typing import Any, Callable
 
 from meshflight.components import block_type
 from meshflight.components.errors import MeshflightError, TopologyError
@@ -32,6 +32,50 @@ TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connecti
             "follower_controller", "channel", "reference", "disturbance", "synthesis"}
 CONNECTION_KEYS = {"from", "to"}
 FORMATION_KEYS = {"kind", "pattern", "leader", "followers", "info"}
+
+
+# File formats and block types that layers above the loader contribute: the FMI/SSP
+# layer (meshflight.fmus) registers ".ssp"/".ssd" and the "FMU" block type when it is
+# imported, and the public face imports it before handing out ``load``.  The loader
+# itself imports no layer above it.
+_FILE_LOADERS: dict[str, Callable[..., Diagram]] = {}
+_BLOCK_TYPES: dict[str, Callable[[], type]] = {}
+_PROVIDERS = {".ssp": "meshflight.fmus", ".ssd": "meshflight.fmus", "FMU": "meshflight.fmus"}
+
+
+def register_file_loader(suffixes: str | tuple[str, ...], loader: Callable[..., Diagram]) -> None:
+    """Make :func:`load` hand files ending in ``suffixes`` (case-insensitive) to ``loader``.
+
+    ``loader(path, overrides=...)`` returns a validated :class:`Diagram`.
+    """
+    for suffix in (suffixes,) if isinstance(suffixes, str) else suffixes:
+        _FILE_LOADERS[suffix.lower()] = loader
+
+
+def register_block_type(name: str, resolve: Callable[[], type]) -> None:
+    """Make ``type = name`` in ``[[blocks]]`` build the class ``resolve()`` returns.
+
+    ``resolve`` is called on first use, so a provider can defer its heavy imports.
+    """
+    _BLOCK_TYPES[name] = resolve
+
+
+def _file_loader(source: str) -> Callable[..., Diagram] | None:
+    _, suffix = os.path.splitext(source.lower())
+    if suffix in _FILE_LOADERS:
+        return _FILE_LOADERS[suffix]
+    if suffix in _PROVIDERS:
+        raise TopologyError(f"no loader is registered for {suffix} files (import {_PROVIDERS[suffix]})",
+                            file=source)
+    return None
+
+
+def _block_class(name: str) -> type:
+    if name in _BLOCK_TYPES:
+        return _BLOCK_TYPES[name]()
+    if name in _PROVIDERS:
+        raise MeshflightError(f"block type {name!r} is not registered (import {_PROVIDERS[name]})")
+    return block_type(name)
 
 
 class _Lines:
@@ -192,7 +236,8 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
     Parameters
     ----------
     path : str or path-like
-        The TOML file (``.ssp``/``.ssd`` files are handed to :mod:`meshflight.fmus.ssp`).
+        The TOML file (a file whose suffix has a registered loader, such as ``.ssp``/``.ssd``
+        from :mod:`meshflight.fmus`, is handed to that loader).
     overrides : dict, optional
         Dotted keys and values, as from ``--set``: ``{"vehicle.tau": 0.2}``.
     text : str, optional
@@ -222,9 +267,8 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         bad = [k for k in overrides if not isinstance(k, str)]
         if bad:
             raise TopologyError(f"override key {short(bad[0])} must be a string such as 'vehicle.tau'", file=source)
-    if text is None and source.lower().endswith((".ssp", ".ssd")):
-        from meshflight.fmus.ssp import load_ssp
-        return load_ssp(source, overrides=overrides)
+    if text is None and (file_loader := _file_loader(source)) is not None:
+        return file_loader(source, overrides=overrides)
     if text is None:
         doc, text = read_toml(source)
     else:
@@ -304,7 +348,7 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
                                 " (block parameters go in params = {...})",
                                 file=source, line=line, block=b["name"])
         try:
-            cls = block_type(b["type"]) if b["type"] != "FMU" else _fmu_type()
+            cls = _block_class(b["type"])
         except MeshflightError as e:
             raise TopologyError(f"block {b['name']!r}: {e.detail}", file=source,
                                 line=lines.key_in_item("blocks", i, "type") or line, block=b["name"]) from None
@@ -400,8 +444,3 @@ def _formation(f: Any, d: Diagram, source: str | None, lines: _Lines) -> Formati
                     raise TopologyError(f"{what} ({fo['name']!r}): {key} {fo[key]!r} is not an output port of the "
                                         "diagram", file=source, line=line, block=b, port=port)
     return Formation(kind=kind, pattern=pattern, leader=dict(leader), followers=list(followers), info=dict(info))
-
-
-def _fmu_type():
-    from meshflight.fmus.block import FmuBlock
-    return FmuBlock
