@@ -58,6 +58,26 @@ def _loss_spec(text: str):
     return [float(v) for v in vals]
 
 
+def _seed(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"--seed {text!r}: expected a whole number ≥ 0")
+    return n
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(float(text)) if text.strip().lower() not in ("nan", "inf", "-inf") else -1
+    except (ValueError, OverflowError):
+        n = -1
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number ≥ 1")
+    return n
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -85,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("topology", help="topology file (.toml, .ssp or .ssd)")
         sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a topology value, e.g. vehicle.tau=0.2 or controller.num=[3,1]")
+        sp.add_argument("--max-blocks", type=_count, metavar="N",
+                        help="allow diagrams of up to N blocks (default 20000; see docs/topology.md, Limits)")
 
     s = sub.add_parser("demo", help="the main job on the embedded default topology")
     s.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
@@ -97,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("run", help="co-simulate a topology")
     topo_arg(s)
     s.add_argument("--t-final", type=_positive, help="final time in seconds (default: the topology's)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the packet-loss generator (default 0)")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the packet-loss generator (default 0)")
+    s.add_argument("--max-steps", type=_count, metavar="N",
+                   help="allow runs of up to N communication steps (default 50000000)")
     s.add_argument("--log", metavar="F.mcap", help="write every signal to an MCAP log")
     s.add_argument("--plot", metavar="DIR", help="write PNG plots of spacing errors and controls")
     s.add_argument("--method", choices=["auto", "exact", "blockwise"], default="auto",
@@ -167,22 +191,34 @@ def cmd_run(args) -> int:
     from meshflight.solvers.cosim import simulate
     from meshflight.plots import plot_run
     from meshflight.report import StagedDir
+    from meshflight.solvers.mcaplog import check_log_path
+    # output paths are checked before any work starts, so a bad one costs nothing and writes nothing
+    if args.log:
+        check_log_path(args.log)
+    if args.plot:
+        check_output_dir(args.plot)
     d = _load(args)
     r = simulate(d, args.t_final, seed=args.seed, log=args.log, method=args.method)
     plots = []
-    if args.plot:
-        with StagedDir(args.plot) as tmp:
-            names = [os.path.basename(p) for p in plot_run(r, tmp)]
-        plots = [os.path.join(args.plot, n) for n in names]
+    try:
+        if args.plot:
+            with StagedDir(args.plot) as tmp:
+                names = [os.path.basename(p) for p in plot_run(r, tmp)]
+            plots = [os.path.join(args.plot, n) for n in names]
+        followers = r.followers()
+    except BaseException:  # a failed run leaves nothing behind, not even the finished log
+        if args.log and os.path.isfile(args.log):
+            os.unlink(args.log)
+        raise
     if args.json:
-        doc = {"t_final": float(r.time[-1]), "steps": r.steps, "followers": r.followers()}
+        doc = {"t_final": float(r.time[-1]), "steps": r.steps, "followers": followers}
         if r.modes:
             doc["channels"] = {c: {"received": int((th % 2 == 1).sum()), "steps": int(th.size)}
                                for c, th in r.modes.items()}
         print(json.dumps(doc))
     else:
         print(f"{d.name}: {r.steps} steps to t = {r.time[-1]:g} s ({r.meta['method']} method)")
-        for f in r.followers():
+        for f in followers:
             print(f"  {f['name']:>8}: peak spacing error {f['peak_spacing_error']:.4g}, "
                   f"peak control {f['peak_control']:.4g}")
         if args.log:
@@ -194,11 +230,17 @@ def cmd_run(args) -> int:
 
 def cmd_analyze(args) -> int:
     from meshflight.analysis import analyze_command
+    if args.report:
+        check_output_dir(args.report)
     return analyze_command(_load(args), args)
 
 
 def cmd_synthesize(args) -> int:
     from meshflight.synthesize_cmd import synthesize_command
+    if args.report:
+        check_output_dir(args.report)
+    if args.output:
+        check_output_file(args.output)
     return synthesize_command(_load(args), args)
 
 
@@ -227,18 +269,86 @@ COMMANDS = {"check": cmd_check, "run": cmd_run, "analyze": cmd_analyze, "synthes
             "export-ssp": cmd_export_ssp}
 
 
+def check_output_dir(path: str) -> str:
+    """An output folder (``--plot``, ``--report``): refuse an existing file or an unwritable place up front."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise MeshflightError("output folder is an existing file", file=path)
+    probe = os.path.abspath(path)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise MeshflightError(f"cannot create the output folder: {probe!r} is a file", file=path)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise MeshflightError(f"cannot create the output folder: {probe!r} is not writable", file=path)
+    return path
+
+
+def check_output_file(path: str) -> str:
+    """An output file (``-o``): refuse a folder or a place that cannot be written, before any work."""
+    if os.path.isdir(path):
+        raise MeshflightError("output path is a folder; give a file name", file=path)
+    check_output_dir(os.path.dirname(os.path.abspath(path)))
+    return path
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised like SIGINT so runs finalize their logs and remove staging folders."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum, frame):
+    raise Terminated(signum)
+
+
+def _install_signal_handlers() -> dict:
+    """Route SIGTERM and SIGHUP through :class:`Terminated`; return the handlers to restore."""
+    import signal
+    old = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            try:
+                old[sig] = signal.signal(sig, _on_signal)
+            except (ValueError, OSError):  # not the main thread: leave the default
+                pass
+    return old
+
+
+def _apply_limits(args) -> None:
+    from meshflight.components.limits import set_limits
+    set_limits(max_blocks=getattr(args, "max_blocks", None), max_steps=getattr(args, "max_steps", None))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``meshflight`` command."""
     args = build_parser().parse_args(argv)
+    handlers = _install_signal_handlers()
+    from meshflight.components.limits import limits, set_limits
+    saved = limits()
     try:
+        _apply_limits(args)
         rc = COMMANDS[args.command](args)
     except MeshflightError as e:
         msg = str(e).replace("\n", " ")
         sys.stderr.write(f"meshflight: error: {msg}\n")
         return EXIT_USAGE
+    except Terminated as e:
+        import signal
+        sys.stderr.write(f"meshflight: terminated by {signal.Signals(e.signum).name}\n")
+        return 128 + e.signum
     except KeyboardInterrupt:
         sys.stderr.write("meshflight: interrupted\n")
         return 130
+    except MemoryError:
+        sys.stderr.write("meshflight: error: out of memory (the problem is too large for this machine; see the "
+                         "limits in docs/topology.md)\n")
+        return EXIT_USAGE
+    except RecursionError:
+        sys.stderr.write("meshflight: error: input nested too deeply\n")
+        return EXIT_USAGE
     except BrokenPipeError:
         return 0
     except Exception as e:  # an internal error: say so on one line, keep the trace for debugging
@@ -247,6 +357,11 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"meshflight: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
                          " (set MESHFLIGHT_DEBUG=1 for the traceback)\n")
         return 1
+    finally:
+        set_limits(**vars(saved))
+        import signal
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
     return int(rc or 0)
 
 

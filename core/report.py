@@ -17,6 +17,8 @@ import shutil
 from dataclasses import dataclass, field
 from typing import Any
 
+from meshflight.errors import MeshflightError
+
 
 @dataclass
 class Section:
@@ -164,20 +166,29 @@ class StagedDir:
         self.outdir = os.path.abspath(outdir)
 
     def __enter__(self) -> str:
+        if os.path.exists(self.outdir) and not os.path.isdir(self.outdir):
+            raise MeshflightError("output folder is an existing file", file=self.outdir)
         parent = os.path.dirname(self.outdir)
-        os.makedirs(parent, exist_ok=True)
-        self.tmp = tempfile.mkdtemp(dir=parent, prefix=".staging-")
+        try:
+            os.makedirs(parent, exist_ok=True)
+            self.tmp = tempfile.mkdtemp(dir=parent, prefix=".staging-")
+        except OSError as e:
+            raise MeshflightError(f"cannot create the output folder: {e.strerror or e}", file=self.outdir) from None
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
-        os.makedirs(self.outdir, exist_ok=True)
-        for name in os.listdir(self.tmp):
-            dst = os.path.join(self.outdir, name)
-            if os.path.isdir(dst) and not os.path.islink(dst):
-                shutil.rmtree(dst)
-            os.replace(os.path.join(self.tmp, name), dst)
-        shutil.rmtree(self.tmp, ignore_errors=True)
+        try:
+            os.makedirs(self.outdir, exist_ok=True)
+            for name in os.listdir(self.tmp):
+                dst = os.path.join(self.outdir, name)
+                if os.path.isdir(dst) and not os.path.islink(dst):
+                    shutil.rmtree(dst)
+                os.replace(os.path.join(self.tmp, name), dst)
+        except OSError as e:
+            raise MeshflightError(f"cannot move the output into place: {e.strerror or e}", file=self.outdir) from None
+        finally:
+            shutil.rmtree(self.tmp, ignore_errors=True)
         return False
