@@ -12,7 +12,11 @@ Measured in one run, so the ratios hold on any machine:
 * Riccati against the LMI of Theorem 5.3 (cvxpy + Clarabel) at p = 0.3 on a
   reduced 1×4 formation of the same vehicles (the LMI is out of reach at
   ~140 states: > 600 s from n ≈ 80, design.md), their agreement and speed ratio;
-* Riccati at p = 0.3 on the full formation (tol 1e-4).
+* Riccati at p = 0.3 on the full formation (tol 1e-4);
+* the cost of certificates (issue 11): the serial 51-point sweep with every
+  point certified both ways, against the same sweep (same models, same warm
+  starts) through the uncertified H∞ code of ``UNCERTIFIED_REV``, imported from
+  git beside the current one; and the certificates' own share of the time.
 
 Usage: ``python benchmarks/bench_uav_sweep.py [--quick]`` (quick: 11 points, no serial
 sweeps, no baseline).  Times are wall clock; ``load_average`` before and
@@ -36,6 +40,61 @@ from meshflight.solvers.sweep import loss_sweep
 from meshflight.topologies import path
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+UNCERTIFIED_REV = "4d85549"     # the last commit before certified H∞ (issue 11)
+
+
+def _uncertified_module():
+    """solvers/mjls.py and its kernels as of UNCERTIFIED_REV, importable beside the current ones."""
+    import importlib
+    import subprocess
+    import sys
+    import tempfile
+    tmp = tempfile.mkdtemp(prefix="mjls_uncertified_")
+    pkg = os.path.join(tmp, "mjls_uncertified")
+    os.makedirs(pkg)
+    for name in ("mjls.py", "_mjls_riccati.py", "_mjls_lowrank.py", "_mjls_structure.py"):
+        src = subprocess.run(["git", "-C", ROOT, "show", f"{UNCERTIFIED_REV}:solvers/{name}"],
+                             check=True, capture_output=True, text=True).stdout
+        with open(os.path.join(pkg, name), "w", encoding="utf-8") as f:
+            f.write(src)
+    open(os.path.join(pkg, "__init__.py"), "w").close()
+    sys.path.insert(0, tmp)
+    return importlib.import_module("mjls_uncertified.mjls")
+
+
+def _certificate_cost(m, ps, tol):
+    """Serial sweep, certified (current) against uncertified (UNCERTIFIED_REV), same models and guesses."""
+    from meshflight.solvers import sweep as sw
+    old = _uncertified_module()
+    models = sw._Models(m, None)
+    mats = [models.at(float(p)) for p in ps]
+    res = {}
+    for label, fn in (("certified", None), ("uncertified", old)):
+        rows, cert_s = [], 0.0
+        t0 = time.perf_counter()
+        for p, mp in zip(ps, mats):
+            g0 = sw._guess(rows, float(p))
+            if fn is None:
+                r = hinf_norm(mp, tol=tol, gamma0=g0)
+                cert_s += r.detail.get("certificate_seconds", 0.0)
+                rows.append({"p": float(p), "gamma": float(r), "status": r.status, "bracket": list(r.bracket)})
+            else:
+                om = old.MJLS(list(mp.A), list(mp.B), list(mp.C), list(mp.D), mp.P[0] if mp.is_iid else mp.P, mp.dt)
+                try:
+                    g = float(old.hinf_norm(om, tol=tol, gamma0=g0))
+                except Exception:                  # noqa: BLE001 - the old code raised SolverError
+                    g = float("nan")
+                rows.append({"p": float(p), "gamma": g})
+        res[label] = dict(seconds=time.perf_counter() - t0, rows=rows, certificate_seconds=cert_s)
+    c, u = res["certified"], res["uncertified"]
+    return dict(certified_s=c["seconds"], uncertified_s=u["seconds"], ratio=c["seconds"] / u["seconds"],
+                certificate_seconds=c["certificate_seconds"],
+                certificate_share=c["certificate_seconds"] / c["seconds"],
+                all_success=all(r["status"] in ("success", "not_sms") for r in c["rows"]),
+                max_rel_diff=max((abs(a["gamma"] - b["gamma"]) / a["gamma"] for a, b in zip(c["rows"], u["rows"])
+                                  if np.isfinite(a["gamma"]) and np.isfinite(b["gamma"])), default=0.0),
+                rows=c["rows"], uncertified_rows=u["rows"])
 
 
 def _at(m, p):
@@ -44,7 +103,7 @@ def _at(m, p):
 
 def _per_point_sweep(m, ps, tol):
     """The sweep before the short cuts: each point reduced and SMS-tested again, guess = previous γ."""
-    from meshflight.solvers import _mjls_riccati as ric
+    from meshflight.solvers import _hinf_search as ric
     from meshflight.solvers.linearize import with_loss_probability
     from meshflight.solvers.mjls import sms
     saved, ric.WALK_GROWTH = ric.WALK_GROWTH, 2.0
@@ -117,9 +176,17 @@ def main(argv=None) -> dict:
     out["curve"] = [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "tests": r["tests"]}
                     for r in rows]
 
+    cc = _certificate_cost(m, ps, 1e-3)
+    out["certificate_cost"] = cc
+    print(f"certified sweep {cc['certified_s']:.1f} s against uncertified {cc['uncertified_s']:.1f} s "
+          f"(×{cc['ratio']:.2f}; certificates {cc['certificate_seconds']:.1f} s = "
+          f"{100 * cc['certificate_share']:.0f} %), all certified: {cc['all_success']}, "
+          f"γ within {cc['max_rel_diff']:.1e} of the uncertified code")
+
     t0 = time.perf_counter()
     full = hinf_norm(_at(m, 0.3), method="riccati", tol=1e-4, return_info=True)
-    out["full_riccati_p03"] = {"gamma": full.gamma, "seconds": time.perf_counter() - t0, "tests": full.iterations}
+    out["full_riccati_p03"] = {"gamma": full.gamma, "seconds": time.perf_counter() - t0, "tests": full.iterations,
+                               "status": full.status, "bracket": list(full.bracket)}
     print(f"9 UAVs, p = 0.3, Riccati tol 1e-4: γ = {full.gamma:.6g} in {out['full_riccati_p03']['seconds']:.1f} s")
 
     small = mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml"),

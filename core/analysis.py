@@ -48,21 +48,24 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
     rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress)
     base = getattr(m, "unreduced", None) or m
     single = []
+    from meshflight.components.errors import MeshflightError
+    from meshflight.solvers.linearize import reduce_unobservable
+    from meshflight.solvers.mjls import MJLS
     for k in range(base.n_modes):
+        one = MJLS(A=[base.A[k]], B=[base.B[k]], C=[base.C[k]], D=[base.D[k]], P=np.array([1.0]), dt=base.dt,
+                   mode_labels=[base.mode_labels[k]])
         try:
-            from meshflight.solvers.linearize import reduce_unobservable
-            from meshflight.solvers.mjls import MJLS
-            one = MJLS(A=[base.A[k]], B=[base.B[k]], C=[base.C[k]], D=[base.D[k]], P=np.array([1.0]), dt=base.dt)
-            one.mode_labels = [base.mode_labels[k]]
-            g = hinf_norm(reduce_unobservable(one))
-        except Exception as e:  # noqa: BLE001 - reported, not hidden
-            g = float("nan")
-        single.append({"mode": base.mode_labels[k], "gamma": g})
+            r = hinf_norm(reduce_unobservable(one))
+            single.append({"mode": base.mode_labels[k], "gamma": float(r), "status": r.status,
+                           "bracket": list(r.bracket)})
+        except MeshflightError as e:        # reported in the row, not hidden as a NaN
+            single.append({"mode": base.mode_labels[k], "gamma": float("nan"), "status": "error",
+                           "reason": str(e)})
     return {"modes": base.n_modes, "states": m.n_states, "mode_labels": list(base.mode_labels),
             "jacobian": m.jacobian_method,
             "sms": [{"p": r["p"], "stable": r["stable"], "radius": r["radius"]} for r in rows],
-            "hinf": [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "method": r["method"],
-                      "status": r["status"]} for r in rows],
+            "hinf": [{k: r[k] for k in ("p", "gamma", "normalized", "method", "status", "bracket", "reason")
+                      if k in r} for r in rows],
             "single_mode": single,
             "inputs": m.input_names, "outputs": m.output_names}
 
@@ -100,16 +103,21 @@ def mjls_sections(result: dict, outdir: str, name: str) -> list[Section]:
         plt.close(fig)
         figs.append(("mjls_loss_sweep.png", "Left: H∞ norm from w to z normalized by p = 0 (× marks: "
                      "single-mode norms by slycot). Right: SMS radius (stable below 1)."))
-    rows = [[r["p"], s["stable"], s["radius"], r["gamma"], r["normalized"], r["method"]] for r, s in zip(hinf, sms)]
+    rows = [[r["p"], s["stable"], s["radius"], r["gamma"], _bracket_text(r), r["normalized"], r["method"],
+             r["status"]] for r, s in zip(hinf, sms)]
     text = (f"The diagram was linearized into a Markov jump linear system with {result['modes']} modes "
             f"({', '.join(result['mode_labels'])}) and {result['states']} states (Jacobians: {result['jacobian']}). "
             f"Exogenous inputs: {', '.join(result['inputs'])}. Performance outputs: {', '.join(result['outputs'])}."
             "\n\nOnly the transition matrix depends on the loss probability, so the sweep reuses one linearization. "
-            "H∞ is computed by the Riccati search of Appendix C; a point that is not second-moment stable has "
-            "an infinite norm.")
+            "H∞ is computed by the Riccati search of Appendix C and certified both ways: the upper end of "
+            "each bracket by matrices satisfying the strict Theorem 5.3 inequality, the lower end by an explicit "
+            "disturbance with that gain, each checked independently; 'success' means the bracket is within the "
+            "tolerance, anything else is flagged in the status column. A point that is not second-moment stable "
+            "has an infinite norm.")
     numbers = {f"γ single mode ({s['mode']})": s["gamma"] for s in result.get("single_mode", [])}
     return [Section("Packet-loss analysis (MJLS)", text, numbers=numbers, figures=figs,
-                    tables=[("sweep", ["p", "SMS", "radius", "γ", "γ/γ(0)", "method"], rows)],
+                    tables=[("sweep", ["p", "SMS", "radius", "γ", "certified bracket", "γ/γ(0)", "method", "status"],
+                             rows)],
                     key="mjls", data={"sweep": result})]
 
 
@@ -154,6 +162,14 @@ def analyze_command(diagram, args) -> int:
     return 0
 
 
+def _bracket_text(row: dict) -> str:
+    """'[lo, hi]' of a sweep row's certified bracket, '—' when not SMS."""
+    lo, hi = row.get("bracket", [math.nan, math.nan])
+    if not math.isfinite(lo) and not math.isfinite(hi):
+        return "—"
+    return f"[{lo:.6g}, {hi:.6g}]"
+
+
 def _clean(v):
     if isinstance(v, float):
         return v if math.isfinite(v) else None  # JSON has no infinity: null, with "status" saying why
@@ -176,9 +192,11 @@ def _print_summary(result: dict, report: str | None) -> None:
     if "mjls" in result:
         mj = result["mjls"]
         print(f"MJLS: {mj['modes']} modes, {mj['states']} states")
-        print("      p   SMS  radius        gamma   normalized")
+        print("      p   SMS  radius        gamma   normalized   certified bracket        status")
         for h, s in zip(mj["hinf"], mj["sms"]):
             print(f"  {h['p']:5.3f}  {'yes' if s['stable'] else ' no'}  {s['radius']:.4f}  {h['gamma']:11.5g}  "
-                  f"{h['normalized']:11.5g}")
+                  f"{h['normalized']:11.5g}   {_bracket_text(h):23s}  {h['status']}")
+            if h.get("reason"):
+                print(f"         {h['reason']}")
     if report:
         print(f"report: {os.path.join(report, 'report.html')}")

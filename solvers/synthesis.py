@@ -387,19 +387,22 @@ def _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, h
 
 
 def _closed_loop_norm(plant, ctrl, hinf_method, bracket):
-    """‖closed loop‖∞ by mjls.hinf_norm (the independent check); the LMI of
-    Theorem 5.3 is the second opinion when the requested method fails."""
-    from .mjls import hinf_norm
+    """‖closed loop‖∞ by hinf_norm (the independent check), with a note when not certified to tol.
+
+    A ``numerical_trouble`` answer is still a certified upper bound, which is
+    what a performance check needs; the note says so.
+    """
+    import warnings
+
+    from .hinf import HinfWarning, hinf_norm
     cl_sys = plant.close_loop(ctrl)
-    try:
-        return float(hinf_norm(cl_sys, method=hinf_method, bracket=bracket)), ""
-    except SolverError as err:
-        if hinf_method == "lmi":
-            return float("nan"), f"hinf_norm failed: {err}"
-        try:
-            return float(hinf_norm(cl_sys, method="lmi")), f"hinf_norm({hinf_method!r}) failed, used 'lmi'"
-        except SolverError as err2:
-            return float("nan"), f"hinf_norm failed: {err}; {err2}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HinfWarning)
+        r = hinf_norm(cl_sys, method=hinf_method, bracket=bracket)
+    if r.status in ("success", "not_sms"):
+        return float(r), ""
+    return float(r), (f"closed-loop norm not certified to tol ({r.detail.get('reason')}); "
+                      f"its certified upper bound is used")
 
 
 def _full_controller(plant, idx, Ac, Bc, Cc) -> MJLSControllerMatrices:
