@@ -150,7 +150,7 @@ def read_log(path: str):
     MeshflightError
         If the file is missing or not a meshflight MCAP log.
     """
-    from .cosim import SimulationResult
+    from .simulation_result import SimulationResult
     if not os.path.exists(path):
         raise MeshflightError("no such log file", file=path)
     channels: dict[int, str] = {}
