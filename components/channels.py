@@ -145,11 +145,15 @@ class DelayChannel(Block):
         if d < 0 or n < 1:
             raise ParameterError(f"block {self.name!r} (DelayChannel): steps must be ≥ 0 and size ≥ 1",
                                  block=self.name)
-        cap = limits().max_size
-        if d * n > cap:
+        lim = limits()
+        if d > lim.max_delay_steps:
             raise ParameterError(f"parameter 'steps' of block {self.name!r} (DelayChannel): a delay of {d} steps "
-                                 f"× size {n} exceeds the limit max_size = {cap} buffered values (raise it with "
-                                 "MESHFLIGHT_MAX_SIZE)", block=self.name)
+                                 f"exceeds the limit max_delay_steps = {lim.max_delay_steps} (raise it with "
+                                 "MESHFLIGHT_MAX_DELAY_STEPS)", block=self.name)
+        if d * n > lim.max_size:
+            raise ParameterError(f"parameter 'steps' of block {self.name!r} (DelayChannel): a delay of {d} steps "
+                                 f"× size {n} exceeds the limit max_size = {lim.max_size} buffered values (raise it "
+                                 "with MESHFLIGHT_MAX_SIZE)", block=self.name)
         self.declare_input("u", n, self.params["unit"])
         self.declare_output("y", n, self.params["unit"], feedthrough=() if d else None)
         if d:

@@ -29,8 +29,11 @@ class Limits:
     max_blocks: int = 20_000
     #: nesting of arrays and tables in a topology document
     max_depth: int = 12
-    #: entries of one state vector, port or parameter array (a DelayChannel's buffer is steps × size)
-    max_size: int = 100_000
+    #: entries of one block's state vector, port or parameter array
+    max_size: int = 10_000
+    #: a DelayChannel's delay in steps (its buffer of steps × size values is one casadi vector:
+    #: 1000 steps compile in ~1.5 s, 10 000 took 65 s on this machine)
+    max_delay_steps: int = 1_000
     #: communication steps of one run (t_final / sample_time)
     max_steps: int = 50_000_000
     #: recorded values of one run (steps × recorded scalars), about 8 bytes each

@@ -290,6 +290,10 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
             doc = expand(doc, source)
         d = build_explicit(doc, source, lines)
     except MeshflightError as e:
+        if e.line is None:  # "[pattern] lambda ...": the line of that key
+            m = re.match(r"\[(\w+)\]:? (?:unknown key ')?(\w+)", e.detail)
+            if m:
+                e.line = lines.table_key(m.group(1), m.group(2))
         raise e.with_file(source) from None
     except RecursionError:
         raise TopologyError("the document is nested too deeply", file=source) from None
@@ -368,6 +372,13 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
             raise TopologyError(e.detail, file=source, line=ln or line, block=b["name"]) from None
         except TypeError as e:
             raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
+        except Exception as e:  # a damaged FMU archive is the user's file, not our bug: one line, exit 2
+            if b["type"] != "FMU":
+                raise
+            first = (str(e).splitlines() or [""])[0][:200]
+            raise TopologyError(f"block {b['name']!r}: cannot load the FMU ({type(e).__name__}: {first})",
+                                file=source, line=lines.key_in_item("blocks", i, "path") or line,
+                                block=b["name"]) from None
         d.add(blk, line=line)
     conns = doc.get("connections", [])
     if not isinstance(conns, list):
