@@ -227,12 +227,12 @@ def sub_system(m, idx):
     B, C, D are zero with one input and one output: only A_i and P enter the
     second-moment radius.
     """
-    from .mjls import MJLS
     idx = np.asarray(idx, dtype=int)
     k = idx.size
     A = [a[np.ix_(idx, idx)] for a in m.A]
     z = [np.zeros((k, 1))] * m.n_modes, [np.zeros((1, k))] * m.n_modes, [np.zeros((1, 1))] * m.n_modes
-    return MJLS(A, *z, m.P[0] if m.is_iid else m.P, m.dt, initial=m.initial)
+    # type(m) is the MJLS class: built without importing .mjls, which imports this module
+    return type(m)(A, *z, m.P[0] if m.is_iid else m.P, m.dt, initial=m.initial)
 
 
 def block_radii(m, radius, blocks=None) -> list[tuple[np.ndarray, float]]:

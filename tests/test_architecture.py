@@ -41,10 +41,10 @@ ALLOWED = {
 
 
 #: cycles still to be broken (issue 12), tolerated only within these module sets: the MJLS class and
-#: its structure / H-infinity modules (being split by the work on solvers/mjls.py).  Any other
-#: cycle fails.
+#: its H-infinity module (hinf.hinf_norm calls mjls._fast_sms; being split by the work on
+#: solvers/mjls.py).  Any other cycle fails.
 KNOWN_CYCLES = [
-    {"meshflight.solvers.mjls", "meshflight.solvers._mjls_structure", "meshflight.solvers.hinf"},
+    {"meshflight.solvers.mjls", "meshflight.solvers.hinf"},
 ]
 
 
