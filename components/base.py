@@ -179,8 +179,9 @@ def _validate_value(block: str, btype: str, p: Parameter, value: Any) -> Any:
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise ParameterError(f"{where} must be an integer, got {_short(value)}", block=block)
-        if abs(int(value)) > limits().max_int:
-            raise ParameterError(f"{where} is out of range (integers must lie within ±2^53)", block=block)
+        if abs(int(value)) > limits().max_size:  # every integer parameter counts something (a size, steps)
+            raise ParameterError(f"{where} = {_short(int(value))} exceeds the limit max_size = {limits().max_size}",
+                                 block=block)
         return int(value)
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):

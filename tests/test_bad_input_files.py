@@ -35,7 +35,7 @@ CASES = {
     "A7_deep_nesting.toml": ("check", ["nested too deeply", "max_depth"]),
     "B10_den_denormal.toml": ("check", [":26:", "parameter 'den'[0] of block 'k1'", "subnormal"]),
     "B13_formation_follower_incomplete.toml": ("run", [":47:", "follower #1 needs 'spacing_error'"]),
-    "C18_delay_steps_huge_hang.toml": ("check", [":50:", "parameter 'steps' of block 'dc'", "max_delay_steps"]),
+    "C18_delay_steps_huge_hang.toml": ("check", [":50:", "parameter 'steps' of block 'dc'", "exceeds the limit"]),
     "C18_followers_1e9_hang.toml": ("check", [":9:", "followers = 1000000000", "max_blocks"]),
     "D19_bool_in_vector.toml": ("check", [":26:", "parameter 'den' of block 'k1'", "booleans"]),
     "D20_seed_key_ignored.toml": ("check", [":14:", "unknown key 'seed'", "--seed"]),

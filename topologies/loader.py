@@ -407,6 +407,11 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         if not isinstance(syn, dict):
             raise TopologyError("[synthesis] must be a table with 'controls' and 'measurements'", file=source)
         d.synthesis = dict(syn)
+        for key in ("controls", "measurements"):
+            refs = syn.get(key, [])
+            if not isinstance(refs, list) or not all(isinstance(r, str) for r in refs):
+                raise TopologyError(f"[synthesis] {key} must be an array of \"block.port\" strings, got {refs!r}"[:300],
+                                    file=source, line=lines.table_key("synthesis", key))
         for ref in syn.get("controls", []):
             b, _, port = str(ref).partition(".")
             if b not in d.blocks or port not in d.blocks[b].inputs:

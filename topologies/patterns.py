@@ -136,7 +136,7 @@ class Builder:
         self.blocks: list[dict] = []
         self.connections: list[dict] = []
 
-    def block(self, name: str, typ: str, **params) -> str:
+    def block(self, name: str, typ: str, /, **params) -> str:
         self.blocks.append({"name": name, "type": typ, "params": params})
         return name
 
@@ -149,7 +149,10 @@ class Builder:
         out["connections"] = self.connections
         out["formation"] = formation
         analysis = dict(analysis_defaults)
-        analysis.update(self.doc.get("analysis", {}))
+        given = self.doc.get("analysis", {})
+        if not isinstance(given, dict):
+            raise TopologyError(f"[analysis] must be a table, got {given!r}"[:200])
+        analysis.update(given)
         out["analysis"] = analysis
         return out
 

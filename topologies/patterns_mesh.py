@@ -65,7 +65,7 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
         raise TopologyError("[vehicle] p0 is set by the pattern (p_ij(0) = -(i-1)·δ^C - (j-1)·δ^R)", file=source)
     lparams.setdefault("unit", "m/s2")
     lparams.setdefault("direction", [1.0] + [0.0] * (n - 1))
-    if len(lparams["direction"]) != n:
+    if not isinstance(lparams["direction"], list) or len(lparams["direction"]) != n:
         raise TopologyError(f"[leader] direction must have {n} entries (the size of the spacing vectors), "
                             f"got {lparams['direction']!r}", file=source)
     lam = pat.get("lambda")

@@ -68,6 +68,8 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
         raise TopologyError(f"[reference] must be a table (pole, times, values, direction), got {given!r}"[:300],
                             file=source)
     ref.update(given)
+    if isinstance(ref["pole"], bool) or not isinstance(ref["pole"], (int, float)):
+        raise TopologyError(f"[reference] pole must be a number, got {ref['pole']!r}"[:200], file=source)
     unknown = sorted(set(ref) - set(DEFAULT_REFERENCE))
     if unknown:
         raise TopologyError(f"[reference] has unknown key {unknown[0]!r} (keys: pole, times, values, direction)",
