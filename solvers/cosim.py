@@ -486,7 +486,7 @@ def _mode_sequence(seq: Any, name: str, n_modes: int, source: str | None) -> np.
     bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr < 0) | (arr > n_modes - 1)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
-        raise SimulationError(f"theta for {name!r}: entry {k} is {arr[k]!r}; modes of this channel are the whole "
+        raise SimulationError(f"theta for {name!r}: entry {k} is {float(arr[k])!r}; modes of this channel are the whole "
                               f"numbers 0 … {n_modes - 1}", file=source, block=name)
     return arr.astype(np.intp)
 

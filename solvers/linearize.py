@@ -105,6 +105,33 @@ def _operating_point(diagram):
     return op
 
 
+def _check_op(d, op) -> dict:
+    """An operating point names blocks of the diagram, each with (xc, xd, u) of the right sizes (issue 18)."""
+    import difflib
+    if not isinstance(op, dict):
+        raise AnalysisError(f"op must be a dict {{block: (xc, xd, u)}}, got {type(op).__name__}", file=d.source)
+    out = {}
+    for name, v in op.items():
+        if name not in d.blocks:
+            close = difflib.get_close_matches(str(name), list(d.blocks), n=1)
+            raise AnalysisError(f"op names {name!r}, which is not a block of the diagram"
+                                + (f" (did you mean {close[0]!r}?)" if close else ""), file=d.source, block=str(name))
+        b = d.blocks[name]
+        n_u = sum(p.size for p in b.inputs.values())
+        try:
+            xc, xd, u = (np.asarray(x, dtype=float).reshape(-1) for x in v)
+        except (TypeError, ValueError, OverflowError):
+            raise AnalysisError(f"op[{name!r}] must be three numeric vectors (xc, xd, u)", file=d.source,
+                                block=name) from None
+        if (xc.size, xd.size, u.size) != (b.n_cont, b.n_disc, n_u):
+            raise AnalysisError(f"op[{name!r}] has sizes ({xc.size}, {xd.size}, {u.size}); block {name!r} needs "
+                                f"(xc, xd, u) of sizes ({b.n_cont}, {b.n_disc}, {n_u})", file=d.source, block=name)
+        if not (np.all(np.isfinite(xc)) and np.all(np.isfinite(xd)) and np.all(np.isfinite(u))):
+            raise AnalysisError(f"op[{name!r}] is not finite", file=d.source, block=name)
+        out[name] = (xc, xd, u)
+    return out
+
+
 def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[str]]:
     """Linear model of every block at the operating point and channel modes.
 
@@ -115,8 +142,8 @@ def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[st
     for b in diagram.blocks.values():
         th = modes.get(b.name, modes.get(b.mode_of, 0) if b.mode_of else 0)
         if hasattr(b, "linearize_block"):
-            if op is None:
-                op = _operating_point(diagram)
+            if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
+                op = {**_operating_point(diagram), **(op or {})}
             xc, xd, u = op[b.name]
             m = b.linearize_block(xc, xd, u, th)
             methods.add(m.get("method", "central"))
@@ -126,8 +153,8 @@ def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[st
         if cb.is_affine:
             mats[b.name] = cb.affine(th)
         else:
-            if op is None:
-                op = _operating_point(diagram)
+            if op is None or b.name not in op:
+                op = {**_operating_point(diagram), **(op or {})}
             xc, xd, u = op[b.name]
             J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
             mats[b.name] = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7],
@@ -332,7 +359,9 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         continuous diagram (default: discrete iff the diagram has discrete
         blocks or channels).
     op : dict, optional
-        Operating point ``{block: (xc, xd, u)}``; default the initial condition.
+        Operating point ``{block: (xc, xd, u)}``; blocks it does not name sit at the initial
+        condition.  Unknown block names and entries of the wrong size are an
+        :class:`~meshflight.errors.AnalysisError`.
     prune : bool
         Drop the states of blocks that cannot reach any performance output
         (see :func:`influencing_blocks`); only when outputs are given.
@@ -354,6 +383,8 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     """
     from .mjls import MJLS
     d = diagram.build()
+    if op is not None:
+        op = _check_op(d, op)
     sig = _resolve(d, inputs, outputs)
     is_disc = d.is_discrete if discrete is None else bool(discrete)
     chans, tuples, P = joint_modes(d)
