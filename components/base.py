@@ -135,9 +135,19 @@ def describe_port(block: "Block", port: Port) -> str:
     return f"{kind} {port.name!r} ({port.size}, {port.unit}) of block {block.name!r} ({block.type_name})"
 
 
+def _digits(v: int) -> int:
+    """Decimal digits of a big integer, without str() (which refuses over 4300 digits)."""
+    v, d = abs(v), int(math.log10(abs(v)))
+    while d > 0 and 10 ** d > v:
+        d -= 1
+    while 10 ** (d + 1) <= v:
+        d += 1
+    return d + 1
+
+
 def _short(v: Any, n: int = 60) -> str:
     if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 64:
-        return f"an integer of {int(v.bit_length() * 0.30103) + 1} digits"
+        return f"an integer of {_digits(v)} digits"
     try:
         r = repr(v)
     except (ValueError, RecursionError):

@@ -324,7 +324,10 @@ def _apply_limits(args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``meshflight`` command."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # a usage error (one line, printed by _Parser.error), --help or --version
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     handlers = _install_signal_handlers()
     from meshflight.components.limits import limits, set_limits
     saved = limits()

@@ -54,10 +54,20 @@ def kind_name(v: Any) -> str:
     return type(v).__name__
 
 
+def _digits(v: int) -> int:
+    """Decimal digits of a big integer, without str() (which refuses over 4300 digits)."""
+    v, d = abs(v), int(math.log10(abs(v)))
+    while d > 0 and 10 ** d > v:
+        d -= 1
+    while 10 ** (d + 1) <= v:
+        d += 1
+    return d + 1
+
+
 def short(v: Any, n: int = 40) -> str:
     """A repr of ``v`` that stays short (and never converts a huge int to decimal)."""
     if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 64:
-        return f"an integer of {int(v.bit_length() * math.log10(2)) + 1} digits"
+        return f"an integer of {_digits(v)} digits"
     try:
         r = repr(v)
     except (ValueError, RecursionError):
