@@ -165,3 +165,13 @@ def test_a_signalled_run_finalizes_its_log(tmp_path, signame):
     with open(log, "rb") as fh:   # mcap's own indexed reader needs the footer and summary
         summary = make_reader(fh).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
+
+
+def test_every_limit_is_documented_with_its_default():
+    # docs/topology.md, "Limits", must list each bound of meshflight.components.limits.Limits with its default
+    from dataclasses import fields
+    from meshflight.components.limits import Limits
+    doc = open(os.path.join(ROOT, "docs", "topology.md"), encoding="utf-8").read()
+    for f in fields(Limits):
+        assert f"| `{f.name}` | {getattr(Limits(), f.name):g} |" in doc or \
+            f"| `{f.name}` | {getattr(Limits(), f.name)} |" in doc, f.name
