@@ -124,6 +124,9 @@ def test_output_paths_are_checked_before_any_work(tmp_path, capsys, monkeypatch)
     one_line(capsys, main(["run", GOOD, "--plot", "afile"]), "existing file")
     one_line(capsys, main(["analyze", GOOD, "--report", "afile"]), "existing file")
     one_line(capsys, main(["synthesize", GOOD, "-o", "."]), "is a folder")
+    one_line(capsys, main(["export-fmu", GOOD, "v1", "-o", "."]), "is a folder")
+    one_line(capsys, main(["export-ssp", GOOD, "-o", "."]), "is a folder")
+    one_line(capsys, main(["export-ssp", GOOD, "-o", "afile/x.ssp"]), "existing file")
     assert set(os.listdir(tmp_path)) == before
 
 
@@ -175,3 +178,27 @@ def test_every_limit_is_documented_with_its_default():
     for f in fields(Limits):
         assert f"| `{f.name}` | {getattr(Limits(), f.name):g} |" in doc or \
             f"| `{f.name}` | {getattr(Limits(), f.name)} |" in doc, f.name
+
+
+# -- unknown keys and stray tables (issue 18, "Strict schema") ------------------------------------------------
+@pytest.mark.parametrize("append, fragments", [
+    ('\n[analysis]\ninputs = "lead.y"\n', ["[analysis] inputs must be an array"]),
+    ('\n[analysis]\ninputs = ["lead.y"]\noutputs = [{ signal = "e1.e", wieght = 2 }]\n', ["signal"]),
+    ('\n[analysis]\noutputs = [{ signal = "e1.e", weight = "x" }]\n', ["weight of 'e1.e'"]),
+    ('\n[analysis]\nimputs = ["lead.y"]\n', ["did you mean 'inputs'"]),
+    ('\n[analysis]\npropagation_model = "fast"\n', ["propagation_model"]),
+    ('\n[vehicle]\ntau = 0.2\n', ["[vehicle] is only read by a [pattern]"]),
+    ('\n[disturbance]\nx = 1\n', ["unknown key 'disturbance'"]),
+    ('\n[formation]\nkind = "string"\nfollowers = [{ name = "v1", spacing_error = "e1.e", control = "k9.y" }]\n',
+     ["control 'k9.y' is not an output port"]),
+    ('\n[synthesis]\ncontrols = "v1.accel"\n', ["[synthesis] controls"]),
+])
+def test_explicit_file_strictness(tmp_path, append, fragments):
+    path = tmp_path / "topo.toml"
+    path.write_text(open(GOOD).read() + append)
+    with pytest.raises(TopologyError) as info:
+        mf.load(str(path))
+    msg = str(info.value)
+    assert msg.startswith(str(path)), msg
+    for f in fragments:
+        assert f in msg, msg

@@ -29,7 +29,10 @@ from .schema import check_depth, check_values, expect, kind_name, short, unknown
 
 TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connections", "analysis",
             "formation", "pattern", "vehicle", "controller", "leader", "leader_controller",
-            "follower_controller", "channel", "reference", "disturbance", "synthesis"}
+            "follower_controller", "channel", "reference", "synthesis"}
+PATTERN_TABLES = ("vehicle", "controller", "leader", "leader_controller", "follower_controller", "channel",
+                  "reference")
+ANALYSIS_KEYS = {"inputs", "outputs", "propagation_model"}
 CONNECTION_KEYS = {"from", "to"}
 FORMATION_KEYS = {"kind", "pattern", "leader", "followers", "info"}
 
@@ -288,6 +291,11 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         if "pattern" in doc:
             from .patterns import expand
             doc = expand(doc, source)
+        else:
+            stray = [k for k in PATTERN_TABLES if k in doc]
+            if stray:
+                raise TopologyError(f"[{stray[0]}] is only read by a [pattern]; an explicit file lists its blocks "
+                                    "in [[blocks]]", line=lines.table_key(stray[0], stray[0]))
         d = build_explicit(doc, source, lines)
     except MeshflightError as e:
         if e.line is None:  # "[pattern] lambda ...": the line of that key
@@ -400,8 +408,7 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         for to in tos:
             expect(to, str, f"connection #{i + 1}: to", source, line)
             d.connect(c["from"], to, line=line)
-    d.analysis = dict(expect(doc.get("analysis", {}), dict, "[analysis]", source,
-                             lines.table_key("analysis", "analysis")))
+    d.analysis = _analysis(doc.get("analysis", {}), d, source, lines)
     syn = doc.get("synthesis")
     if syn is not None:
         if not isinstance(syn, dict):
@@ -429,6 +436,49 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         d.formation = _formation(f, d, source, lines)
     d.build()
     return d
+
+
+def _analysis(a: Any, d: Diagram, source: str | None, lines: _Lines) -> dict:
+    """Check the shape of ``[analysis]``: ``inputs`` are ``"block.port"`` strings, ``outputs`` strings or
+    ``{signal, weight}`` tables.  Whether the ports exist is checked by the analysis that reads them
+    (:func:`meshflight.solvers.linearize.linearize`), which names the port."""
+    line = lines.table_key("analysis", "analysis")
+    expect(a, dict, "[analysis]", source, line)
+    extra = sorted(set(a) - ANALYSIS_KEYS)
+    if extra:
+        raise TopologyError(unknown_key("[analysis]", extra[0], ANALYSIS_KEYS), file=source,
+                            line=lines.table_key("analysis", extra[0]) or line)
+
+    def port(ref, what, key, outputs_only):
+        ln = lines.table_key("analysis", key) or line
+        expect(ref, str, f"[analysis] {what}", source, ln)
+        b, _, p = ref.partition(".")
+        blk = d.blocks.get(b)
+        return (blk.outputs.get(p) or blk.inputs.get(p)) if blk is not None else None
+
+    for ref in expect(a.get("inputs", []), list, "[analysis] inputs", source, line):
+        port(ref, "input", "inputs", False)
+    for o in expect(a.get("outputs", []), list, "[analysis] outputs", source, line):
+        if isinstance(o, dict):
+            extra = sorted(set(o) - {"signal", "weight"})
+            if extra or "signal" not in o:
+                raise TopologyError(f"[analysis] output {short(o)} must be a table {{signal = \"block.port\", "
+                                    "weight = w}", file=source, line=lines.table_key("analysis", "outputs") or line)
+            p = port(o["signal"], "output", "outputs", True)
+            w = o.get("weight", 1.0)
+            ws = w if isinstance(w, list) else [w]
+            if (not ws or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in ws)
+                    or (isinstance(w, list) and p is not None and len(ws) not in (1, p.size))):
+                size = p.size if p is not None else "its port's size in"
+                raise TopologyError(f"[analysis] weight of {o['signal']!r} must be a number or {size} numbers, "
+                                    f"got {short(w)}", file=source, line=lines.table_key("analysis", "outputs") or line)
+        else:
+            port(o, "output", "outputs", True)
+    model = a.get("propagation_model", "diagram")
+    if model not in ("diagram", "continuous"):
+        raise TopologyError(f"[analysis] propagation_model must be \"diagram\" or \"continuous\", got {short(model)}",
+                            file=source, line=lines.table_key("analysis", "propagation_model") or line)
+    return dict(a)
 
 
 def _formation(f: Any, d: Diagram, source: str | None, lines: _Lines) -> Formation:
