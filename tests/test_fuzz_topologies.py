@@ -9,8 +9,10 @@ counts), booleans for numbers, deep nesting, unknown keys, and text damage
 (cut, duplicated or corrupted characters).  Everything is drawn from
 ``random.Random(seed)``, so a failure names its seed and case and reproduces.
 
-The default budget (``FAST_CASES``) runs in a few seconds; the
-``@pytest.mark.slow`` run does ``SLOW_CASES``.
+A tenth of the cases are random documents over the topology vocabulary
+rather than mutations.  The default budget (``FAST_CASES`` = 400 through the
+CLI's ``main``, 150 through ``load(text=...)``, 40 short runs with a log) takes
+about 10 s; ``pytest --runslow`` adds ``SLOW_CASES`` = 10 000 (about 50 s).
 """
 from __future__ import annotations
 
@@ -167,17 +169,46 @@ def mutate_text(text: str, rng: random.Random) -> str:
     return "".join(lines[:k] + lines[k + 1:] + [lines[k]])
 
 
+KEYS = ["name", "type", "params", "blocks", "connections", "from", "to", "pattern", "kind", "followers", "rows",
+        "cols", "spacing", "lambda", "vehicle", "controller", "leader", "channel", "analysis", "inputs", "outputs",
+        "formation", "sample_time", "t_final", "num", "den", "tau", "p", "policy", "steps", "size", "x0", "signal"]
+TYPES = ["LagVehicle", "TransferFunction", "BernoulliChannel", "DelayChannel", "Gain", "Sum", "Mux", "FMU",
+         "MJLSController", "predecessor", "mesh_predecessor", "uav_mesh_leader", "v0.position", "k1.y"]
+
+
+def random_value(rng: random.Random, depth: int = 0):
+    r = rng.random()
+    if depth > 3 or r < 0.35:
+        return _pick(rng, EXTREME + WRONG + TYPES)
+    if r < 0.65:
+        return [random_value(rng, depth + 1) for _ in range(rng.randint(0, 4))]
+    return {rng.choice(KEYS): random_value(rng, depth + 1) for _ in range(rng.randint(0, 5))}
+
+
+def random_document(rng: random.Random) -> dict:
+    """A random TOML document over the topology vocabulary (no shipped file behind it)."""
+    doc = {rng.choice(KEYS): random_value(rng) for _ in range(rng.randint(1, 6))}
+    if rng.random() < 0.5:
+        doc["blocks"] = [{"name": f"b{i}", "type": rng.choice(TYPES),
+                          "params": {rng.choice(KEYS): random_value(rng, 2) for _ in range(rng.randint(0, 3))}}
+                         for i in range(rng.randint(1, 4))]
+    return doc
+
+
 def cases(n: int, seed: int):
     rng = random.Random(seed)
     docs = {p: open(p, encoding="utf-8").read() for p in SHIPPED}
     parsed = {p: tomllib.loads(t) for p, t in docs.items()}
     for k in range(n):
         src = rng.choice(SHIPPED)
-        if rng.random() < 0.3:
+        r = rng.random()
+        if r < 0.1:
+            src, text = "<random>", dumps(random_document(rng))
+        elif r < 0.35:
             text = mutate_text(docs[src], rng)
         else:
             text = dumps(mutate_doc(parsed[src], rng))
-        yield k, os.path.relpath(src, ROOT), text
+        yield k, os.path.relpath(src, ROOT) if src != "<random>" else src, text
 
 
 def _run(n: int, seed: int, tmp_path, capsys):
@@ -192,7 +223,9 @@ def _run(n: int, seed: int, tmp_path, capsys):
         out = capsys.readouterr()
         lines = [ln for ln in out.err.splitlines() if ln.strip()]
         ok = (rc == 0 and not lines) or (rc == 2 and len(lines) == 1 and lines[0].startswith("meshflight: error: "))
-        if not ok or dt > CASE_SECONDS:
+        stray = sorted(set(os.listdir(tmp_path)) - {"case.toml"} - {f for f in os.listdir(tmp_path)
+                                                                     if f.startswith("failure_")})
+        if not ok or dt > CASE_SECONDS or stray:
             failures.append(f"seed {seed} case {k} (from {src}, {dt:.1f} s): rc={rc} {out.err.strip()[:300]}")
             (tmp_path / f"failure_{k}.toml").write_text(text, encoding="utf-8", errors="surrogatepass")
     assert not failures, f"{len(failures)} of {n} cases broke the contract:\n" + "\n".join(failures[:20])
@@ -222,6 +255,32 @@ def test_fuzzed_documents_through_the_api(capsys):
             assert str(e).strip(), (k, src)
         except Exception as e:  # pragma: no cover - the failure message is the point
             pytest.fail(f"seed {SEED + 1} case {k} (from {src}): {type(e).__name__}: {e}"[:500])
+
+
+def test_fuzzed_runs_fail_cleanly(tmp_path):
+    # the mutated topologies that load, run for 20 steps with a log: a result or a MeshflightError, and a
+    # failed run leaves no log (issue 18: "4 failed runs left their MCAP log behind")
+    import meshflight as mf
+    ran = 0
+    for k, src, text in cases(400, SEED + 2):
+        try:
+            d = mf.load(text=text)
+        except mf.MeshflightError:
+            continue
+        log = tmp_path / f"run{k}.mcap"
+        try:
+            mf.simulate(d, 20 * d.sample_time, log=str(log), progress=False)
+            assert log.exists()
+            log.unlink()
+        except mf.MeshflightError:
+            pass
+        except Exception as e:  # pragma: no cover
+            pytest.fail(f"seed {SEED + 2} case {k} (from {src}): {type(e).__name__}: {e}"[:500])
+        assert os.listdir(tmp_path) == [], (k, src, os.listdir(tmp_path))
+        ran += 1
+        if ran == 40:
+            break
+    assert ran == 40
 
 
 @pytest.mark.slow
