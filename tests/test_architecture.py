@@ -18,7 +18,6 @@ between modules, and is itself checked to fail on a planted upward import.
 from __future__ import annotations
 
 import ast
-import os
 import pathlib
 import subprocess
 import sys
@@ -260,9 +259,9 @@ def test_import_module_with_a_literal_counts_as_an_import():
 # -- what the layering buys ------------------------------------------------------------------------
 def _loaded_after(statement: str) -> list[str]:
     code = f"import sys\n{statement}\nprint('\\n'.join(sorted(m for m in sys.modules if m.startswith('meshflight'))))"
-    env = dict(os.environ, PYTHONPATH="")
+    # -P and a neutral working directory: the package as installed, not the bare folders of the checkout
     out = subprocess.run([sys.executable, "-P", "-c", code], check=True, capture_output=True, text=True,
-                         cwd=str(ROOT.parent), env=env)
+                         cwd=str(ROOT.parent))
     return out.stdout.split()
 
 
