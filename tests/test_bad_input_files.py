@@ -17,7 +17,7 @@ from meshflight.cli import main
 
 HERE = os.path.join(os.path.dirname(__file__), "resources", "bad_inputs")
 
-FMU_WORK = "damaged FMU/SSP archives are the FMI work's part of issue 18 (fmus/*)"
+FMU_WORK = "validating FMU zip entries before extraction is the FMI work's part of issue 18 (fmus/*)"
 
 # file -> (command, fragments of the one error line); ":N:" is the line the message must point at
 CASES = {
@@ -43,9 +43,9 @@ CASES = {
     "F_runtime_divergence_partial_log.toml": ("run", ["non-finite", "t = "]),
     "fmu_bad_meshflight_json.toml": ("check", [":13:", "block 'v1'", "cannot load the FMU"]),
     "fmu_illegal_zip_entry.toml": ("check", ["block 'v1'"]),
-    "xxe.ssd": ("check", ["xxe.ssd"]),
+    "xxe.ssd": ("check", [":6:", "Entity 'e' not defined"]),   # the external entity is never resolved
 }
-XFAIL = {"fmu_illegal_zip_entry.toml": FMU_WORK, "xxe.ssd": FMU_WORK}
+XFAIL = {"fmu_illegal_zip_entry.toml": FMU_WORK}
 NOT_BAD = {"good.toml", "B17_zero_state_mjls_analyze.toml", "README.md"}
 
 

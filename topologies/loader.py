@@ -271,7 +271,14 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         if bad:
             raise TopologyError(f"override key {short(bad[0])} must be a string such as 'vehicle.tau'", file=source)
     if text is None and (file_loader := _file_loader(source)) is not None:
-        return file_loader(source, overrides=overrides)
+        try:
+            return file_loader(source, overrides=overrides)
+        except (MeshflightError, KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as e:  # a damaged archive or XML document is the user's file: one line, exit 2
+            first = (str(e).splitlines() or [""])[0][:200]
+            raise TopologyError(f"cannot read this {os.path.splitext(source)[1]} file ({type(e).__name__}: {first})",
+                                file=source, line=getattr(e, "lineno", None)) from None
     if text is None:
         doc, text = read_toml(source)
     else:
