@@ -17,8 +17,6 @@ from meshflight.cli import main
 
 HERE = os.path.join(os.path.dirname(__file__), "resources", "bad_inputs")
 
-FMU_WORK = "validating FMU zip entries before extraction is the FMI work's part of issue 18 (fmus/*)"
-
 # file -> (command, fragments of the one error line); ":N:" is the line the message must point at
 CASES = {
     "A1_blocks_not_tables.toml": ("check", ["block #1 must be a table", "got an integer"]),
@@ -42,10 +40,10 @@ CASES = {
     "D21_unknown_connection_key.toml": ("check", [":31:", "connection #1", "unknown key 'gain'"]),
     "F_runtime_divergence_partial_log.toml": ("run", ["non-finite", "t = "]),
     "fmu_bad_meshflight_json.toml": ("check", [":13:", "block 'v1'", "cannot load the FMU"]),
-    "fmu_illegal_zip_entry.toml": ("check", ["block 'v1'"]),
+    "fmu_illegal_zip_entry.toml": ("check", [":10:", "block 'v1'", "illegal entry '/pwn_abs.txt'"]),
     "xxe.ssd": ("check", [":6:", "Entity 'e' not defined"]),   # the external entity is never resolved
 }
-XFAIL = {"fmu_illegal_zip_entry.toml": FMU_WORK}
+XFAIL: dict[str, str] = {}
 NOT_BAD = {"good.toml", "B17_zero_state_mjls_analyze.toml", "README.md"}
 
 

@@ -30,7 +30,8 @@ import pytest
 from meshflight.cli import main
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "topologies")
-SHIPPED = sorted(glob.glob(os.path.join(ROOT, "thesis", "*.toml")) + glob.glob(os.path.join(ROOT, "examples", "*.toml")))
+SHIPPED = sorted(glob.glob(os.path.join(ROOT, "thesis", "*.toml"))
+                 + glob.glob(os.path.join(ROOT, "examples", "*.toml")))
 FAST_CASES, SLOW_CASES = 400, 10_000
 SEED = 18                      # issue 18
 CASE_SECONDS = 30.0            # the issue's "hang": over 30 s for one case

@@ -380,6 +380,8 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
                 params = dict(params)
                 if "path" in params and source and not os.path.isabs(params["path"]):
                     params["path"] = os.path.join(os.path.dirname(os.path.abspath(source)), params["path"])
+                if isinstance(params.get("path"), str):
+                    _check_archive(params["path"], b["name"])
             blk = cls(b["name"], **params)
         except MeshflightError as e:
             bad = re.search(r"parameter '([^']+)'", e.detail)
@@ -443,6 +445,20 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         d.formation = _formation(f, d, source, lines)
     d.build()
     return d
+
+
+def _check_archive(path: str, block: str) -> None:
+    """Refuse an FMU whose zip entries would land outside its extraction folder (absolute, ``..``, ``\\``)."""
+    import zipfile
+    if not zipfile.is_zipfile(path):
+        return  # a folder or a missing file: the FMU block says what is wrong
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            parts = name.replace("\\", "/").split("/")
+            if (name.startswith(("/", "\\")) or "\\" in name or ".." in parts
+                    or re.match(r"^[A-Za-z]:", name)):
+                raise TopologyError(f"block {block!r}: FMU archive {os.path.basename(path)!r} has an illegal entry "
+                                    f"{name!r} (absolute, '..' or backslash paths would land outside the FMU)")
 
 
 def _analysis(a: Any, d: Diagram, source: str | None, lines: _Lines) -> dict:
