@@ -67,7 +67,16 @@ def _resolve(diagram, inputs, outputs) -> Signals:
         _check_ref(diagram, ref, "output")
         b, p = ref.split(".")
         port = diagram.blocks[b].port(p)
-        w = np.broadcast_to(np.asarray(w, float), (port.size,)).copy()
+        try:
+            if isinstance(w, bool) or (isinstance(w, (list, tuple)) and any(isinstance(x, bool) for x in w)):
+                raise TypeError
+            w = np.broadcast_to(np.asarray(w, float), (port.size,)).copy()
+        except (TypeError, ValueError, OverflowError):
+            raise AnalysisError(f"[analysis] weight of output {ref!r} must be a number or {port.size} numbers, "
+                                f"got {w!r}"[:300], file=diagram.source, block=b, port=p) from None
+        if not np.all(np.isfinite(w)):
+            raise AnalysisError(f"[analysis] weight of output {ref!r} must be finite", file=diagram.source,
+                                block=b, port=p)
         outs.append(ref)
         weights.append(w)
     return Signals(ins, outs, weights)

@@ -202,3 +202,11 @@ def test_explicit_file_strictness(tmp_path, append, fragments):
     assert msg.startswith(str(path)), msg
     for f in fragments:
         assert f in msg, msg
+
+
+@pytest.mark.parametrize("weight", ["x", [1, 2], True, float("nan")])
+def test_linearize_weights_are_numbers(weight):
+    # e1.e has one entry: a weight is one finite number (or a list of one); issue 18, "linearize with a string weight"
+    d = mf.load(PRED)
+    with pytest.raises(AnalysisError, match="weight of output 'e1.e'"):
+        mf.linearize(d, outputs=[{"signal": "e1.e", "weight": weight}])
