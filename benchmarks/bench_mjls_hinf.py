@@ -131,7 +131,8 @@ def sweep(make, ps, fn=hinf_norm, tol=1e-4):
         mp = make(float(p))
         r, t = timed(lambda: fn(mp, method="auto", tol=tol, return_info=True, **guess_from(rows, float(p))))
         rows.append(dict(p=float(p), gamma=float(r.gamma), seconds=t, tests=int(r.iterations), method=r.method,
-                         status=r.status))
+                         status=r.status, bracket=list(getattr(r, "bracket", ())),
+                         certificate_seconds=getattr(r, "detail", {}).get("certificate_seconds", 0.0)))
     return rows, time.perf_counter() - t0
 
 
@@ -186,6 +187,8 @@ def main():
     per_new = np.mean([r["seconds"] for r in res[1:-1]])
     per_old = t_bsw / max(len(bres), 1)
     out["sweep_n150"] = dict(n=n, points=len(ps), seconds=t_sw, per_point=per_new,
+                             certificate_share=sum(r["certificate_seconds"] for r in res) / t_sw,
+                             all_success=all(r["status"] in ("success", "not_sms") for r in res),
                              baseline_per_point=per_old, baseline_points=len(bres),
                              speedup_per_point=per_old / per_new, results=res)
     print(f"{len(ps)}-point sweep n={n}: {t_sw:.1f} s ({per_new:.3f} s/point; baseline {per_old:.2f} s/point "
@@ -197,6 +200,8 @@ def main():
     per_new = np.mean([r["seconds"] for r in res[1:-1]])
     per_old = t_bsw / max(len(bres), 1)
     out["sweep_uav9"] = dict(n=mu.n_states, points=len(ps), seconds=t_sw, per_point=per_new,
+                             certificate_share=sum(r["certificate_seconds"] for r in res) / t_sw,
+                             all_success=all(r["status"] in ("success", "not_sms") for r in res),
                              baseline_per_point=per_old, baseline_points=len(bres),
                              speedup_per_point=per_old / per_new, results=res,
                              baseline_results=bres)

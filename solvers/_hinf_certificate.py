@@ -237,6 +237,9 @@ def check_upper(m, G, gamma, eps=0.0) -> UpperCertificate:
     return UpperCertificate(float(gamma), tuple(G), float(eps), float(worst), float(thr), bool(ok))
 
 
+EPS_LADDER = (1e-8, 1e-6, 1e-5, 1e-10, 1e-7, 1e-9, 1e-12)
+
+
 def upper_certificate(game, m, gamma, G_hint=None) -> UpperCertificate | None:
     """Solve a perturbed Riccati equation at γ and check its solution.
 
@@ -244,20 +247,23 @@ def upper_certificate(game, m, gamma, G_hint=None) -> UpperCertificate | None:
     of G − Hxx(G) at the unperturbed solution, so that G − F(G) = E ≻ 0.
     Near the norm the solution is very sensitive to E (on the lossy platoon
     the closed loop has ρ ≈ 0.999 there, and ε = 1e-6 already has no
-    solution 1e-5 above the norm), so ε is tried from 1e-8 down and up.
-    None when no strict solution was found (the caller tries a larger γ).
+    solution 1e-5 above the norm), while a small ε leaves a margin below
+    rounding: ε runs through EPS_LADDER (the order in which measured cases
+    succeeded: 1e-8 and 1e-6 on the lossy platoon, 1e-5 on the 9-UAV mesh).
+    None when no strict
+    solution was found (the caller tries a larger γ).
     """
     md = _Modes(m)
-    r = _ric.newton_test(game, gamma, rtol=1e-14)
-    if not r["feasible"]:
+    r0 = _ric.newton_test(game, gamma, rtol=1e-14)
+    if not r0["feasible"]:
         return None
-    L = lmi_matrices(md, r["G"], gamma)
-    s = max(float(np.diag(Li)[:md.n].max()) for Li in L) if md.n else 1.0
-    s = s if s > 0 else 1.0
-    last = check_upper(m, r["G"], gamma, 0.0)
+    last = check_upper(m, r0["G"], gamma, 0.0)
     if last.passed:
         return last
-    for eps in (1e-8, 1e-6, 1e-10, 1e-7, 1e-9, 1e-5, 1e-12):
+    L = lmi_matrices(md, r0["G"], gamma)
+    s = max(float(np.diag(Li)[:md.n].max()) for Li in L) if md.n else 1.0
+    s = s if s > 0 else 1.0
+    for eps in EPS_LADDER:
         r = _ric.newton_test(game.perturbed(eps * s * np.eye(md.n)), gamma, rtol=1e-14)
         if not r["feasible"]:
             continue
@@ -398,6 +404,15 @@ def policy_value(game, K, gamma):
     else:
         Qs = [_ric.sym((c + d @ k).T @ (c + d @ k) - gamma ** 2 * k.T @ k) for c, d, k in zip(C, D, Kc)]
     return game.stein(list(K)).solve(Qs, rtol=1e-11)
+
+
+WITNESS_FLOPS = 6e9       # work budget of one value iteration (≈ 2 s on the two-core machine)
+
+
+def witness_steps(game) -> int:
+    """Value-iteration steps within WITNESS_FLOPS (≈ 4 N (n+m)³ flops a step), at most 20 000."""
+    k = game.n + game.m
+    return int(max(200, min(20000, WITNESS_FLOPS / (4.0 * game.N * k ** 3))))
 
 
 def lower_witness(game, m, gamma, K_start, max_steps=20000) -> LowerCertificate | None:

@@ -37,6 +37,10 @@ import scipy.linalg as sla
 TRSYL_BLOCK = 96            # leaf size of the recursive Sylvester solver (64–140 alike at n = 139, 64 best at 1500)
 RANK_TOL = 1e-13            # singular values below RANK_TOL·‖[Ā B̄]‖_F count as zero
 MAX_RANK = 6                # above, r(r+1)/2 + 1 Stein solves per reference cost more than GMRES
+# A residual is accepted at ‖R − A X‖ ≤ rtol‖R‖ + ROUNDING_FLOOR‖X‖: the
+# second term is the rounding of X − L(X) itself (~ε‖X‖ per product), which
+# no iteration gets below when ‖X‖ ≫ ‖R‖ (ρ(L) near 1).
+ROUNDING_FLOOR = 1e4 * np.finfo(float).eps
 CAYLEY_MIN_DIST = 1e-3      # min |1 + λ(F̄)| for the Cayley map; closer to −1 falls back to SB03MD
 
 
@@ -262,12 +266,13 @@ class ClosedLoopSolver:
     def solve(self, K, R, rtol=1e-10):
         """Returns (X, iterations).
 
-        The residual test is a backward error: ‖R − (X − L(X))‖_F ≤ rtol ·
-        (‖R‖_F + ‖X‖_F).  A residual relative to ‖R‖ alone cannot be met
+        The residual test is ‖R − (X − L(X))‖_F ≤ rtol‖R‖_F +
+        ROUNDING_FLOOR‖X‖_F.  A residual relative to ‖R‖ alone cannot be met
         when ‖X‖ ≫ ‖R‖ (ρ(L) near 1, e.g. a held signal that integrates while
         packets are lost): rounding in X − L(X) is ~ε‖X‖.  Treating that
         unreachable tolerance as a failed solve made the Newton test call a
-        feasible γ infeasible (issue 11).
+        feasible γ infeasible (issue 11); a plain backward error (rtol·‖X‖)
+        instead was too loose for the increments' sign test at n = 139.
         """
         if self.ref is None or self.stale:
             self._rebuild(K)
@@ -280,7 +285,7 @@ class ClosedLoopSolver:
             X, its2, ok = _gmres(apply, self.ref.solve, R, rtol, 4)
             its += its2
         if not ok:
-            raise np.linalg.LinAlgError(f"low-rank Stein solve: backward error above {rtol:g} after rebuild")
+            raise np.linalg.LinAlgError(f"low-rank Stein solve: residual above rtol={rtol:g} (plus rounding) after rebuild")
         if not exact and its > max(2, budget // 2):
             self.stale = True           # the next gain gets a fresh reference
         return X, its
@@ -298,9 +303,9 @@ class ClosedLoopSolver:
 def _gmres(apply, prec, R, rtol, maxiter):
     """Right-preconditioned GMRES on n×n matrices.
 
-    Converged when the true backward error ‖R − A X‖_F ≤ rtol (‖R‖_F + ‖X‖_F)
-    (A = I − L has norm ≥ about 1, so this is the attainable accuracy of the
-    product; see :meth:`ClosedLoopSolver.solve`).  Returns (X, iterations, ok).
+    Converged when the true residual ‖R − A X‖_F ≤ rtol‖R‖_F +
+    ROUNDING_FLOOR‖X‖_F (see :meth:`ClosedLoopSolver.solve`).  Returns
+    (X, iterations, ok).
     """
     bnorm = np.linalg.norm(R)
     if bnorm == 0.0:
@@ -323,7 +328,7 @@ def _gmres(apply, prec, R, rtol, maxiter):
         y, *_ = np.linalg.lstsq(H[:k + 2, :k + 1], e1, rcond=None)
         est = np.linalg.norm(H[:k + 2, :k + 1] @ y - e1)
         X = sum(yi * z for yi, z in zip(y, Zs))
-        scale = bnorm + np.linalg.norm(X)
+        scale = bnorm + ROUNDING_FLOOR * np.linalg.norm(X) / rtol
         last = H[k + 1, k] <= 1e-14 * bnorm or k == maxiter - 1
         if est <= 0.5 * rtol * scale or last:
             res = np.linalg.norm(R - apply(X))

@@ -182,11 +182,12 @@ class Stein:
                              M=M, callback=cb, callback_type="pr_norm")
         self.iterations += count[0]
         if info != 0:
-            # Backward error, as in _mjls_lowrank._gmres: a residual relative
-            # to ‖R‖ alone is unreachable when ‖X‖ ≫ ‖R‖ (ρ(L) near 1).
-            res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b) + np.linalg.norm(x), 1e-300)
-            if not np.isfinite(res) or res > max(1e3 * rtol, 1e-9):
-                raise np.linalg.LinAlgError(f"GMRES did not converge (info={info}, backward error {res:.2e})")
+            # As in _mjls_lowrank._gmres: a residual relative to ‖R‖ alone is
+            # unreachable when ‖X‖ ≫ ‖R‖ (ρ(L) near 1), so rounding is allowed for.
+            res = np.linalg.norm(matvec(x) - b)
+            if not np.isfinite(res) or res > max(1e3 * rtol, 1e-9) * np.linalg.norm(b) \
+                    + _lr.ROUNDING_FLOOR * np.linalg.norm(x):
+                raise np.linalg.LinAlgError(f"GMRES did not converge (info={info}, residual {res:.2e})")
         return [sym(X) for X in split(x)]
 
 

@@ -190,14 +190,32 @@ def _search(m, game, tol, bracket, gamma0):
         return GammaSearch(game, lo, tol).run(hints=hints, guess=guess)
 
 
-def _certify(m, game, lo, hi, tol, G_hint=None):
+def _approach(game, lo, hi, K, G, tol, max_tests=16):
+    """The worst-case gain of a stabilizing solution within ~tol²/4 of the norm (bisection below hi)."""
+    if K is None or G is None or lo <= 0:
+        return K
+    goal = max(0.25 * tol * tol, 1e-10)
+    for _ in range(max_tests):
+        if hi / lo - 1 <= goal:
+            break
+        g = math.sqrt(lo * hi)
+        r = _ric.newton_test(game, g, G0=G, K0=K)
+        if r["feasible"]:
+            hi, G, K = g, r["G"], r["K"]
+        elif r["feasible"] is False:
+            lo = g
+        else:
+            break
+    return K
+
+
+def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
     """Certified bracket from the search's bracket (lo infeasible, hi feasible).
 
     Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
     (the closer the harder: the margin shrinks with the distance to the
-    norm).  Lower: a disturbance at lo, found by value iteration from the
-    last policy of the Newton test that broke down there; if lo is too close
-    to the norm for the iteration to break down in time, a little lower.
+    norm).  Lower: a disturbance at a target between lo and hi (then lower
+    ones), found by value iteration at the target.
     Returns (HinfCertificate, reason or None).
     """
     up = low = None
@@ -211,17 +229,33 @@ def _certify(m, game, lo, hi, tol, G_hint=None):
             if up is not None and up.passed:
                 break
         top = up.gamma if up is not None and up.passed else hi
-        floor = top / (1 + 0.98 * tol)
+        need, floor = top / (1 + tol), top / (1 + 0.98 * tol)
+        # First the cheap witness: the stationary worst-case gain of a
+        # stabilizing solution very close to the norm (its gain error shrinks
+        # like the square root of the distance), pulse w₀ then w = Kx.
+        K_near = _approach(game, lo, hi, K_hi, G_hint, tol)
+        if K_near is not None:
+            c = _cert.check_lower(m, K_near, (), game)
+            if c.passed:
+                low = c
+        steps = _cert.witness_steps(game)
         for target in (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor):
-            if target <= 0 or (low is not None and low.passed):
+            if target <= 0 or (low is not None and low.passed and low.gamma >= need):
                 break
             r = _ric.newton_test(game, target)
             if r["feasible"]:
                 continue
-            start = r.get("policy") or [np.zeros((game.m, game.n)) for _ in range(game.nu)]
-            c = _cert.lower_witness(game, m, target, start)
-            if c is not None and (low is None or c.gamma > low.gamma):
-                low = c
+            # Value iteration from the stabilizing gain at hi (its tail is well
+            # damped, so the residual bound is tight) and from the last policy
+            # of the broken Newton test (often fewer steps).
+            for start in (K_hi, r.get("policy")):
+                if start is None:
+                    continue
+                c = _cert.lower_witness(game, m, target, start, steps)
+                if c is not None and c.passed and (low is None or c.gamma > low.gamma):
+                    low = c
+                if low is not None and low.gamma >= need:
+                    break
     cert = _cert.HinfCertificate(up, low)
     if up is None or not up.passed:
         return cert, "no strict Theorem 5.3 certificate found for the upper bound"
@@ -305,7 +339,7 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, iters,
                                   time.perf_counter() - t0, dict(detail, reason=str(e))))
     t1 = time.perf_counter()
-    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"])
+    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"])
     detail["certificate_seconds"] = time.perf_counter() - t1
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
