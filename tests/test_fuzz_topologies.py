@@ -246,8 +246,10 @@ def test_fuzz_check_never_escapes_the_error_family(tmp_path, capsys):
     assert time.perf_counter() - t0 < 60.0
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_fuzzed_documents_through_the_api(capsys):
-    # the same property through meshflight.load(text=...): a Diagram or a MeshflightError, nothing else
+    # the same property through meshflight.load(text=...): a Diagram or a MeshflightError, nothing else,
+    # and no numpy RuntimeWarning printed on the way (issue 18, den = [1e-320, 1.0])
     import meshflight as mf
     for k, src, text in cases(150, SEED + 1):
         try:
