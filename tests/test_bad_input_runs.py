@@ -210,3 +210,12 @@ def test_linearize_weights_are_numbers(weight):
     d = mf.load(PRED)
     with pytest.raises(AnalysisError, match="weight of output 'e1.e'"):
         mf.linearize(d, outputs=[{"signal": "e1.e", "weight": weight}])
+
+
+@pytest.mark.parametrize("value, fragment", [
+    ("9" * 5000, "out of range"), ("[" * 3000 + "]" * 3000, "nested too deeply"),
+    ("[" * 30 + "]" * 30, "nested more than 12 levels"), ("[1,", "cannot read override value"),
+])
+def test_set_values_are_bounded(capsys, value, fragment):
+    # --set goes through the same strictness as the file: digits, nesting (issue 18, "Numbers", "deep nesting")
+    one_line(capsys, main(["check", PRED, "--set", f"vehicle.tau={value}"]), "--set vehicle.tau", fragment)

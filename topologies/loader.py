@@ -130,12 +130,21 @@ class _Lines:
 
 def parse_value(text: str) -> Any:
     """Parse the right-hand side of ``--set key=value`` as a TOML value (bare words are strings)."""
+    if len(text) > limits().max_file_bytes:
+        raise TopologyError(f"override value has {len(text)} characters (limit max_file_bytes)")
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        value = tomllib.loads(f"v = {text}")["v"]
+        check_depth(value, None)
+        return value
     except tomllib.TOMLDecodeError:
-        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", text):
-            return text
-        raise MeshflightError(f"cannot read override value {text!r} as TOML (numbers, [lists], \"strings\")") from None
+        pass
+    except ValueError as e:  # an integer beyond str -> int's digit limit
+        raise TopologyError(f"override value is out of range ({str(e).split(':')[0]})") from None
+    except RecursionError:
+        raise TopologyError("override value is nested too deeply") from None
+    if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", text):
+        return text
+    raise MeshflightError(f"cannot read override value {short(text)} as TOML (numbers, [lists], \"strings\")")
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
@@ -143,9 +152,12 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     out = {}
     for it in items or []:
         if "=" not in it:
-            raise MeshflightError(f"override {it!r} must read KEY=VALUE, e.g. vehicle.tau=0.2")
+            raise MeshflightError(f"override {short(it)} must read KEY=VALUE, e.g. vehicle.tau=0.2")
         k, v = it.split("=", 1)
-        out[k.strip()] = parse_value(v.strip())
+        try:
+            out[k.strip()] = parse_value(v.strip())
+        except MeshflightError as e:
+            raise TopologyError(f"--set {short(k.strip())}: {e.detail}") from None
     return out
 
 
