@@ -157,7 +157,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
         try:
             out[k.strip()] = parse_value(v.strip())
         except MeshflightError as e:
-            raise TopologyError(f"--set {short(k.strip())}: {e.detail}") from None
+            raise TopologyError(f"--set {k.strip()[:80]}: {e.detail}") from None
     return out
 
 
