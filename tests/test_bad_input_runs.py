@@ -219,3 +219,25 @@ def test_linearize_weights_are_numbers(weight):
 def test_set_values_are_bounded(capsys, value, fragment):
     # --set goes through the same strictness as the file: digits, nesting (issue 18, "Numbers", "deep nesting")
     one_line(capsys, main(["check", PRED, "--set", f"vehicle.tau={value}"]), "--set vehicle.tau", fragment)
+
+
+# -- hangs (issue 18, "Hangs") -------------------------------------------------------------------------------
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs a FIFO")
+def test_a_fifo_is_refused_without_blocking(tmp_path, capsys):
+    fifo = tmp_path / "topo.toml"
+    os.mkfifo(fifo)
+    t0 = time.perf_counter()
+    one_line(capsys, main(["check", str(fifo)]), "not a regular file")
+    assert time.perf_counter() - t0 < 5.0
+
+
+def test_a_huge_file_is_refused_before_parsing(tmp_path, capsys):
+    # tomllib needs ~25 s per 10 MB of dense arrays (issue 18); a file over max_file_bytes is not parsed at all
+    big = tmp_path / "big.toml"
+    big.write_text(open(GOOD).read() + "\n# " + "x" * limits().max_file_bytes + "\n")
+    t0 = time.perf_counter()
+    one_line(capsys, main(["check", str(big)]), "max_file_bytes")
+    assert time.perf_counter() - t0 < 5.0
+    with raised(max_file_bytes=2 * limits().max_file_bytes):
+        assert main(["check", str(big), "--json"]) == 0
+    capsys.readouterr()
