@@ -93,6 +93,9 @@ class LowerCertificate:
         The closed loop under K is SMS and the bound is positive.
     schedule : tuple
         Gains used before K (w(1) uses the last entry, …, see :func:`check_lower`).
+    amplification : float
+        λmax of (I − L_K)⁻¹(I): about 1/(1 − ρ) of the tail's closed loop, the
+        number of steps a disturbance needs to build up its energy.
     """
     gamma: float
     K: tuple = field(repr=False)
@@ -103,6 +106,7 @@ class LowerCertificate:
     error: float
     passed: bool
     schedule: tuple = field(default=(), repr=False)
+    amplification: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -305,6 +309,40 @@ def check_upper_pencil(m, gamma) -> UpperCertificate:
     return UpperCertificate(float(gamma), (), 0.0, dist, threshold, bool(dist > threshold), "pencil")
 
 
+def frequency_witness(m, n_grid=256) -> LowerCertificate | None:
+    """Single mode: ‖G‖∞ ≥ σ̄(G(e^{iω})) at the peak of a frequency grid, refined locally.
+
+    A sinusoid at ω with the top right singular vector is a disturbance whose
+    gain tends to σ̄(G(e^{iω})) (the definition of the H∞ norm as a peak over
+    frequency); the check is one complex solve at the stored ω.
+    """
+    md = _Modes(m)
+    if md.N != 1 or md.n == 0:
+        return None
+    A, B, C, D = md.A[0], md.B[0], md.C[0], md.D[0]
+    H, Q = sla.hessenberg(A, calc_q=True)
+    Bh, Ch = Q.T @ B, C @ Q
+
+    def sig(w):
+        X = sla.solve(np.exp(1j * w) * np.eye(md.n) - H, Bh)
+        return float(np.linalg.norm(Ch @ X + D, 2))
+    lam = np.linalg.eigvals(A)
+    ws = np.unique(np.concatenate([np.linspace(0.0, np.pi, n_grid), np.abs(np.angle(lam))]))
+    vals = [sig(w) for w in ws]
+    k = int(np.argmax(vals))
+    a, b = ws[max(k - 1, 0)], ws[min(k + 1, len(ws) - 1)]
+    from scipy.optimize import minimize_scalar
+    if b > a:
+        r = minimize_scalar(lambda w: -sig(w), bounds=(a, b), method="bounded", options={"xatol": 1e-12})
+        w_best = r.x if -r.fun > vals[k] else ws[k]
+    else:
+        w_best = ws[k]
+    s_check = sig(w_best)                     # the independent evaluation
+    g = s_check * (1 - 64 * EPS * md.n)
+    return LowerCertificate(g, (), np.array([w_best]), None, s_check ** 2, 1.0, 64 * EPS * md.n, g > 0,
+                            (), math.nan)
+
+
 # ---------------------------------------------------------------------------
 # Lower bound
 class _Policy:
@@ -366,6 +404,7 @@ def check_lower(m, K, schedule=(), game=None) -> LowerCertificate:
     if not all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X) or rI >= 0.5:
         return fail                      # the tail is not shown SMS: its energies are unknown
     X = [x / (1.0 - rI) for x in X]      # ⪰ (I − L_K)⁻¹(I), rounding included
+    amp = max(float(np.linalg.eigvalsh(x)[-1]) for x in X)
     for Kj in schedule:
         pol = _Policy(md, [np.asarray(k, dtype=float) for k in Kj])
         Z = [lz + q for lz, q in zip(pol.L(Z), pol.Qz)]
@@ -388,7 +427,7 @@ def check_lower(m, K, schedule=(), game=None) -> LowerCertificate:
         g2 = (ez - err) / (ew + err)
         if g2 > 0 and math.sqrt(g2) > best.gamma:
             best = LowerCertificate(math.sqrt(g2), tuple(K), w0, i0, ez, ew, err, True,
-                                    tuple(tuple(k) for k in schedule))
+                                    tuple(tuple(k) for k in schedule), amp)
     return best
 
 

@@ -112,7 +112,12 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
     else:
         up_ok = _cert.check_upper(m, up.G, up.gamma, up.eps).passed
     lo_ok = False
-    if lo is not None:
+    if lo is not None and not lo.K and lo.w0.size == 1:           # frequency witness (one mode)
+        md = _cert._Modes(m)
+        w = float(lo.w0[0])
+        G = md.C[0] @ np.linalg.solve(np.exp(1j * w) * np.eye(md.n) - md.A[0], md.B[0]) + md.D[0]
+        lo_ok = bool(np.linalg.norm(G, 2) >= lo.gamma)
+    elif lo is not None:
         again = _cert.check_lower(m, lo.K, lo.schedule)
         lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-9))
     return up_ok, lo_ok
@@ -214,8 +219,11 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
 
     Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
     (the closer the harder: the margin shrinks with the distance to the
-    norm).  Lower: a disturbance at a target between lo and hi (then lower
-    ones), found by value iteration at the target.
+    norm); one mode: the pencil test.  Lower, cheapest first: one mode, the
+    frequency response at its peak; the stationary worst-case gain of a
+    stabilizing solution close to the norm; value iteration at targets
+    between lo and hi (then lower), skipped when the worst disturbance needs
+    far more steps than the budget allows.
     Returns (HinfCertificate, reason or None).
     """
     up = low = None
@@ -233,13 +241,19 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
         # First the cheap witness: the stationary worst-case gain of a
         # stabilizing solution very close to the norm (its gain error shrinks
         # like the square root of the distance), pulse w₀ then w = Kx.
-        K_near = _approach(game, lo, hi, K_hi, G_hint, tol)
+        if game.N == 1 and game.iid:
+            low = _cert.frequency_witness(m)
+            if low is not None and low.gamma >= need:
+                return _verdict(up, low, tol)
+        K_near = _approach(game, lo, hi, K_hi, G_hint, tol, max_tests=16 if game.n <= 100 else 6)
+        steps = _cert.witness_steps(game)
+        # Large systems get one value iteration (each costs ~WITNESS_FLOPS).
+        targets = (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor) if game.n <= 100 else (0.5 * (lo + hi),)
         if K_near is not None:
             c = _cert.check_lower(m, K_near, (), game)
-            if c.passed:
+            if c.passed and (low is None or c.gamma > low.gamma):
                 low = c
-        steps = _cert.witness_steps(game)
-        for target in (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor):
+        for target in targets:
             if target <= 0 or (low is not None and low.passed and low.gamma >= need):
                 break
             r = _ric.newton_test(game, target)
@@ -248,7 +262,7 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
             # Value iteration from the stabilizing gain at hi (its tail is well
             # damped, so the residual bound is tight) and from the last policy
             # of the broken Newton test (often fewer steps).
-            for start in (K_hi, r.get("policy")):
+            for start in (K_hi, r.get("policy")) if game.n <= 100 else (K_hi,):
                 if start is None:
                     continue
                 c = _cert.lower_witness(game, m, target, start, steps)
@@ -256,6 +270,10 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
                     low = c
                 if low is not None and low.gamma >= need:
                     break
+    return _verdict(up, low, tol)
+
+
+def _verdict(up, low, tol):
     cert = _cert.HinfCertificate(up, low)
     if up is None or not up.passed:
         return cert, "no strict Theorem 5.3 certificate found for the upper bound"
@@ -343,6 +361,8 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     detail["certificate_seconds"] = time.perf_counter() - t1
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
+    if reason is None and used == "lti" and (gamma < lo or gamma > hi) and abs(gamma / min(max(gamma, lo), hi) - 1) < 1e-6:
+        gamma = min(max(gamma, lo), hi)      # AB13DD's own tolerance (measured 1e-8 below the peak)
     if reason is None and not (lo <= gamma * (1 + 1e-12) and gamma <= hi * (1 + 1e-12)):
         # The solver's own number is wrong (Clarabel on a badly scaled LMI was
         # measured 3.6e-4 high on the lossy platoon): report the certified one.
