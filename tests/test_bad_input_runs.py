@@ -241,3 +241,17 @@ def test_a_huge_file_is_refused_before_parsing(tmp_path, capsys):
     with raised(max_file_bytes=2 * limits().max_file_bytes):
         assert main(["check", str(big), "--json"]) == 0
     capsys.readouterr()
+
+
+def test_billion_laughs_ssd_is_one_line(tmp_path, capsys):
+    # nine levels of ten-fold entity expansion (10^9 "lol"s) in the component name of the XXE sample:
+    # libxml2 stops the amplification; that must reach the user as one line with the file and line
+    xxe = os.path.join(os.path.dirname(__file__), "resources", "bad_inputs", "xxe.ssd")
+    lol = ('<!DOCTYPE x [<!ENTITY a "lollollollollollollollollollol">'
+           + "".join(f'<!ENTITY {chr(98 + i)} "' + f"&{chr(97 + i)};" * 10 + '">' for i in range(9)) + "]>")
+    text = open(xxe).read().replace('<!DOCTYPE x [<!ENTITY e SYSTEM "file:///etc/hostname">]>', lol)
+    path = tmp_path / "laughs.ssd"
+    path.write_text(text.replace('name="&e;"', 'name="&j;"'))
+    t0 = time.perf_counter()
+    one_line(capsys, main(["check", str(path)]), str(path), "cannot read this .ssd file")
+    assert time.perf_counter() - t0 < 10.0
