@@ -18,7 +18,7 @@ import pytest
 import meshflight as mf
 from meshflight.cli import main
 from meshflight.components.limits import limits, raised
-from meshflight.errors import AnalysisError, MeshflightError, SimulationError, TopologyError
+from meshflight.errors import AnalysisError, SimulationError, TopologyError
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 PRED = os.path.join(ROOT, "topologies", "thesis", "ch2_predecessor.toml")
