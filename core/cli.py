@@ -255,13 +255,13 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_export_fmu(args) -> int:
-    from meshflight.fmus.cli_commands import export_fmu_command
+    from meshflight.export_cmd import export_fmu_command
     check_output_file(args.output)
     return export_fmu_command(args)
 
 
 def cmd_export_ssp(args) -> int:
-    from meshflight.fmus.cli_commands import export_ssp_command
+    from meshflight.export_cmd import export_ssp_command
     check_output_file(args.output)
     return export_ssp_command(args)
 

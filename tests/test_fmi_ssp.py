@@ -176,7 +176,7 @@ def test_ssp_unit_mismatch_is_an_fmu_error(tmp_path, ssp_file):
 
 
 def test_cli_command_functions(tmp_path, capsys):
-    from meshflight.fmus.cli_commands import export_fmu_command, export_ssp_command
+    from meshflight.export_cmd import export_fmu_command, export_ssp_command
     f = tmp_path / "v1.fmu"
     ns = argparse.Namespace(topology=str(TOPO), block="v1", output=str(f), fmi_version=2, interface="cs",
                             set=["vehicle.tau=0.2"])

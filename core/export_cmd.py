@@ -1,5 +1,8 @@
 """The ``export-fmu`` and ``export-ssp`` subcommands (wired into ``meshflight.cli`` by the CLI module).
 
+Command-line presentation lives in the face; the FMI layer (:mod:`meshflight.fmus`)
+only exports.  (Moved here from ``meshflight.fmus.cli_commands``, issue 12.)
+
 Both take an argparse Namespace and return an exit code; errors are raised
 as :class:`~meshflight.errors.MeshflightError`, which the CLI prints as one
 line with exit status 2.
@@ -14,7 +17,8 @@ from meshflight.components.errors import FMUError
 
 
 def _load(args: argparse.Namespace):
-    from meshflight.topologies.loader import load, parse_overrides
+    from meshflight import load  # the face's load: SSP and FMU support registered
+    from meshflight.topologies import parse_overrides
     return load(args.topology, overrides=parse_overrides(getattr(args, "set", None)))
 
 
@@ -24,7 +28,7 @@ def export_fmu_command(args: argparse.Namespace) -> int:
     Exports block ``BLOCK`` of the topology, with the topology's
     ``sample_time`` as the co-simulation step, and prints the FMU path.
     """
-    from .export import export_fmu
+    from meshflight.fmus.export import export_fmu
     d = _load(args)
     if args.block not in d.blocks:
         raise FMUError(f"no block {args.block!r} in the topology (blocks: {', '.join(d.blocks)})",
@@ -40,7 +44,7 @@ def export_fmu_command(args: argparse.Namespace) -> int:
 
 def export_ssp_command(args: argparse.Namespace) -> int:
     """``meshflight export-ssp TOPO -o F.ssp [--set K=V]``: the topology and its FMUs as SSP 1.0."""
-    from .ssp import export_ssp
+    from meshflight.fmus.ssp import export_ssp
     d = _load(args)
     out = args.output or f"{d.name}.ssp"
     export_ssp(d, out)
