@@ -431,7 +431,10 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                     sig = plan.signals()
             if not finite:
                 bad = _first_nonfinite(eng, sig)
-                raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s", file=d.source,
+                hint = ("; the exact method advances the LTI blocks as one system, so the signal named may not be "
+                        "the cause: --method blockwise names the block that diverges first"
+                        if eng.method == "exact" else "")
+                raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s{hint}", file=d.source,
                                       block=bad.split(".")[0], port=bad.split(".")[1])
             if writer is not None:
                 writer.write_step(t, rec[k], thetas[k])
