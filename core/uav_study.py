@@ -236,7 +236,9 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")
 
     def tick(k, n, row):
-        say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g}, {row['tests']} tests, {row['seconds']:.1f} s")
+        lo, hi = row.get("bracket", (float("nan"), float("nan")))
+        say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g} ({row['status']}, certified "
+            f"[{lo:.5g}, {hi:.5g}]), {row['tests']} tests, {row['seconds']:.1f} s")
     rows = ua.loss_curve(m, ps, tol=tol, workers=min(2, os.cpu_count() or 1), progress=tick)
     lap("hinf_sweep", t0)
     cross = ua.crossover(rows)
@@ -299,6 +301,12 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                       f"bisection of Appendix C (relative tolerance {tol:g})"
                       + ("; the X marks are slycot's single-mode H∞ norms at p = 0 and p = 1." if refs else
                          " (quick run: no slycot cross-check).")
+                      + ("\n\nEach γ is certified from above by matrices satisfying the strict Theorem 5.3 "
+                         "inequality (the 'certified upper' column). The lower end is certified by an explicit "
+                         "disturbance; for this formation the worst-case closed loop at the norm is within "
+                         "~1e-6 of marginal, so the disturbances found in the time budget prove only the "
+                         "'certified lower' column and such points are flagged 'numerical_trouble' (see "
+                         "docs/api.md).")
                       + (f"\n\nAbove p ≈ {cross:.3f} the formation does worse than with no leader information "
                          f"(thesis: about 0.50)." if cross is not None else
                          "\n\nNo crossover with γ(1) was found on this grid.")),
@@ -307,8 +315,10 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                          "γ(1), Riccati": P(g1), "γ(1), slycot": P(refs["p1"]) if refs else None,
                          "γ(1)/γ(0)": P(g1 / g0), "crossover p (thesis ≈ 0.50)": P(cross) if cross else None,
                          "sweep points": len(ps), "sweep time, s": timings["hinf_sweep"]},
-                tables=[("normalized H∞ performance", ["p", "γ", "γ/γ(0)", "Riccati tests"],
-                         [[P(r["p"]), P(r["gamma"]), P(r["normalized"]), r["tests"]] for r in rows])],
+                tables=[("normalized H∞ performance",
+                         ["p", "γ", "γ/γ(0)", "certified lower", "certified upper", "status", "Riccati tests"],
+                         [[P(r["p"]), P(r["gamma"]), P(r["normalized"]), P(r["bracket"][0]), P(r["bracket"][1]),
+                           r["status"], r["tests"]] for r in rows])],
                 figures=[("fig6_9_loss.png", "normalized H∞ performance vs packet loss rate (Fig 6.9)")],
                 key="packet_loss", data={"rows": rows, "reference_norms": refs}),
     ]
@@ -320,6 +330,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
             "figures": [fig(f) for f in ("fig6_5_propagation.png", "fig6_6_7_time_responses.png",
                                          "lossy_run.png", "fig6_9_loss.png")],
             "log": log, "propagation": prop, "propagation_sampled": prop_s, "T_lp": tlp, "peaks": peaks,
-            "hinf": [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"]} for r in rows],
+            "hinf": [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "status": r["status"],
+                      "bracket": r["bracket"]} for r in rows],
             "reference_norms": refs, "crossover": cross, "states": m.n_states, "policy": policy,
             "timings": timings}

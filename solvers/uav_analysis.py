@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -187,6 +188,7 @@ def reference_norms(m) -> dict:
 
 def _curve_chunk(mats, ps, tol, method, progress=None, offset=0, total=None):
     """Serial, warm-started H∞ points of an i.i.d. two-mode MJLS (mode 0 = lost, 1 = received)."""
+    from .hinf import HinfWarning
     from .mjls import MJLS, hinf_norm
     A, B, C, D, dt = mats
     rows: list[dict] = []
@@ -204,9 +206,12 @@ def _curve_chunk(mats, ps, tol, method, progress=None, offset=0, total=None):
         elif good:
             kw["gamma0"] = good[-1]["gamma"]
         t0 = time.perf_counter()
-        info = hinf_norm(mp, method=method, tol=tol, return_info=True, **kw)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", HinfWarning)     # the row's status and bracket carry it
+            info = hinf_norm(mp, method=method, tol=tol, **kw)
         row = {"p": float(p), "gamma": float(info.gamma), "tests": int(info.iterations), "status": info.status,
-               "method": info.method, "seconds": time.perf_counter() - t0, "states": mp.n_states}
+               "bracket": list(info.bracket), "method": info.method, "seconds": time.perf_counter() - t0,
+               "states": mp.n_states}
         rows.append(row)
         if progress is not None:
             progress(offset + k + 1, total or len(ps), row)
