@@ -226,9 +226,11 @@ def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "ricc
     mode probabilities depend on p.  Points run serially with warm starts:
     :func:`~meshflight.solvers.mjls.hinf_norm` gets a bracket extrapolated
     from the previous points (log-quadratic), which the search tests but
-    never trusts.  With ``workers > 1`` the grid is cut into that many
-    contiguous pieces, each swept (warm-started) in its own process — the
-    Riccati kernels run single-threaded, so two processes use two cores.
+    never trusts.  The grid is cut into contiguous pieces that depend on the
+    points only (:func:`~meshflight.solvers.sweep._pieces`), each swept with
+    warm starts; ``workers > 1`` runs the pieces in that many processes (the
+    Riccati kernels are single-threaded, so two processes use two cores) and
+    gives the same rows as ``workers=1``, bit for bit.
 
     Parameters
     ----------
@@ -252,15 +254,21 @@ def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "ricc
         raise AnalysisError("loss_curve: needs the two-mode i.i.d. MJLS of one Bernoulli channel")
     ps = [float(p) for p in ps]
     mats = (list(m.A), list(m.B), list(m.C), list(m.D), m.dt)
-    workers = max(1, min(int(workers), len(ps)))
+    from .sweep import _pieces
+    # Pieces depend on the points only (sweep._pieces), so any worker count
+    # gives the same rows bit for bit.
+    pieces = _pieces(ps)
+    workers = max(1, min(int(workers), len(pieces)))
     if workers == 1:
-        rows = _curve_chunk(mats, ps, tol, method, progress)
+        rows, done = [], 0
+        for q in pieces:
+            rows += _curve_chunk(mats, q, tol, method, progress, offset=done, total=len(ps))
+            done += len(q)
     else:
         from concurrent.futures import ProcessPoolExecutor
-        cuts = np.array_split(np.arange(len(ps)), workers)
         rows, done = [], 0
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = [pool.submit(_curve_chunk, mats, [ps[i] for i in c], tol, method) for c in cuts]
+            futs = [pool.submit(_curve_chunk, mats, q, tol, method) for q in pieces]
             for f in futs:
                 part = f.result()
                 rows.extend(part)
