@@ -337,10 +337,11 @@ def frequency_witness(m, n_grid=256) -> LowerCertificate | None:
         w_best = r.x if -r.fun > vals[k] else ws[k]
     else:
         w_best = ws[k]
-    s_check = sig(w_best)                     # the independent evaluation
-    g = s_check * (1 - 64 * EPS * md.n)
-    return LowerCertificate(g, (), np.array([w_best]), None, s_check ** 2, 1.0, 64 * EPS * md.n, g > 0,
-                            (), math.nan)
+    s_check = sig(w_best)
+    # Two solvers of the same complex system differed by 5e-13 relative on the
+    # lossy platoon (ω near an eigenvalue of A); 1e-9 leaves room for any check.
+    g = s_check * (1 - 1e-9)
+    return LowerCertificate(g, (), np.array([w_best]), None, s_check ** 2, 1.0, 1e-9, g > 0, (), math.nan)
 
 
 # ---------------------------------------------------------------------------

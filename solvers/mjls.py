@@ -32,6 +32,7 @@ __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate"
            "second_moment_radius", "verify_certificate"]
 
 _PROB_TOL = 1e-9
+MAX_ENTRY = 1e150      # a product of two entries must stay finite (1e308)
 
 
 def _as_mats(name, mats, n_modes=None):
@@ -39,11 +40,12 @@ def _as_mats(name, mats, n_modes=None):
         mats = [mats]
     out = []
     for j, M in enumerate(mats):
-        if np.iscomplexobj(M):
-            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) is complex; an MJLS has real matrices")
         try:
-            M = np.array(M, dtype=float)
-        except (TypeError, ValueError) as e:
+            M = np.array(M)
+            if np.iscomplexobj(M):
+                raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) is complex; an MJLS has real matrices")
+            M = M.astype(float)
+        except (TypeError, ValueError, AttributeError) as e:
             raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) is not a numeric matrix: {e}") from None
         if M.ndim == 1:
             M = M.reshape(1, -1) if name in ("C",) else M.reshape(-1, 1)
@@ -51,6 +53,9 @@ def _as_mats(name, mats, n_modes=None):
             raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) must be a matrix, got shape {M.shape}")
         if not np.all(np.isfinite(M)):
             raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) has non-finite entries")
+        if M.size and np.abs(M).max() > MAX_ENTRY:
+            raise MeshflightError(f"MJLS: {name}[{j}] (mode {j}) has an entry of magnitude {np.abs(M).max():.3g}, "
+                                  f"beyond {MAX_ENTRY:g}: its products overflow; rescale the signals' units")
         out.append(M)
     if not out:
         raise MeshflightError(f"MJLS: {name} is empty: give one matrix per mode")

@@ -258,3 +258,22 @@ def test_mjls_rejects_bad_dt(bad):
 def test_mjls_rejects_complex_matrices():
     with pytest.raises(mf.MeshflightError, match="complex"):
         MJLS([np.eye(1) * 0.5j], [np.ones((1, 1))], [np.ones((1, 1))], [np.zeros((1, 1))], [1.0])
+
+
+def test_lti_frequency_witness_is_checked(platoon):
+    """p = 0: one mode; the lower end is σ̄(G(e^{iω})) at the peak, checked by a fresh solve."""
+    mp = with_loss_probability(platoon["hold"], 0.0)
+    r = hinf_norm(mp)
+    _assert_certified(mp, r)
+    assert r.certificate.upper.kind == "pencil"
+    bad = dataclasses.replace(r.certificate.lower, gamma=r.certificate.lower.gamma * 1.001)
+    assert H.verify_certificate(mp, dataclasses.replace(r.certificate, lower=bad))[1] is False
+    import control as ct
+    assert float(r) == pytest.approx(float(ct.norm(mp.mode(1), p="inf")), rel=1e-4)     # slycot AB13DD
+
+
+@pytest.mark.parametrize("bad", [[[1.0, 2.0], [3.0]], 1e300])
+def test_mjls_rejects_ragged_and_huge_matrices(bad):
+    A = bad if isinstance(bad, list) else [[bad]]
+    with pytest.raises(mf.MeshflightError, match="MJLS"):
+        MJLS([A], [np.ones((1, 1))], [np.ones((1, 1))], [np.zeros((1, 1))], [1.0])
