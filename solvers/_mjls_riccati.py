@@ -419,8 +419,11 @@ def newton_test(game: Game, gamma: float, G0=None, K0=None, rtol=1e-10, maxit=60
         except (np.linalg.LinAlgError, ValueError) as e:
             return _undecided(f"Newton step: Stein solve failed: {e}", it, inner)
         # R ⪰ 0 at every iterate (convexity), so dG = (I − L)⁻¹R ⪰ 0 when ρ(L) < 1.
+        gscale = max(1.0, max(np.abs(g).max() for g in G))
         for d in dG:
             shift = 1e-6 * max(1.0, np.abs(d).max()) + 1e-12 * scale   # well above the solve's error
+            if np.all(np.isfinite(d)) and np.abs(d).max() <= 1e-9 * gscale:
+                continue        # a step at the rounding level of G: converged, its sign means nothing
             if not np.all(np.isfinite(d)) or not is_pd(d + shift * np.eye(n)):
                 return dict(feasible=False, G=None, reason="Newton increment indefinite: closed loop not SMS",
                             newton=it, inner=inner, policy=policy)

@@ -245,8 +245,9 @@ def test_h2_norm_scales_instead_of_overflowing():
     A = [np.diag([0.5, 0.9]), np.diag([0.7, 0.2])]
     C, D = [np.ones((1, 2))] * 2, [np.zeros((1, 1))] * 2
     base = h2_norm(MJLS(A, [np.ones((2, 1))] * 2, C, D, [0.3, 0.7], 0.1))
-    big = h2_norm(MJLS(A, [1e200 * np.ones((2, 1))] * 2, C, D, [0.3, 0.7], 0.1))
-    assert big == pytest.approx(1e200 * base, rel=1e-12)                     # ‖αB‖₂ = α‖B‖₂
+    # Unscaled, Bᵀ(CᵀC-Gramian)B would be ~1e500: ‖(αB, βC)‖₂ = αβ‖(B, C)‖₂ (D = 0).
+    big = h2_norm(MJLS(A, [1e150 * np.ones((2, 1))] * 2, [1e100 * c for c in C], D, [0.3, 0.7], 0.1))
+    assert big == pytest.approx(1e250 * base, rel=1e-12)
 
 
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), "x", True])
