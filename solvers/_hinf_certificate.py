@@ -268,6 +268,8 @@ def upper_certificate(game, m, gamma, G_hint=None) -> UpperCertificate | None:
     s = max(float(np.diag(Li)[:md.n].max()) for Li in L) if md.n else 1.0
     s = s if s > 0 else 1.0
     for eps in EPS_LADDER:
+        # Cold start: warm starts from the unperturbed solution (below the
+        # perturbed one in theory) lost the 9-UAV certificates at p = 0.02, 0.5.
         r = _ric.newton_test(game.perturbed(eps * s * np.eye(md.n)), gamma, rtol=1e-14)
         if not r["feasible"]:
             continue

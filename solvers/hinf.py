@@ -41,8 +41,9 @@ class HinfResult(float):
     Attributes
     ----------
     gamma : float
-        The norm (``inf`` when not SMS); with ``numerical_trouble`` the best
-        certified upper bound (``inf`` if none).
+        The norm (``inf`` when not SMS); with ``numerical_trouble`` the
+        method's value (within the bracket when its upper end is certified),
+        which is not proven: only ``bracket`` is.
     bracket : tuple of float
         (γ_lo, γ_hi): certified lower and upper bounds.
     status : str
@@ -245,6 +246,8 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
             low = _cert.frequency_witness(m)
             if low is not None and low.gamma >= need:
                 return _verdict(up, low, tol)
+        # (On the 9-UAV MJLS six bisections raise the stationary witness from
+        # 16 to 82 at p = 0.5, where the norm is 111.8; more do not help.)
         K_near = _approach(game, lo, hi, K_hi, G_hint, tol, max_tests=16 if game.n <= 100 else 6)
         steps = _cert.witness_steps(game)
         # Large systems get one value iteration (each costs ~WITNESS_FLOPS).
@@ -324,7 +327,8 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         ``.certificate``.  ``inf`` with status ``not_sms`` when the system
         is not SMS.  Status ``numerical_trouble`` (and an
         :class:`HinfWarning`) when the bracket could not be certified to
-        ``tol``: then γ is the certified upper bound, ``inf`` if none.
+        ``tol``: then only ``bracket`` is proven (an end that could not be
+        proven is 0 or ``inf``) and γ is the method's unproven value.
     """
     from .mjls import _fast_sms
     if method not in ("auto", "lmi", "riccati"):
@@ -374,11 +378,13 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     if reason is None:
         return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)
     detail["reason"] = reason
-    return _refuse(HinfResult(hi, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
+    # The number is the method's own (inside the bracket when the upper end is
+    # certified, else not proven at all); the bracket says what was proven.
+    best = gamma if lo <= gamma <= hi else hi
+    return _refuse(HinfResult(best, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
 
 
 def _refuse(res: HinfResult) -> HinfResult:
-    warnings.warn(f"hinf_norm: {res.detail.get('reason')}; returning the certified upper bound "
-                  f"{float(res):.6g} with status 'numerical_trouble' (bracket {res.bracket})",
-                  HinfWarning, stacklevel=3)
+    warnings.warn(f"hinf_norm: {res.detail.get('reason')}; returning {float(res):.6g} with status "
+                  f"'numerical_trouble': only the bracket {res.bracket} is certified", HinfWarning, stacklevel=3)
     return res

@@ -389,8 +389,9 @@ def _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, h
 def _closed_loop_norm(plant, ctrl, hinf_method, bracket):
     """‖closed loop‖∞ by hinf_norm (the independent check), with a note when not certified to tol.
 
-    A ``numerical_trouble`` answer is still a certified upper bound, which is
-    what a performance check needs; the note says so.
+    For a ``numerical_trouble`` answer the certified upper end of its
+    bracket is used (what a performance check needs; ``inf`` if none), and
+    the note says so.
     """
     import warnings
 
@@ -401,8 +402,8 @@ def _closed_loop_norm(plant, ctrl, hinf_method, bracket):
         r = hinf_norm(cl_sys, method=hinf_method, bracket=bracket)
     if r.status in ("success", "not_sms"):
         return float(r), ""
-    return float(r), (f"closed-loop norm not certified to tol ({r.detail.get('reason')}); "
-                      f"its certified upper bound is used")
+    return float(r.bracket[1]), (f"closed-loop norm not certified to tol ({r.detail.get('reason')}); "
+                                 f"its certified upper bound {r.bracket[1]:.6g} is used")
 
 
 def _full_controller(plant, idx, Ac, Bc, Cc) -> MJLSControllerMatrices:
