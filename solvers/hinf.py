@@ -23,6 +23,7 @@ from meshflight.components.errors import MeshflightError
 
 from . import _hinf_certificate as _cert
 from . import _mjls_riccati as _ric
+from . import _sms
 from ._hinf_search import GammaSearch
 
 __all__ = ["HinfResult", "hinf_norm", "verify_certificate"]
@@ -330,7 +331,6 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         ``tol``: then only ``bracket`` is proven (an end that could not be
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
-    from .mjls import _fast_sms
     if method not in ("auto", "lmi", "riccati"):
         raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
     if not (isinstance(tol, (int, float)) and 0 < tol < 1):
@@ -339,7 +339,7 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     if m.n_states == 0:
         return _static(m, t0)
     game = _game(m)
-    if not _fast_sms(m, game):
+    if not _sms.fast_sms(m, game):
         return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
                           time.perf_counter() - t0, dict(reason="not second-moment stable"))
     detail, iters = {}, 0

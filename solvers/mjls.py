@@ -25,7 +25,10 @@ from meshflight.components.errors import AnalysisError, MeshflightError, SolverE
 
 from . import _mjls_riccati as _ric
 from . import _mjls_structure as _st
-from ._mjls_structure import DENSE_SMS
+from . import _sms
+from ._sms import NEAR_ONE, SMS_MARGIN  # noqa: F401  (re-exported: sms' margins)
+from ._sms import fast_sms as _fast_sms
+from . import hinf as _hinf
 from .hinf import HinfResult, hinf_norm, verify_certificate
 
 __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
@@ -244,7 +247,6 @@ class MJLS:
 
 # ---------------------------------------------------------------------------
 # Second-moment stability
-SMS_MARGIN = 1e-9     # SMS iff radius < 1 − SMS_MARGIN (marginal systems are not SMS)
 
 
 def second_moment_radius(m: MJLS, use_structure: bool = True) -> float:
@@ -360,81 +362,15 @@ def sms(m: MJLS, certificate: bool = False):
     """
     if m.n_states == 0:
         return (True, 0.0, SMSCertificate("success", [], math.inf, "no states")) if certificate else (True, 0.0)
-    r = second_moment_radius(m)
-    stable = bool(r < 1.0 - SMS_MARGIN)
-    if stable and r > 1.0 - NEAR_ONE:
-        stable = _lyapunov_certified(m)
+    stable, r = _sms.verdict(m)
     if certificate:
         return stable, r, _sms_lmi(m)
     return stable, r
 
 
-NEAR_ONE = 1e-6       # radii this close to 1 need a Lyapunov certificate to count as SMS
-
-
-def _lyapunov_certified(m: MJLS) -> bool:
-    """SMS near ρ = 1, decided by a Lyapunov certificate checked independently.
-
-    X − L(X) = I is solved and its residual E = X − L(X) − I computed with
-    plain products; X ≻ 0 and ‖E‖₂ < 1/2 give X − L(X) ⪰ I/2 ≻ 0, the
-    Lyapunov inequality of Theorems 5.1/5.2.  When the test fails the
-    radius is too close to 1 to decide, and the system is not reported SMS
-    (with a warning).
-    """
-    import warnings
-    modes = m._active()
-    A = [m.A[j] for j in modes]
-    p = np.array([m.P[0, j] for j in modes]) if m.is_iid else None
-    X = _ric.lyapunov_solution(A, None if m.is_iid else m.P, p, m.is_iid)
-    ok = False
-    if X is not None and all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X):
-        if m.is_iid:
-            LX = [sum(pj * a.T @ X[0] @ a for pj, a in zip(p, A))]
-        else:
-            LX = [a.T @ sum(m.P[i, j] * X[j] for j in range(m.n_modes)) @ a for i, a in enumerate(A)]
-        res = max(np.linalg.norm(_ric.sym(x - lx) - np.eye(m.n_states), 2) for x, lx in zip(X, LX))
-        ok = bool(res < 0.5)
-    if not ok:
-        warnings.warn("sms: the second-moment radius is within 1e-6 of 1 and no Lyapunov certificate "
-                      "could be verified; reported as not SMS (undecided)", RuntimeWarning, stacklevel=3)
-    return ok
-
-
-def _fast_sms(m: MJLS, game=None) -> bool:
-    """SMS by the Lyapunov equation when it is cheaper than the radius.
-
-    X − L(X) = I has a positive definite solution iff ρ(L) < 1, and then
-    L(X) = X − I ⪯ (1 − 1/λmax(X)) X gives ρ ≤ 1 − 1/λmax(X) ≤ 1 − 1/‖X‖_F
-    (L positive).  So ‖X‖_F < 1/SMS_MARGIN certifies the margin of
-    :func:`sms`; a larger X is decided by the radius itself.
-    """
-    if m.n_modes * m.n_states ** 2 <= DENSE_SMS:
-        return sms(m)[0]
-    modes = m._active()
-    n = m.n_states
-    with _ric.blas_threads(_ric.threads_for(n)):
-        try:
-            if game is not None and game.lowrank is not None:
-                X = [game.lowrank.solve(None, np.eye(n), rtol=1e-10)[0]]
-            elif m.is_iid:
-                X = _ric.lyapunov_solution([m.A[j] for j in modes], None, [m.P[0, j] for j in modes], True)
-            else:
-                X = _ric.lyapunov_solution(list(m.A), m.P, None, False)
-        except (StopIteration, np.linalg.LinAlgError, ValueError):
-            X = None
-        # Inside the single-thread block: a threaded Cholesky took 27 ms CPU, not 0.3 (n = 139, loaded cores).
-        pd = X is not None and all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X)
-    if not pd:
-        return False
-    if max(np.linalg.norm(x) for x in X) < 1.0 / SMS_MARGIN:
-        return True
-    return sms(m)[0]
-
-
 def _riccati_game(m: MJLS):
     """The disturbance game of C.16 (coupled form for general P) on the active modes."""
-    from .hinf import _game
-    return _game(m)
+    return _hinf._game(m)
 
 
 # ---------------------------------------------------------------------------

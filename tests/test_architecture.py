@@ -39,12 +39,9 @@ ALLOWED = {
 }
 
 
-#: cycles still to be broken (issue 12), tolerated only within these module sets: the MJLS class and
-#: its H-infinity module (hinf.hinf_norm calls mjls._fast_sms; being split by the work on
-#: solvers/mjls.py).  Any other cycle fails.
-KNOWN_CYCLES = [
-    {"meshflight.solvers.mjls", "meshflight.solvers.hinf"},
-]
+#: cycles still to be broken (issue 12), tolerated only within these module sets (none left: the
+#: mjls <-> hinf cycle went when the SMS verdict moved to solvers/_sms.py).  Any cycle fails.
+KNOWN_CYCLES: list[set] = []
 
 
 # -- the checker -----------------------------------------------------------------------------------
