@@ -88,9 +88,18 @@ def _positive(text: str) -> float:
     return v
 
 
+def _one_line(message: str) -> str:
+    """The message on one line: newlines become spaces, other control and line-breaking characters
+    (``\\r``, ``\\x0b``, ``\\x85``, ``\\u2028`` ... from a key or value in the input) are escaped."""
+    message = str(message).replace("\n", " ")
+    if message.isprintable():
+        return message
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in message)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2
-        sys.stderr.write(f"meshflight: error: {message}\n")
+        sys.stderr.write(f"meshflight: error: {_one_line(message)}\n")
         sys.exit(EXIT_USAGE)
 
 
@@ -337,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         _apply_limits(args)
         rc = COMMANDS[args.command](args)
     except MeshflightError as e:
-        msg = str(e).replace("\n", " ")
+        msg = _one_line(str(e))
         sys.stderr.write(f"meshflight: error: {msg}\n")
         return EXIT_USAGE
     except Terminated as e:
@@ -359,7 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # an internal error: say so on one line, keep the trace for debugging
         if os.environ.get("MESHFLIGHT_DEBUG"):
             traceback.print_exc()
-        sys.stderr.write(f"meshflight: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+        first = _one_line(str(e).splitlines()[0]) if str(e).strip() else ""
+        sys.stderr.write(f"meshflight: internal error: {type(e).__name__}: {first}"
                          " (set MESHFLIGHT_DEBUG=1 for the traceback)\n")
         return 1
     finally:
