@@ -145,13 +145,14 @@ def _digits(v: int) -> int:
     return d + 1
 
 
-def _short(v: Any, n: int = 60) -> str:
+def _short(v: Any, n: int = 60, unprintable=lambda v: type(v).__name__) -> str:
+    """A repr of ``v`` of at most ``n`` characters; a huge int is described, never converted to decimal."""
     if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 64:
         return f"an integer of {_digits(v)} digits"
     try:
         r = repr(v)
     except (ValueError, RecursionError):
-        return type(v).__name__
+        return unprintable(v)
     return r if len(r) <= n else r[:n - 3] + "..."
 
 

@@ -21,6 +21,7 @@ import math
 import sys
 from typing import Any, Iterable
 
+from meshflight.components.base import _short
 from meshflight.components.limits import limits
 from meshflight.components.errors import TopologyError
 
@@ -54,25 +55,9 @@ def kind_name(v: Any) -> str:
     return type(v).__name__
 
 
-def _digits(v: int) -> int:
-    """Decimal digits of a big integer, without str() (which refuses over 4300 digits)."""
-    v, d = abs(v), int(math.log10(abs(v)))
-    while d > 0 and 10 ** d > v:
-        d -= 1
-    while 10 ** (d + 1) <= v:
-        d += 1
-    return d + 1
-
-
 def short(v: Any, n: int = 40) -> str:
     """A repr of ``v`` that stays short (and never converts a huge int to decimal)."""
-    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 64:
-        return f"an integer of {_digits(v)} digits"
-    try:
-        r = repr(v)
-    except (ValueError, RecursionError):
-        return kind_name(v)
-    return r if len(r) <= n else r[:n - 3] + "..."
+    return _short(v, n, kind_name)
 
 
 def _describe(path: list, doc: dict) -> tuple[str, str | None]:
