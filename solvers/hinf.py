@@ -335,6 +335,14 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
     if not (isinstance(tol, (int, float)) and 0 < tol < 1):
         raise MeshflightError(f"hinf_norm: tol must be a number in (0, 1), got {tol!r}")
+    gamma0 = _hint("gamma0", gamma0)
+    if bracket is not None:
+        try:
+            b = [_hint("bracket", x) for x in bracket]
+        except TypeError:
+            raise MeshflightError(f"hinf_norm: bracket must be a (lower, upper) pair of numbers, got {bracket!r}") \
+                from None
+        bracket = tuple(b) if len(b) == 2 and None not in b else None
     t0 = time.perf_counter()
     if m.n_states == 0:
         return _static(m, t0)
@@ -382,6 +390,16 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     # certified, else not proven at all); the bracket says what was proven.
     best = gamma if lo <= gamma <= hi else hi
     return _refuse(HinfResult(best, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
+
+
+def _hint(name, v):
+    """A hint as a float, or None when it cannot help (not finite, ≤ 0, beyond 1e150); never trusted anyway."""
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise MeshflightError(f"hinf_norm: {name} must be a number, got {v!r}")
+    v = float(v)
+    return v if math.isfinite(v) and 0 < v < 1e150 else None
 
 
 def _refuse(res: HinfResult) -> HinfResult:

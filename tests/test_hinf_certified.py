@@ -278,3 +278,18 @@ def test_mjls_rejects_ragged_and_huge_matrices(bad):
     A = bad if isinstance(bad, list) else [[bad]]
     with pytest.raises(mf.MeshflightError, match="MJLS"):
         MJLS([A], [np.ones((1, 1))], [np.ones((1, 1))], [np.zeros((1, 1))], [1.0])
+
+
+@pytest.mark.parametrize("hint", [1e300, float("nan"), -5.0, 0.0])
+def test_useless_hints_are_ignored(platoon, hint):
+    """gamma0 is tested, never trusted: an absurd one gives the cold answer (issue 18: 1e300 used to fail)."""
+    mp = with_loss_probability(platoon["hold"], 0.3)
+    cold = hinf_norm(mp)
+    r = hinf_norm(mp, gamma0=hint, bracket=(hint, hint))
+    assert r.status == "success" and float(r) == float(cold)
+
+
+def test_non_numeric_hint_is_an_error(platoon):
+    mp = with_loss_probability(platoon["hold"], 0.3)
+    with pytest.raises(mf.MeshflightError, match="gamma0 must be a number"):
+        hinf_norm(mp, gamma0="x")
