@@ -103,6 +103,11 @@ def baseline_module():
     return importlib.import_module("mjls_baseline.mjls")
 
 
+def _detail(r):
+    """The result's counts and timings (its own Riccati test count is already a column)."""
+    return {k: v for k, v in r.detail.items() if k != "riccati_tests"}
+
+
 def timed(fn):
     t = time.perf_counter()
     out = fn()
@@ -162,7 +167,7 @@ def main():
                    speedup_vs_baseline=t_b / t_r, gamma_riccati=ric.gamma, gamma_baseline=base.gamma,
                    gamma_lmi=lmi.gamma, rel_diff_lmi=abs(ric.gamma - lmi.gamma) / lmi.gamma,
                    rel_diff_baseline=abs(ric.gamma - base.gamma) / base.gamma, riccati_tests=ric.iterations,
-                   lmi_status=lmi.detail["solver_status"], **ric.detail)
+                   lmi_status=lmi.detail["solver_status"], **_detail(ric))
         rows.append(row)
         print(f"{n:4d} {t_r:8.3f} {t_b:8.3f} {t_l:8.2f} {t_l / t_r:8.1f} {ric.gamma:11.6g} {lmi.gamma:11.6g} "
               f"{row['rel_diff_lmi']:8.1e} {row['rel_diff_baseline']:8.1e}")
@@ -176,7 +181,7 @@ def main():
     out["point_n150"] = dict(n=n, seconds=t_new, baseline_seconds=t_base, speedup=t_base / t_new,
                              gamma=new.gamma, baseline_gamma=base.gamma, tests=new.iterations,
                              baseline_tests=base.iterations, rel_diff=abs(new.gamma - base.gamma) / base.gamma,
-                             **new.detail)
+                             **_detail(new))
     print(f"n={n} one point (cold): {t_new:.2f} s (baseline {t_base:.2f} s, ×{t_base / t_new:.1f}), "
           f"gamma {new.gamma:.7g} vs {base.gamma:.7g}, tests {new.iterations} vs {base.iterations}")
 
@@ -209,7 +214,7 @@ def main():
           f"{per_old:.2f} s/point, ×{per_old / per_new:.1f})")
     m9 = with_p(mu, 0.5)
     one, t_one = timed(lambda: hinf_norm(m9, method="riccati", return_info=True))
-    out["point_uav9"] = dict(n=m9.n_states, seconds=t_one, gamma=one.gamma, tests=one.iterations, **one.detail)
+    out["point_uav9"] = dict(n=m9.n_states, seconds=t_one, gamma=one.gamma, tests=one.iterations, **_detail(one))
     print(f"9-UAV one point p=0.5 (cold): {t_one:.2f} s, gamma {one.gamma:.7g}, tests {one.iterations}")
 
     if args.large:
@@ -217,7 +222,7 @@ def main():
         (st, rad), t_s = timed(lambda: sms(ml))
         g, t_h = timed(lambda: hinf_norm(ml, method="riccati", return_info=True))
         out["large"] = dict(n=ml.n_states, sms_seconds=t_s, radius=rad, stable=st, hinf_seconds=t_h,
-                            gamma=g.gamma, tests=g.iterations, **g.detail)
+                            gamma=g.gamma, tests=g.iterations, **_detail(g))
         print(f"n={ml.n_states}: sms {t_s:.1f} s (radius {rad:.6f}), H∞ {t_h:.1f} s (gamma {g.gamma:.6g}, "
               f"{g.iterations} tests)")
     path = os.path.join(HERE, "results", "mjls_hinf.json")

@@ -13,7 +13,10 @@ Floats are written with ``repr`` precision, so values round-trip exactly.
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import os
 
 import numpy as np
@@ -64,6 +67,29 @@ def check_log_path(path) -> str:
     return path
 
 
+_DEFERRED = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold SIGINT/SIGTERM/SIGHUP while a step or the footer is written.
+
+    A KeyboardInterrupt raised inside a buffered write left the file object
+    unusable, and the footer written after it failed with "I/O operation on
+    closed file" (seen once in CI on the SIGINT test).  Blocked signals are
+    delivered when the mask is restored, between two steps.
+    """
+    if not _DEFERRED or not hasattr(signal, "pthread_sigmask") or \
+            threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _DEFERRED)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class LogWriter:
     """Incremental MCAP writer used by :func:`meshflight.solvers.cosim.simulate`.
 
@@ -98,6 +124,10 @@ class LogWriter:
         self._sizes = sizes
 
     def write_step(self, t: float, values: np.ndarray, theta: np.ndarray) -> None:
+        with _signals_deferred():
+            self._write_step(t, values, theta)
+
+    def _write_step(self, t: float, values: np.ndarray, theta: np.ndarray) -> None:
         ns = int(round(t * 1e9))
         vals = values.tolist()
         if self._sizes is None:
@@ -116,10 +146,11 @@ class LogWriter:
     def close(self) -> None:
         if self.fh.closed:
             return
-        try:
-            self.w.finish()
-        finally:
-            self.fh.close()
+        with _signals_deferred():
+            try:
+                self.w.finish()
+            finally:
+                self.fh.close()
 
     def commit(self) -> None:
         """Write the footer and move the log into place."""
