@@ -103,7 +103,8 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
         ``upper_ok``: the stored G satisfy the strict Theorem 5.3
         inequality at the stored γ_hi (eigenvalues of the assembled matrix
         above the rounding threshold).  ``lower_ok``: the stored policy
-        re-evaluated on ``m`` gives a disturbance with gain ≥ the stored γ_lo.
+        re-evaluated on ``m`` gives a disturbance with gain ≥ the stored γ_lo
+        (to 1e-7 relative: the re-check's own rounding).
     """
     up = certificate.upper
     lo = certificate.lower
@@ -121,7 +122,9 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
         lo_ok = bool(np.linalg.norm(G, 2) >= lo.gamma)
     elif lo is not None:
         again = _cert.check_lower(m, lo.K, lo.schedule)
-        lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-9))
+        # The re-check solves the tail again from scratch; its residuals (and so
+        # its error bound) differ in the last digits (2.5e-9 relative measured).
+        lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-7))
     return up_ok, lo_ok
 
 
@@ -216,7 +219,7 @@ def _approach(game, lo, hi, K, G, tol, max_tests=16):
     return K
 
 
-def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
+def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None):
     """Certified bracket from the search's bracket (lo infeasible, hi feasible).
 
     Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
@@ -250,9 +253,10 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
         # (On the 9-UAV MJLS six bisections raise the stationary witness from
         # 16 to 82 at p = 0.5, where the norm is 111.8; more do not help.)
         K_near = _approach(game, lo, hi, K_hi, G_hint, tol, max_tests=16 if game.n <= 100 else 6)
-        steps = _cert.witness_steps(game)
+        steps = _cert.witness_steps(game) if witness_steps is None else int(witness_steps)
         # Large systems get one value iteration (each costs ~WITNESS_FLOPS).
-        targets = (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor) if game.n <= 100 else (0.5 * (lo + hi),)
+        small = game.n <= 100 or witness_steps is not None
+        targets = (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor) if small else (lo,)
         if K_near is not None:
             c = _cert.check_lower(m, K_near, (), game)
             if c.passed and (low is None or c.gamma > low.gamma):
@@ -266,7 +270,7 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None):
             # Value iteration from the stabilizing gain at hi (its tail is well
             # damped, so the residual bound is tight) and from the last policy
             # of the broken Newton test (often fewer steps).
-            for start in (K_hi, r.get("policy")) if game.n <= 100 else (K_hi,):
+            for start in (K_hi, r.get("policy")) if small else (r.get("policy"),):
                 if start is None:
                     continue
                 c = _cert.lower_witness(game, m, target, start, steps)
@@ -289,7 +293,7 @@ def _verdict(up, low, tol):
 
 
 def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
-              bracket=None, gamma0=None) -> HinfResult:
+              bracket=None, gamma0=None, witness_steps=None) -> HinfResult:
     """H∞ norm of an MJLS, with a certificate both ways.
 
     Definitions (x(0) = 0, ‖z‖²_2E = E Σ_k z(k)ᵀz(k), thesis eq. 5.3):
@@ -320,6 +324,13 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         Hints (lower, upper) from a neighbouring sweep point; tested, never trusted.
     gamma0 : float, optional
         A single hint, e.g. the norm at the previous sweep point.
+    witness_steps : int, optional
+        Steps of value iteration allowed for the lower-bound witness (each
+        ≈ 4 N (n+m)³ flops).  Default: a budget of ~6e9 flops (20 000 steps
+        for small systems, ~130 at n = 150).  Large systems whose worst
+        disturbance builds up slowly need more: a random 150-state
+        packet-loss loop was certified with 2 383 steps (6 s), and the
+        9-UAV mesh would need ~1e6.
 
     Returns
     -------
@@ -336,6 +347,9 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     if not (isinstance(tol, (int, float)) and 0 < tol < 1):
         raise MeshflightError(f"hinf_norm: tol must be a number in (0, 1), got {tol!r}")
     gamma0 = _hint("gamma0", gamma0)
+    if witness_steps is not None and (isinstance(witness_steps, bool) or not isinstance(witness_steps, (int, np.integer))
+                                      or witness_steps < 0):
+        raise MeshflightError(f"hinf_norm: witness_steps must be a whole number ≥ 0, got {witness_steps!r}")
     if bracket is not None:
         try:
             b = [_hint("bracket", x) for x in bracket]
@@ -369,7 +383,7 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, iters,
                                   time.perf_counter() - t0, dict(detail, reason=str(e))))
     t1 = time.perf_counter()
-    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"])
+    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
     detail["certificate_seconds"] = time.perf_counter() - t1
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf

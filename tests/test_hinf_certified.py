@@ -293,3 +293,24 @@ def test_non_numeric_hint_is_an_error(platoon):
     mp = with_loss_probability(platoon["hold"], 0.3)
     with pytest.raises(mf.MeshflightError, match="gamma0 must be a number"):
         hinf_norm(mp, gamma0="x")
+
+
+def test_witness_steps_certify_a_large_loop_the_default_budget_cannot():
+    """A random 150-state packet-loss loop (benchmarks/bench_mjls_hinf.py): the lower end needs ~2 400
+    value-iteration steps, beyond the default budget (~130 at this size)."""
+    import sys
+    sys.path.insert(0, __import__("os").path.join(__import__("os").path.dirname(__file__), "..", "benchmarks"))
+    from bench_mjls_hinf import packet_loss
+    m = packet_loss(150, 0.5, seed=150)
+    with pytest.warns(H.HinfWarning):
+        default = hinf_norm(m)
+    assert default.status == "numerical_trouble" and default.bracket[1] / default.bracket[0] - 1 > 1e-4
+    r = hinf_norm(m, witness_steps=5000)
+    _assert_certified(m, r)
+    assert float(r) == float(default)                      # same search, now proven both ways
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, "x", True])
+def test_witness_steps_must_be_a_count(platoon, bad):
+    with pytest.raises(mf.MeshflightError, match="witness_steps"):
+        hinf_norm(with_loss_probability(platoon["hold"], 0.3), witness_steps=bad)
