@@ -50,7 +50,6 @@ class GammaSearch:
         self.stats = dict(tests=0, newton=0, inner=0, undecided=0, conflicts=0)
         self.feas = []          # (gamma, trace, slope) of feasible points
         self.best = None        # (gamma, G, K) of the smallest feasible γ
-        self.lo_policy = None   # (gamma, policy) of the largest infeasible γ
         self.step = None        # relative step of a walk, continued by the expansion
 
     # -- one test ---------------------------------------------------------
@@ -78,9 +77,7 @@ class GammaSearch:
             # and the lower end is proven later by a witness, not by this test.
             st["undecided"] += r["feasible"] is None
             st["conflicts"] += self.hi is not None and g >= self.hi    # non-monotone verdicts
-            if g >= self.lo:
-                self.lo = g
-                self.lo_policy = (g, r.get("policy"))
+            self.lo = max(self.lo, g)
         return r["feasible"]
 
     def closed(self) -> bool:
@@ -135,7 +132,7 @@ class GammaSearch:
 
     def run(self, hints=(), guess=None) -> dict:
         """Run the search; returns ``gamma`` (= ``hi``), ``lo``, ``hi``, the counts,
-        ``G``/``K`` at ``hi`` and ``lo_policy`` (γ, gain) at ``lo``."""
+        and ``G``/``K`` at ``hi``."""
         if guess is not None and np.isfinite(guess) and guess > 0:
             self._walk_from_guess(float(guess))
         for g in hints:
@@ -146,14 +143,8 @@ class GammaSearch:
         self._expand()
         self._close()
         out = dict(self.stats)
-        out.update(gamma=self.hi, lo=self.lo, hi=self.hi, G=self.best[1], K=self.best[2],
-                   lo_policy=self.lo_policy)
+        out.update(gamma=self.hi, lo=self.lo, hi=self.hi, G=self.best[1], K=self.best[2])
         return out
-
-
-def gamma_search(game: Game, lo: float, tol: float, hints=(), max_tests=80, guess=None) -> dict:
-    """Convenience wrapper: ``GammaSearch(game, lo, tol, max_tests).run(hints, guess)``."""
-    return GammaSearch(game, lo, tol, max_tests).run(hints, guess)
 
 
 def _fold_estimate(feas, lo, hi, tol):

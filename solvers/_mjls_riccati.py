@@ -19,7 +19,6 @@ import ctypes
 import glob
 import math
 import os
-import warnings
 
 import numpy as np
 import scipy.linalg as sla
@@ -273,7 +272,7 @@ class Game:
 
     def hamiltonian(self, G):
         """H(G) blocks, one per unknown."""
-        n, k = self.n, self.n + self.m
+        k = self.n + self.m
         if self.iid:
             W = G[0] @ self.ABcat
             H = self.H0[0].copy()
@@ -326,6 +325,47 @@ class _LowRankStein:
 
 def _undecided(reason, it, inner):
     return dict(feasible=None, G=None, reason=reason, newton=it, inner=inner, policy=None)
+
+
+def _fixed_point(st, F, K, gamma, want_slope, it, inner, policy):
+    """Verdict at a converged iterate: feasible iff X − L(X) = I has a positive definite solution."""
+    n, nu = F[0].shape[0], len(F)
+    try:
+        Y = st.solve([np.eye(n)] * nu, rtol=1e-10)
+        inner += st.iterations
+    except (np.linalg.LinAlgError, ValueError) as e:
+        return _undecided(f"closed-loop Lyapunov solve failed: {e}", it, inner)
+    if not all(np.all(np.isfinite(y)) and is_pd(y) for y in Y):
+        return dict(feasible=False, G=None, reason="fixed point not stabilizing: closed loop not SMS",
+                    newton=it, inner=inner, policy=policy)
+    res = dict(feasible=True, G=F, K=K, reason="stabilizing solution", newton=it, inner=inner,
+               trace=float(sum(np.trace(f) for f in F)), policy=K)
+    if want_slope:
+        try:
+            dG = st.solve([2.0 * gamma * (k.T @ k) for k in K], rtol=1e-6)
+            res["inner"] = inner + st.iterations
+            res["slope"] = -float(sum(np.trace(d) for d in dG))
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+    return res
+
+
+def _increments_psd(dG, G, scale) -> bool:
+    """R ⪰ 0 at every iterate (convexity), so dG = (I − L)⁻¹R ⪰ 0 when ρ(L) < 1; tested up to the solve's error.
+
+    A step at the rounding level of G counts as converged: its sign means nothing.
+    """
+    n = G[0].shape[0]
+    gscale = max(1.0, max(np.abs(g).max() for g in G))
+    for d in dG:
+        if not np.all(np.isfinite(d)):
+            return False
+        if np.abs(d).max() <= 1e-9 * gscale:
+            continue
+        shift = 1e-6 * max(1.0, np.abs(d).max()) + 1e-12 * scale
+        if not is_pd(d + shift * np.eye(n)):
+            return False
+    return True
 
 
 def newton_test(game: Game, gamma: float, G0=None, K0=None, rtol=1e-10, maxit=60, want_slope=False):
@@ -394,39 +434,15 @@ def newton_test(game: Game, gamma: float, G0=None, K0=None, rtol=1e-10, maxit=60
         # Converged: the residual is below rtol, or it has stopped falling at
         # the rounding floor (quadratic convergence ended above a tight rtol).
         if rn <= rtol * scale or (rn <= 1e-8 * scale and rn > 0.25 * prev):
-            try:
-                Y = st.solve([np.eye(n)] * nu, rtol=1e-10)
-                inner += st.iterations
-            except (np.linalg.LinAlgError, ValueError) as e:
-                return _undecided(f"closed-loop Lyapunov solve failed: {e}", it, inner)
-            if not all(np.all(np.isfinite(y)) and is_pd(y) for y in Y):
-                return dict(feasible=False, G=None, reason="fixed point not stabilizing: closed loop not SMS",
-                            newton=it, inner=inner, policy=policy)
-            res = dict(feasible=True, G=F, K=K, reason="stabilizing solution", newton=it, inner=inner,
-                       trace=float(sum(np.trace(f) for f in F)), policy=K)
-            if want_slope:
-                try:
-                    dG = st.solve([2.0 * gamma * (k.T @ k) for k in K], rtol=1e-6)
-                    inner += st.iterations
-                    res["slope"] = -float(sum(np.trace(d) for d in dG))
-                except (np.linalg.LinAlgError, ValueError):
-                    pass
-            res["inner"] = inner
-            return res
+            return _fixed_point(st, F, K, gamma, want_slope, it, inner, policy)
         try:
             dG = st.solve(R, rtol=1e-8)     # inexact Newton: the next residual absorbs the error
             inner += st.iterations
         except (np.linalg.LinAlgError, ValueError) as e:
             return _undecided(f"Newton step: Stein solve failed: {e}", it, inner)
-        # R ⪰ 0 at every iterate (convexity), so dG = (I − L)⁻¹R ⪰ 0 when ρ(L) < 1.
-        gscale = max(1.0, max(np.abs(g).max() for g in G))
-        for d in dG:
-            shift = 1e-6 * max(1.0, np.abs(d).max()) + 1e-12 * scale   # well above the solve's error
-            if np.all(np.isfinite(d)) and np.abs(d).max() <= 1e-9 * gscale:
-                continue        # a step at the rounding level of G: converged, its sign means nothing
-            if not np.all(np.isfinite(d)) or not is_pd(d + shift * np.eye(n)):
-                return dict(feasible=False, G=None, reason="Newton increment indefinite: closed loop not SMS",
-                            newton=it, inner=inner, policy=policy)
+        if not _increments_psd(dG, G, scale):
+            return dict(feasible=False, G=None, reason="Newton increment indefinite: closed loop not SMS",
+                        newton=it, inner=inner, policy=policy)
         G = [g + d for g, d in zip(G, dG)]
         policy = K
         prev = rn

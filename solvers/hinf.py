@@ -296,15 +296,10 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
               bracket=None, gamma0=None, witness_steps=None) -> HinfResult:
     """H∞ norm of an MJLS, with a certificate both ways.
 
-    Definitions (x(0) = 0, ‖z‖²_2E = E Σ_k z(k)ᵀz(k), thesis eq. 5.3):
-
-    * i.i.d. modes (p_ij = p_j): θ(0) ~ p and
-      ‖S‖∞ = sup_w ‖z‖_2E / ‖w‖_2 over disturbances w(k) that may depend on
-      θ(0), …, θ(k−1) but not on θ(k) — the quantity characterized by
-      Theorem 5.3 (LMI eq. 5.6) and the Riccati equation C.16.
-    * general P: the mode-dependent bounded real lemma (Costa & do Val 1996;
-      Seiler & Sengupta 2003): sup over θ(0) and over w(k) depending on
-      θ(0), …, θ(k) of ‖z‖_2E/‖w‖_2, i.e. the worst initial mode.
+    ‖S‖∞ = sup ‖z‖_2E / ‖w‖_2 with x(0) = 0 (thesis eq. 5.3): for i.i.d. modes
+    over w(k) depending on θ(0..k−1) (Theorem 5.3, C.16); for general P the
+    worst initial mode of the mode-dependent bounded real lemma (Costa & do Val
+    1996).  docs/api.md#mjls gives the definitions and the certificates.
 
     Parameters
     ----------
@@ -342,6 +337,56 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         ``tol``: then only ``bracket`` is proven (an end that could not be
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
+    gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps)
+    t0 = time.perf_counter()
+    if m.n_states == 0:
+        return _static(m, t0)
+    game = _game(m)
+    if not _sms.fast_sms(m, game):
+        return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
+                          time.perf_counter() - t0, dict(reason="not second-moment stable"))
+    try:
+        gamma, used, iters, detail, out = _solve(m, game, method, tol, bracket, gamma0, t0)
+    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, 0,
+                                  time.perf_counter() - t0, dict(reason=str(e))))
+    t1 = time.perf_counter()
+    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
+    detail["certificate_seconds"] = time.perf_counter() - t1
+    lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
+    hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
+    if reason is None:
+        gamma = _inside(gamma, lo, hi, used, float(out["hi"]), detail)
+    seconds = time.perf_counter() - t0
+    if reason is None:
+        return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)
+    detail["reason"] = reason
+    # The number is the method's own (inside the bracket when the upper end is
+    # certified, else not proven at all); the bracket says what was proven.
+    best = gamma if lo <= gamma <= hi else hi
+    return _refuse(HinfResult(best, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
+
+
+def _solve(m, game, method, tol, bracket, gamma0, t0):
+    """The method's γ and the Riccati search's bracket (every method ends with it, a few tests
+    around its answer): (γ, method used, iterations, detail, search output)."""
+    detail, iters = {}, 0
+    if method == "lmi":
+        gamma, detail = _lmi(m)
+        iters, used = detail.get("iterations", 0), "lmi"
+    elif method == "auto" and m.is_iid and len(m._active()) == 1:
+        gamma, used = _lti(m, t0), "lti"
+    else:
+        gamma, used = None, "riccati"
+    out = _search(m, game, tol, bracket, gamma0 if gamma is None else gamma)
+    if gamma is None:
+        gamma, iters = float(out["gamma"]), out["tests"]
+    detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")}, riccati_tests=out["tests"])
+    return gamma, used, iters, detail, out
+
+
+def _checked_args(method, tol, gamma0, bracket, witness_steps):
+    """Validate hinf_norm's arguments; returns the usable (gamma0, bracket) hints."""
     if method not in ("auto", "lmi", "riccati"):
         raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
     if not (isinstance(tol, (int, float)) and 0 < tol < 1):
@@ -357,53 +402,21 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
             raise MeshflightError(f"hinf_norm: bracket must be a (lower, upper) pair of numbers, got {bracket!r}") \
                 from None
         bracket = tuple(b) if len(b) == 2 and None not in b else None
-    t0 = time.perf_counter()
-    if m.n_states == 0:
-        return _static(m, t0)
-    game = _game(m)
-    if not _sms.fast_sms(m, game):
-        return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
-                          time.perf_counter() - t0, dict(reason="not second-moment stable"))
-    detail, iters = {}, 0
-    try:
-        if method == "lmi":
-            gamma, detail = _lmi(m)
-            iters, used = detail.get("iterations", 0), "lmi"
-        elif method == "auto" and m.is_iid and len(m._active()) == 1:
-            gamma, used = _lti(m, t0), "lti"
-        else:
-            gamma, used = None, "riccati"
-        # Every method ends with the Riccati search (around its answer, a few
-        # tests), whose bracket the certificates start from.
-        out = _search(m, game, tol, bracket, gamma0 if gamma is None else gamma)
-        if gamma is None:
-            gamma, iters = float(out["gamma"]), out["tests"]
-        detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")}, riccati_tests=out["tests"])
-    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
-        return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, iters,
-                                  time.perf_counter() - t0, dict(detail, reason=str(e))))
-    t1 = time.perf_counter()
-    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
-    detail["certificate_seconds"] = time.perf_counter() - t1
-    lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
-    hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
-    if reason is None and used == "lti" and (gamma < lo or gamma > hi) and abs(gamma / min(max(gamma, lo), hi) - 1) < 1e-6:
+    return gamma0, bracket
+
+
+def _inside(gamma, lo, hi, used, riccati_hi, detail):
+    """The method's γ, or a certified one when the method's lies outside the proven bracket."""
+    if used == "lti" and (gamma < lo or gamma > hi) and abs(gamma / min(max(gamma, lo), hi) - 1) < 1e-6:
         gamma = min(max(gamma, lo), hi)      # AB13DD's own tolerance (measured 1e-8 below the peak)
-    if reason is None and not (lo <= gamma * (1 + 1e-12) and gamma <= hi * (1 + 1e-12)):
+    if not (lo <= gamma * (1 + 1e-12) and gamma <= hi * (1 + 1e-12)):
         # The solver's own number is wrong (Clarabel on a badly scaled LMI was
         # measured 3.6e-4 high on the lossy platoon): report the certified one.
         detail[f"{used}_gamma"] = gamma
         detail["note"] = (f"the {used} value {gamma:.7g} lies outside the certified bracket; "
                           f"reporting the Riccati value inside it")
-        gamma = float(out["hi"]) if lo <= out["hi"] <= hi else math.sqrt(lo * hi)
-    seconds = time.perf_counter() - t0
-    if reason is None:
-        return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)
-    detail["reason"] = reason
-    # The number is the method's own (inside the bracket when the upper end is
-    # certified, else not proven at all); the bracket says what was proven.
-    best = gamma if lo <= gamma <= hi else hi
-    return _refuse(HinfResult(best, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
+        gamma = riccati_hi if lo <= riccati_hi <= hi else math.sqrt(lo * hi)
+    return gamma
 
 
 def _hint(name, v):

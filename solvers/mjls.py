@@ -28,7 +28,6 @@ from . import _mjls_structure as _st
 from . import _sms
 from ._sms import NEAR_ONE, SMS_MARGIN  # noqa: F401  (re-exported: sms' margins)
 from ._sms import fast_sms as _fast_sms
-from . import hinf as _hinf
 from .hinf import HinfResult, hinf_norm, verify_certificate
 
 __all__ = ["MJLS", "sms", "hinf_norm", "h2_norm", "HinfResult", "SMSCertificate",
@@ -366,11 +365,6 @@ def sms(m: MJLS, certificate: bool = False):
     if certificate:
         return stable, r, _sms_lmi(m)
     return stable, r
-
-
-def _riccati_game(m: MJLS):
-    """The disturbance game of C.16 (coupled form for general P) on the active modes."""
-    return _hinf._game(m)
 
 
 # ---------------------------------------------------------------------------

@@ -207,21 +207,6 @@ def _pieces(pts: list) -> list[list]:
     return [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
 
 
-def _workers(executor: Any) -> int:
-    """How many jobs ``executor`` runs at once (a guess for Dask and unknown executors)."""
-    if isinstance(executor, int) and not isinstance(executor, bool):
-        return executor
-    if executor == "processes":
-        return os.cpu_count() or 1
-    n = getattr(executor, "_max_workers", None)                 # concurrent.futures pools
-    if isinstance(n, int) and n > 0:
-        return n
-    try:                                                          # dask.distributed.Client
-        return max(1, sum(w.get("nthreads", 1) for w in executor.scheduler_info()["workers"].values()))
-    except Exception:                                             # noqa: BLE001 – any other executor
-        return os.cpu_count() or 1
-
-
 def map_jobs(fn, jobs: list, executor: Any, on_done=None) -> list:
     """``[fn(job) for job in jobs]`` on an executor, in order.
 

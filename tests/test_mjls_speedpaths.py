@@ -4,7 +4,7 @@
   instead of at every p (sweep._Models against linearize.with_loss_probability);
 * the warm-start guess extrapolates γ² (sweep._guess);
 * the γ search walks away from a bad guess with growing steps
-  (_mjls_riccati.gamma_search) and still certifies the same γ;
+  (_hinf_search.GammaSearch) and still certifies the same γ;
 * the executor path sweeps contiguous pieces with warm starts.
 """
 from __future__ import annotations
@@ -17,7 +17,6 @@ import pytest
 
 import meshflight as mf
 from meshflight.solvers import _hinf_search as hsearch
-from meshflight.solvers import _mjls_riccati as ric
 from meshflight.solvers import sweep
 from meshflight.solvers.linearize import with_loss_probability
 from meshflight.solvers.mjls import hinf_norm
@@ -81,4 +80,3 @@ def test_pieces_on_an_executor_give_the_serial_rows(uav_1x4):
         assert b["radius"] == pytest.approx(a["radius"], rel=1e-12)
         assert b["gamma"] == a["gamma"] and b["bracket"] == a["bracket"]   # the same searches, bit for bit
     assert rows[0]["normalized"] == 1.0
-    assert sweep._workers(2) == 2 and sweep._workers(ThreadPoolExecutor(3)) == 3
