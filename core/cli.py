@@ -107,6 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="meshflight", description="Co-simulation and MJLS analysis of vehicle formations.")
     from meshflight import __version__
     p.add_argument("--version", action="version", version=f"meshflight {__version__}")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress on stderr (also MESHFLIGHT_PROGRESS=0); errors are still printed")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
@@ -124,6 +126,15 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("check", help="validate a topology and print its graph")
     topo_arg(s)
     s.add_argument("--json", action="store_true", help="print the graph as JSON")
+    s.add_argument("--draw", metavar="GRAPH.svg", help="draw the blocks and connections to an .svg or .png file")
+
+    s = sub.add_parser("topologies", help="list the shipped topologies (names every TOPO accepts)")
+    s.add_argument("--json", action="store_true", help="print the list as JSON")
+
+    s = sub.add_parser("init", help="copy a shipped topology into the working folder to edit")
+    s.add_argument("name", help="name of the new topology (written to NAME.toml; never overwritten)")
+    s.add_argument("--from", dest="source", required=True, metavar="TOPO",
+                   help="shipped name (e.g. thesis/ch2_predecessor) or path of the topology to copy")
 
     s = sub.add_parser("run", help="co-simulate a topology")
     topo_arg(s)
@@ -173,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--only", nargs="+", metavar="ID", help="only these target ids (e.g. 2.1 6.4)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--output", default=None, help="Markdown file to write (default docs/reproduction.md)")
+    for sp in sub.choices.values():     # --quiet after the command name too (meshflight analyze T --quiet)
+        sp.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="no progress on stderr (also MESHFLIGHT_PROGRESS=0)")
     return p
 
 
@@ -183,7 +197,13 @@ def _load(args):
 
 
 def cmd_check(args) -> int:
+    if getattr(args, "draw", None):
+        from meshflight.graph_draw import check_draw_path
+        check_draw_path(args.draw)
     d = _load(args)
+    if getattr(args, "draw", None):
+        from meshflight.graph_draw import draw_graph
+        draw_graph(d, args.draw)
     if args.json:
         doc = {"name": d.name, "sample_time": d.sample_time, "t_final": d.t_final,
                "blocks": [{"name": n, "type": b.type_name, "continuous_states": b.n_cont,
@@ -192,8 +212,20 @@ def cmd_check(args) -> int:
         print(json.dumps(doc))
     else:
         print(d.describe())
+        if getattr(args, "draw", None):
+            print(f"graph: {args.draw}")
         print("ok")
     return 0
+
+
+def cmd_topologies(args) -> int:
+    from meshflight.topologies_cmd import topologies_command
+    return topologies_command(args)
+
+
+def cmd_init(args) -> int:
+    from meshflight.topologies_cmd import init_command
+    return init_command(args)
 
 
 def cmd_run(args) -> int:
@@ -277,7 +309,7 @@ def cmd_export_ssp(args) -> int:
 
 COMMANDS = {"check": cmd_check, "run": cmd_run, "analyze": cmd_analyze, "synthesize": cmd_synthesize,
             "demo": cmd_demo, "reproduce": cmd_reproduce, "export-fmu": cmd_export_fmu,
-            "export-ssp": cmd_export_ssp}
+            "export-ssp": cmd_export_ssp, "topologies": cmd_topologies, "init": cmd_init}
 
 
 def check_output_dir(path: str) -> str:
@@ -333,6 +365,13 @@ def _apply_limits(args) -> None:
     set_limits(max_blocks=getattr(args, "max_blocks", None), max_steps=getattr(args, "max_steps", None))
 
 
+def _resolve_topology(args) -> None:
+    """A TOPO argument may be a path or a shipped name (``thesis/ch2_predecessor``): an existing path wins."""
+    if isinstance(getattr(args, "topology", None), str):
+        from meshflight.topologies import resolve
+        args.topology = resolve(args.topology)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``meshflight`` command."""
     try:
@@ -344,7 +383,10 @@ def main(argv: list[str] | None = None) -> int:
     saved = limits()
     try:
         _apply_limits(args)
-        rc = COMMANDS[args.command](args)
+        _resolve_topology(args)
+        from meshflight.progress import command_progress
+        with command_progress(args):
+            rc = COMMANDS[args.command](args)
     except MeshflightError as e:
         msg = _one_line(str(e))
         sys.stderr.write(f"meshflight: error: {msg}\n")
