@@ -147,6 +147,8 @@ def analyze_command(diagram, args) -> int:
             if outdir:
                 sections += mjls_sections(result["mjls"], outdir, diagram.name)
         if outdir:
+            from meshflight.graph_draw import graph_section
+            sections.insert(0, graph_section(diagram, outdir))
             write_report(outdir, f"meshflight analysis: {diagram.name}", sections,
                          meta={"topology": diagram.source, "step": diagram.sample_time})
     except BaseException as e:
@@ -158,7 +160,7 @@ def analyze_command(diagram, args) -> int:
     if args.json:
         print(json.dumps(_clean(result)))
     else:
-        _print_summary(result, args.report)
+        _print_summary(result, args.report, diagram)
     return 0
 
 
@@ -182,21 +184,99 @@ def _clean(v):
     return v
 
 
-def _print_summary(result: dict, report: str | None) -> None:
+def _width(text: str) -> int:
+    """Columns a string takes on a terminal (combining marks such as the bar of σ̄ take none)."""
+    import unicodedata
+    return sum(0 if unicodedata.combining(c) else 1 for c in text)
+
+
+def _pad(text: str, width: int, right: bool = False) -> str:
+    fill = " " * max(0, width - _width(text))
+    return fill + text if right else text + fill
+
+
+def _value_text(key: str, v) -> str:
+    if v is None:
+        return "none" if key == "sigma_min_gt1_below" else "n/a"
+    if key == "rho_vector":
+        return "[" + ", ".join(f"{a:.3f}{b:+.3f}i" for a, b in v) + "]"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def table_lines(header: list[str], rows: list[list[str]], right: set[int] = frozenset()) -> list[str]:
+    """An aligned text table (two spaces between columns; columns in ``right`` right-aligned)."""
+    widths = [max(_width(r[j]) for r in [header] + rows) for j in range(len(header))]
+    return ["  " + "  ".join(_pad(c, widths[j], j in right) for j, c in enumerate(r)).rstrip()
+            for r in [header] + rows]
+
+
+def propagation_lines(prop: dict, tde_unit: str = "") -> list[str]:
+    """The propagation numbers as an aligned quantity | value | unit | meaning table, then σ̄(T_de) per N."""
+    from meshflight.quantities import describe
+    rows = []
+    for k, v in prop.items():
+        if k in ("kind", "pattern", "note", "disturbance_to_error"):
+            continue
+        if k == "uniform_bound" and v is None:
+            continue   # exists only when ‖T_lp‖∞ < 1; not a missing number
+        lab, unit, mean = describe(k)
+        rows.append([lab, _value_text(k, v), unit, mean])
+    out = [f"propagation: {prop.get('kind', '?')} formation ({prop.get('pattern') or 'no pattern'})"]
+    out += table_lines(["quantity", "value", "unit", "meaning"], rows, right={1})
+    if prop.get("note"):
+        out.append(f"  note: {prop['note']}")
+    tde = prop.get("disturbance_to_error")
+    if tde:
+        out.append("disturbance-to-error gain σ̄(T_de), every follower's input disturbance to every spacing error"
+                   + (f" ({tde_unit})" if tde_unit else "") + ":")
+        rows = [[N, _value_text("", r["peak"]), _value_text("", r["peak_omega"]), _value_text("", r["dc"]),
+                 "yes" if r["stable"] else "NO"] for N, r in tde.items()]
+        out += table_lines(["N followers", "peak", "at ω (rad/s)", "DC gain", "closed loop stable"], rows,
+                           right={0, 1, 2, 3})
+    return out
+
+
+def mjls_lines(mj: dict) -> list[str]:
+    """The packet-loss sweep as an aligned table, with what each column means."""
+    from meshflight.quantities import describe
+    out = [f"MJLS: {mj['modes']} modes ({', '.join(mj['mode_labels'])}), {mj['states']} states; "
+           f"w = {', '.join(mj['inputs'])}; z = {len(mj['outputs'])} outputs"]
+    rows = []
+    for h, s in zip(mj["hinf"], mj["sms"]):
+        rows.append([f"{h['p']:.3f}", "yes" if s["stable"] else "no", f"{s['radius']:.4f}", f"{h['gamma']:.5g}",
+                     f"{h['normalized']:.5g}", _bracket_text(h), h["status"]])
+    out += table_lines(["p", "SMS", "radius", "γ", "γ/γ(0)", "certified bracket", "status"], rows,
+                       right={0, 2, 3, 4})
+    for h in mj["hinf"]:
+        if h.get("reason"):
+            out.append(f"  p = {h['p']:.3f}: {h['reason']}")
+    for k, col in (("p", "p"), ("stable", "SMS"), ("radius", "radius"), ("gamma", "γ"), ("normalized", "γ/γ(0)"),
+                   ("bracket", "certified bracket")):
+        lab, unit, mean = describe(k)
+        out.append(f"  {col}: {mean}" + ("" if unit == "—" else f" ({unit})"))
+    out.append("  (all columns are dimensionless: probabilities, radii and gains)")
+    return out
+
+
+def _tde_unit(diagram) -> str:
+    """Unit of σ̄(T_de): spacing-error unit per disturbance unit, from the first follower's ports."""
+    try:
+        fo = diagram.formation.followers[0]
+        eu = diagram.signal(fo["spacing_error"])[1].unit
+        du = diagram.signal(fo["disturbance"])[1].unit
+    except (KeyError, IndexError, Exception):   # a formation without a disturbance port: no unit to state
+        return ""
+    return f"{eu} per {du}" if eu and du else ""
+
+
+def _print_summary(result: dict, report: str | None, diagram=None) -> None:
     if "propagation" in result:
-        p = result["propagation"]
-        print("propagation:")
-        for k, v in p.items():
-            if k != "rho_vector":
-                print(f"  {k}: {v:.4g}" if isinstance(v, float) else f"  {k}: {v}")
+        print("\n".join(propagation_lines(result["propagation"], _tde_unit(diagram) if diagram else "")))
     if "mjls" in result:
-        mj = result["mjls"]
-        print(f"MJLS: {mj['modes']} modes, {mj['states']} states")
-        print("      p   SMS  radius        gamma   normalized   certified bracket        status")
-        for h, s in zip(mj["hinf"], mj["sms"]):
-            print(f"  {h['p']:5.3f}  {'yes' if s['stable'] else ' no'}  {s['radius']:.4f}  {h['gamma']:11.5g}  "
-                  f"{h['normalized']:11.5g}   {_bracket_text(h):23s}  {h['status']}")
-            if h.get("reason"):
-                print(f"         {h['reason']}")
+        print("\n".join(mjls_lines(result["mjls"])))
     if report:
         print(f"report: {os.path.join(report, 'report.html')}")

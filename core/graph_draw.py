@@ -285,3 +285,19 @@ def draw_graph(diagram, path: str, title: str | None = None) -> str:
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return path
+
+
+def graph_section(diagram, outdir: str, filename: str = "graph.png", title: str = "The diagram"):
+    """A report section with the drawn diagram (``filename`` written into ``outdir``)."""
+    from meshflight.report import Section
+    draw_graph(diagram, os.path.join(outdir, filename))
+    chans = [f"{c.name} ({channel_model(c)})" for c in diagram.blocks.values() if channel_model(c)]
+    f = diagram.formation
+    text = (f"{diagram.name}: {len(diagram.blocks)} blocks and {len(diagram.connections)} connections"
+            + (f", a {f.kind} formation ({f.pattern}) with {len(f.followers)} followers" if f.kind != "none" else "")
+            + (f"; network channels: {', '.join(chans)}." if chans else "; no network channel."))
+    cap = ("Blocks (name, type) and connections (arrows point along the signal); network channels in orange with "
+           "their loss model and lost-packet policy. "
+           + ("Vehicles in formation order, each with the blocks it owns above it; shared blocks on top."
+              if f.kind in ("string", "mesh") else "Layered by signal flow."))
+    return Section(title, text, figures=[(filename, cap)], key="diagram")
