@@ -262,6 +262,9 @@ def cmd_run(args) -> int:
         for f in followers:
             print(f"  {f['name']:>8}: peak spacing error {f['peak_spacing_error']:.4g}, "
                   f"peak control {f['peak_control']:.4g}")
+        if r.modes:
+            from meshflight.run_summary import channel_lines, channel_statistics
+            print("\n".join(channel_lines(channel_statistics(d, r))))
         if args.log:
             print(f"log: {args.log}")
         for p in plots:

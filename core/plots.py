@@ -71,22 +71,76 @@ def plot_run(result, outdir: str, title: str | None = None) -> list[str]:
     return paths
 
 
-def _plot_all(result, outdir: str, title: str | None) -> list[str]:
-    """Diagrams without a formation: one panel per block with its outputs."""
-    by_block: dict[str, list[str]] = {}
+def _unit_of(units: str, j: int, size: int) -> str:
+    """Unit of component j of a port whose unit may list one unit per component (``"ft,ft,ft,rad"``)."""
+    parts = units.split(",") if units else []
+    return parts[j] if len(parts) == size else units
+
+
+def split_flat(result) -> tuple[list[tuple[str, str]], list[tuple[str, float, str]]]:
+    """Signals that move, as (name, unit), and constant ones, as (component name, value, unit).
+
+    A signal is constant when every component stays within 1e-12 (relative to its size) of its first value.
+    """
+    moving, flat = [], []
     for n in result.names:
-        by_block.setdefault(n.split(".")[0], []).append(n)
-    blocks = list(by_block)[:12]
-    fig, axes = plt.subplots(len(blocks), 1, figsize=(8, 2.2 * len(blocks)), squeeze=False)
-    for ax, b in zip(axes[:, 0], blocks):
-        for n in by_block[b]:
-            for j, y in enumerate(_components(result.signals[n])):
-                ax.plot(result.time, y, label=n + (f"[{j}]" if result.signals[n].ndim > 1 else ""))
-        ax.legend(fontsize=7)
+        arr = result.signals[n]
+        comps = _components(arr)
+        unit = result.units.get(n, "")
+        still = [bool(np.all(np.abs(y - y[0]) <= 1e-12 * max(1.0, float(np.abs(y[0]))))) for y in comps]
+        if all(still):
+            for j, y in enumerate(comps):
+                label = n + (f"[{j}]" if arr.ndim > 1 else "")
+                flat.append((label, float(y[0]), _unit_of(unit, j, len(comps))))
+        else:
+            moving.append((n, unit))
+    return moving, flat
+
+
+MAX_PANELS = 12
+
+
+def _plot_all(result, outdir: str, title: str | None) -> list[str]:
+    """Diagrams without a formation: one panel per moving signal, labelled with its name and unit.
+
+    Constant signals are not drawn: they are listed under the panels (name = value unit), as are
+    moving signals beyond the first :data:`MAX_PANELS`.
+    """
+    moving, flat = split_flat(result)
+    shown, rest = moving[:MAX_PANELS], moving[MAX_PANELS:]
+    n = max(1, len(shown))
+    notes = []
+    if flat:
+        consts = ", ".join(f"{lab} = {v:.4g}" + (f" {u}" if u else "") for lab, v, u in flat[:24])
+        notes.append(f"constant, not drawn ({len(flat)}): {consts}" + (" …" if len(flat) > 24 else ""))
+    if rest:
+        notes.append(f"not drawn (more than {MAX_PANELS} panels): " + ", ".join(nm for nm, _ in rest))
+    import textwrap
+    note = "\n".join(textwrap.fill(t, 130) for t in notes)
+    lines = note.count("\n") + 1 if note else 0
+    fig_h = 1.9 * n + 0.9 + 0.17 * lines
+    fig, axes = plt.subplots(n, 1, figsize=(9, fig_h), squeeze=False, sharex=True)
+    for ax, (name, unit) in zip(axes[:, 0], shown):
+        arr = result.signals[name]
+        comps = _components(arr)
+        units = {_unit_of(unit, j, len(comps)) for j in range(len(comps))}
+        for j, y in enumerate(comps):
+            ax.plot(result.time, y, lw=1.2, label=f"[{j}] ({_unit_of(unit, j, len(comps)) or 'no unit'})"
+                    if len(comps) > 1 else None)
+        shown_unit = units.pop() if len(units) == 1 else "mixed units, see legend"
+        ax.set_ylabel(f"{name}\n({shown_unit or 'no unit'})", fontsize=8)
+        if len(comps) > 1:
+            ax.legend(fontsize=7, loc="upper right", ncol=min(4, len(comps)))
         ax.grid(True, alpha=0.3)
+    if not shown:
+        axes[0, 0].text(0.5, 0.5, "every signal is constant", ha="center", va="center", transform=axes[0, 0].transAxes)
     axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(title or "signals")
-    fig.tight_layout()
+    top = 1.0 - 0.45 / fig_h
+    bottom = (0.17 * lines + 0.15) / fig_h if note else 0.0
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=7, va="bottom", ha="left", family="monospace")
+    fig.suptitle(title or os.path.splitext(os.path.basename(str(result.meta.get("topology", "signals"))))[0])
+    fig.tight_layout(rect=(0, bottom, 1, top))
     p = os.path.join(outdir, "signals.png")
     fig.savefig(p, dpi=100)
     plt.close(fig)
