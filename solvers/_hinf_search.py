@@ -42,10 +42,14 @@ class GammaSearch:
         Relative width the bracket is closed to (times :data:`CLOSE`).
     max_tests : int
         Newton tests before the search gives up (RuntimeError).
+    progress : callable, optional
+        ``progress("H∞ norm", test, 0, "γ … → feasible, bracket [lo, hi]")`` after
+        each Newton test (:mod:`.progress` protocol); it only watches.
     """
 
-    def __init__(self, game: Game, lo: float, tol: float, max_tests: int = 80):
+    def __init__(self, game: Game, lo: float, tol: float, max_tests: int = 80, progress=None):
         self.game, self.tol, self.max_tests = game, tol, max_tests
+        self.progress = progress
         self.lo, self.hi = max(lo, 0.0), None
         self.stats = dict(tests=0, newton=0, inner=0, undecided=0, conflicts=0)
         self.feas = []          # (gamma, trace, slope) of feasible points
@@ -78,6 +82,10 @@ class GammaSearch:
             st["undecided"] += r["feasible"] is None
             st["conflicts"] += self.hi is not None and g >= self.hi    # non-monotone verdicts
             self.lo = max(self.lo, g)
+        if self.progress is not None:
+            verdict = {True: "feasible", False: "infeasible", None: "undecided"}[r["feasible"]]
+            hi = "?" if self.hi is None else f"{self.hi:.6g}"
+            self.progress("H∞ norm", st["tests"], 0, f"test γ = {g:.6g} {verdict}, bracket [{self.lo:.6g}, {hi}]")
         return r["feasible"]
 
     def closed(self) -> bool:

@@ -24,6 +24,7 @@ from meshflight.components.errors import MeshflightError
 from . import _hinf_certificate as _cert
 from . import _mjls_riccati as _ric
 from . import _sms
+from . import progress as _progress
 from ._hinf_search import GammaSearch
 
 __all__ = ["HinfResult", "hinf_norm", "verify_certificate"]
@@ -184,20 +185,22 @@ def _lti(m, t0):
     return float(ct.norm(sys, p="inf"))
 
 
-def _lmi(m):
+def _lmi(m, progress=None):
     from . import _hinf_lmi
+    if progress is not None:     # one cvxpy call that cannot report: the renderer's heartbeat covers it
+        progress("H∞ norm", 0, 0, f"LMI eq. 5.6 with cvxpy + Clarabel, {m.n_states} states, {m.n_modes} modes")
     with _ric.blas_threads(_ric.threads_for(m.n_states)):
         return _hinf_lmi.solve(m)
 
 
-def _search(m, game, tol, bracket, gamma0):
+def _search(m, game, tol, bracket, gamma0, progress=None):
     lo = _d_bound(m)
     hints = [] if bracket is None else [float(bracket[1]), float(bracket[0])]
     guess = float(gamma0) if gamma0 is not None else None
     with _ric.blas_threads(_ric.threads_for(m.n_states)):
         if m.is_iid and not hints and guess is None:
             lo = max(lo, _mean_lower_bound(m) * (1 - 1e-9))
-        return GammaSearch(game, lo, tol).run(hints=hints, guess=guess)
+        return GammaSearch(game, lo, tol, progress=progress).run(hints=hints, guess=guess)
 
 
 def _approach(game, lo, hi, K, G, tol, max_tests=16):
@@ -293,7 +296,7 @@ def _verdict(up, low, tol):
 
 
 def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
-              bracket=None, gamma0=None, witness_steps=None) -> HinfResult:
+              bracket=None, gamma0=None, witness_steps=None, progress=None) -> HinfResult:
     """H∞ norm of an MJLS, with a certificate both ways.
 
     ‖S‖∞ = sup ‖z‖_2E / ‖w‖_2 with x(0) = 0 (thesis eq. 5.3): for i.i.d. modes
@@ -326,6 +329,10 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         disturbance builds up slowly need more: a random 150-state
         packet-loss loop was certified with 2 383 steps (6 s), and the
         9-UAV mesh would need ~1e6.
+    progress : callable or bool, optional
+        ``progress(stage, i, n, note)`` (:mod:`meshflight.solvers.progress`) after
+        each test of the γ search and at the LMI solve and the certificate;
+        default: the active callback of a command, if any.  It does not change the result.
 
     Returns
     -------
@@ -338,6 +345,7 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
     gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps)
+    progress = _progress.resolve(progress)
     t0 = time.perf_counter()
     if m.n_states == 0:
         return _static(m, t0)
@@ -346,11 +354,13 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
                           time.perf_counter() - t0, dict(reason="not second-moment stable"))
     try:
-        gamma, used, iters, detail, out = _solve(m, game, method, tol, bracket, gamma0, t0)
+        gamma, used, iters, detail, out = _solve(m, game, method, tol, bracket, gamma0, t0, progress)
     except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
         return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, 0,
                                   time.perf_counter() - t0, dict(reason=str(e))))
     t1 = time.perf_counter()
+    if progress is not None:
+        progress("H∞ norm", 0, 0, f"certifying the bracket [{out['lo']:.6g}, {out['hi']:.6g}] both ways")
     cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
     detail["certificate_seconds"] = time.perf_counter() - t1
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
@@ -367,18 +377,18 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     return _refuse(HinfResult(best, "numerical_trouble", used, (lo, hi), cert, iters, seconds, detail))
 
 
-def _solve(m, game, method, tol, bracket, gamma0, t0):
+def _solve(m, game, method, tol, bracket, gamma0, t0, progress=None):
     """The method's γ and the Riccati search's bracket (every method ends with it, a few tests
     around its answer): (γ, method used, iterations, detail, search output)."""
     detail, iters = {}, 0
     if method == "lmi":
-        gamma, detail = _lmi(m)
+        gamma, detail = _lmi(m, progress)
         iters, used = detail.get("iterations", 0), "lmi"
     elif method == "auto" and m.is_iid and len(m._active()) == 1:
         gamma, used = _lti(m, t0), "lti"
     else:
         gamma, used = None, "riccati"
-    out = _search(m, game, tol, bracket, gamma0 if gamma is None else gamma)
+    out = _search(m, game, tol, bracket, gamma0 if gamma is None else gamma, progress)
     if gamma is None:
         gamma, iters = float(out["gamma"]), out["tests"]
     detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")}, riccati_tests=out["tests"])

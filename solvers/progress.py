@@ -1,47 +1,82 @@
-"""A minimal progress line on stderr for long work (no dependency needed for one line)."""
+"""The progress protocol of the solvers: a callback, no presentation.
+
+Long solver work reports ``progress(stage, i, n, note)``:
+
+* ``stage`` — what runs, e.g. ``"loss sweep"`` or ``"H∞ search"``;
+* ``i`` of ``n`` units done (``n = 0``: an open-ended stage, such as the
+  tests of one γ search, whose total is not known in advance);
+* ``note`` — a short free text (the current p, γ, bracket …).
+
+A stage reported after another one is nested in it until the outer stage
+reports again (a sweep point's γ search lives inside the sweep).  The
+renderer — a bar on a terminal, a line every few seconds otherwise — lives
+in the face (:mod:`meshflight.progress`), which installs itself as the
+*active* callback for the duration of a command with :func:`reporting`; a
+solver asks for it with :func:`resolve` and stays silent when none is
+installed.  The callback must be cheap and must not raise.
+"""
 from __future__ import annotations
 
-import os
-import sys
-import time
+import contextlib
+import contextvars
+from typing import Callable, Iterator, Optional
+
+ProgressCallback = Callable[[str, int, int, str], None]
+
+_ACTIVE: contextvars.ContextVar[Optional[ProgressCallback]] = contextvars.ContextVar("meshflight_progress",
+                                                                                     default=None)
+
+
+def active() -> ProgressCallback | None:
+    """The callback installed by :func:`reporting` in this context, or None."""
+    return _ACTIVE.get()
+
+
+@contextlib.contextmanager
+def reporting(callback: ProgressCallback | None) -> Iterator[ProgressCallback | None]:
+    """Make ``callback`` the active progress callback inside the ``with`` block (None: silence)."""
+    token = _ACTIVE.set(callback)
+    try:
+        yield callback
+    finally:
+        _ACTIVE.reset(token)
+
+
+def resolve(progress) -> ProgressCallback | None:
+    """The callback a solver should call for its ``progress`` argument.
+
+    A callable is used as given; ``False`` silences; ``None`` or ``True``
+    mean the active callback (None when nothing is installed).
+    """
+    if callable(progress):
+        return progress
+    if progress is False:
+        return None
+    return _ACTIVE.get()
 
 
 class Progress:
-    """Progress of ``total`` units of work, redrawn at most every 0.2 s.
+    """``total`` units of one stage, reported to a progress callback (see :func:`resolve`).
 
-    Shown when ``enabled`` is True, or when it is None, stderr is a terminal
-    and the work has lasted more than a second.  ``MESHFLIGHT_PROGRESS=0``
-    silences it, ``=1`` forces it.
+    Parameters
+    ----------
+    label : str
+        The stage.
+    total : int
+        Units of work.
+    enabled : bool, callable or None
+        As ``progress`` of :func:`resolve`.
     """
 
-    def __init__(self, label: str, total: int, enabled: bool | None = None):
-        env = os.environ.get("MESHFLIGHT_PROGRESS")
-        if env is not None:
-            enabled = env not in ("0", "", "false")
+    def __init__(self, label: str, total: int, enabled=None):
         self.label, self.total = label, max(int(total), 1)
-        self.enabled = enabled
-        self.auto = enabled is None and sys.stderr.isatty()
-        self.t0 = time.monotonic()
-        self.last = 0.0
-        self.shown = False
+        self.callback = resolve(enabled)
+        self.update(0)          # the stage opens now: work reported later nests inside it
 
     def update(self, done: int, note: str = "") -> None:
-        now = time.monotonic()
-        if not (self.enabled or (self.auto and now - self.t0 > 1.0)):
-            return
-        if now - self.last < 0.2 and done < self.total:
-            return
-        self.last = now
-        frac = min(done / self.total, 1.0)
-        bar = "#" * int(frac * 30)
-        el = now - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        sys.stderr.write(f"\r{self.label}: [{bar:<30}] {100 * frac:5.1f}%  {el:6.1f}s elapsed"
-                         f"{f', ~{eta:.0f}s left' if frac < 1 and eta == eta else ''} {note[:30]:<30}")
-        sys.stderr.flush()
-        self.shown = True
+        """``done`` of ``total`` units finished."""
+        if self.callback is not None:
+            self.callback(self.label, int(done), self.total, note)
 
     def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        """Nothing to draw here; kept for callers written against the old bar."""
