@@ -10,6 +10,7 @@ from .channels import BernoulliChannel, DelayChannel, GilbertElliottChannel, Sam
 from .mjls_controller import Demux, MJLSController, Mux
 from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Trapezoid
 from .uav import MeshSpacingError, ReferenceFilter, ShimController, YamahaR50
+from .uav_nonlinear import YamahaR50Nonlinear
 from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
