@@ -132,13 +132,12 @@ def controller_topology(diagram, result, path: str, design_p: float) -> str:
     return path
 
 
-def _mat(M) -> str:
-    """A matrix on one line, rows separated by ';' (for report tables)."""
-    return "[" + "; ".join(" ".join(f"{x:.4g}" for x in row) for row in np.atleast_2d(M)) + "]"
+def _controller_section(rows, results, outdir: str | None = None) -> list:
+    """Report section with the controller of the largest feasible p (Eq 5.18 form).
 
-
-def _controller_section(rows, results) -> list:
-    """Report section with the controller of the largest feasible p (Eq 5.18 form)."""
+    The matrices are shown as matrices and, with ``outdir``, written there as ``controller.npz`` and
+    ``controller.json`` (linked from the section) for download.
+    """
     ok = [r for r in rows if r["status"] == "success"]
     if not ok:
         return []
@@ -146,14 +145,19 @@ def _controller_section(rows, results) -> list:
     c = results[p].controller
     names = ["lost (θ = 0)", "received (θ = 1)"] if c.n_modes == 2 else [f"mode {i}" for i in range(c.n_modes)]
     eig = [np.linalg.eigvals(a) for a in c.Ac]
-    table = [[names[i], _mat(c.Ac[i]), _mat(c.Bc[i]), _mat(c.Cc[i]),
+    table = [[names[i], np.atleast_2d(c.Ac[i]), np.atleast_2d(c.Bc[i]), np.atleast_2d(c.Cc[i]),
               ", ".join(f"{abs(e):.4g}" for e in sorted(eig[i], key=abs, reverse=True))] for i in range(c.n_modes)]
     text = (f"x_c(k+1) = A_c,θ(k) x_c(k) + B_c,θ(k) y(k), u(k) = C_c,θ(k) x_c(k) (Eq 5.10), designed for p = {p:g}: "
             f"n_c = {c.n_c}, γ = {results[p].gamma:.6g}, closed-loop check {results[p].closed_loop_gamma:.6g}. "
             "B_c of the lost mode acts only on the measurements that still arrive.")
     tables = [("controller matrices per mode", ["mode", "A_c", "B_c", "C_c", "eigenvalue moduli of A_c"], table)] \
         if c.n_c <= 8 else []
-    return [Section(f"Controller at p = {p:g}", text, tables=tables, key="controller",
+    downloads = []
+    if outdir:
+        from meshflight.report import write_matrices
+        downloads = write_matrices(outdir, "controller", {"Ac": list(c.Ac), "Bc": list(c.Bc), "Cc": list(c.Cc)})
+        text += f" Index k of Ac_k, Bc_k, Cc_k in the downloads is the mode: {', '.join(names)}."
+    return [Section(f"Controller at p = {p:g}", text, tables=tables, key="controller", downloads=downloads,
                     data={"p": p, "Ac": [a.tolist() for a in c.Ac], "Bc": [b.tolist() for b in c.Bc],
                           "Cc": [m.tolist() for m in c.Cc]})]
 
@@ -183,7 +187,8 @@ def synthesize_command(diagram, args) -> int:
                           tables=[("synthesis", ["p", "γ", "γ/γ(0)", "closed-loop γ", "verified", "status"],
                                    [[r["p"], r["gamma"], r["normalized"], r["closed_loop_gamma"], r["verified"],
                                      r["status"]] for r in rows])], data={"rows": rows})
-            sections = [sec] + _controller_section(rows, results)
+            from meshflight.graph_draw import graph_section
+            sections = [graph_section(diagram, tmp), sec] + _controller_section(rows, results, tmp)
             write_report(tmp, f"meshflight synthesis: {diagram.name}", sections, meta={"topology": diagram.source})
     if args.output:
         ok = [r for r in rows if r["status"] == "success"]
