@@ -29,28 +29,16 @@ def synthesize_sweep(diagram, ps, progress=None, workers: int = 1, time_limit: f
     """
     from meshflight.solvers.plant import generalized_plant
     from meshflight.solvers.progress import Progress
-    from meshflight.solvers.synthesis import hinf_synthesis
+    from meshflight.solvers.sweep import run
+    from meshflight.solvers.synthesis import synthesis_chunk
     order = sorted(set(float(p) for p in ps) | {0.0})
     bar = Progress("synthesis", len(order), enabled=progress)
-    results, warm = {}, None
     n = (os.cpu_count() or 1) if workers == 0 else workers
-    if n > 1 and len(order) > 1:
-        from meshflight.solvers.sweep import map_jobs
-        from meshflight.solvers.synthesis import synthesize_job
-        done = []
-
-        def tick(k, r):
-            done.append(k)
-            bar.update(len(done), f"p={order[k]:.3g} γ={r.gamma:.4g}")
-        jobs = [(generalized_plant(diagram, p), {"time_limit": time_limit}) for p in order]
-        results = dict(zip(order, map_jobs(synthesize_job, jobs, n, on_done=tick)))
-    else:
-        for k, p in enumerate(order):
-            r = hinf_synthesis(generalized_plant(diagram, p), warm_start=warm, time_limit=time_limit)
-            results[p] = r
-            if r.status == "success":
-                warm = r
-            bar.update(k + 1, f"p={p:.3g} γ={r.gamma:.4g}")
+    executor = n if n > 1 and len(order) > 1 else None
+    points = [(p, generalized_plant(diagram, p)) for p in order]
+    done = run(synthesis_chunk, points, {"time_limit": time_limit}, executor=executor, piece=None,
+               progress=lambda k, total, row: bar.update(k, f"p={row[0]:.3g} γ={row[1].gamma:.4g}"))
+    results = dict(done)
     bar.close()
     g0 = results[0.0].gamma if results[0.0].status == "success" else math.inf
     rows = []

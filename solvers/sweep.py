@@ -1,9 +1,19 @@
-"""Packet-loss sweeps of an MJLS: SMS radius and H∞ norm against the loss probability.
+"""The sweep engine, and packet-loss sweeps of an MJLS (SMS radius and H∞ norm against p).
 
-A diagram is linearized once; only the transition matrix depends on the loss
-probability p (:func:`~meshflight.solvers.linearize.with_loss_probability`).
-Points run serially with warm starts (each H∞ search starts from its
-neighbour's γ), in local processes, or on a Dask cluster:
+:func:`run` is the one engine every sweep goes through (``analyze --loss``,
+``synthesize``, the UAV study): the points are cut into contiguous pieces that
+depend on the points only (:func:`_pieces`, :data:`PIECE`), each piece is swept
+serially with warm starts by a *chunk* function, and the pieces run serially,
+in local processes or on a Dask cluster through :func:`map_jobs`, with one
+progress callback ``progress(done, total, row)``.  The warm-start policies
+(:func:`_guess`, :func:`_bracket_hint`) live here too; :func:`crossover` reads
+the resulting curves.
+
+:func:`loss_sweep` is the sweep of ``analyze``: a diagram is linearized once;
+only the transition matrix depends on the loss probability p
+(:func:`~meshflight.solvers.linearize.with_loss_probability`).  Points run
+serially with warm starts (each H∞ search starts from its neighbours' γ), in
+local processes, or on a Dask cluster:
 
 >>> from dask.distributed import Client                       # doctest: +SKIP
 >>> rows = loss_sweep(m, ps, executor=Client("tcp://scheduler:8786"))  # doctest: +SKIP
@@ -14,9 +24,11 @@ import math
 import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from meshflight.components.errors import AnalysisError
 
 from .hinf import HinfWarning
 from .linearize import with_loss_probability
@@ -93,6 +105,26 @@ def _guess(rows: list[dict], p: float) -> float | None:
     return math.sqrt(g2) if g2 > 0 and math.isfinite(g2) else float(good[-1][1])
 
 
+def _bracket_hint(rows: list[dict], p: float, tol: float) -> dict:
+    """``hinf_norm`` keywords for γ(p) from the last (up to) three finite points, log-quadratic in p.
+
+    The warm start of the UAV curve (:func:`~meshflight.solvers.uav_analysis.loss_curve`):
+    ``gamma0`` and a ``bracket`` around the extrapolated γ, as wide as the last
+    step in log γ (at least 4·tol).  Like :func:`_guess`, a hint the search
+    tests, never trusts.
+    """
+    good = [r for r in rows if math.isfinite(r["gamma"])]
+    if len(good) >= 2:
+        xs = np.array([r["p"] for r in good[-3:]])
+        ys = np.log([r["gamma"] for r in good[-3:]])
+        g = float(np.exp(np.polyval(np.polyfit(xs, ys, min(len(xs) - 1, 2)), p)))
+        spread = max(4 * tol, 0.5 * abs(np.log(good[-1]["gamma"] / good[-2]["gamma"])))
+        return {"bracket": (g * math.exp(-spread), g * math.exp(spread)), "gamma0": g}
+    if good:
+        return {"gamma0": good[-1]["gamma"]}
+    return {}
+
+
 def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: float | None,
            models: _Models | None = None) -> dict:
     from .mjls import hinf_norm, sms
@@ -112,31 +144,19 @@ def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: fl
     return row
 
 
-def _chunk(m, ps, channel, method, tol, progress=None) -> list[dict]:
-    """Serial points with warm starts: each search starts from the γ extrapolated from its neighbours."""
+def _chunk(ps, context, on_row) -> list[dict]:
+    """One piece of :func:`loss_sweep`: serial points warm-started from :func:`_guess` of their neighbours."""
+    m, channel, method, tol = context
     models = _Models(m, channel)
     rows: list[dict] = []
     for p in ps:
         rows.append(_point(m, p, channel, method, tol, _guess(rows, p), models))
-        if progress is not None:
-            progress(rows[-1])
+        on_row(rows[-1])
     return rows
 
 
-def _point_star(args):
-    return _point(*args)
-
-
-def _chunk_star(args):
-    # In a worker: one BLAS thread for everything (AB13DD, the reduction, the
-    # radius), as OMP_NUM_THREADS=1 would; the Riccati kernels already are.
-    from ._mjls_riccati import blas_threads
-    with blas_threads(1):
-        return _chunk(*args)
-
-
 def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: str = "auto", tol: float = 1e-4,
-               executor: Any = None, progress: bool | None = None) -> list[dict]:
+               executor: Any = None, progress: bool | Callable[[int, int, dict], None] | None = None) -> list[dict]:
     """SMS and H∞ of an MJLS at each loss probability in ``ps``.
 
     Parameters
@@ -149,52 +169,46 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
         Sweep only this channel (default: every Bernoulli channel together).
     method : {"auto", "riccati", "lmi"}
         H∞ method of :func:`~meshflight.solvers.mjls.hinf_norm`.
+    tol : float
+        Relative tolerance of each γ.
     executor : None, "processes", int, concurrent.futures.Executor or dask.distributed.Client
-        None runs serially with warm starts; ``"processes"`` or an int uses a
-        local process pool; a Dask client maps the points over its cluster.
-    progress : bool, optional
+        Where the pieces of the sweep run (:func:`run`): None serially, ``"processes"``
+        or an int in a local process pool, a Dask client over its cluster.  The rows
+        are the same on every executor.
+    progress : bool or callable, optional
+        A bool shows (or not) a text progress bar on stderr; a callable is
+        called as ``progress(done, total, row)`` (see :func:`run`).
 
     Returns
     -------
     list of dict
-        ``{"p", "stable", "radius", "gamma", "normalized", "method", "status", "states"}`` per point,
-        ``normalized`` = γ(p) / γ(0) (the thesis' Figs 5.3, 5.5, 6.9).
+        ``{"p", "stable", "radius", "gamma", "normalized", "method", "status", "bracket", "states"}``
+        per point, ``normalized`` = γ(p) / γ(0) (the thesis' Figs 5.3, 5.5, 6.9).
     """
     ps = [float(p) for p in ps]
     need0 = 0.0 not in ps
     pts = ([0.0] if need0 else []) + ps
-    rows: list[dict]
-    if executor is None:
+    bar = None
+    if not callable(progress):
         bar = Progress("loss sweep", len(pts), enabled=progress)
-        done = [0]
-
-        def tick(r):
-            done[0] += 1
-            bar.update(done[0], f"p={r['p']:.3g} gamma={r['gamma']:.4g}")
-        rows = [r for q in _pieces(pts) for r in _chunk(m, q, channel, method, tol, tick)]
-        bar.close()
-    else:
-        pieces = _pieces(pts)
-        bar = Progress("loss sweep", len(pts), enabled=progress)
-        done = [0]
-
-        def piece_done(_, part):
-            done[0] += len(part)
-            bar.update(done[0], f"{done[0]} of {len(pts)} points")
-        rows = [r for part in map_jobs(_chunk_star, [(m, q, channel, method, tol) for q in pieces], executor,
-                                       on_done=piece_done)
-                for r in part]
-        bar.close()
+        progress = lambda done, total, r: bar.update(done, f"p={r['p']:.3g} gamma={r['gamma']:.4g}")  # noqa: E731
+    try:
+        rows = run(_chunk, pts, (m, channel, method, tol), executor=executor, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
     g0 = rows[0]["gamma"]
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
     return rows[1:] if need0 else rows
 
 
+# ---------------------------------------------------------------------------
+# The engine: pieces, executors, progress
 PIECE = 13     # points per warm-started piece
 
 
-def _pieces(pts: list) -> list[list]:
+def _pieces(pts: list, piece: int = PIECE) -> list[list]:
     """Contiguous pieces of the sweep, each swept serially with warm starts.
 
     The split depends on the points only, never on the executor, so that
@@ -203,19 +217,108 @@ def _pieces(pts: list) -> list[list]:
     worker count gave different rows).  Single points cost ~4× more tests from
     a cold start, so pieces are long; 13 points make 4 pieces of a 51-point sweep.
     """
-    k = max(1, math.ceil(len(pts) / PIECE))
+    k = max(1, math.ceil(len(pts) / piece))
     return [[pts[i] for i in c] for c in np.array_split(np.arange(len(pts)), k) if len(c)]
+
+
+def _ignore(row) -> None:
+    return None
+
+
+def _run_piece(job) -> list:
+    # In a worker: one BLAS thread for everything (AB13DD, the reduction, the
+    # radius, the SDPs), as OMP_NUM_THREADS=1 would; the Riccati kernels already are.
+    chunk, piece, context = job
+    from ._mjls_riccati import blas_threads
+    with blas_threads(1):
+        return chunk(piece, context, _ignore)
+
+
+def run(chunk: Callable[[list, Any, Callable[[Any], None]], list], points: Sequence, context: Any = None, *,
+        executor: Any = None, progress: Callable[[int, int, Any], None] | None = None,
+        piece: int | None = PIECE) -> list:
+    """The sweep engine: ``chunk`` over contiguous pieces of ``points``, on one executor path.
+
+    Every sweep of meshflight (``analyze --loss``: :func:`loss_sweep`; the UAV
+    study: :func:`~meshflight.solvers.uav_analysis.loss_curve`; synthesis:
+    :func:`~meshflight.solvers.synthesis.loss_sweep`) is a ``chunk`` run here.
+    A chunk sweeps one piece serially, warm-starting each point from the
+    rows before it, and returns one row per point.
+
+    Parameters
+    ----------
+    chunk : callable
+        ``chunk(piece, context, on_row) -> rows``; calls ``on_row(row)`` after each
+        point.  A module-level function (picklable) for process pools and Dask.
+    points : sequence
+        The sweep's points (any picklable values, e.g. loss probabilities).
+    context : object
+        What every point needs (the MJLS, tolerances); picklable.
+    executor : None, "processes", int, concurrent.futures.Executor or dask.distributed.Client
+        None runs the pieces one after the other in this process; anything
+        else goes to :func:`map_jobs`.
+    progress : callable, optional
+        ``progress(done, total, row)``: after each point when serial, after
+        each finished piece (with its last row) on an executor.
+    piece : int or None
+        Points per piece (:data:`PIECE`): the split depends on the points only,
+        so every executor computes the same searches and gives the same rows.
+        None: serially one piece of all points, on an executor one point per job
+        (no warm starts; the rows then depend on the executor within the
+        chunk's tolerance) — for points so costly that warm starts cannot pay
+        for the lost parallelism (the synthesis SDPs).
+
+    Returns
+    -------
+    list
+        The rows, in the order of ``points``.
+    """
+    points = list(points)
+    total = len(points)
+    if piece is None:
+        pieces = [points] if executor is None else [[q] for q in points]
+    else:
+        pieces = _pieces(points, piece)
+    done = [0]
+    if executor is None:
+        def on_row(row):
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], total, row)
+        return [r for q in pieces for r in chunk(q, context, on_row)]
+
+    def piece_done(_, part):
+        done[0] += len(part)
+        if progress is not None and part:
+            progress(done[0], total, part[-1])
+    parts = map_jobs(_run_piece, [(chunk, q, context) for q in pieces], executor, on_done=piece_done)
+    return [r for part in parts for r in part]
 
 
 def map_jobs(fn, jobs: list, executor: Any, on_done=None) -> list:
     """``[fn(job) for job in jobs]`` on an executor, in order.
 
-    ``executor``: ``"processes"`` or an int (a local process pool of that many
-    workers; ``"processes"`` uses one per core), a
-    ``concurrent.futures.Executor``, or a ``dask.distributed.Client``.
-    ``fn`` and the jobs must be picklable.  ``on_done(k, result)``, if given,
-    is called as each job k finishes (on a Dask client: after the gather), e.g.
-    to drive a progress bar.
+    Parameters
+    ----------
+    fn : callable
+        Picklable (a module-level function), as are the jobs.
+    jobs : list
+    executor : "processes", int, concurrent.futures.Executor or dask.distributed.Client
+        ``"processes"`` or an int: a local process pool of that many workers
+        (``"processes"``: one per core, never more than the jobs).
+    on_done : callable, optional
+        ``on_done(k, result)`` as each job k finishes (on a Dask client: after
+        the gather), e.g. to drive a progress bar.
+
+    Returns
+    -------
+    list
+        The results, in the order of ``jobs``.
+
+    Raises
+    ------
+    AnalysisError
+        ``executor`` is none of these.
     """
     if hasattr(executor, "gather") and hasattr(executor, "map"):  # dask.distributed.Client
         out = list(executor.gather(executor.map(fn, jobs, pure=False)))
@@ -229,7 +332,7 @@ def map_jobs(fn, jobs: list, executor: Any, on_done=None) -> list:
         n = executor if isinstance(executor, int) else (os.cpu_count() or 1)
         with ProcessPoolExecutor(max_workers=max(1, min(n, len(jobs)))) as pool:
             return _submit_all(pool, fn, jobs, on_done)
-    raise ValueError(f"executor must be 'processes', an int, an Executor or a dask Client, got {executor!r}")
+    raise AnalysisError(f"executor must be 'processes', an int, an Executor or a dask Client, got {executor!r}")
 
 
 def _submit_all(pool, fn, jobs, on_done) -> list:
@@ -244,11 +347,28 @@ def _submit_all(pool, fn, jobs, on_done) -> list:
     return out
 
 
-def crossover(rows: list[dict], level: float) -> float | None:
-    """Smallest p at which the normalized curve crosses ``level`` (linear interpolation), or None."""
+def crossover(rows: list[dict], level: float, key: str = "normalized") -> float | None:
+    """Smallest p at which ``row[key]`` rises through ``level`` (linear interpolation), or None.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Sweep rows in increasing ``"p"``.
+    level : float
+        The level crossed from below (e.g. 1.5 for a 50 % loss of performance).
+    key : str
+        The row entry compared with ``level``: ``"normalized"`` (γ(p)/γ(0), default)
+        or ``"gamma"``.
+
+    Returns
+    -------
+    float or None
+        p of the first crossing; the p of the row where the curve first becomes
+        infinite if it jumps there; None if the curve never crosses.
+    """
     prev = None
     for r in rows:
-        v = r["normalized"]
+        v = r[key]
         if prev is not None and prev[1] < level <= v:
             p0, v0 = prev
             if math.isinf(v):

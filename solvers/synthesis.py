@@ -437,36 +437,89 @@ class LossSweep:
 
 
 def synthesize_job(job):
-    """``hinf_synthesis(plant, **kw)`` for ``job = (plant, kw)`` (picklable, for executors)."""
+    """``hinf_synthesis(plant, **kw)`` for ``job = (plant, kw)`` (picklable, for executors).
+
+    Parameters
+    ----------
+    job : tuple
+        ``(GeneralizedPlant, dict of hinf_synthesis keywords)``.
+
+    Returns
+    -------
+    SynthesisResult
+    """
     plant, kw = job
     return hinf_synthesis(plant, **kw)
 
 
+def synthesis_chunk(points, kw, on_row) -> list:
+    """One piece of a synthesis sweep (a chunk of :func:`meshflight.solvers.sweep.run`).
+
+    Parameters
+    ----------
+    points : list of (float, GeneralizedPlant)
+        Loss probabilities with their plants, solved in this order, each
+        warm-started from the previous success.
+    kw : dict
+        Keywords of :func:`hinf_synthesis`.
+    on_row : callable
+        Called with each ``(p, SynthesisResult)``.
+
+    Returns
+    -------
+    list of (float, SynthesisResult)
+    """
+    rows, warm = [], None
+    for p, plant in points:
+        r = hinf_synthesis(plant, warm_start=warm, **kw)
+        rows.append((p, r))
+        if r.status == "success":
+            warm = r
+        on_row(rows[-1])
+    return rows
+
+
 def loss_sweep(build_plant: Callable[[float], GeneralizedPlant], ps: Sequence[float], *,
-               executor=None, **synthesis_kw) -> LossSweep:
+               executor=None, progress=None, **synthesis_kw) -> LossSweep:
     """Synthesize at each loss probability p and normalize by γ(p = 0).
 
-    ``build_plant(p)`` returns the plant at loss probability p.  Serially
-    (``executor=None``) points are solved in increasing p, each warm-started
-    from the previous feasible one.  ``executor`` ("processes", an int, a
-    ``concurrent.futures.Executor`` or a ``dask.distributed.Client``, see
-    :func:`meshflight.solvers.sweep.map_jobs`) solves them in parallel
-    without warm starts.  γ(0) is computed if 0 is not among ``ps``.
+    The points go through the sweep engine (:func:`meshflight.solvers.sweep.run`,
+    ``piece=None``): serially (``executor=None``) in increasing p, each
+    warm-started from the previous feasible one; on an executor ("processes",
+    an int, a ``concurrent.futures.Executor`` or a ``dask.distributed.Client``,
+    see :func:`meshflight.solvers.sweep.map_jobs`) one cold point per job.
+    γ(0) is computed if 0 is not among ``ps``.
+
+    Parameters
+    ----------
+    build_plant : callable
+        ``build_plant(p)`` returns the :class:`GeneralizedPlant` at loss probability p.
+    ps : sequence of float
+        Loss probabilities.
+    executor : optional
+        Where the points run (see above).
+    progress : callable, optional
+        ``progress(done, total, (p, result))`` (see :func:`meshflight.solvers.sweep.run`).
+    **synthesis_kw
+        Passed to :func:`hinf_synthesis`.
+
+    Returns
+    -------
+    LossSweep
+
+    Raises
+    ------
+    SolverError
+        The nominal synthesis at p = 0 fails.
     """
+    from .sweep import run
     ps = np.asarray(ps, dtype=float)
     order = np.argsort(ps)
+    points = [(float(ps[k]), build_plant(float(ps[k]))) for k in order]
+    done = run(synthesis_chunk, points, synthesis_kw, executor=executor, progress=progress, piece=None)
     results = [None] * ps.size
-    if executor is not None:
-        from .sweep import map_jobs
-        out = map_jobs(synthesize_job, [(build_plant(float(p)), synthesis_kw) for p in ps], executor)
-        results = list(out)
-    else:
-        warm = None
-        for k in order:
-            r = hinf_synthesis(build_plant(float(ps[k])), warm_start=warm, **synthesis_kw)
-            results[k] = r
-            if r.status == "success":
-                warm = r
+    for k, (_, r) in zip(order, done):
+        results[k] = r
     zero = np.flatnonzero(ps == 0.0)
     if zero.size and results[zero[0]].status == "success":
         g0 = results[zero[0]].gamma

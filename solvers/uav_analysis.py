@@ -186,25 +186,18 @@ def reference_norms(m) -> dict:
     return out
 
 
-def _curve_chunk(mats, ps, tol, method, progress=None, offset=0, total=None):
-    """Serial, warm-started H∞ points of an i.i.d. two-mode MJLS (mode 0 = lost, 1 = received)."""
+def _curve_chunk(ps, context, on_row) -> list[dict]:
+    """One piece of :func:`loss_curve`: serial H∞ points of an i.i.d. two-mode MJLS (mode 0 = lost,
+    1 = received), each warm-started by :func:`~meshflight.solvers.sweep._bracket_hint`."""
     from .hinf import HinfWarning
     from .mjls import MJLS, hinf_norm
+    from .sweep import _bracket_hint
+    mats, tol, method = context
     A, B, C, D, dt = mats
     rows: list[dict] = []
-    for k, p in enumerate(ps):
+    for p in ps:
         mp = MJLS(A, B, C, D, [p, 1.0 - p], dt)
-        kw = {}
-        good = [r for r in rows if math.isfinite(r["gamma"])]
-        if len(good) >= 2:
-            xs = np.array([r["p"] for r in good[-3:]])
-            ys = np.log([r["gamma"] for r in good[-3:]])
-            g = float(np.exp(np.polyval(np.polyfit(xs, ys, min(len(xs) - 1, 2)), p)))
-            spread = max(4 * tol, 0.5 * abs(np.log(good[-1]["gamma"] / good[-2]["gamma"])))
-            kw["bracket"] = (g * math.exp(-spread), g * math.exp(spread))
-            kw["gamma0"] = g
-        elif good:
-            kw["gamma0"] = good[-1]["gamma"]
+        kw = _bracket_hint(rows, p, tol)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", HinfWarning)     # the row's status and bracket carry it
@@ -213,24 +206,21 @@ def _curve_chunk(mats, ps, tol, method, progress=None, offset=0, total=None):
                "bracket": list(info.bracket), "method": info.method, "seconds": time.perf_counter() - t0,
                "states": mp.n_states}
         rows.append(row)
-        if progress is not None:
-            progress(offset + k + 1, total or len(ps), row)
+        on_row(row)
     return rows
 
 
 def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "riccati", workers: int = 1,
-               progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+               progress: Callable[[int, int, dict], None] | None = None, executor=None) -> list[dict]:
     """H∞ norm γ(p) of the lossy formation at each loss probability (Fig 6.9).
 
     The diagram is linearized once (:func:`meshflight.linearize`); only the
-    mode probabilities depend on p.  Points run serially with warm starts:
+    mode probabilities depend on p.  The points go through the sweep engine
+    (:func:`meshflight.solvers.sweep.run`): contiguous pieces that depend on
+    the points only, each swept with warm starts —
     :func:`~meshflight.solvers.mjls.hinf_norm` gets a bracket extrapolated
     from the previous points (log-quadratic), which the search tests but
-    never trusts.  The grid is cut into contiguous pieces that depend on the
-    points only (:func:`~meshflight.solvers.sweep._pieces`), each swept with
-    warm starts; ``workers > 1`` runs the pieces in that many processes (the
-    Riccati kernels are single-threaded, so two processes use two cores) and
-    gives the same rows as ``workers=1``, bit for bit.
+    never trusts — so every executor gives the same rows, bit for bit.
 
     Parameters
     ----------
@@ -238,43 +228,34 @@ def loss_curve(m, ps: Sequence[float], *, tol: float = 1e-3, method: str = "ricc
         Two modes, i.i.d., mode 0 = leader packet lost, 1 = received (one
         Bernoulli channel, as the linearizer orders them).
     ps : sequence of float
+        Loss probabilities of the leader broadcast.
     tol : float
         Relative tolerance of each γ.
     method : {"riccati", "lmi", "auto"}
+        H∞ method of :func:`~meshflight.solvers.mjls.hinf_norm`.
     workers : int
+        Local processes when ``executor`` is not given (1: serial).  The
+        Riccati kernels are single-threaded, so two processes use two cores.
     progress : callable, optional
         ``progress(k, n, row)`` after each point (serial) or each piece (parallel).
+    executor : optional
+        Any executor of :func:`~meshflight.solvers.sweep.map_jobs` (overrides ``workers``).
 
     Returns
     -------
     list of dict
-        ``{"p", "gamma", "normalized" (γ/γ(p=0)), "tests", "seconds", "status", "method", "states"}``.
+        ``{"p", "gamma", "normalized" (γ/γ(p=0)), "tests", "seconds", "status", "bracket", "method",
+        "states"}``.
     """
+    from .sweep import _pieces, run
     if m.n_modes != 2 or not m.is_iid:
         raise AnalysisError("loss_curve: needs the two-mode i.i.d. MJLS of one Bernoulli channel")
     ps = [float(p) for p in ps]
     mats = (list(m.A), list(m.B), list(m.C), list(m.D), m.dt)
-    from .sweep import _pieces
-    # Pieces depend on the points only (sweep._pieces), so any worker count
-    # gives the same rows bit for bit.
-    pieces = _pieces(ps)
-    workers = max(1, min(int(workers), len(pieces)))
-    if workers == 1:
-        rows, done = [], 0
-        for q in pieces:
-            rows += _curve_chunk(mats, q, tol, method, progress, offset=done, total=len(ps))
-            done += len(q)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-        rows, done = [], 0
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = [pool.submit(_curve_chunk, mats, q, tol, method) for q in pieces]
-            for f in futs:
-                part = f.result()
-                rows.extend(part)
-                done += len(part)
-                if progress is not None:
-                    progress(done, len(ps), part[-1])
+    if executor is None:
+        n = max(1, min(int(workers), len(_pieces(ps))))
+        executor = n if n > 1 else None
+    rows = run(_curve_chunk, ps, (mats, tol, method), executor=executor, progress=progress)
     g0 = next((r["gamma"] for r in rows if r["p"] == 0.0), None)
     for r in rows:
         r["normalized"] = r["gamma"] / g0 if g0 and math.isfinite(r["gamma"]) else math.inf
@@ -285,22 +266,24 @@ def crossover(rows: list[dict]) -> float | None:
     """Smallest p at which γ(p) rises above γ(1) (linear interpolation), or None.
 
     Above it the formation does worse with the lossy leader information
-    than with none (Fig 6.9's dashed line).
+    than with none (Fig 6.9's dashed line).  The crossing itself is
+    :func:`meshflight.solvers.sweep.crossover` of γ at the level γ(1).
+
+    Parameters
+    ----------
+    rows : list of dict
+        From :func:`loss_curve`, in increasing p, with a row at p = 1.
+
+    Returns
+    -------
+    float or None
     """
+    from .sweep import crossover as _crossing
     last = next((r for r in rows if r["p"] == 1.0), None)
     if last is None or not math.isfinite(last["gamma"]):
         return None
-    level = last["gamma"]
-    prev = None
-    for r in rows:
-        if r["p"] >= 1.0:
-            break
-        if prev is not None and prev["gamma"] < level <= r["gamma"]:
-            if not math.isfinite(r["gamma"]):
-                return r["p"]
-            return prev["p"] + (level - prev["gamma"]) * (r["p"] - prev["p"]) / (r["gamma"] - prev["gamma"])
-        prev = r
-    return None
+    k = next((i for i, r in enumerate(rows) if r["p"] >= 1.0), len(rows))
+    return _crossing(rows[:k], last["gamma"], key="gamma")
 
 
 def second_moments(m, w: np.ndarray, steps: int, outputs: Sequence[int] | None = None) -> np.ndarray:

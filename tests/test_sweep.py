@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import meshflight as mf
+from meshflight.errors import AnalysisError
 from meshflight.solvers.sweep import loss_sweep, map_jobs
 
 from test_mjls_extraction import A_LOST, A_RECV, scalar_loop
@@ -59,7 +60,7 @@ def test_executors_give_the_serial_rows(scalar_mjls, kind):
 
 
 def test_map_jobs_rejects_an_unknown_executor():
-    with pytest.raises(ValueError, match="executor must be"):
+    with pytest.raises(AnalysisError, match="executor must be"):
         map_jobs(abs, [1, 2], "cluster")
     assert map_jobs(abs, [-1, -2], 2) == [1, 2]
     assert np.all(np.array(map_jobs(abs, [-3], "processes")) == [3])
@@ -70,3 +71,26 @@ def test_map_jobs_reports_each_finished_job_once():
     with ThreadPoolExecutor(2) as pool:
         out = map_jobs(abs, [-1, -2, -3], pool, on_done=lambda k, r: seen.append((k, r)))
     assert out == [1, 2, 3] and sorted(seen) == [(0, 1), (1, 2), (2, 3)]
+
+
+def test_loss_curve_goes_through_the_engine(scalar_mjls):
+    """uav_analysis.loss_curve: serial and 2 processes give the same rows bit for bit, each γ within
+    tol of a cold hinf_norm (independent search), and the crossover is sweep.crossover's at γ(1)."""
+    from meshflight.solvers import uav_analysis as ua
+    from meshflight.solvers.linearize import with_loss_probability
+    from meshflight.solvers.mjls import hinf_norm
+    from meshflight.solvers.sweep import crossover
+    ps = [0.0, 0.05, 0.1, 0.15, 0.2]                     # stable for p < 0.25 (closed form above)
+    assert all(_closed_form_radius(p) < 1 for p in ps)
+    seen = []
+    serial = ua.loss_curve(scalar_mjls, ps, tol=1e-6, progress=lambda k, n, r: seen.append((k, n, r["p"])))
+    assert seen == [(k + 1, len(ps), p) for k, p in enumerate(ps)]
+    parallel = ua.loss_curve(scalar_mjls, ps, tol=1e-6, workers=2)
+    keys = ("p", "gamma", "tests", "status", "bracket", "normalized")
+    assert [[r[k] for k in keys] for r in serial] == [[r[k] for k in keys] for r in parallel]
+    for r in serial:
+        ref = hinf_norm(with_loss_probability(scalar_mjls, r["p"]), tol=1e-5)
+        assert ref.status == "success" and r["status"] == "success"
+        assert r["gamma"] == pytest.approx(float(ref), rel=2e-5)
+    rows = [{"p": 0.0, "gamma": 1.0}, {"p": 0.5, "gamma": 3.0}, {"p": 1.0, "gamma": 2.0}]
+    assert ua.crossover(rows) == pytest.approx(0.25) == crossover(rows[:2], 2.0, key="gamma")
