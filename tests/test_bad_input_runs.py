@@ -163,7 +163,8 @@ def test_a_signalled_run_finalizes_its_log(tmp_path, signame):
     _, err = proc.communicate(timeout=60)
     sig = getattr(signal, signame)
     assert proc.returncode == (130 if signame == "SIGINT" else 128 + sig), err
-    assert len(err.strip().splitlines()) == 1, err
+    # one line besides the progress lines of a long run (core/progress.py: stamped, every ≤ 5 s when piped)
+    assert len([ln for ln in err.strip().splitlines() if not ln.startswith("[meshflight ")]) == 1, err
     assert sorted(os.listdir(tmp_path)) == ["run.mcap"]
     with open(log, "rb") as fh:   # mcap's own indexed reader needs the footer and summary
         summary = make_reader(fh).get_summary()
