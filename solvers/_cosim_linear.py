@@ -20,6 +20,14 @@ update (blockwise), or for the exact method the LTI set's Φ, Γz, Γf0, Γf1
 (:class:`~meshflight.solvers._exact_lti.ExactLTI`) beside the held blocks'
 updates.  That replaces a dozen small numpy calls per batch by one call per
 stage.
+
+Channels and the blocks that read a channel's mode (affine in every mode)
+are *switched* rows: each mode has its own rows, evaluated for every run and
+picked by the run's mode (the thesis' A_θ(k), Eq 4.3).  With channels, or
+when an ensemble of R runs is stepped (:mod:`.ensemble`), ``v`` is a matrix
+of R columns, one per realization, and every product is a CSR product: row
+by row and column by column the same sums in the same order whatever R is,
+so run r of an ensemble is bit for bit the run stepped alone.
 """
 from __future__ import annotations
 
@@ -33,25 +41,45 @@ _EXACT_STATES = 200
 
 
 class LinearStep:
-    """Stage matrices, the update matrix and the vector v they act on."""
+    """Stage matrices, the update matrix and the vector (or matrix of runs) v they act on."""
 
     def __init__(self, v0: np.ndarray, n_x: int, stages: list, update, sig_cols: np.ndarray,
                  record_cols: np.ndarray, r_cols: slice, sources: np.ndarray):
-        self.v = v0
+        self.v = v0                       # (n_v,) for one run without channels, else (n_v, R)
         self.n_x = n_x
-        self.stages = stages              # [(slice of v, matrix over v)], in evaluation order
-        self.update = update              # x_{k+1} = update @ v
+        self.stages = stages              # [(slice of v, matrix over v, switched rows or None)], in order
+        self.update = update              # (x_{k+1} = matrix @ v, switched rows or None)
         self.sig_cols = sig_cols          # engine signal j is v[sig_cols[j]]
         self.record_cols = record_cols
         self.r_cols = r_cols
         self.sources = sources            # [r(t_k) | dr(t_k)] by row k
+        self.theta = None                 # (n_channels, R) modes of the current step
+
+    @property
+    def runs(self) -> int | None:
+        """Number of runs stepped together (None: one run as a vector)."""
+        return None if self.v.ndim == 1 else self.v.shape[1]
+
+    def set_modes(self, theta: np.ndarray) -> None:
+        """The channels' modes θ(k) of this step, shape (n_channels,) or (n_channels, R)."""
+        self.theta = theta.reshape(theta.shape[0], -1)
+
+    def _switched(self, sw, v: np.ndarray) -> np.ndarray:
+        rows, chan, mats = sw
+        th = self.theta[chan]
+        out = mats[0] @ v
+        for m in range(1, len(mats)):
+            out = np.where(th == m, mats[m] @ v, out)
+        return out
 
     def outputs(self, k: int) -> np.ndarray:
         """Evaluate every signal at t_k; return the recorded ones."""
         v = self.v
-        v[self.r_cols] = self.sources[k]
-        for rows, S in self.stages:
+        v[self.r_cols] = self.sources[k] if v.ndim == 1 else self.sources[k][:, None]
+        for rows, S, sw in self.stages:
             v[rows] = S @ v
+            if sw is not None:
+                v[sw[0]] = self._switched(sw, v)
         return v[self.record_cols]
 
     def finite(self) -> bool:
@@ -59,32 +87,40 @@ class LinearStep:
         return bool(np.isfinite(self.v).all() or np.isfinite(self.signals()).all())
 
     def signals(self) -> np.ndarray:
-        """Every signal at t_k, laid out as the engine's ``sig``."""
+        """Every signal at t_k, laid out as the engine's ``sig`` (a column per run for an ensemble)."""
         return self.v[self.sig_cols]
 
     def advance(self) -> None:
         """Move to x_{k+1}, computed from x_k and the signals at t_k."""
-        self.v[:self.n_x] = self.update @ self.v
+        U, sw = self.update
+        x = U @ self.v
+        if sw is not None:
+            x[sw[0]] = self._switched(sw, self.v)
+        self.v[:self.n_x] = x
 
 
-def linear_step(eng, steps: int) -> LinearStep | None:
-    """The step of an engine whose batches are all single-mode affine or tabulated sources, else None.
+def linear_step(eng, steps: int, runs: int | None = None) -> LinearStep | None:
+    """The step of an engine whose batches are all affine (in every mode) or tabulated sources, else None.
 
-    ``eng`` is a :class:`~meshflight.solvers.cosim._Engine` without channels, its sources tabulated for
-    ``steps + 2`` instants, its exact LTI set (if any) at most ``_EXACT_STATES`` states.
+    ``eng`` is a :class:`~meshflight.solvers.cosim._Engine`, its sources tabulated for ``steps + 2``
+    instants, its exact LTI set (if any) at most ``_EXACT_STATES`` states.  ``runs``: step that many
+    realizations at once (columns of ``v``); a diagram with channels is always stepped as columns
+    (``runs`` = 1 when not given), one without channels and ``runs`` None as a vector, as before.
     """
     ex = eng.exact
-    if eng.channels or (ex is not None and ex.n > _EXACT_STATES):
+    if ex is not None and ex.n > _EXACT_STATES:
         return None
+    if runs is None and eng.channels:
+        runs = 1
     affine, sources = [], []
     for g in eng.groups:
         if g.stepper is None and getattr(g, "table", None) is not None and g.table.shape[0] >= steps + 2:
             sources.append(g)
-        elif g.stepper is None and g.affine and g.n_modes == 1:
+        elif g.stepper is None and g.affine and (g.n_modes == 1 or g.theta_idx is not None):
             affine.append(g)
         else:
             return None
-    mats = {id(g): _block_matrices(g) for g in affine}
+    mats = {id(g): [_block_matrices(g, m) for m in range(g.n_modes)] for g in affine}
 
     # columns of v: states, 1, input defaults, source values, then the other signals by stage
     x_cols, k = {}, 0
@@ -105,14 +141,14 @@ def linear_step(eng, steps: int) -> LinearStep | None:
     dr_cols = slice(k, k + (k - r0 if ex is not None and ex.f_idx.size else 0))   # (r_{k+1} - r_k)/h
     k = dr_cols.stop
 
-    # stage of each pass: one after the latest stage it reads through D
+    # stage of each pass: one after the latest stage it reads through D (in any mode)
     stage_of_sig = np.full(eng.n_sig, -1)
     stage = {}
     for g in eng.passes:
         if id(g) not in mats or g.cb.n_y == 0:
             continue
-        D = mats[id(g)]["D"]
-        reads = g.in_idx[:, np.any(D, axis=0)] if g.cb.n_u else np.zeros((g.nb, 0), np.intp)
+        feeds = np.any([np.any(m["D"], axis=0) for m in mats[id(g)]], axis=0) if g.cb.n_u else np.zeros(0, bool)
+        reads = g.in_idx[:, feeds] if g.cb.n_u else np.zeros((g.nb, 0), np.intp)
         if (sig_cols[reads] == -1).any():
             return None    # reads a later pass through D: not a composition of stages
         stage[id(g)] = 1 + int(stage_of_sig[reads].max(initial=-1))
@@ -124,7 +160,7 @@ def linear_step(eng, steps: int) -> LinearStep | None:
     computed = {}
     for _, i in staged:
         g = affine[i]
-        copies = _state_copies(mats[id(g)])
+        copies = _state_copies(mats[id(g)][0]) if g.n_modes == 1 else {}
         for j, c in copies.items():           # outputs that are a state read its column (vehicle position …)
             sig_cols[g.out_idx[:, j]] = x_cols[id(g)][:, c]
         rest = [j for j in range(g.cb.n_y) if j not in copies]
@@ -142,24 +178,24 @@ def linear_step(eng, steps: int) -> LinearStep | None:
     v0[one + 1:r0] = eng.sig0[n_out:]
     zero = np.zeros(n_v, bool)
     zero[one + 1:r0] = v0[one + 1:r0] == 0.0          # inputs left at a zero default add nothing
-
-    def matrix(parts, rows: slice):
-        M = _assemble(parts, rows.start, rows.stop - rows.start, n_v, zero)
-        return M.toarray() if M.shape[0] * M.shape[1] <= _DENSE_ENTRIES else M
+    ctx = _Ctx(n_v, zero, runs is not None, max((g.n_modes for g in affine), default=1))
 
     stages = []
     for s in sorted({s for s, _ in staged}):
         groups = [affine[i] for t, i in staged if t == s]
         parts = []
         for g in groups:
-            m, rest = mats[id(g)], computed[id(g)]
+            rest = computed[id(g)]
             out = sig_cols[g.out_idx[:, rest]]
-            parts += [(out, m["C"][rest], x_cols[id(g)]), (out, m["y0"][rest, None], np.full((g.nb, 1), one))]
-            if g.cb.n_u:
-                parts.append((out, m["D"][rest], sig_cols[g.in_idx]))
+            for m, M in enumerate(mats[id(g)]):
+                pm = [(out, M["C"][rest], x_cols[id(g)]), (out, M["y0"][rest, None], np.full((g.nb, 1), one))]
+                if g.cb.n_u:
+                    pm.append((out, M["D"][rest], sig_cols[g.in_idx]))
+                parts.append((g, m, out, pm))
         lo = min(sig_cols[g.out_idx[:, computed[id(g)]]].min() for g in groups)
         hi = max(sig_cols[g.out_idx[:, computed[id(g)]]].max() for g in groups) + 1
-        stages.append((slice(lo, hi), matrix(parts, slice(lo, hi))))
+        S, sw = ctx.matrices(parts, slice(lo, hi))
+        stages.append((slice(lo, hi), S, sw))
     parts = []
     exact = set(map(id, ex.groups)) if ex is not None else set()
     if ex is not None:                       # the LTI set as one system, sources first-order held
@@ -167,21 +203,60 @@ def linear_step(eng, steps: int) -> LinearStep | None:
         for g, idx in zip(ex.groups, ex.x_idx):
             lti[idx] = x_cols[id(g)].ravel()
         lti = lti[None, :]
-        parts += [(lti, ex.Phi, lti), (lti, ex.g_const[:, None], np.array([[one]])),
-                  (lti, ex.Gz_held, sig_cols[ex.z_idx][None, :]), (lti, ex.Gf0, sig_cols[ex.f_idx][None, :]),
-                  (lti, ex.Gf1, (sig_cols[ex.f_idx] - r0 + dr_cols.start)[None, :])]
+        parts.append((None, 0, lti, [
+            (lti, ex.Phi, lti), (lti, ex.g_const[:, None], np.array([[one]])),
+            (lti, ex.Gz_held, sig_cols[ex.z_idx][None, :]), (lti, ex.Gf0, sig_cols[ex.f_idx][None, :]),
+            (lti, ex.Gf1, (sig_cols[ex.f_idx] - r0 + dr_cols.start)[None, :])]))
     for g in affine:
-        m, rows = mats[id(g)], x_cols[id(g)]
+        rows = x_cols[id(g)]
         if rows.size and id(g) not in exact:
-            parts += [(rows, m["W"], rows), (rows, m["w0"][:, None], np.full((g.nb, 1), one))]
-            if g.cb.n_u:
-                parts.append((rows, m["Wu"], sig_cols[g.in_idx]))
-    update = matrix(parts, slice(0, n_x))
+            for m, M in enumerate(mats[id(g)]):
+                pm = [(rows, M["W"], rows), (rows, M["w0"][:, None], np.full((g.nb, 1), one))]
+                if g.cb.n_u:
+                    pm.append((rows, M["Wu"], sig_cols[g.in_idx]))
+                parts.append((g, m, rows, pm))
+    update = ctx.matrices(parts, slice(0, n_x))
 
     R = np.hstack([g.table[:steps + 2] for g in sources]) if sources else np.zeros((steps + 2, 0))
     if dr_cols.stop > dr_cols.start:
         R = np.hstack([R[:-1], (R[1:] - R[:-1]) / eng.h])
+    if runs is not None:
+        v0 = np.repeat(v0[:, None], runs, axis=1)
     return LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], slice(r0, dr_cols.stop), R)
+
+
+class _Ctx:
+    """How the matrices of one plan are stored: dense when small (one run), CSR for columns of runs."""
+
+    def __init__(self, n_v: int, zero: np.ndarray, columns: bool, n_modes: int):
+        self.n_v, self.zero, self.columns, self.n_modes = n_v, zero, columns, n_modes
+
+    def _store(self, M):
+        if not self.columns and M.shape[0] * M.shape[1] <= _DENSE_ENTRIES:
+            return M.toarray()
+        return M
+
+    def matrices(self, parts, rows: slice):
+        """(fixed matrix, switched rows or None) of the rows ``rows`` from ``(group, mode, out rows, pieces)``.
+
+        Single-mode groups (and the exact set, group None) go into the fixed matrix; a group with modes
+        gets one matrix per mode over its rows, picked per run by its channel's mode.
+        """
+        n = rows.stop - rows.start
+        fixed = [p for g, m, _, pm in parts if g is None or g.n_modes == 1 for p in pm]
+        S = self._store(_assemble(fixed, rows.start, n, self.n_v, self.zero))
+        switched = [(g, m, out, pm) for g, m, out, pm in parts if g is not None and g.n_modes > 1]
+        if not switched:
+            return S, None
+        first = [(g, out) for g, m, out, _ in switched if m == 0]
+        idx = np.concatenate([out.ravel() for _, out in first]) - rows.start
+        chan = np.concatenate([np.broadcast_to(g.theta_idx[:, None], out.shape).ravel() for g, out in first])
+        per_mode = []
+        for m in range(self.n_modes):
+            # a group with fewer modes than m keeps its last mode's rows (never picked)
+            pm = [p for g, mm, _, ps in switched if mm == min(m, g.n_modes - 1) for p in ps]
+            per_mode.append(_assemble(pm, rows.start, n, self.n_v, self.zero)[idx])
+        return S, (idx + rows.start, chan, per_mode)
 
 
 def _assemble(parts, row0: int, n_rows: int, n_cols: int, skip: np.ndarray) -> sp.csr_matrix:
@@ -211,9 +286,9 @@ def _state_copies(m: dict) -> dict[int, int]:
     return out
 
 
-def _block_matrices(g) -> dict:
-    """One block's output map and zero-order-hold update over its state [xc; xd]."""
-    cb, M = g.cb, g.mats[0]
+def _block_matrices(g, mode: int = 0) -> dict:
+    """One block's output map and zero-order-hold update over its state [xc; xd] in one mode."""
+    cb, M = g.cb, g.mats[mode]
     nc, nd, nu, ny = cb.n_cont, cb.n_disc, cb.n_u, cb.n_y
     shaped = lambda a, r, c: np.asarray(a, float).reshape(r, c)
     C = np.hstack([shaped(M["CcT"], nc, ny).T, shaped(M["CdT"], nd, ny).T])

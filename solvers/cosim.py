@@ -314,8 +314,9 @@ class _Engine:
 
 def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log: str | None = None,
              record: Iterable[str] | None = None, theta: dict[str, Any] | None = None,
-             progress: bool | None = None, method: str = "auto") -> SimulationResult:
-    """Co-simulate a diagram at its communication step.
+             progress: bool | None = None, method: str = "auto", runs: int | None = None,
+             log_runs: Iterable[int] = (0,), executor: Any = None):
+    """Co-simulate a diagram at its communication step (one run, or an ensemble of ``runs``).
 
     Parameters
     ----------
@@ -339,10 +340,22 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         each block alone with its inputs held (Gauss–Seidel, for very large
         diagrams); ``auto`` is exact up to
         :data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states.
+    runs : int, optional
+        Step this many independent loss realizations as one batched run
+        (:mod:`.ensemble`); run r is seeded with
+        :func:`~meshflight.solvers.ensemble.run_seed` ``(seed, r)`` and is
+        recoverable alone (``res.run(r)``).  ``seed`` None draws a fresh base seed.
+    log_runs : iterable of int
+        With ``runs`` and ``log``: the runs written to the log (topics ``run<r>/<signal>``)
+        beside the ensemble statistics (``mean/<signal>``, ``std/<signal>``).
+    executor : optional
+        With ``runs``: step the runs in pieces on an executor
+        (:func:`~meshflight.solvers.sweep.map_jobs`: ``"processes"``, an int, a
+        ``concurrent.futures.Executor`` or a ``dask.distributed.Client``); same numbers as local.
 
     Returns
     -------
-    SimulationResult
+    SimulationResult, or EnsembleResult with ``runs``
     """
     if not hasattr(diagram, "build"):
         raise SimulationError(f"simulate needs a Diagram (from meshflight.load), got {type(diagram).__name__}")
@@ -371,6 +384,8 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         raise SimulationError(f"t_final / sample_time = {t_final:g} / {h:g} s is {t_final / h:.3g} steps (limit "
                               f"max_steps = {lim.max_steps}; raise it with --max-steps or MESHFLIGHT_MAX_STEPS)",
                               file=d.source)
+    if runs is not None:
+        return _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, progress, executor, theta)
     eng = _Engine(d, record, method)
     h = eng.h
     steps = int(round(t_final / h))
@@ -425,10 +440,13 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                 rec[k] = sig[eng.record_idx]
                 finite = np.isfinite(sig).all()
             else:
-                rec[k] = plan.outputs(k)
+                if eng.channels:
+                    plan.set_modes(th)
+                out = plan.outputs(k)
+                rec[k] = out if out.ndim == 1 else out[:, 0]
                 finite = plan.finite()
                 if not finite:
-                    sig = plan.signals()
+                    sig = plan.signals().reshape(-1)
             if not finite:
                 bad = _first_nonfinite(eng, sig)
                 hint = ("; the exact method advances the LTI blocks as one system, so the signal named may not be "
@@ -474,6 +492,71 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
                             {"topology": d.source or d.name, "seed": seed, "sample_time": h, "t_final": steps * h,
                              "method": eng.method,
                              "formation": _formation_dict(d)})
+
+
+def _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, progress, executor, theta):
+    """``simulate(..., runs=R)``: the R runs batched (:mod:`.ensemble`), in pieces on an executor if given."""
+    from . import ensemble as ens
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise SimulationError(f"runs must be a whole number ≥ 1, got {runs!r}"[:200], file=d.source)
+    if theta:
+        raise SimulationError("theta (prescribed modes) and runs exclude each other: an ensemble draws its modes",
+                              file=d.source)
+    runs = int(runs)
+    log_runs = sorted({int(r) for r in log_runs if 0 <= int(r) < runs}) if log else []
+    base = int(np.random.SeedSequence().generate_state(1)[0]) if seed is None else int(seed)
+    seeds = [ens.run_seed(base, r) for r in range(runs)]
+    eng = _Engine(d, record, method)
+    steps = int(round(t_final / eng.h))
+    if steps < 1:
+        raise SimulationError(f"t_final {t_final} is shorter than one step ({eng.h})", file=d.source)
+    nval = (steps + 1) * max(len(eng.record_idx), 1) * runs
+    if nval > limits().max_values:
+        raise SimulationError(f"{runs} runs × {steps + 1} steps × {len(eng.record_idx)} recorded values is "
+                              f"{nval:.3g} values (limit max_values = {limits().max_values}); record fewer signals "
+                              "(record=[...]), run fewer or shorter runs, or raise MESHFLIGHT_MAX_VALUES",
+                              file=d.source)
+    job = (d, t_final, record, method)
+    if executor is not None:
+        from .sweep import map_jobs
+        pieces = [list(c) for c in np.array_split(np.array(seeds, dtype=object), min(runs, 64)) if len(c)]
+        parts = map_jobs(_ensemble_piece, [job + (p,) for p in pieces], executor)
+        batched = all(p[3] for p in parts)
+        parts = [p[:3] for p in parts]
+    else:
+        seeds_, rec, modes, batched = _ensemble_piece(job + (seeds,), eng=eng, progress=progress)
+        parts = [(seeds_, rec, modes)]
+    time = np.arange(steps + 1) * eng.h
+    sizes = [eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names]
+    meta = {"topology": d.source or d.name, "seed": seed if seed is None else int(seed), "base_seed": base,
+            "runs": runs, "sample_time": eng.h, "t_final": steps * eng.h, "method": eng.method,
+            "batched": batched, "formation": _formation_dict(d)}
+    res = ens.assemble(time, parts, eng.record_names, sizes, [b.name for b in eng.channels],
+                       {r: eng.units[r] for r in eng.record_names}, meta)
+    if log:
+        from .mcaplog import write_ensemble_log
+        write_ensemble_log(log, res, log_runs)
+    return res
+
+
+def _ensemble_piece(job, eng=None, progress=None):
+    """Runs of one piece of an ensemble: ``(seeds, records, modes, batched)`` (picklable for executors)."""
+    from . import ensemble as ens
+    d, t_final, record, method, seeds = job
+    eng = _Engine(d, record, method) if eng is None else eng
+    steps = int(round(t_final / eng.h))
+    for g in eng.groups:
+        g.tabulate(eng.h, steps + 2)
+    out = ens.step_batched(eng, steps, seeds, progress)
+    if out is not None:
+        return seeds, out[0], out[1], True
+    # the generic path: realization by realization, the same seeds and the same numbers
+    one = [simulate(d, t_final, seed=s, record=record, method=method) for s in seeds]
+    rec = np.stack([np.column_stack([np.reshape(r.signals[n], (r.steps + 1, -1)) for n in eng.record_names])
+                    if eng.record_names else np.zeros((r.steps + 1, 0)) for r in one], axis=2)
+    modes = np.stack([np.column_stack([r.modes[b.name] for b in eng.channels]) if eng.channels
+                      else np.zeros((steps + 1, 0)) for r in one], axis=2).astype(np.int8)
+    return seeds, rec, modes, False
 
 
 def _mode_sequence(seq: Any, name: str, n_modes: int, source: str | None) -> np.ndarray:

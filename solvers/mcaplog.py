@@ -171,6 +171,35 @@ class LogWriter:
                 pass
 
 
+def write_ensemble_log(path: str, res, runs=(0,)) -> None:
+    """Write an ensemble (:class:`~meshflight.solvers.ensemble.EnsembleResult`) to an MCAP log.
+
+    Topics ``mean/<signal>`` and ``std/<signal>`` (the ensemble statistics at each
+    step, std with ddof = 1) and, for each run r in ``runs``, ``run<r>/<signal>``
+    and ``run<r>/<channel>.theta``.  :func:`read_log` reads it back with these names.
+    """
+    runs = list(runs)
+    names = [f"{s}/{n}" for s in ("mean", "std") for n in res.names] + \
+            [f"run{r}/{n}" for r in runs for n in res.names]
+    units = {f"{s}/{n}": res.units.get(n, "") for s in ["mean", "std"] + [f"run{r}" for r in runs] for n in res.names}
+    chans = [f"run{r}/{c}" for r in runs for c in res.channels]
+    meta = {**res.meta, "logged_runs": runs, "seeds_logged": [res.seeds[r] for r in runs]}
+    w = LogWriter(path, names, units, chans, meta)
+    w.set_sizes(list(res.sizes) * (2 + len(runs)))
+    R = res.runs
+    mean = res.records.mean(axis=2)
+    std = res.records.std(axis=2, ddof=1) if R > 1 else np.zeros_like(mean)
+    try:
+        for k, t in enumerate(res.time):
+            vals = np.concatenate([mean[k], std[k]] + [res.records[k, :, r] for r in runs])
+            th = np.concatenate([res.modes[k, :, r] for r in runs]) if chans else np.zeros(0, int)
+            w.write_step(float(t), vals, th.astype(int))
+    except BaseException:
+        w.abort()
+        raise
+    w.commit()
+
+
 def read_log(path: str):
     """Read an MCAP log written by meshflight back into a :class:`SimulationResult`.
 

@@ -238,13 +238,18 @@ def test_linear_step_reports_a_diverging_signal_like_the_batches(monkeypatch, me
         assert msgs[0].split(" at t = ")[1] == msgs[1].split(" at t = ")[1]
 
 
-def test_linear_step_is_used_only_for_single_mode_affine_diagrams():
+def test_linear_step_is_used_only_for_affine_diagrams():
+    # channels are switched rows of the sparse step (one matrix per mode, picked per run), so the
+    # channel diagram of ch5 steps there too; a batch that is not affine sends the diagram to the batches
     from meshflight.solvers._cosim_linear import linear_step
     from meshflight.solvers.cosim import _Engine
-    for topo, method, used in [("thesis/ch2_predecessor.toml", "blockwise", True),
-                               ("thesis/ch2_predecessor.toml", "exact", True),
-                               ("thesis/ch5_second_order.toml", "blockwise", False)]:
+    for topo, method, used, nonaffine in [("thesis/ch2_predecessor.toml", "blockwise", True, False),
+                                          ("thesis/ch2_predecessor.toml", "exact", True, False),
+                                          ("thesis/ch5_second_order.toml", "blockwise", True, False),
+                                          ("thesis/ch5_second_order.toml", "blockwise", False, True)]:
         eng = _Engine(mf.load(path(topo)), None, method)
         for g in eng.groups:
             g.tabulate(eng.h, 12)
+        if nonaffine:
+            next(g for g in eng.groups if g.affine).affine = False
         assert (linear_step(eng, 10) is not None) == used, topo
