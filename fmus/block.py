@@ -34,7 +34,9 @@ import numpy as np
 from meshflight.components.base import Block, Parameter, REQUIRED
 from meshflight.components.errors import FMUError
 
-_REAL = ("Real", "Float64", "Float32")
+from . import archive
+from .values import FLOATS, INT_RANGE, ValueTypeError, check_signal_type, start_value, to_fmi
+
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
 
@@ -53,12 +55,8 @@ class FmuInfo:
             raise FMUError("FMU file not found", file=path)
         if not zipfile.is_zipfile(path):
             raise FMUError("not an FMU (the file is not a zip archive)", file=path)
-        import xml.etree.ElementTree as ET
-        try:
-            with zipfile.ZipFile(path) as zf:
-                root = ET.fromstring(zf.read("modelDescription.xml"))
-        except (KeyError, ET.ParseError, zipfile.BadZipFile) as e:
-            raise FMUError(f"cannot read modelDescription.xml: {e}", file=path) from None
+        # entries and XML checked here, before fmpy reads or extracts anything (zip bombs, traversal, entities)
+        root = archive.parse_xml(archive.read_member(path, "modelDescription.xml"), path, "modelDescription.xml")
         version = root.get("fmiVersion", "?")
         if version != "2.0" and not version.startswith("3."):
             raise FMUError(f"FMI version {version} is not supported (FMI 2.0 and 3.0 are)", file=path)
@@ -72,16 +70,23 @@ class FmuInfo:
         self.version = 2 if md.fmiVersion == "2.0" else 3
         self.by_name = {v.name: v for v in md.modelVariables}
         self.meta = {}
-        self._directional = {}
+        self._directional, self._get_set = {}, {}
         with zipfile.ZipFile(path) as zf:
             if "resources/meshflight.json" in zf.namelist():
-                self.meta = json.loads(zf.read("resources/meshflight.json"))
+                try:
+                    self.meta = json.loads(archive.read_member(path, "resources/meshflight.json", 1024 ** 2))
+                except ValueError as e:
+                    raise FMUError(f"resources/meshflight.json is not valid JSON ({e})", file=path) from None
+                if not isinstance(self.meta, dict):
+                    raise FMUError("resources/meshflight.json must hold a JSON object", file=path)
             # fmpy does not read FMI 3's providesDirectionalDerivatives; take it from the XML
             for tag, key in (("CoSimulation", "cs"), ("ModelExchange", "me")):
                 el = root.find(tag)
                 if el is not None:
                     flag = el.get("providesDirectionalDerivative") or el.get("providesDirectionalDerivatives")
                     self._directional[key] = flag in ("true", "1")
+                    flag = el.get("canGetAndSetFMUstate") or el.get("canGetAndSetFMUState")
+                    self._get_set[key] = flag in ("true", "1")
         self.states = []
         for d in md.derivatives:
             s = d.variable.derivative
@@ -98,6 +103,10 @@ class FmuInfo:
 
     def provides_directional(self, interface: str) -> bool:
         return self._directional.get(interface, False)
+
+    def can_get_set_state(self, interface: str) -> bool:
+        """``canGetAndSetFMUstate`` of one interface (FMI 2 spelling, or FMI 3's ``canGetAndSetFMUState``)."""
+        return self._get_set.get(interface, False)
 
 
 def _size(v) -> int:
@@ -116,9 +125,10 @@ def _ports(info: FmuInfo, causality: str) -> "OrderedDict[str, dict]":
     for v in info.md.modelVariables:
         if v.causality != causality:
             continue
-        if v.type not in _REAL:
-            raise FMUError(f"{causality} variable {v.name!r} is of type {v.type}; only real signals are supported",
-                           file=info.path)
+        try:
+            check_signal_type(v, causality)
+        except ValueTypeError as e:
+            raise FMUError(f"{e}; it cannot be connected", file=info.path) from None
         m = _INDEXED.match(v.name)
         base, k = (m.group(1), int(m.group(2))) if m else (v.name, None)
         unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None) or ""
@@ -206,7 +216,12 @@ class FmuBlock(Block):
     def setup(self) -> None:
         path = os.path.abspath(self.params["path"])
         self.params["path"] = path
-        info = FmuInfo(path)
+        try:
+            info = FmuInfo(path)
+        except FMUError as e:
+            # the loader puts an error naming parameter 'path' on that key's line; the detail keeps the FMU's name
+            raise FMUError(f"block {self.name!r}: parameter 'path': cannot load the FMU {os.path.basename(path)!r}: "
+                           f"{e.detail}", file=path, block=self.name) from None
         self.info = info
         have = info.interfaces()
         want = self.params["interface"]
@@ -236,7 +251,10 @@ class FmuBlock(Block):
         # the FMU from a block whose input was required
         required = set(info.meta.get("required_inputs", []))
         for n, p in self.input_ports.items():
-            v0 = [float(v.start) if v.start is not None else 0.0 for v, _ in p["vars"]]
+            try:
+                v0 = [start_value(v) for v, _ in p["vars"]]
+            except ValueTypeError as e:
+                raise FMUError(str(e), file=path, block=self.name) from None
             self.declare_input(n, p["size"], p["unit"], optional=n not in required,
                                default=v0[0] if len(set(v0)) == 1 else 0.0)
         deps = {u.variable.name: u.dependencies for u in info.md.outputs}
@@ -250,11 +268,12 @@ class FmuBlock(Block):
             self._feedthrough[n] = tuple(i for i in self.input_ports if i in ft)
             self.declare_output(n, p["size"], p["unit"], feedthrough=self._feedthrough[n])
         self.start_values = self._resolve_starts(self._starts_given)
-        # states are declared when the FMU lists them (ME, or CS with Derivatives): the linearizer needs them
+        # states are declared when the FMU lists them (ME, or CS with Derivatives): the linearizer needs them,
+        # and a CS FMU linearized without them would pass for a static gain
         x0 = []
         for s, _ in info.states:
-            x0.append(float(self.start_values.get(s.name, s.start if s.start is not None else 0.0)))
-        if info.states and (want == "me" or info.meta or self.jacobian_method == "directional"):
+            x0.append(float(self.start_values[s.name]) if s.name in self.start_values else start_value(s))
+        if info.states:
             self.declare_continuous_state("x", len(info.states), np.array(x0))
         self.state_vrs = [s.valueReference for s, _ in info.states][: self.n_cont]
         self.derivative_vrs = [d.valueReference for _, d in info.states][: self.n_cont]
@@ -270,12 +289,17 @@ class FmuBlock(Block):
                                          if x.causality in ("parameter", "input") or x.initial in ("exact", "approx")))
                 raise FMUError(f"block {self.name!r}: the FMU has no variable {k!r} to set "
                                f"(settable: {known or 'none'})", file=self.info.path, block=self.name)
-            if var.type not in _REAL:
-                raise FMUError(f"block {self.name!r}: variable {k!r} is {var.type}; only real start values are "
-                               "supported", file=self.info.path, block=self.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise FMUError(f"block {self.name!r}: start value of {k!r} must be a number, got {v!r}",
+            if var.type not in FLOATS and var.type not in INT_RANGE and var.type not in ("Boolean", "Enumeration"):
+                raise FMUError(f"block {self.name!r}: variable {k!r} is a {var.type}; only numeric start values "
+                               "(real, integer, Boolean, enumeration) can be set", file=self.info.path,
+                               block=self.name)
+            if (isinstance(v, bool) and var.type != "Boolean") or not isinstance(v, (int, float)):
+                raise FMUError(f"block {self.name!r}: start value of {k!r} ({var.type}) must be a number, got {v!r}",
                                file=self.info.path, block=self.name)
+            try:
+                to_fmi(var, float(v), self.info.version)
+            except ValueTypeError as e:
+                raise FMUError(f"block {self.name!r}: start value: {e}", file=self.info.path, block=self.name) from None
             if var.causality == "output" or var.initial == "calculated" or var.variability == "constant":
                 raise FMUError(f"block {self.name!r}: variable {k!r} ({var.causality}, initial "
                                f"{var.initial}) has no settable start value", file=self.info.path, block=self.name)

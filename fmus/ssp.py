@@ -308,7 +308,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
 
 def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict:
     """Start values (or, for a native rebuild, block parameters) from a component's parameter bindings."""
-    from .block import _REAL
+    from .values import FLOATS as _REAL
     aliases = {v: k for k, v in info.meta.get("initial_parameters", {}).items()}
     params = info.meta.get("params", {})
     out, ignored = {}, []

@@ -1,0 +1,118 @@
+"""Model-exchange integration between communication points, with every FMI 2 / FMI 3 event kind.
+
+:class:`MeIntegration` is mixed into :class:`~.instance.FmuInstance`; see
+docs/fmi.md ("Model-exchange events") for what is handled and refused.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from meshflight.components.errors import FMUError
+
+
+class MeIntegration:
+    """The ME part of an FMU instance: integrate with inputs held, locate and handle events."""
+
+    EVENT_TOL = 1e-12   # state events are located to this width in time (relative to max(1, |t|))
+
+    def _integrate(self, t0: float, t1: float) -> None:
+        """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
+
+        DOP853 (rtol 1e-10, atol 1e-12), step by step.  After each accepted step: a sign change of an
+        event indicator is a *state event*, located by bisection on the step's dense output to
+        ``EVENT_TOL``; the FMU then sees the first time at which the indicator has changed sign.  A
+        ``nextEventTime`` ends the integration there (*time event*).  ``completedIntegratorStep``
+        after each step may ask for event mode (*step event*).  Every event is followed by the event
+        iteration and by re-reading the states, and the integration restarts from there.
+        """
+        from scipy.integrate import DOP853
+
+        def f(tt, x):
+            self.set_states(x, tt)
+            return self.get_derivatives(tt)
+
+        t = t0
+        x = self.get_states()
+        sign = np.sign(self.get_indicators(t, x))
+        last = getattr(self, "_sign_end", None)
+        if last is not None and np.any((last != 0) & (sign * last < 0)):
+            # an indicator changed sign across the communication point (the inputs jumped): an event at t0
+            x = self._handle_event(t, "state")
+            sign = np.sign(self.get_indicators(t, x))
+        tol_end = 1e-13 * max(1.0, abs(t1))
+        for _ in range(100000):
+            te = self._next_time_event
+            if te is not None and te <= t + tol_end:          # due now (announced for the present time)
+                self.set_states(x, t)
+                x = self._handle_event(t, "time")
+                sign = np.sign(self.get_indicators(t, x))
+                continue
+            if t >= t1 - tol_end:
+                break
+            t_end = t1 if te is None or te >= t1 - tol_end else te
+            if self.nx == 0:
+                # no states: indicators can still depend on time; look for a crossing over [t, t_end]
+                zn = self.get_indicators(t_end, x)
+                crossed = (sign != 0) & (zn * sign <= 0)
+                if crossed.any():
+                    _, tb = self._locate(lambda tt: x, t, t_end, crossed, sign)
+                    t, event = tb, "state"
+                else:
+                    sign = np.where(sign == 0, np.sign(zn), sign)
+                    t, event = t_end, None
+            else:
+                solver = DOP853(f, t, x, t_end, rtol=1e-10, atol=1e-12)
+                event = None
+                while solver.status == "running":
+                    solver.step()
+                    if solver.status == "failed":
+                        raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at "
+                                       f"t = {solver.t:.12g} s", file=self.path, block=self.block.name)
+                    tn, xn = solver.t, solver.y.copy()
+                    zn = self.get_indicators(tn, xn)
+                    crossed = (sign != 0) & (zn * sign <= 0)
+                    if crossed.any():
+                        ta, tb = self._locate(solver.dense_output(), solver.t_old, tn, crossed, sign)
+                        x = solver.dense_output()(tb)
+                        t, event = tb, "state"
+                        break
+                    # an indicator that started at zero takes the sign it leaves with, without an event
+                    sign = np.where(sign == 0, np.sign(zn), sign)
+                    self.set_states(xn, tn)
+                    enter, terminate = self._call("CompletedIntegratorStep",
+                                                  lambda: self.fmu.completedIntegratorStep())[:2]
+                    if terminate:
+                        self.t = tn
+                        raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
+                                       f"t = {tn:.12g} s (completedIntegratorStep)", file=self.path,
+                                       block=self.block.name)
+                    t, x = tn, xn
+                    if enter:
+                        event = "step"
+                        break
+            if event is None:
+                self.set_states(x, t)
+                if self._next_time_event is not None and abs(t - self._next_time_event) <= tol_end + 1e-13 * abs(t):
+                    x = self._handle_event(t, "time")
+                    sign = np.sign(self.get_indicators(t, x))
+                continue
+            self.set_states(x, t)
+            x = self._handle_event(t, event)
+            sign = np.sign(self.get_indicators(t, x))
+        else:
+            raise FMUError(f"block {self.block.name!r}: more than 100000 events in one communication step at "
+                           f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
+        self.set_states(x, t1)
+        self._sign_end = np.where(sign == 0, np.sign(self.get_indicators(t1, x)), sign)
+
+    def _locate(self, dense, ta: float, tb: float, crossed: np.ndarray, sign: np.ndarray) -> tuple[float, float]:
+        """Bracket [ta, tb] of the first sign change among ``crossed`` indicators, narrowed to EVENT_TOL."""
+        tol = self.EVENT_TOL * max(1.0, abs(tb))
+        while tb - ta > tol:
+            tm = 0.5 * (ta + tb)
+            zm = self.get_indicators(tm, dense(tm))
+            if np.any(crossed & (zm * sign <= 0)):
+                tb = tm
+            else:
+                ta = tm
+        return ta, tb

@@ -1,0 +1,21 @@
+/* The FMI 3.0 functions typed3.c does not define: present so that fmpy can bind every symbol; they return
+ * fmi3Error.  Compiled apart from typed3.c, since these stub signatures differ from the header's. */
+#define MF_STUB(name) int name(void) { return 3; /* fmi3Error */ }
+MF_STUB(fmi3EnterConfigurationMode) MF_STUB(fmi3ExitConfigurationMode)
+MF_STUB(fmi3GetUInt8) MF_STUB(fmi3GetInt16) MF_STUB(fmi3GetInt32) MF_STUB(fmi3GetUInt32) MF_STUB(fmi3GetUInt64)
+MF_STUB(fmi3GetBinary) MF_STUB(fmi3GetClock)
+MF_STUB(fmi3SetUInt8) MF_STUB(fmi3SetInt16) MF_STUB(fmi3SetInt32) MF_STUB(fmi3SetUInt32) MF_STUB(fmi3SetUInt64)
+MF_STUB(fmi3SetBinary) MF_STUB(fmi3SetClock)
+MF_STUB(fmi3GetNumberOfVariableDependencies) MF_STUB(fmi3GetVariableDependencies)
+MF_STUB(fmi3GetFMUState) MF_STUB(fmi3SetFMUState) MF_STUB(fmi3FreeFMUState)
+MF_STUB(fmi3SerializedFMUStateSize) MF_STUB(fmi3SerializeFMUState)
+MF_STUB(fmi3DeserializeFMUState) MF_STUB(fmi3GetDirectionalDerivative) MF_STUB(fmi3GetAdjointDerivative)
+MF_STUB(fmi3EvaluateDiscreteStates) MF_STUB(fmi3UpdateDiscreteStates) MF_STUB(fmi3EnterContinuousTimeMode)
+MF_STUB(fmi3CompletedIntegratorStep) MF_STUB(fmi3SetTime) MF_STUB(fmi3SetContinuousStates)
+MF_STUB(fmi3GetContinuousStateDerivatives) MF_STUB(fmi3GetEventIndicators) MF_STUB(fmi3GetContinuousStates)
+MF_STUB(fmi3GetNominalsOfContinuousStates) MF_STUB(fmi3GetNumberOfEventIndicators)
+MF_STUB(fmi3GetNumberOfContinuousStates)
+MF_STUB(fmi3GetIntervalDecimal) MF_STUB(fmi3GetIntervalFraction) MF_STUB(fmi3GetShiftDecimal)
+MF_STUB(fmi3GetShiftFraction) MF_STUB(fmi3SetIntervalDecimal) MF_STUB(fmi3SetIntervalFraction)
+MF_STUB(fmi3SetShiftDecimal) MF_STUB(fmi3SetShiftFraction) MF_STUB(fmi3GetOutputDerivatives)
+MF_STUB(fmi3EnterStepMode) MF_STUB(fmi3ActivateModelPartition) MF_STUB(fmi3InstantiateScheduledExecution)

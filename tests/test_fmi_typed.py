@@ -1,0 +1,181 @@
+"""Typed FMU variables (FMI 2 Integer/Boolean/Enumeration, FMI 3 Float32/IntN/UIntN/Boolean/Enumeration),
+outputs that alias states, and co-simulation FMUs linearized through their own interface.
+
+Fixtures are hand-written C FMUs (tests/resources/fmi_typed, tests/resources/fmi_events) compiled
+here with gcc against the headers fmpy ships.  Every expected number is the fixture's own formula
+(its header comment), computed here independently (numpy float32 for Float32), or a closed form.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+
+from fmi_fixtures import RESOURCES, TYPED, build_fmu  # noqa: E402
+from meshflight.components import block_type  # noqa: E402
+from meshflight.components.errors import FMUError  # noqa: E402
+from meshflight.fmus.block import FmuBlock  # noqa: E402
+from meshflight.fmus.stepping import FmuInstance  # noqa: E402
+from meshflight.solvers.cosim import simulate  # noqa: E402
+from meshflight.topologies.diagram import Diagram  # noqa: E402
+
+TAU, X0 = 0.4, 0.5      # typed2.xml start values of tau and x
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    d = tmp_path_factory.mktemp("typed")
+    return dict(typed2=build_fmu("typed2", d, resources=TYPED), typed3=build_fmu("typed3", d, resources=TYPED),
+                nostate=build_fmu("typed2", d, resources=TYPED, defines=("NO_STATE",), fmu_name="nostate",
+                                  xml_edit=lambda s: s.replace('canGetAndSetFMUstate="true"',
+                                                               'canGetAndSetFMUstate="false"')),
+                d=d)
+
+
+def _io(path, u, name="t"):
+    inst = FmuInstance(FmuBlock(name, path=path))
+    try:
+        inst.set_inputs(np.array(u, float))
+        return inst.get_outputs(0.0)
+    finally:
+        inst.free()
+
+
+def test_fmi3_typed_inputs_and_outputs_use_their_own_functions(fmus):
+    # typed3.c answers fmi3Error to a value reference of another type: each value went through its
+    # own fmi3Set<Type>/fmi3Get<Type>.  Expected values: the formulas of typed3.c's header.
+    b = FmuBlock("t", path=fmus["typed3"])
+    assert list(b.inputs) == ["u32", "i8", "u16", "i64", "b", "e", "u"]
+    assert b.outputs["y32"].unit == "m" and b.outputs["y32"].feedthrough == ("u32",)
+    u = [0.1, -5, 65534, 2 ** 40, 1, 2, 0.25]
+    y = _io(fmus["typed3"], u)
+    assert y[0] == float(np.float32(2) * np.float32(0.1))     # 0.20000000298023224: rounded to float32 once
+    assert y[0] != 0.2
+    np.testing.assert_array_equal(y[1:], [5, 65535, 3 * 2 ** 40, 0, 2, 0.25 + 2 * -5])
+
+
+@pytest.mark.parametrize("k, value, message", [
+    (1, -5.5, "variable 'i8' (Int8) needs an integral value, got -5.5"),
+    (1, 200, "variable 'i8' (Int8) cannot hold 200 (range -128 … 127)"),
+    (2, -1, "variable 'u16' (UInt16) cannot hold -1 (range 0 … 65535)"),
+    (4, 0.5, "variable 'b' (Boolean) needs 0 or 1, got 0.5"),
+    (5, 3, "variable 'e' (Enumeration) has no item 3 (items: 1, 2)"),
+    (0, 1e39, "variable 'u32' (Float32) cannot hold 1e+39"),
+])
+def test_fmi3_value_that_the_type_cannot_hold_is_refused_naming_the_variable(fmus, k, value, message):
+    u = [0.1, -5, 7, 2, 1, 2, 0.25]
+    u[k] = value
+    with pytest.raises(FMUError, match="block 't'") as e:
+        _io(fmus["typed3"], u)
+    assert message in str(e.value) and "at t = 0 s" in str(e.value)
+
+
+def test_fmi2_integer_boolean_enumeration_ports_in_a_diagram(fmus):
+    # n = 3 (Integer), mode = 2 (Enumeration "mid"), b = 1 (Boolean), u = 1 through native Constants:
+    # cnt = 2 n + mode = 8, flag = !b = 0; x follows x+ = u + (x - u) e^{-h/tau} (typed2.c), i.e. the
+    # closed form x(t) = u + (x0 - u) e^{-t/tau} on the grid; y = 2 x + u; the alias output xo = x.
+    h = 0.01
+    d = Diagram(sample_time=h, name="typed")
+    Const = block_type("Constant")
+    for name, v in (("cu", 1.0), ("cn", 3.0), ("cm", 2.0), ("cb", 1.0)):
+        d.add(Const(name, value=v))
+    d.add(FmuBlock("t", path=fmus["typed2"]))
+    for src, port in (("cu", "u"), ("cn", "n"), ("cm", "mode"), ("cb", "b")):
+        d.connect(f"{src}.y", f"t.{port}")
+    r = simulate(d.build(), 1.0)
+    x = 1.0 + (X0 - 1.0) * np.exp(-r.time / TAU)
+    np.testing.assert_allclose(r["t.xo"], x, atol=1e-12)
+    np.testing.assert_allclose(r["t.y"], 2 * x + 1.0, atol=1e-12)
+    np.testing.assert_array_equal(r["t.cnt"], 8.0)
+    np.testing.assert_array_equal(r["t.flag"], 0.0)
+
+
+def test_fmi2_integer_input_fed_a_fractional_signal_is_refused(fmus):
+    d = Diagram(sample_time=0.01, name="typed")
+    d.add(block_type("Constant")("cn", value=2.5))
+    d.add(FmuBlock("t", path=fmus["typed2"]))
+    d.connect("cn.y", "t.n")
+    with pytest.raises(FMUError, match=r"variable 'n' \(Integer\) needs an integral value, got 2.5"):
+        simulate(d.build(), 0.1)
+
+
+def test_typed_start_values_are_checked_and_set(fmus):
+    # mode starts at 3 ("fast"): cnt = 2·0 + 3 with no input connected
+    assert _io(fmus["typed2"], [0.0, 0, 3, 0])[2] == 3.0
+    b = FmuBlock("t", path=fmus["typed2"], mode=3, n=-7, b=True)
+    assert b.start_values == {"mode": 3.0, "n": -7.0, "b": 1.0}
+    with pytest.raises(FMUError, match=r"start value: variable 'mode' \(Enumeration\) has no item 4"):
+        FmuBlock("t", path=fmus["typed2"], mode=4)
+    with pytest.raises(FMUError, match="variable 'label' is a String; only numeric start values"):
+        FmuBlock("t", path=fmus["typed2"], label=1.0)
+    with pytest.raises(FMUError, match=r"start value of 'tau' \(Real\) must be a number, got True"):
+        FmuBlock("t", path=fmus["typed2"], tau=True)
+
+
+@pytest.mark.parametrize("fixture, edit, message", [
+    ("typed2", lambda s: s.replace('name="label" valueReference="30" causality="parameter" variability="fixed" '
+                                   'initial="exact"', 'name="label" valueReference="30" causality="input" '
+                                   'variability="discrete"'),
+     "input variable 'label' is of type String; a String cannot be a meshflight signal"),
+    ("typed3", lambda s: s.replace('<Float64 name="y" valueReference="62" causality="output" '
+                                   'variability="continuous"/>', '<Binary name="y" valueReference="62" '
+                                   'causality="output" variability="discrete"/>'),
+     "output variable 'y' is of type Binary; a Binary cannot be a meshflight signal"),
+])
+def test_string_and_binary_signals_are_refused_naming_the_variable(fmus, fixture, edit, message):
+    path = build_fmu(fixture, fmus["d"], resources=TYPED, fmu_name=f"{fixture}_bad", xml_edit=edit)
+    with pytest.raises(FMUError) as e:
+        FmuBlock("t", path=path)
+    assert message in str(e.value) and "it cannot be connected" in str(e.value)
+
+
+def test_unconnected_string_parameter_is_harmless(fmus):
+    # typed2 has a String parameter 'label' (and typed3 a String 'tag'): loading and stepping work
+    assert "label" not in FmuBlock("t", path=fmus["typed2"]).inputs
+    assert _io(fmus["typed3"], [0, 0, 0, 0, 0, 1, 1.5])[-1] == 1.5
+
+
+def test_cs_fmu_is_linearized_through_its_own_interface(fmus):
+    # typed2 is co-simulation only with no directional derivatives: d x/dt = (u - x)/tau, so at (x0, u = 1)
+    # A = -1/tau, B = 1/tau (closed form); y = 2x + u, xo = x (alias of x: exactly 1); the Integer and
+    # Boolean outputs are piecewise constant (rows 0), and so are the columns of n, mode, b
+    b = FmuBlock("t", path=fmus["typed2"])
+    assert b.interface == "cs" and b.n_cont == 1 and b.jacobian_method == "central"
+    lin = b.linearize_block(np.array([X0]), np.zeros(0), np.array([1.0, 3.0, 2.0, 1.0]), 0)
+    np.testing.assert_allclose(lin["Acc"], [[-1 / TAU]], rtol=1e-7)
+    np.testing.assert_allclose(lin["Bc"], [[1 / TAU, 0, 0, 0]], rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(lin["Cc"], [[2.0], [1.0], [0.0], [0.0]], rtol=1e-8, atol=1e-12)
+    assert lin["Cc"][1, 0] == 1.0                         # the alias row is exact, not a difference
+    np.testing.assert_allclose(lin["D"], [[1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]], atol=1e-8)
+    # offsets make the affine model exact at the operating point: f(x0, u) = (1 - x0)/tau
+    f = lin["Acc"] @ [X0] + lin["Bc"] @ [1.0, 3, 2, 1] + lin["f0"]
+    np.testing.assert_allclose(f, [(1.0 - X0) / TAU], rtol=1e-10)
+
+
+def test_cs_fmu_without_get_set_state_or_directional_derivatives_is_refused(fmus):
+    b = FmuBlock("t", path=fmus["nostate"])
+    with pytest.raises(FMUError, match=r"neither directional derivatives nor get/set FMU state "
+                                       r"\(canGetAndSetFMUstate=\"false\"\)"):
+        b.linearize_block(np.array([X0]), np.zeros(0), np.zeros(4), 0)
+
+
+def test_output_aliasing_a_state_gets_its_exact_jacobian_row(tmp_path):
+    # lag.c with WRONG_DERIVATIVE, and y made an FMI 2 alias of the state x (valueReference 0): lag.c's
+    # directional derivative of vr 0 is 0 (wrong), but an alias output is y = x, so C = 1, D = 0 exactly,
+    # with no disagreement to warn about (der(x) = (k u - x)/a: A = -1/a, B = k/a with a = 0.3, k = 1)
+    path = build_fmu("lag", tmp_path, defines=("WRONG_DERIVATIVE",), fmu_name="lag_alias", resources=RESOURCES,
+                     xml_edit=lambda s: s.replace('name="y" valueReference="3"', 'name="y" valueReference="0"'))
+    b = FmuBlock("lag", path=path)
+    assert b.jacobian_method == "directional"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lin = b.linearize_block(np.array([0.5]), np.zeros(0), np.array([0.2, 1.0]), 0)
+    assert b.jacobian_method == "directional" and lin["method"] == "directional"
+    assert lin["Cc"].tolist() == [[1.0]] and lin["D"].tolist() == [[0.0, 0.0]]
+    np.testing.assert_allclose(lin["Acc"], [[-1 / 0.3]], rtol=1e-12)
+    np.testing.assert_allclose(lin["Bc"][0, 0], 1 / 0.3, rtol=1e-12)
+    assert math.isclose(lin["y0"][0] + lin["Cc"][0, 0] * 0.5, 0.5)
