@@ -57,6 +57,9 @@ QUANTITIES: dict[str, tuple[str, str, str]] = {
     "ω at σ̄ peak, rad/s (thesis 2.44)": ("ω at the σ̄ peak (thesis 2.44)", "rad/s", "where it occurs"),
     "ρ[T_o] peak (thesis 1.77)": ("ρ[T_o] peak (thesis 1.77)", NONE, "growth per level far down the mesh"),
     "ω at ρ peak, rad/s (thesis 1.15)": ("ω at the ρ peak (thesis 1.15)", "rad/s", "where it occurs"),
+    "eigenvector (thesis [−0.08+0.32i; 0.94; 0.01−0.01i; 0])": (
+        "eigenvector at the ρ peak (thesis [−0.08+0.32i; 0.94; 0.01−0.01i; 0])", NONE,
+        "direction [y x z ψ] of the errors that grow fastest: mostly x"),
     "sampled loop: σ̄ peak": ("sampled loop: σ̄(T_o) peak", NONE, "the same with the 100 ms ZOH loop"),
     "sampled loop: ω at σ̄ peak, rad/s": ("sampled loop: ω at the σ̄ peak", "rad/s", "where it occurs"),
     "sampled loop: ρ peak": ("sampled loop: ρ[T_o] peak", NONE, "the same with the 100 ms ZOH loop"),

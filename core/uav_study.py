@@ -54,7 +54,7 @@ def plot_time_responses(results: dict, filename: str, vehicles=FIG_VEHICLES) -> 
         for v in vehicles:
             ax[row, 0].plot(r.time, r[f"k_{v}.delta"][:, 1], label=f"({v.replace('_', ',')})")
             ax[row, 1].plot(r.time, r[f"e_{v}.e"][:, 1], label=f"({v.replace('_', ',')})")
-        ax[row, 0].set_ylabel(f"{label}\nδ_lon")
+        ax[row, 0].set_ylabel(f"{label}\nδ_lon (normalized stick, no unit)")
         ax[row, 1].set_ylabel("x spacing error (ft)")
         for a in ax[row]:
             a.grid(True, alpha=0.3)
@@ -124,10 +124,12 @@ def plot_lossy_run(r, filename: str, vehicles=FIG_VEHICLES) -> str:
     ax[0].grid(True, alpha=0.3)
     ax[0].legend(fontsize=8)
     for name, th in r.modes.items():
-        ax[1].step(r.time, th, where="post", label=f"{name} (1 = received)")
+        ax[1].step(r.time, th, where="post", label=f"{name} mode")
     ax[1].set_ylim(-0.2, 1.2)
+    ax[1].set_yticks([0, 1], ["lost", "received"])
     ax[1].set_xlabel("time (s)")
-    ax[1].legend(fontsize=8)
+    # the legend sits above the strip, outside the axes, so it never covers the mode trace
+    ax[1].legend(fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), frameon=False, borderaxespad=0.1)
     fig.tight_layout()
     fig.savefig(filename, dpi=110)
     plt.close(fig)
@@ -269,6 +271,8 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                          "sampled loop: ω at ρ peak, rad/s": P(prop_s["rho_omega"]),
                          "1/‖T_o‖∞": P(prop["lambda_bound"]),
                          f"σ̄(T_lp) peak, λ = {lam:g}": P(tlp["sigma_peak"])},
+                units={f"σ̄(T_lp) peak, λ = {lam:g}": ("—", "T_lp = λ T_o with the leader's broadcast: below 1, "
+                                                           "errors shrink from level to level")},
                 figures=[("fig6_5_propagation.png", "σ̄(T_o(jω)) and ρ[T_o(jω)]: continuous (solid), sampled "
                                                     "100 ms (dashed)")],
                 key="propagation", data={"continuous": prop, "sampled": prop_s, "T_lp": tlp}),
@@ -276,13 +280,15 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                 text=("The leader tracks a reference from rest to 3 ft/s in x (Fig 6.3). With predecessor "
                       "following the x errors and δ_lon grow from (1,2) to (3,3); with λ = 0.4 and the leader's "
                       "broadcast they shrink level by level. Same axes in both rows."),
-                tables=[("peak |x spacing error| (ft) and peak |δ_lon|", ["vehicle", "level",
+                tables=[("peak |x spacing error| (ft) and peak |δ_lon| (normalized stick input; the thesis "
+                         "gives δ no unit)", ["vehicle", "level",
                          "predecessor: error", "predecessor: δ_lon", "λ = 0.4: error", "λ = 0.4: δ_lon"],
                          [[f"({v.replace('_', ',')})", int(v[0]) + int(v[2]) - 2,
                            P(peaks["predecessor"][v][0]), P(peaks["predecessor"][v][1]),
                            P(peaks["leader_predecessor"][v][0]), P(peaks["leader_predecessor"][v][1])]
                           for v in FIG_VEHICLES])],
-                figures=[("fig6_6_7_time_responses.png", "δ_lon (left) and x spacing errors (right): "
+                figures=[("fig6_6_7_time_responses.png", "δ_lon, normalized stick input without unit (left), "
+                                                         "and x spacing errors in ft (right): "
                                                          "predecessor following (top), λ = 0.4 (bottom)")],
                 key="time_responses", data={"peaks": peaks}),
         Section("Co-simulation with packet losses",
@@ -322,6 +328,8 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                 figures=[("fig6_9_loss.png", "normalized H∞ performance vs packet loss rate (Fig 6.9)")],
                 key="packet_loss", data={"rows": rows, "reference_norms": refs}),
     ]
+    from meshflight.graph_draw import graph_section
+    sections.insert(0, graph_section(lead, outdir, title="The diagram (λ = 0.4 design, Eq 6.6)"))
     timings["total"] = round(time.perf_counter() - t_start, 3)
     paths = write_report(outdir, "Formation flight of nine helicopters (thesis Chapter 6)", sections,
                          meta={"quick": quick, "policy": policy, "seconds": timings["total"]})
