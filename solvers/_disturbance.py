@@ -4,8 +4,6 @@ Part of :mod:`meshflight.solvers.stability`, which re-exports these names.
 """
 from __future__ import annotations
 
-import os
-import tomllib
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,32 +15,35 @@ from ._formation_loop import OMEGA, _formation, _leader_split, _model, _refine_p
 
 
 def rebuild_string(diagram, followers: int):
-    """The same string pattern with ``followers`` followers (``pattern.followers`` overridden).
+    """The same string pattern with ``followers`` followers (``pattern.followers`` changed).
 
-    The expanded document kept in ``diagram.meta["document"]`` carries every
-    table as loaded (with ``--set`` overrides applied), so the rebuilt
-    diagram has the same vehicle, controllers and leader.
+    Goes through the pattern's generator (:func:`meshflight.topologies.rebuild.rebuild`)
+    with the loaded document, so the ``--set`` overrides of the user are kept
+    (vehicle, controllers, leader, ``pattern.spacing``, ``pattern.lambda``,
+    ``pattern.leader_speed_gain``) and no file is read.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        Loaded from a string ``[pattern]`` topology.
+    followers : int
+        N of the rebuilt string.
+
+    Returns
+    -------
+    Diagram
+
+    Raises
+    ------
+    AnalysisError
+        The diagram is not a string pattern.
     """
-    from meshflight.topologies.loader import build_explicit
-    from meshflight.topologies.patterns import expand
+    from meshflight.topologies.rebuild import rebuild
     f = _formation(diagram)
-    doc = diagram.meta.get("document")
-    if f.kind != "string" or not f.pattern or not isinstance(doc, dict):
+    if f.kind != "string" or not f.pattern or not isinstance(diagram.meta.get("document"), dict):
         raise AnalysisError("disturbance-to-error gains for several N need a string [pattern] topology",
                             file=diagram.source)
-    base = {k: v for k, v in doc.items() if k not in ("blocks", "connections", "formation", "analysis")}
-    pat = {}
-    if diagram.source and os.path.exists(diagram.source):
-        try:                                   # keys of [pattern] the formation info does not carry
-            with open(diagram.source, "rb") as fh:
-                pat = dict(tomllib.load(fh).get("pattern", {}))
-        except (OSError, tomllib.TOMLDecodeError):
-            pat = {}
-    pat.update({"kind": f.pattern, "followers": int(followers), "spacing": float(f.info.get("spacing", 5.0))})
-    if f.info.get("lambda") is not None:
-        pat["lambda"] = f.info["lambda"]
-    base["pattern"] = pat
-    return build_explicit(expand(base, diagram.source), diagram.source)
+    return rebuild(diagram, followers=int(followers))
 
 
 def disturbance_to_error(diagram, omega=None, Ns=(1, 2, 5, 10), strict: bool = True) -> dict:
