@@ -12,7 +12,7 @@ from meshflight.errors import AnalysisError
 from meshflight.report import Section, StagedDir, write_report
 
 
-def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=None) -> dict:
+def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=None, executor=None) -> dict:
     """Extract the MJLS of a diagram and sweep its loss probability.
 
     Parameters
@@ -45,7 +45,7 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
         if not bern:
             raise AnalysisError("the diagram has no Bernoulli channel to sweep", file=diagram.source)
         ps = [float(bern[0].params["p"])]
-    rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress)
+    rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress, executor=executor)
     base = getattr(m, "unreduced", None) or m
     single = []
     from meshflight.components.errors import MeshflightError
@@ -115,7 +115,9 @@ def mjls_sections(result: dict, outdir: str, name: str) -> list[Section]:
             "tolerance, anything else is flagged in the status column. A point that is not second-moment stable "
             "has an infinite norm.")
     numbers = {f"γ single mode ({s['mode']})": s["gamma"] for s in result.get("single_mode", [])}
-    return [Section("Packet-loss analysis (MJLS)", text, numbers=numbers, figures=figs,
+    units = {k: ("—", "H∞ norm w → z with the channel held in this mode for ever (slycot AB13DD; ∞: that mode "
+                      "alone is unstable)") for k in numbers}
+    return [Section("Packet-loss analysis (MJLS)", text, numbers=numbers, units=units, figures=figs,
                     tables=[("sweep", ["p", "SMS", "radius", "γ", "certified bracket", "γ/γ(0)", "method", "status"],
                              rows)],
                     key="mjls", data={"sweep": result})]
@@ -143,9 +145,17 @@ def analyze_command(diagram, args) -> int:
             if outdir:
                 sections += propagation_sections(diagram, prop, outdir)
         if has_channels:
-            result["mjls"] = mjls_analysis(diagram, args.loss, channel=args.channel, method=args.method)
-            if outdir:
-                sections += mjls_sections(result["mjls"], outdir, diagram.name)
+            from meshflight.monte_carlo import analyze_hook, executor_from
+            with executor_from(getattr(args, "scheduler", None)) as ex:
+                result["mjls"] = mjls_analysis(diagram, args.loss, channel=args.channel, method=args.method,
+                                               executor=ex)
+                if outdir:
+                    sections += mjls_sections(result["mjls"], outdir, diagram.name)
+                if getattr(args, "monte_carlo", None):
+                    result["monte_carlo"], mc_sections = analyze_hook(diagram, args, outdir, ex)
+                    sections += mc_sections
+        elif getattr(args, "monte_carlo", None):
+            raise AnalysisError("--monte-carlo needs a diagram with a lossy channel", file=diagram.source)
         if outdir:
             from meshflight.graph_draw import graph_section
             sections.insert(0, graph_section(diagram, outdir))
@@ -161,6 +171,9 @@ def analyze_command(diagram, args) -> int:
         print(json.dumps(_clean(result)))
     else:
         _print_summary(result, args.report, diagram)
+        if "monte_carlo" in result:
+            from meshflight.monte_carlo import check_line
+            print(check_line(result["monte_carlo"]))
     return 0
 
 
