@@ -180,10 +180,16 @@ def build_parser() -> argparse.ArgumentParser:
     topo_arg(s)
     s.add_argument("-o", "--output", required=True, metavar="F.ssp")
 
-    s = sub.add_parser("reproduce", help="compute the thesis targets and write docs/reproduction.md")
-    s.add_argument("--only", nargs="+", metavar="ID", help="only these target ids (e.g. 2.1 6.4)")
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--output", default=None, help="Markdown file to write (default docs/reproduction.md)")
+    s = sub.add_parser("reproduce", help="compute the thesis targets (table and figures into --out DIR)")
+    s.add_argument("--only", nargs="+", metavar="ID", help="only these target ids (e.g. 2.1 6.4); writes no file")
+    s.add_argument("--json", action="store_true",
+                   help="print the rows (sentence, value, thesis value, unit, tolerance, ok) as JSON; writes no file")
+    s.add_argument("--out", metavar="DIR", default=None,
+                   help="folder of reproduction.md and figures/ (default out/reproduce)")
+    s.add_argument("--docs", action="store_true",
+                   help="regenerate docs/reproduction.md and docs/figures of the development checkout")
+    s.add_argument("--output", default=None, metavar="FILE.md",
+                   help="Markdown file to write instead (figures/ beside it)")
     for sp in sub.choices.values():     # --quiet after the command name too (meshflight analyze T --quiet)
         sp.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
                         help="no progress on stderr (also MESHFLIGHT_PROGRESS=0)")
