@@ -275,6 +275,19 @@ class FmuBlock(Block):
             x0.append(float(self.start_values[s.name]) if s.name in self.start_values else start_value(s))
         if info.states:
             self.declare_continuous_state("x", len(info.states), np.array(x0))
+        # a meshflight CS export of a sampled block exposes its discrete states as "xd.*" (local, discrete,
+        # initial exact): declared, they make the diagram discrete and are linearized through doStep
+        self.discrete_vars = []
+        if want == "cs" and info.meta:
+            self.discrete_vars = [v for v in info.md.modelVariables if v.name.startswith("xd.")
+                                  and v.causality == "local" and v.variability == "discrete" and v.initial == "exact"]
+        if self.discrete_vars:
+            self.declare_discrete_state("xd", len(self.discrete_vars), np.array(
+                [float(self.start_values[v.name]) if v.name in self.start_values else start_value(v)
+                 for v in self.discrete_vars]))
+        de = info.md.defaultExperiment
+        self.step_size = float(info.meta.get("sample_time") or (de.stepSize if de is not None and de.stepSize
+                                                                 else 0.0) or 0.01)
         self.state_vrs = [s.valueReference for s, _ in info.states][: self.n_cont]
         self.derivative_vrs = [d.valueReference for _, d in info.states][: self.n_cont]
 
@@ -360,6 +373,10 @@ class FmuBlock(Block):
         Returns the matrices of :meth:`CompiledBlock.affine` (``Acc`` … ``y0``)
         plus ``method`` (``"directional"`` or ``"central"``).
         """
-        from .stepping import linearize_fmu
+        from .jacobian import linearize_discrete_fmu, linearize_fmu
+        if self.n_disc:
+            return linearize_discrete_fmu(self, np.asarray(xc, float).reshape(-1), np.asarray(xd, float).reshape(-1),
+                                          np.asarray(u, float).reshape(-1) if not isinstance(u, dict)
+                                          else self._stack_inputs(u))
         return linearize_fmu(self, np.asarray(xc, float).reshape(-1), np.asarray(u, float).reshape(-1)
                              if not isinstance(u, dict) else self._stack_inputs(u))

@@ -11,10 +11,11 @@ through the interface it runs with:
   input columns are evaluated on the operating-point instance, restored
   before each evaluation with ``fmi2SetFMUstate`` to the state saved at the
   operating point (setting an input may change a CS FMU's internal state).
-  A co-simulation FMU that cannot get and set its state
+  A co-simulation FMU with states that cannot get and set its state
   (``canGetAndSetFMUstate="false"``) and has no directional derivatives is
   refused: it declares no way of being evaluated at one operating point
-  twice.  (The one-time cross-check of provided directional derivatives of
+  twice.  A CS FMU that declares no states is first probed for hidden ones
+  (:func:`_probe_hidden_states`), then differenced on fresh instances.  (The one-time cross-check of provided directional derivatives of
   such an FMU uses fresh instances for its input columns too.)
 
 Outputs that alias a state (same value reference and type: FMI 2 alias
@@ -160,10 +161,12 @@ def linearize_fmu(block, xc: np.ndarray, u: np.ndarray) -> dict:
     if len(info.states) and not nx:
         raise FMUError(f"block {block.name!r}: the FMU's states are not exposed; it cannot be linearized",
                        file=info.path, block=block.name)
+    if block.interface == "cs" and not nx and not info.states and nu:
+        _probe_hidden_states(block, u)
     method = block.jacobian_method
     check = method == "directional" and not getattr(block, "_directional_checked", False)
     ev = _Evaluator(block, xc, u, need_differences=method != "directional" or check,
-                    need_state=method != "directional")
+                    need_state=method != "directional" and nx > 0)
     try:
         F0 = ev(np.concatenate([xc, u]))
         f0, y0 = F0[:nx], F0[nx:]
@@ -186,6 +189,39 @@ def linearize_fmu(block, xc: np.ndarray, u: np.ndarray) -> dict:
     return dict(Acc=Acc, Acd=np.zeros((nx, 0)), Bc=Bc, Adc=np.zeros((0, nx)), Add=np.zeros((0, 0)),
                 Bd=np.zeros((0, nu)), Cc=Cc, Cd=np.zeros((ny, 0)), D=D,
                 f0=f0 - Acc @ xc - Bc @ u, g0=np.zeros(0), y0=y0 - Cc @ xc - D @ u, method=method)
+
+
+def _probe_hidden_states(block, u: np.ndarray) -> None:
+    """Refuse a CS FMU that declares no states but has some: its outputs move over a doStep with inputs held.
+
+    The effect of an input change is compared before and after one ``doStep`` of the FMU's
+    step h (two fresh instances, inputs u and u + δ): a static map gives the same output
+    difference at both times; a hidden state (the FMU lists no ModelStructure/Derivatives)
+    makes them differ, and linearizing it as y = D u would silently drop its dynamics.
+    Differences cancel what time alone does (a source inside the FMU).
+    """
+    _, cols, f32 = _kinds(block)
+    delta = np.where(cols, (1e-3 if f32 else 1e-4) * np.maximum(1.0, np.abs(u)), 0.0)
+    if not delta.any():
+        return
+    before, after = [], []
+    for uu in (u, u + delta):
+        inst = FmuInstance(block, f"{block.name}_probe", interface="cs")
+        try:
+            inst.set_inputs(uu)
+            before.append(inst.get_outputs(0.0))
+            inst.do_step(0.0, block.step_size)
+            inst.set_inputs(uu)
+            after.append(inst.get_outputs(block.step_size))
+        finally:
+            inst.free()
+    d0, d1 = before[1] - before[0], after[1] - after[0]
+    scale = np.max(np.abs(np.concatenate([d0, d1, [0.0]])))
+    if scale and np.max(np.abs(d1 - d0)) > 1e-6 * scale:
+        raise FMUError(f"block {block.name!r}: the co-simulation FMU declares no states (no ModelStructure/"
+                       f"Derivatives), but the effect of its inputs on its outputs changes over one doStep of "
+                       f"{block.step_size:g} s: it has hidden states, and linearizing it as y = D u would be "
+                       "wrong", file=block.info.path, block=block.name)
 
 
 def _disagree(block, J, Jc, steps, F0) -> bool:
@@ -249,3 +285,76 @@ def _central_jacobian(block, ev: _Evaluator, z0: np.ndarray) -> tuple[np.ndarray
     n_rows = block.n_cont + ev.inst.n_y
     J = np.column_stack(J_cols) if J_cols else np.zeros((n_rows, 0))
     return _exact_rows(block, J), steps
+
+
+def linearize_discrete_fmu(block, xc: np.ndarray, xd: np.ndarray, u: np.ndarray) -> dict:
+    """One-step map of a co-simulation FMU with discrete states, through its own ``doStep``.
+
+    ``xd⁺ = Add xd + Bd u + g0`` (after one ``doStep`` of the FMU's step h) and
+    ``y = Cd xd + D u + y0`` (before it), by central differences (step 1e-6·max(1, |z|)):
+    a discrete-state column on a fresh instance started at the perturbed state, an input
+    column on the operating-point instance restored with ``fmi2SetFMUstate`` before each
+    evaluation.  Refused when the FMU cannot get and set its state, and for FMUs with
+    continuous states too (their coupling to the discrete part is not modelled).
+    """
+    info, nd = block.info, block.n_disc
+    nu = sum(p.size for p in block.inputs.values())
+    if block.n_cont:
+        raise FMUError(f"block {block.name!r}: the co-simulation FMU has continuous and discrete states; only "
+                       "purely discrete ones are linearized through doStep", file=info.path, block=block.name)
+    if not info.can_get_set_state("cs"):
+        raise FMUError(f"block {block.name!r}: the sampled co-simulation FMU cannot get and set its state "
+                       "(canGetAndSetFMUstate=\"false\"), so its step cannot be linearized through doStep",
+                       file=info.path, block=block.name)
+    names = [v.name for v in block.discrete_vars]
+    vrs = [v.valueReference for v in block.discrete_vars]
+    h = block.step_size
+
+    def start(x):
+        return FmuInstance(block, f"{block.name}_lin", dict(zip(names, map(float, x))))
+
+    def read(inst, uu):
+        inst.set_inputs(uu)
+        y = inst.get_outputs(0.0)
+        inst.do_step(0.0, h)
+        xn = np.asarray(inst._call("GetReal", lambda: inst._get(vrs) if info.version == 2
+                                   else inst._get(vrs, len(vrs))), float)
+        return np.concatenate([xn, y])
+
+    base = start(xd)
+    saved = base._call("GetFMUstate", base.fmu.getFMUstate)
+    try:
+        def F(z):
+            if np.array_equal(z[:nd], xd):
+                base._call("SetFMUstate", lambda: base.fmu.setFMUstate(saved))
+                return read(base, z[nd:])
+            other = start(z[:nd])
+            try:
+                return read(other, z[nd:])
+            finally:
+                other.free()
+
+        z0 = np.concatenate([xd, u])
+        F0 = F(z0)
+        _, cols, f32 = _kinds(block)
+        cols = np.concatenate([np.ones(nd, bool), cols[block.n_cont:]])
+        steps = (1e-3 if f32 else 1e-6) * np.maximum(1.0, np.abs(z0))
+        J = np.zeros((F0.size, z0.size))
+        for j in np.flatnonzero(cols):
+            zp, zm = z0.copy(), z0.copy()
+            zp[j] += steps[j]
+            zm[j] -= steps[j]
+            J[:, j] = (F(zp) - F(zm)) / (2 * steps[j])
+    finally:
+        try:
+            base.fmu.freeFMUstate(saved)
+        except Exception:  # noqa: BLE001 - freeing must not mask the result
+            pass
+        base.free()
+    rows, _, _ = _kinds(block)
+    J[nd:][~rows[block.n_cont:]] = 0.0
+    Add, Bd, Cd, D = J[:nd, :nd], J[:nd, nd:], J[nd:, :nd], J[nd:, nd:]
+    ny = F0.size - nd
+    return dict(Acc=np.zeros((0, 0)), Acd=np.zeros((0, nd)), Bc=np.zeros((0, nu)), Adc=np.zeros((nd, 0)),
+                Add=Add, Bd=Bd, Cc=np.zeros((ny, 0)), Cd=Cd, D=D, f0=np.zeros(0),
+                g0=F0[:nd] - Add @ xd - Bd @ u, y0=F0[nd:] - Cd @ xd - D @ u, method="central")

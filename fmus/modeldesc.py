@@ -112,10 +112,10 @@ def fmi2_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
     root.set("numberOfEventIndicators", "0")
     if me:
         ET.SubElement(root, "ModelExchange", modelIdentifier=model_id, providesDirectionalDerivative="true",
-                      canGetAndSetFMUstate="false", canSerializeFMUstate="false")
+                      canGetAndSetFMUstate="true", canSerializeFMUstate="false")
     if cs:
         ET.SubElement(root, "CoSimulation", modelIdentifier=model_id, canHandleVariableCommunicationStepSize="true",
-                      providesDirectionalDerivative="true", canGetAndSetFMUstate="false",
+                      providesDirectionalDerivative="true", canGetAndSetFMUstate="true",
                       canSerializeFMUstate="false")
     _units_and_experiment(root, model, stop_time)
     mv = ET.SubElement(root, "ModelVariables")

@@ -179,3 +179,56 @@ def test_output_aliasing_a_state_gets_its_exact_jacobian_row(tmp_path):
     np.testing.assert_allclose(lin["Acc"], [[-1 / 0.3]], rtol=1e-12)
     np.testing.assert_allclose(lin["Bc"][0, 0], 1 / 0.3, rtol=1e-12)
     assert math.isclose(lin["y0"][0] + lin["Cc"][0, 0] * 0.5, 0.5)
+
+
+def test_stateless_cs_fmu_is_linearized_on_fresh_instances(fmus):
+    # typed3 is stateless, without directional derivatives or FMU state: y = u + 2 i8 gives D = 1 for u
+    # (typed3.c); y32 = 2 u32 gives 2 (difference step 1e-3 for Float32, exact for a linear map up to float32
+    # rounding 2^-23 relative); the integer columns and rows are zero
+    b = FmuBlock("t", path=fmus["typed3"])
+    lin = b.linearize_block(np.zeros(0), np.zeros(0), np.array([0.1, -5, 7, 2, 1, 2, 0.25]), 0)
+    D = lin["D"]
+    assert D.shape == (7, 7)
+    assert abs(D[0, 0] - 2.0) < 1e-3 and D[6, 6] == pytest.approx(1.0, abs=1e-9)
+    D[0, 0] = D[6, 6] = 0.0
+    assert np.all(D == 0.0)
+
+
+def test_cs_fmu_hiding_its_states_is_refused(fmus):
+    # typed2 without ModelStructure/Derivatives: its state x is hidden; y = 2x + u responds to a change δ
+    # of u by δ at once and by δ(1 + 2(1 - e^{-h/tau})) after one doStep, so it is not a static gain
+    path = build_fmu("typed2", fmus["d"], resources=TYPED, fmu_name="hidden",
+                     xml_edit=lambda s: s.replace('<Derivatives>\n      <Unknown index="2" dependencies="1 3"/>\n'
+                                                  '    </Derivatives>\n', ''))
+    b = FmuBlock("t", path=path)
+    assert b.n_cont == 0
+    with pytest.raises(FMUError, match="declares no states .* it has hidden states"):
+        b.linearize_block(np.zeros(0), np.zeros(0), np.array([1.0, 0, 1, 0]), 0)
+
+
+def test_sampled_cs_fmu_gives_the_native_discrete_model(tmp_path, monkeypatch):
+    # issue 13: a diagram with a sampled controller linearized through FMUs is discrete at the same step
+    # as natively (it was dt = 0 with the controller taken as a static gain).  The DiscreteStateSpace
+    # exported as an FMI 2 CS FMU is linearized through its own doStep and get/set FMU state; reference:
+    # the native linearization of the same diagram (exact casadi Jacobians), to 1e-9.
+    import meshflight as mf
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    h = 0.1
+
+    def loop(ctrl):
+        d = Diagram(sample_time=h, name="loop")
+        d.add(block_type("LagVehicle")("car", tau=0.5, x0=1.0))
+        d.add(ctrl)
+        d.connect("car.position", "k.u")
+        d.connect("k.y", "car.accel")
+        return d.build()
+    k = block_type("DiscreteStateSpace")("k", A=[[0.5, 0.1], [0.0, 0.8]], B=[[1.0], [0.5]], C=[[-0.3, -0.2]],
+                                         D=[[-0.4]], x0=[0.2, -0.1])
+    fb = FmuBlock("k", path=export_fmu(k, str(tmp_path / "k.fmu"), fmi_version=2, interface="cs", sample_time=h))
+    assert fb.n_disc == 2 and fb.is_discrete
+    native = mf.linearize(loop(k), inputs=[], outputs=["car.position"], reduce=False, prune=False)
+    fmu = mf.linearize(loop(fb), inputs=[], outputs=["car.position"], reduce=False, prune=False)
+    assert native.dt == fmu.dt == h
+    np.testing.assert_allclose(fmu.A[0], native.A[0], atol=1e-9)
+    np.testing.assert_allclose(fmu.C[0], native.C[0], atol=1e-9)

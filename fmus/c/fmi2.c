@@ -128,9 +128,36 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
     (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
 }
 
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) { (void)c; (void)st; return fmi2Error; }
-FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { (void)c; (void)st; return fmi2Error; }
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) { (void)c; (void)st; return fmi2Error; }
+/* FMU state: the variable array (time, inputs, parameters, states…) and the two flags; the rest of
+ * mf_core is scratch space recomputed by every call */
+typedef struct { double v[MF_NV]; int exact_steps, initialized; double last_time; } mf2_state;
+
+FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
+    mf2 *s = (mf2 *)c;
+    mf2_state *p = *st ? (mf2_state *)*st : (mf2_state *)malloc(sizeof(mf2_state));
+    if (!p) return fmi2Error;
+    memcpy(p->v, s->core.v, sizeof(p->v));
+    p->exact_steps = s->core.exact_steps;
+    p->initialized = s->core.initialized;
+    p->last_time = s->last_time;
+    *st = p;
+    return fmi2OK;
+}
+FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
+    mf2 *s = (mf2 *)c;
+    const mf2_state *p = (const mf2_state *)st;
+    if (!p) return fmi2Error;
+    memcpy(s->core.v, p->v, sizeof(p->v));
+    s->core.exact_steps = p->exact_steps;
+    s->core.initialized = p->initialized;
+    s->last_time = p->last_time;
+    return fmi2OK;
+}
+FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) {
+    (void)c;
+    if (st && *st) { free(*st); *st = NULL; }
+    return fmi2OK;
+}
 FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t *n) {
     (void)c; (void)st; (void)n; return fmi2Error;
 }
