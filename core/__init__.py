@@ -21,11 +21,12 @@ _LAZY = {
     "load": "meshflight.topologies", "Diagram": "meshflight.topologies",
     "simulate": "meshflight.solvers.cosim", "SimulationResult": "meshflight.solvers.cosim",
     "linearize": "meshflight.solvers.linearize",
+    "trim": "meshflight.solvers.trim",
     "read_log": "meshflight.solvers.mcaplog",
     "MJLS": "meshflight.solvers.mjls",
 }
 
-__all__ = ["load", "simulate", "linearize", "read_log", "MJLS", "Diagram", "SimulationResult",
+__all__ = ["load", "simulate", "linearize", "trim", "read_log", "MJLS", "Diagram", "SimulationResult",
            "MeshflightError", "errors", "components", "topologies", "solvers", "__version__"]
 
 

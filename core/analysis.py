@@ -156,6 +156,10 @@ def analyze_command(diagram, args) -> int:
                     sections += mc_sections
         elif getattr(args, "monte_carlo", None):
             raise AnalysisError("--monte-carlo needs a diagram with a lossy channel", file=diagram.source)
+        if getattr(args, "nonlinear_check", False):
+            from meshflight.nonlinear_report import nonlinear_sections
+            result["nonlinear_check"], more = nonlinear_sections(args.topology, args.set, outdir)
+            sections += more
         if outdir:
             from meshflight.graph_draw import graph_section
             sections.insert(0, graph_section(diagram, outdir))
@@ -171,6 +175,9 @@ def analyze_command(diagram, args) -> int:
         print(json.dumps(_clean(result)))
     else:
         _print_summary(result, args.report, diagram)
+        if "nonlinear_check" in result:
+            from meshflight.nonlinear_report import print_summary
+            print_summary(result["nonlinear_check"])
         if "monte_carlo" in result:
             from meshflight.monte_carlo import check_line
             print(check_line(result["monte_carlo"]))

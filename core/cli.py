@@ -156,6 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=["auto", "lmi", "riccati"], default="auto", help="H-infinity method")
     s.add_argument("--report", metavar="DIR", help="write an HTML/Markdown report with figures")
     s.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    s.add_argument("--nonlinear-check", action="store_true",
+                   help="R-50 formations: where the hover analysis holds against the rigid-body model (issue 16)")
+
+    s = sub.add_parser("trim", help="operating point of a diagram: hover, straight flight or a coordinated turn")
+    topo_arg(s)
+    from meshflight.trim_cmd import add_arguments as _trim_arguments
+    _trim_arguments(s)
 
     s = sub.add_parser("synthesize", help="mode-dependent H-infinity synthesis (Theorem 5.4)")
     topo_arg(s)
@@ -285,6 +292,11 @@ def cmd_analyze(args) -> int:
     return analyze_command(_load(args), args)
 
 
+def cmd_trim(args) -> int:
+    from meshflight.trim_cmd import trim_command
+    return trim_command(_load(args), args)
+
+
 def cmd_synthesize(args) -> int:
     from meshflight.synthesize_cmd import synthesize_command
     if args.report:
@@ -319,6 +331,8 @@ def cmd_export_ssp(args) -> int:
 COMMANDS = {"check": cmd_check, "run": cmd_run, "analyze": cmd_analyze, "synthesize": cmd_synthesize,
             "demo": cmd_demo, "reproduce": cmd_reproduce, "export-fmu": cmd_export_fmu,
             "export-ssp": cmd_export_ssp, "topologies": cmd_topologies, "init": cmd_init}
+
+COMMANDS["trim"] = cmd_trim
 
 
 def check_output_dir(path: str) -> str:
