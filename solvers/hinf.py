@@ -26,6 +26,7 @@ from . import _mjls_riccati as _ric
 from . import _sms
 from . import progress as _progress
 from ._hinf_search import GammaSearch
+from .mjls_links import as_modes
 
 __all__ = ["HinfResult", "hinf_norm", "verify_certificate"]
 
@@ -107,6 +108,7 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
         re-evaluated on ``m`` gives a disturbance with gain ≥ the stored γ_lo
         (to 1e-7 relative: the re-check's own rounding).
     """
+    m = as_modes(m)
     up = certificate.upper
     lo = certificate.lower
     if up is None:
@@ -345,6 +347,7 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
     gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps)
+    m = as_modes(m)     # independent links: the exact 2k-mode equivalent of the moment form
     progress = _progress.resolve(progress)
     t0 = time.perf_counter()
     if m.n_states == 0:

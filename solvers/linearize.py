@@ -35,6 +35,8 @@ import scipy.sparse as sp
 
 from meshflight.components.errors import AnalysisError
 
+from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
+from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
 from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
 
 
@@ -141,6 +143,30 @@ def _check_op(d, op) -> dict:
     return out
 
 
+def block_model(diagram, b, th: int, op=None) -> tuple[dict, str, dict | None]:
+    """Linear model of one block at mode ``th``: (matrices, Jacobian method, operating point used)."""
+    if hasattr(b, "linearize_block"):
+        if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
+            op = {**_operating_point(diagram), **(op or {})}
+        xc, xd, u = op[b.name]
+        m = b.linearize_block(xc, xd, u, th)
+        return m, m.get("method", "central"), op
+    cb = b.compiled()
+    if cb.is_affine:
+        return cb.affine(th), "exact", op
+    if op is None or b.name not in op:
+        op = {**_operating_point(diagram), **(op or {})}
+    xc, xd, u = op[b.name]
+    J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
+    return (dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8]),
+            "exact", op)
+
+
+def block_mode(b, modes: dict[str, int]) -> int:
+    """The mode a block reads: its own (a channel), its ``mode_of`` channel's, or 0."""
+    return modes.get(b.name, modes.get(b.mode_of, 0) if b.mode_of else 0)
+
+
 def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[str]]:
     """Linear model of every block at the operating point and channel modes.
 
@@ -149,36 +175,24 @@ def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[st
     """
     mats, methods = {}, set()
     for b in diagram.blocks.values():
-        th = modes.get(b.name, modes.get(b.mode_of, 0) if b.mode_of else 0)
-        if hasattr(b, "linearize_block"):
-            if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
-                op = {**_operating_point(diagram), **(op or {})}
-            xc, xd, u = op[b.name]
-            m = b.linearize_block(xc, xd, u, th)
-            methods.add(m.get("method", "central"))
-            mats[b.name] = m
-            continue
-        cb = b.compiled()
-        if cb.is_affine:
-            mats[b.name] = cb.affine(th)
-        else:
-            if op is None or b.name not in op:
-                op = {**_operating_point(diagram), **(op or {})}
-            xc, xd, u = op[b.name]
-            J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
-            mats[b.name] = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7],
-                                D=J[8])
-        methods.add("exact")
+        mats[b.name], method, op = block_model(diagram, b, block_mode(b, modes), op)
+        methods.add(method)
     return mats, sorted(methods)
 
 
-def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None):
+def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None):
+    """Closed-loop matrices at one joint mode.
+
+    ``added`` output refs get extra input columns after w that *add* to
+    those outputs (the injections of the moment form); ``extras``, a dict,
+    receives the block models, the layout and the input map U = [UX, Uw].
+    """
     blocks = list(diagram.blocks.values())
     lay = layout(diagram, blocks)
     mats, methods = block_models(diagram, modes, op)
     S = stacked(blocks, mats, lay)
     M, outside = routing(diagram, lay)
-    nw = sum((diagram.blocks[r.split(".")[0]].port(r.split(".")[1]).size for r in sig.inputs))
+    nw = sum((diagram.blocks[r.split(".")[0]].port(r.split(".")[1]).size for r in list(sig.inputs) + list(added)))
     # w injection: F into outputs (replacing them), E into inputs (added)
     F = sp.lil_matrix((lay.n_y, nw))
     E = sp.lil_matrix((lay.n_u, nw))
@@ -198,6 +212,11 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
             for j, r in enumerate(range(sl.start, sl.stop)):
                 E[r, k + j] = 1.0
             k += blk.inputs[p].size
+    for ref in added:
+        sl = lay.port_y[ref]
+        for j, r in enumerate(range(sl.start, sl.stop)):
+            F[r, k + j] = 1.0
+        k += sl.stop - sl.start
     F, E = F.tocsr(), E.tocsr()
     keep = sp.diags((~replaced).astype(float))
     Cc, Cd, D = keep @ S["Cc"], keep @ S["Cd"], keep @ S["D"]
@@ -218,6 +237,8 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
     Cz = np.hstack([Yx[zrows], Yd[zrows]]) if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
     Cz = Wz @ Cz if zrows else Cz
     Dz = Wz @ Yw[zrows] if zrows else np.zeros((0, nw))
+    if extras is not None:
+        extras.update(mats=mats, lay=lay, UX=np.hstack([Ux, Ud]), Uw=Uw)
     if not discrete:
         A = S["Acc"].toarray() + S["Bc"].toarray() @ Ux
         B = S["Bc"].toarray() @ Uw
@@ -353,8 +374,20 @@ def unobservable_subspace(As, Cs, tol: float = 1e-9) -> np.ndarray:
     return V
 
 
+def _state_names(d, is_disc: bool) -> tuple[list[str], list[str]]:
+    """State names [xc; xd] of the linearization and the block owning each."""
+    names = [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+             for s, st in blk.continuous_states.items() for i in range(st.size)]
+    owner = [b for b, blk in d.blocks.items() for st in blk.continuous_states.values() for _ in range(st.size)]
+    if is_disc:
+        names += [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
+                  for s, st in blk.discrete_states.items() for i in range(st.size)]
+        owner += [b for b, blk in d.blocks.items() for st in blk.discrete_states.values() for _ in range(st.size)]
+    return names, owner
+
+
 def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None,
-              prune: bool = True, reduce: bool = True):
+              prune: bool = True, reduce: bool = True, moment: bool | None = None):
     """Linearize a diagram into a (one- or many-mode) :class:`~meshflight.solvers.mjls.MJLS`.
 
     Parameters
@@ -383,9 +416,17 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         ``m.basis`` (columns in terms of ``m.full_state_names``); only modes
         that can occur are considered (:func:`active_modes`).
 
+    moment : bool, optional
+        With two or more independent Bernoulli links, return the moment form
+        :class:`~meshflight.solvers.mjls_links.IndependentLinksMJLS` (k + 1
+        terms instead of 2^k modes).  None (default): the moment form when
+        the closed loop is affine in the links' flags (checked), else the
+        enumerated modes; True: the moment form or an error; False: always
+        enumerate.
+
     Returns
     -------
-    MJLS
+    MJLS or IndependentLinksMJLS
         ``dt = 0`` for a continuous model.  Attributes ``state_names``,
         ``input_names``, ``output_names``, ``mode_labels``, ``channels`` and
         ``jacobian_method`` describe it.
@@ -396,33 +437,36 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         op = _check_op(d, op)
     sig = _resolve(d, inputs, outputs)
     is_disc = d.is_discrete if discrete is None else bool(discrete)
+    names, owner = _state_names(d, is_disc)
+    idx = np.arange(len(names), dtype=np.intp)
+    if prune and sig.outputs:
+        keep = influencing_blocks(d, sig)
+        idx = np.array([i for i, b in enumerate(owner) if b in keep], dtype=np.intp)
+    names = [names[i] for i in idx]
+    chans = d.channels
+    if is_disc and independent_bernoulli(chans) and moment is not False:
+        def model(modes, added, extras):
+            return _mode_model(d, sig, modes, True, op, added, extras)
+        try:
+            mf = moment_form(d, sig, chans, True, op, names, idx, model)
+        except NotAffine as e:
+            if moment or 2 ** len(chans) > MAX_ENUMERATED_MODES:
+                raise AnalysisError(f"{e.detail}; {len(chans)} links would need 2^{len(chans)} modes, more than "
+                                    f"{MAX_ENUMERATED_MODES}", file=d.source) from None
+        else:
+            return reduce_links(mf) if reduce and sig.outputs and mf.n_states else mf
     chans, tuples, P = joint_modes(d)
     As, Bs, Cs, Ds = [], [], [], []
     methods: set[str] = set()
-    lay = None
     for tup in tuples:
         modes = {c.name: m for c, m in zip(chans, tup)}
         A, B, C, D, lay, meth = _mode_model(d, sig, modes, is_disc, op)
         methods.update(meth)
-        As.append(A); Bs.append(B); Cs.append(C); Ds.append(D)
+        As.append(A[np.ix_(idx, idx)]); Bs.append(B[idx]); Cs.append(C[:, idx]); Ds.append(D)
     for M in As + Bs + Cs + Ds:
         if not np.all(np.isfinite(M)):
             raise AnalysisError("linearization produced non-finite matrices (is the operating point valid?)",
                                 file=d.source)
-    names = [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
-             for s, st in blk.continuous_states.items() for i in range(st.size)]
-    owner = [b for b, blk in d.blocks.items() for st in blk.continuous_states.values() for _ in range(st.size)]
-    if is_disc:
-        names += [f"{b}.{s}[{i}]" if st.size > 1 else f"{b}.{s}" for b, blk in d.blocks.items()
-                  for s, st in blk.discrete_states.items() for i in range(st.size)]
-        owner += [b for b, blk in d.blocks.items() for st in blk.discrete_states.values() for _ in range(st.size)]
-    if prune and sig.outputs:
-        keep = influencing_blocks(d, sig)
-        idx = np.array([i for i, b in enumerate(owner) if b in keep], dtype=np.intp)
-        As = [A[np.ix_(idx, idx)] for A in As]
-        Bs = [B[idx] for B in Bs]
-        Cs = [C[:, idx] for C in Cs]
-        names = [names[i] for i in idx]
     if len(tuples) > 1 and np.allclose(P, P[0:1, :]):
         Pm = P[0].copy()
     else:
@@ -490,6 +534,8 @@ def with_loss_probability(m, p: float, channel: str | None = None):
     """
     from meshflight.components.channels import BernoulliChannel
     from .mjls import MJLS
+    if isinstance(m, IndependentLinksMJLS):
+        return m.with_loss_probability(p, channel)
     base = getattr(m, "unreduced", None) or m
     chans = getattr(base, "channel_blocks", None) or []
     bern = [c for c in chans if isinstance(c, BernoulliChannel) and (channel is None or c.name == channel)]

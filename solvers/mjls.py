@@ -26,6 +26,7 @@ from meshflight.components.errors import AnalysisError, MeshflightError, SolverE
 from . import _mjls_riccati as _ric
 from . import _mjls_structure as _st
 from . import _sms
+from . import mjls_links as _links
 from ._sms import NEAR_ONE, SMS_MARGIN  # noqa: F401  (re-exported: sms' margins)
 from ._sms import fast_sms as _fast_sms
 from .hinf import HinfResult, hinf_norm, verify_certificate
@@ -274,6 +275,8 @@ def second_moment_radius(m: MJLS, use_structure: bool = True) -> float:
     float
         ρ; the system is SMS iff ρ < 1 (:func:`sms` adds the margin).
     """
+    if isinstance(m, _links.IndependentLinksMJLS):
+        return _links.second_moment_radius(m, use_structure)
     return _st.second_moment_radius(m, use_structure)
 
 
@@ -359,6 +362,10 @@ def sms(m: MJLS, certificate: bool = False):
     certificate : SMSCertificate
         Only if ``certificate`` is True.
     """
+    if isinstance(m, _links.IndependentLinksMJLS):
+        if certificate:
+            return (*_links.sms(m), _sms_lmi(m.equivalent()))
+        return _links.sms(m)
     if m.n_states == 0:
         return (True, 0.0, SMSCertificate("success", [], math.inf, "no states")) if certificate else (True, 0.0)
     stable, r = _sms.verdict(m)
@@ -390,6 +397,7 @@ def h2_norm(m: MJLS) -> float:
     float
         ``inf`` when the system is not SMS.
     """
+    m = _links.as_modes(m)
     if m.n_states == 0:
         if m.is_iid:
             return math.sqrt(sum(m.P[0, j] * np.trace(m.D[j].T @ m.D[j]) for j in m._active()))

@@ -299,7 +299,12 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
     try:
         check_depth(doc, source)
         check_depth(overrides or {}, source)
-        doc = apply_overrides(doc, overrides or {}, source)
+        overrides = overrides or {}
+        # in a patterned file, ``NAME.param`` may set a parameter of a block the pattern generates
+        # (``--set ch_v3.p=0.5``): those keys wait until the pattern is expanded
+        later = ({k: v for k, v in overrides.items() if k.split(".")[0] not in doc and k.split(".")[0] not in TOP_KEYS}
+                 if "pattern" in doc else {})
+        doc = apply_overrides(doc, {k: v for k, v in overrides.items() if k not in later}, source)
         check_values(doc, source, lines)
         unknown = sorted(set(doc) - TOP_KEYS)
         if unknown:
@@ -310,6 +315,7 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         if "pattern" in doc:
             from .patterns import expand
             doc = expand(doc, source)
+            doc = apply_overrides(doc, later, source)
         else:
             stray = [k for k in PATTERN_TABLES if k in doc]
             if stray:

@@ -94,6 +94,25 @@ def spec(doc: dict, table: str, default_type: str | None, source: str | None) ->
     return typ, t
 
 
+LINK_MODES = ("shared", "independent")
+
+
+def channel_spec(doc: dict, source: str | None) -> tuple[str, dict, str]:
+    """Split ``[channel]`` into (block type, params, links).
+
+    ``links = "shared"`` (the default) is one channel read by every follower
+    (a broadcast lost for everyone at once); ``"independent"`` gives each
+    receiving follower its own channel, named after the link (``ch_v3``),
+    whose packets are lost independently of the others'.
+    """
+    typ, params = spec(doc, "channel", "BernoulliChannel", source)
+    links = params.pop("links", "shared")
+    if links not in LINK_MODES:
+        raise TopologyError(f"[channel] links must be one of {', '.join(map(repr, LINK_MODES))}, got {links!r}"[:300],
+                            file=source)
+    return typ, params, links
+
+
 def get(pat: dict, key: str, default: Any, kind: type | tuple, source: str | None, *, positive: bool = False):
     """``[pattern] key``, type-checked; an integer is a count and is bounded by the ``max_blocks`` limit."""
     from meshflight.components.limits import limits
@@ -167,6 +186,25 @@ def _controller(b: Builder, name: str, typ: str, params: dict, gain: float = 1.0
     return b.block(name, typ, **p)
 
 
+def _leader_links(b: Builder, doc: dict, source: str | None, kind: str, n: int):
+    """The leader's position as follower i reads it: directly, over one shared link ``ch``, or over ``ch_v{i}``."""
+    if "channel" not in doc:
+        return lambda i: "v0.position"
+    if kind != "leader_predecessor":
+        raise TopologyError("[channel] (the leader broadcast) needs kind = \"leader_predecessor\"", file=source)
+    chtype, chparams, links = channel_spec(doc, source)
+    if chparams.get("policy") == "flag":
+        raise TopologyError("[channel] policy 'flag' needs a controller that reads the flag; string patterns "
+                            "use 'hold' or 'zero'", file=source)
+    names = ["ch"] if links == "shared" else [f"ch_v{i}" for i in range(1, n + 1)]
+    for name in names:
+        b.block(name, chtype, **dict(chparams, unit="m"))
+        b.wire("v0.position", f"{name}.u")
+    if links == "shared":
+        return lambda i: "ch.y"
+    return lambda i: f"ch_v{i}.y"
+
+
 def _string(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     n = get(pat, "followers", None, int, source, positive=True)
@@ -207,17 +245,7 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
         else:
             lam = number_in(pat, "lambda", 0.5, 0.0, 1.0, source)
             kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
-    leader_signal = "v0.position"
-    if "channel" in doc:
-        if kind != "leader_predecessor":
-            raise TopologyError("[channel] (the leader broadcast) needs kind = \"leader_predecessor\"", file=source)
-        chtype, chparams = spec(doc, "channel", "BernoulliChannel", source)
-        if chparams.get("policy") == "flag":
-            raise TopologyError("[channel] policy 'flag' needs a controller that reads the flag; string patterns "
-                                "use 'hold' or 'zero'", file=source)
-        b.block("ch", chtype, **dict(chparams, unit="m"))
-        b.wire("v0.position", "ch.u")
-        leader_signal = "ch.y"
+    leader_signal = _leader_links(b, doc, source, kind, n)
     for i in range(1, n + 1):
         b.block(f"e{i}", "SpacingError", spacing=[delta])
         b.wire(f"v{i - 1}.position", f"e{i}.ahead")
@@ -230,7 +258,7 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
             _controller(b, f"k{i}", ctype, cparams, gp)
             b.wire(f"e{i}.e", f"k{i}.u")
             b.block(f"el{i}", "SpacingError", spacing=[i * delta])
-            b.wire(leader_signal, f"el{i}.ahead")
+            b.wire(leader_signal(i), f"el{i}.ahead")
             b.wire(f"v{i}.position", f"el{i}.own")
             _controller(b, f"kl{i}", kltype, klparams, gl)
             b.wire(f"el{i}.e", f"kl{i}.u")
@@ -265,7 +293,9 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
     formation = {"kind": "string", "pattern": kind,
                  "leader": {"name": "v0", "position": "v0.position", "input": "lead.y"},
                  "followers": followers,
-                 "info": {"N": n, "spacing": delta, **({"lambda": lam} if kind == "leader_predecessor" else {})}}
+                 "info": {"N": n, "spacing": delta, **({"lambda": lam} if kind == "leader_predecessor" else {}),
+                          **({"links": "shared" if leader_signal(1) == "ch.y" else "independent"}
+                             if "channel" in doc else {})}}
     analysis = {"inputs": ["lead.y"], "outputs": [f["spacing_error"] for f in followers]}
     return b.finish(formation, analysis)
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from meshflight.components.errors import TopologyError
 
-from .patterns import Builder, bound_blocks, get, pattern, spec
+from .patterns import Builder, bound_blocks, channel_spec, get, pattern, spec
 
 MEASUREMENT_UNIT = "ft,ft,ft,rad,ft/s,ft/s,ft/s,rad/s"
 POSE_RATE_UNIT = "ft/s,ft/s,ft/s,rad/s"
@@ -42,6 +42,32 @@ def _vec4(pat: dict, key: str, default: list, source):
                                                          for x in v):
         raise TopologyError(f"[pattern] {key} must be 4 numbers [y, x, z, psi], got {v!r}", file=source)
     return [float(x) for x in v]
+
+
+def _leader_links(b: Builder, doc: dict, source: str | None, kind: str, rows: int, cols: int):
+    """The leader broadcast: ``link(i, j)`` names the channel follower (i, j) reads, or None when it senses
+    the leader directly; with ``links = "shared"`` one channel ``leader_link`` serves every follower beyond
+    the leader's neighbours, with ``"independent"`` every follower has its own ``ch_v_i_j``."""
+    if kind != "uav_mesh_leader" or rows * cols <= 3 and "channel" not in doc:
+        return None, None, None
+    chtype, chparams, links = channel_spec(doc, source)
+    chparams = dict(chparams)
+    chparams.setdefault("policy", "zero")
+    chparams["size"] = 8
+    chparams.setdefault("unit", MEASUREMENT_UNIT)
+    if links == "shared":
+        if rows * cols <= 3:        # every follower is a neighbour of the leader
+            return None, None, None
+        b.block("leader_link", chtype, **chparams)
+        b.wire("v_1_1.measurement", "leader_link.u")
+        return (lambda i, j: None if i + j == 3 else "leader_link"), chparams["policy"], links
+    for i in range(1, rows + 1):
+        for j in range(1, cols + 1):
+            if i == j == 1:
+                continue
+            b.block(f"ch_v_{i}_{j}", chtype, **chparams)
+            b.wire("v_1_1.measurement", f"ch_v_{i}_{j}.u")
+    return (lambda i, j: f"ch_v_{i}_{j}"), chparams["policy"], links
 
 
 def _mesh(doc: dict, source: str | None, kind: str) -> dict:
@@ -98,17 +124,8 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
             y, x, z, psi = place(i, j)
             b.block(f"v_{i}_{j}", vtype, **dict(vparams, x0=x, y0=y, z0=z, psi0=psi))
 
-    chan = None
-    policy = None
-    if kind == "uav_mesh_leader" and rows * cols > 3:
-        chtype, chparams = spec(doc, "channel", "BernoulliChannel", source)
-        chparams = dict(chparams)
-        chparams.setdefault("policy", "zero")
-        chparams["size"] = 8
-        chparams.setdefault("unit", MEASUREMENT_UNIT)
-        policy = chparams["policy"]
-        chan = b.block("leader_link", chtype, **chparams)
-        b.wire("v_1_1.measurement", "leader_link.u")
+    link, policy, links = _leader_links(b, doc, source, kind, rows, cols)
+    chan = "leader_link" if links == "shared" and link is not None else None
 
     # the leader: Shim's controller on the reference error (Eq 6.4)
     b.block("e_1_1", "MeshSpacingError", spacing=[[0.0, 0.0, 0.0, 0.0]])
@@ -138,19 +155,20 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
                 b.wire(f"{a}.measurement", f"{e}.ahead{n}")
             b.wire(f"{v}.measurement", f"{e}.own")
             level = i + j - 2
-            direct = level == 1
+            via = link(i, j) if link else None
+            direct = via is None
             if kind == "uav_mesh_leader":
                 fallback = policy == "flag" and not direct
                 b.block(k, ctype, **dict(cparams, lam=lam, leader=True, fallback=fallback))
                 el = f"el_{i}_{j}"
                 offset = [(i - 1) * c + (j - 1) * r for c, r in zip(dC, dR)]
                 b.block(el, "MeshSpacingError", spacing=[offset])
-                b.wire("v_1_1.measurement" if direct or chan is None else "leader_link.y", f"{el}.ahead1")
+                b.wire("v_1_1.measurement" if direct else f"{via}.y", f"{el}.ahead1")
                 b.wire(f"{v}.measurement", f"{el}.own")
                 b.wire(f"{el}.e", f"{k}.leader_error")
                 b.wire(f"{el}.e_rate", f"{k}.leader_error_rate")
                 if fallback:
-                    b.wire("leader_link.received", f"{k}.received")
+                    b.wire(f"{via}.received", f"{k}.received")
             else:
                 b.block(k, ctype, **cparams)
             b.wire(f"{e}.e", f"{k}.error")
@@ -160,7 +178,8 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
             followers.append({"name": v, "spacing_error": f"{e}.e", "control": f"{k}.delta",
                               "position": f"{v}.pose", "measurement": f"{v}.measurement",
                               "disturbance": f"{v}.disturbance", "level": level, "row": i, "col": j,
-                              "ahead": ahead, "leader_direct": direct or chan is None})
+                              "ahead": ahead, "leader_direct": direct,
+                              **({"leader_link": via} if via else {})})
     formation = {"kind": "mesh", "pattern": kind,
                  "leader": {"name": "v_1_1", "position": "v_1_1.pose", "measurement": "v_1_1.measurement",
                             "control": "k_1_1.delta", "input": "cmd.y", "tracking_error": "e_1_1.e"},
@@ -168,7 +187,7 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
                  "info": {"rows": rows, "cols": cols, "spacing_row": dR, "spacing_col": dC,
                           "signal_order": ["y", "x", "z", "psi"], "units": ["ft", "ft", "ft", "rad"],
                           "reference_pole": float(ref["pole"]),
-                          **({"lambda": lam, "channel": chan, "policy": policy}
+                          **({"lambda": lam, "channel": chan, "policy": policy, "links": links}
                              if kind == "uav_mesh_leader" else {})}}
     # Fig 6.8: w = the leader's velocity command, z = every spacing error and every control effort
     analysis = {"inputs": ["cmd.y"],

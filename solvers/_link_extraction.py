@@ -1,0 +1,202 @@
+"""Extraction of the moment form (:mod:`.mjls_links`) from a diagram with independent Bernoulli links.
+
+One closed-loop evaluation at θ = 0 (every link lost) gives M₀; each link's
+term M_i = L_i R_i comes from the same evaluation, as a linear fractional
+representation of the blocks that read the link's flag (the channel itself,
+and blocks with ``mode_of`` = the channel):
+
+* R_i picks up what those blocks' matrices multiply — their own states and
+  their inputs as functions of (x, w) — times the change of their matrices
+  between θ_i = 0 and θ_i = 1 (ΔC, ΔD for the outputs, ΔA, ΔB for the
+  discrete-state update);
+* L_i is the response of (x⁺, z) to that change: extra input columns that
+  add to the blocks' outputs (propagated through the whole interconnection
+  and the zero-order hold exactly as the co-simulation does) and unit
+  columns into their discrete states.
+
+This is exact — A(θ) = M₀ + Σ θ_i M_i with no products θ_iθ_j — when (1) the
+flag-dependent blocks have no continuous dynamics that depend on the flag
+and (2) no flag-dependent block's input depends, through a chain of direct
+feedthrough, on a flag-dependent block's output (that would multiply two
+changes).  Both are checked; so is the result, against the full closed
+loop at three flag vectors (all received, one link, a random pattern).  A
+failed check raises :class:`NotAffine` and the linearizer enumerates modes
+instead.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from meshflight.components.errors import AnalysisError
+
+from .mjls_links import IndependentLinksMJLS, LinkTerm, Provenance
+
+#: relative tolerance of the check against the full closed loop
+CHECK_RTOL = 1e-9
+_DYN_KEYS = ("Acc", "Acd", "Bc")
+_OUT_KEYS = ("Cc", "Cd", "D")
+_UPD_KEYS = ("Adc", "Add", "Bd")
+
+
+class NotAffine(AnalysisError):
+    """The closed loop is not affine in the links' flags: enumerate the modes instead."""
+
+
+def independent_bernoulli(chans) -> bool:
+    """Whether every channel is a two-mode i.i.d. Bernoulli link (mode 1 = received)."""
+    from meshflight.components.channels import BernoulliChannel
+    return len(chans) >= 2 and all(isinstance(c, BernoulliChannel) for c in chans)
+
+
+def _readers(d, chans) -> dict[str, list]:
+    out = {c.name: [c] for c in chans}
+    for b in d.blocks.values():
+        if b.mode_of and b.mode_of in out and b not in out[b.mode_of]:
+            out[b.mode_of].append(b)
+    return out
+
+
+def _compress(L, R, tol=1e-13):
+    """Same product L R with the inner dimension cut to its numerical rank."""
+    if L.shape[1] == 0:
+        return L, R
+    QL, RL = np.linalg.qr(L)
+    core = RL @ R
+    U, s, Vt = np.linalg.svd(core, full_matrices=False)
+    keep = s > tol * max(s[0] if s.size else 0.0, 1e-300)
+    return QL @ (U[:, keep] * s[keep]), Vt[keep]
+
+
+def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
+    """The :class:`IndependentLinksMJLS` of diagram ``d`` (unreduced, pruned to ``keep_idx``).
+
+    ``model(modes, added, extras)`` evaluates the closed loop (the
+    linearizer's mode model); ``names`` are the kept state names.
+    """
+    from .linearize import block_model
+    readers = _readers(d, chans)
+    added = [f"{b.name}.{port}" for c in chans for b in readers[c.name] for port in b.outputs]
+    extras: dict = {}
+    lost = {c.name: 0 for c in chans}
+    A, B, C, D, lay, methods = model(lost, added, extras)
+    mats0, UX, Uw = extras["mats"], extras["UX"], extras["Uw"]
+    n, nw = A.shape[0], len(sig_columns(d, sig))
+    injected = Uw[:, nw:]
+    col = {ref: nw + j for j, ref in enumerate(_expand(d, added))}
+    links = []
+    for c in chans:
+        Ls, Rs = [], []
+        for b in readers[c.name]:
+            m1 = block_model(d, b, 1, op)[0]
+            delta = {k: np.asarray(m1[k], float) - np.asarray(mats0[b.name][k], float) for k in m1}
+            if any(np.any(delta[k]) for k in _DYN_KEYS if k in delta):
+                raise NotAffine(f"block {b.name!r} has continuous dynamics that depend on link {c.name!r}",
+                                block=b.name)
+            us = lay.u[b.name]
+            if us.stop > us.start and np.any(injected[us]):
+                raise NotAffine(f"the inputs of block {b.name!r} (reading link {c.name!r}) depend through direct "
+                                "feedthrough on a flag-dependent block", block=b.name)
+            pick = np.zeros((b.n_cont + b.n_disc + (us.stop - us.start), n + nw))
+            xc, xd = lay.xc[b.name], lay.xd[b.name]
+            pick[:b.n_cont, xc] = np.eye(b.n_cont)
+            pick[b.n_cont:b.n_cont + b.n_disc, lay.n_xc + xd.start:lay.n_xc + xd.stop] = np.eye(b.n_disc)
+            pick[b.n_cont + b.n_disc:, :n] = UX[us]
+            pick[b.n_cont + b.n_disc:, n:] = Uw[us, :nw]
+            out = np.hstack([delta["Cc"], delta["Cd"], delta["D"]])
+            if np.any(out):
+                Rs.append(out @ pick)
+                cols = [col[r] for r in _expand(d, [f"{b.name}.{p}" for p in b.outputs])]
+                Ls.append(np.vstack([B[:, cols], D[:, cols]]))
+            upd = np.hstack([delta["Adc"], delta["Add"], delta["Bd"]])
+            if b.n_disc and np.any(upd):
+                Rs.append(upd @ pick)
+                unit = np.zeros((n + C.shape[0], b.n_disc))
+                unit[lay.n_xc + xd.start:lay.n_xc + xd.stop] = np.eye(b.n_disc)
+                Ls.append(unit)
+        L = np.hstack(Ls) if Ls else np.zeros((n + C.shape[0], 0))
+        R = np.vstack(Rs) if Rs else np.zeros((0, n + nw))
+        rows = np.concatenate([keep_idx, n + np.arange(C.shape[0])])
+        cols = np.concatenate([keep_idx, n + np.arange(nw)])
+        L, R = _compress(L[rows], R[:, cols])
+        links.append(LinkTerm(c.name, float(c.params["p"]), L, R))
+    A0, B0 = A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw]
+    C0, D0 = C[:, keep_idx], D[:, :nw]
+    prov = Provenance(source=d.source, state_names=tuple(names), full_state_names=tuple(names),
+                      input_names=tuple(_expand(d, sig.inputs)), output_names=tuple(_expand(d, sig.outputs)),
+                      jacobian_method="+".join(methods) if methods else "exact")
+    mf = IndependentLinksMJLS(A0, B0, C0, D0, links, d.sample_time, prov)
+    _check(mf, chans, keep_idx, nw, model)
+    return mf
+
+
+def sig_columns(d, sig) -> list[str]:
+    """One name per column of w."""
+    return _expand(d, sig.inputs)
+
+
+def _expand(d, refs):
+    out = []
+    for r in refs:
+        b, p = r.split(".")
+        size = d.blocks[b].port(p).size
+        out.extend([r] if size == 1 else [f"{r}[{i}]" for i in range(size)])
+    return out
+
+
+def _check(mf: IndependentLinksMJLS, chans, keep_idx, nw, model, seed=0):
+    """Compare the moment form with the full closed loop at three flag vectors (raises NotAffine)."""
+    k = len(chans)
+    rng = np.random.default_rng(seed)
+    rand = rng.integers(0, 2, k)
+    if k > 2 and rand.sum() < 2:
+        rand[:2] = 1
+    one = np.zeros(k, int)
+    one[k // 2] = 1
+    for theta in (np.ones(k, int), one, rand):
+        A, B, C, D, _, _ = model({c.name: int(t) for c, t in zip(chans, theta)}, (), None)
+        want = [A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw], C[:, keep_idx], D[:, :nw]]
+        got = mf.at(theta)
+        for W, G, name in zip(want, got, "ABCD"):
+            scale = max(1.0, float(np.abs(W).max()) if W.size else 1.0)
+            err = float(np.abs(W - G).max()) if W.size else 0.0
+            if err > CHECK_RTOL * scale:
+                raise NotAffine(f"the moment form differs from the closed loop in {name} by {err:.3g} "
+                                f"(flags {''.join(map(str, theta))}): the links interact")
+
+
+#: above this many stacked rows the reduction uses the sufficient LTI test (see reduce_links)
+DENSE_REDUCTION_ROWS = 4000
+
+
+def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
+    """Remove a subspace V that no flag pattern lets z see: A(θ)V ⊆ V and C(θ)V = 0 for every θ.
+
+    For an affine family that is A₀V ⊆ V, A_iV ⊆ V, C₀V = 0, C_iV = 0.
+    Small models get the largest such V (as the enumeration would, over
+    every mode); large ones the largest V with A₀V ⊆ V, C₀V = 0 and
+    R_i V = 0 — which implies the conditions, costs one LTI computation
+    instead of k + 1, and contains the formation's common translation
+    (every link sees a translation as no change: R_i V = 0).  w → z is
+    unchanged either way.
+    """
+    import scipy.linalg as sla
+    from .linearize import unobservable_subspace
+    n = mf.n_states
+    terms = [(t.L[:n], t.R[:, :n], t.L[n:]) for t in mf.links]
+    if (len(terms) + 1) * n <= DENSE_REDUCTION_ROWS:
+        As = [mf.A0] + [mf.A0 + Lx @ Rx for Lx, Rx, _ in terms]
+        Cs = [mf.C0] + [mf.C0 + Lz @ Rx for _, Rx, Lz in terms]
+    else:
+        As = [mf.A0]
+        Cs = [np.vstack([mf.C0] + [Rx for _, Rx, _ in terms])]
+    V = unobservable_subspace(As, Cs)
+    if not V.shape[1]:
+        return mf
+    Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
+    links = [LinkTerm(t.name, t.p, np.vstack([Q.T @ t.L[:n], t.L[n:]]), np.hstack([t.R[:, :n] @ Q, t.R[:, n:]]))
+             for t in mf.links]
+    pv = mf.provenance
+    prov = Provenance(source=pv.source, state_names=tuple(f"xi[{i}]" for i in range(Q.shape[1])),
+                      full_state_names=pv.full_state_names, input_names=pv.input_names,
+                      output_names=pv.output_names, basis=Q, jacobian_method=pv.jacobian_method)
+    return IndependentLinksMJLS(Q.T @ mf.A0 @ Q, Q.T @ mf.B0, mf.C0 @ Q, mf.D0, links, mf.dt, prov)
