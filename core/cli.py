@@ -147,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=["auto", "exact", "blockwise"], default="auto",
                    help="how continuous blocks are advanced (default auto)")
     s.add_argument("--json", action="store_true", help="print a JSON summary")
+    s.add_argument("--runs", type=_count, metavar="R",
+                   help="a Monte Carlo ensemble of R loss realizations, stepped as one batched run")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="with --runs: step the runs on this Dask scheduler")
 
     s = sub.add_parser("analyze", help="string/mesh stability and packet-loss (MJLS) analysis")
     topo_arg(s)
@@ -158,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the numbers as JSON")
     s.add_argument("--nonlinear-check", action="store_true",
                    help="R-50 formations: where the hover analysis holds against the rigid-body model (issue 16)")
+    s.add_argument("--monte-carlo", type=_count, metavar="R",
+                   help="check the MJLS mean and second moment of every output against R co-simulations")
+    s.add_argument("--seed", type=_seed, default=0, help="seed of the --monte-carlo ensemble (default 0)")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the loss sweep and the --monte-carlo ensemble on this Dask scheduler")
 
     s = sub.add_parser("trim", help="operating point of a diagram: hover, straight flight or a coordinated turn")
     topo_arg(s)
@@ -251,6 +259,14 @@ def cmd_run(args) -> int:
         check_log_path(args.log)
     if args.plot:
         check_output_dir(args.plot)
+    if getattr(args, "runs", None):
+        if args.plot:
+            raise MeshflightError("--plot draws one run; with --runs, plot a run alone (run r has seed "
+                                  "meshflight.solvers.ensemble.run_seed(seed, r)) or log the ensemble with --log")
+        from meshflight.monte_carlo import run_command
+        return run_command(_load(args), args)
+    elif getattr(args, "scheduler", None):
+        raise MeshflightError("--scheduler steps an ensemble: give --runs R")
     d = _load(args)
     r = simulate(d, args.t_final, seed=args.seed, log=args.log, method=args.method)
     plots = []
