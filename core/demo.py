@@ -31,6 +31,9 @@ def demo(args) -> int:
     h = res.get("hinf") or []
     if h:
         print(f"  packet-loss MJLS: {res.get('states')} states; γ(0) = {h[0]['gamma']:.4g}, γ(1) = {h[-1]['gamma']:.4g}")
+    print(f"  loss policies: the co-simulation uses 'flag' (a follower that misses the leader packet flies on its "
+          f"predecessors, as a real one would); the MJLS analysis uses '{res.get('policy', 'zero')}' "
+          "(y_c = θ y, the thesis' model behind Fig 6.9); the report says why")
     if res.get("crossover") is not None:
         print(f"  leader information stops helping above p ≈ {res['crossover']:.3f} (thesis ≈ 0.50)")
     print(f"  log: {os.path.join(out, os.path.basename(res.get('log') or 'lossy_run.mcap'))}")

@@ -176,9 +176,17 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
 
-    def say(msg: str) -> None:
-        if progress:
-            sys.stderr.write(f"[uav study {time.perf_counter() - t_start:6.1f} s] {msg}\n")
+    from meshflight.progress import current
+    shown = current()       # the command's renderer: kept lines, and a heartbeat through the silent sweep
+
+    def say(msg: str, stage: str | None = "uav study") -> None:
+        line = f"[uav study {time.perf_counter() - t_start:6.1f} s] {msg}"
+        if shown is not None:
+            if stage is not None:
+                shown(stage, 0, 0, msg.strip())
+            shown.message(line)
+        elif progress:
+            sys.stderr.write(line + "\n")
             sys.stderr.flush()
 
     def lap(key: str, t0: float) -> None:
@@ -237,10 +245,15 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     t0 = time.perf_counter()
     say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")
 
+    if shown is not None:       # the pieces run in worker processes: the stage is what the heartbeat shows
+        shown("H∞ sweep", 0, len(ps), "in worker processes")
+
     def tick(k, n, row):
         lo, hi = row.get("bracket", (float("nan"), float("nan")))
+        if shown is not None:
+            shown("H∞ sweep", k, n, f"p = {row['p']:.3f} done")
         say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g} ({row['status']}, certified "
-            f"[{lo:.5g}, {hi:.5g}]), {row['tests']} tests, {row['seconds']:.1f} s")
+            f"[{lo:.5g}, {hi:.5g}]), {row['tests']} tests, {row['seconds']:.1f} s", stage=None)
     rows = ua.loss_curve(m, ps, tol=tol, workers=min(2, os.cpu_count() or 1), progress=tick)
     lap("hinf_sweep", t0)
     cross = ua.crossover(rows)
@@ -294,7 +307,14 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
         Section("Co-simulation with packet losses",
                 text=(f"The nine UAVs with the leader broadcast lost with probability {loss:g} (seed {seed}); a "
                       "follower that misses the packet falls back to predecessor-only control with the full "
-                      "gain K (policy 'flag'). The run is logged to lossy_run.mcap."),
+                      "gain K (policy 'flag'). The run is logged to lossy_run.mcap.\n\n"
+                      "Why 'flag' here and 'zero' below: a follower in flight knows that a packet is missing, so "
+                      "the co-simulation uses what it would do. Policy 'zero' (y_c = θ y) reads the lost broadcast "
+                      "(leader position and velocity) as zero, a jump by the whole leader position that a real "
+                      "follower would never act on (at p = 0.2, seed 0, the peak x error of the four vehicles "
+                      "of Fig 6.6 is 11.8 ft with 'zero' against 1.65 ft with 'flag'). It is the model of thesis Chapters 4–5 and Fig 6.8, so the "
+                      "MJLS analysis uses it to reproduce Fig 6.9 (docs/uav.md, 'What a follower does with a "
+                      "lost packet')."),
                 numbers={"loss probability": loss, "fraction of packets lost": P(lost_frac),
                          "peak x error (3,3), ft": P(peaks["lossy_flag"]["3_3"][0])},
                 figures=[("lossy_run.png", "x spacing errors and the leader-link mode (1 = received)")],
@@ -303,7 +323,11 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
                 text=(f"The generalized plant of Fig 6.8 extracted with meshflight.linearize: a two-mode MJLS "
                       f"with {m.n_states} states, w = the leader's velocity command through F_c(s) = 1/(s + 0.01) "
                       f"(ZOH at 100 ms), z = every spacing error and every control effort "
-                      f"({m.n_outputs} outputs). Lost-packet policy '{policy}'. The curve is the Riccati "
+                      f"({m.n_outputs} outputs). Lost-packet policy '{policy}'"
+                      + (" (y_c = θ y: the thesis' model of a lost packet, which its Fig 6.9 crossover "
+                         "assumes; the co-simulation above uses 'flag', what a flying follower would do)"
+                         if policy == "zero" else "")
+                      + f". The curve is the Riccati "
                       f"bisection of Appendix C (relative tolerance {tol:g})"
                       + ("; the X marks are slycot's single-mode H∞ norms at p = 0 and p = 1." if refs else
                          " (quick run: no slycot cross-check).")
@@ -333,7 +357,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     timings["total"] = round(time.perf_counter() - t_start, 3)
     paths = write_report(outdir, "Formation flight of nine helicopters (thesis Chapter 6)", sections,
                          meta={"quick": quick, "policy": policy, "seconds": timings["total"]})
-    say(f"done in {timings['total']:.1f} s: {paths.get('html', outdir)}")
+    say(f"done in {timings['total']:.1f} s")     # outdir may be a staging folder: the caller names the final path
     return {"report": paths.get("html", os.path.join(outdir, "report.html")),
             "figures": [fig(f) for f in ("fig6_5_propagation.png", "fig6_6_7_time_responses.png",
                                          "lossy_run.png", "fig6_9_loss.png")],
