@@ -29,6 +29,7 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
+from ._block_models import block_model, unobservable_subspace
 from .mjls_links import IndependentLinksMJLS, LinkTerm, Provenance
 
 #: relative tolerance of the check against the full closed loop
@@ -73,7 +74,6 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
     ``model(modes, added, extras)`` evaluates the closed loop (the
     linearizer's mode model); ``names`` are the kept state names.
     """
-    from .linearize import block_model
     readers = _readers(d, chans)
     added = [f"{b.name}.{port}" for c in chans for b in readers[c.name] for port in b.outputs]
     extras: dict = {}
@@ -180,7 +180,6 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
     unchanged either way.
     """
     import scipy.linalg as sla
-    from .linearize import unobservable_subspace
     n = mf.n_states
     terms = [(t.L[:n], t.R[:, :n], t.L[n:]) for t in mf.links]
     if (len(terms) + 1) * n <= DENSE_REDUCTION_ROWS:

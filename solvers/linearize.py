@@ -35,6 +35,8 @@ import scipy.sparse as sp
 
 from meshflight.components.errors import AnalysisError
 
+from ._block_models import (_check_op, _operating_point, block_mode, block_model,  # noqa: F401
+                            block_models, unobservable_subspace)
 from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
 from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
@@ -99,85 +101,6 @@ def _check_ref(diagram, ref: str, what: str) -> None:
     if what == "output" and p not in blk.outputs:
         raise AnalysisError(f"[analysis] output {ref!r} is an input port; name the output that drives it",
                             file=diagram.source, block=b, port=p)
-
-
-def _operating_point(diagram):
-    """States from the initial condition, inputs from one evaluation of the outputs at t = 0."""
-    from .cosim import _Engine
-    eng = _Engine(diagram, record=[], method="blockwise")
-    sig = eng.sig0.copy()
-    theta = np.array([int(np.argmax(b.initial_mode_distribution())) for b in eng.channels], np.intp)
-    eng.evaluate_outputs(0.0, sig, theta)
-    op = {}
-    for g in eng.groups:
-        U = sig[g.in_idx]
-        for i, n in enumerate(g.names):
-            op[n] = (g.Xc[i].copy(), g.Xd[i].copy(), U[i].copy())
-    return op
-
-
-def _check_op(d, op) -> dict:
-    """An operating point names blocks of the diagram, each with (xc, xd, u) of the right sizes (issue 18)."""
-    import difflib
-    if not isinstance(op, dict):
-        raise AnalysisError(f"op must be a dict {{block: (xc, xd, u)}}, got {type(op).__name__}", file=d.source)
-    out = {}
-    for name, v in op.items():
-        if name not in d.blocks:
-            close = difflib.get_close_matches(str(name), list(d.blocks), n=1)
-            raise AnalysisError(f"op names {name!r}, which is not a block of the diagram"
-                                + (f" (did you mean {close[0]!r}?)" if close else ""), file=d.source, block=str(name))
-        b = d.blocks[name]
-        n_u = sum(p.size for p in b.inputs.values())
-        try:
-            xc, xd, u = (np.asarray(x, dtype=float).reshape(-1) for x in v)
-        except (TypeError, ValueError, OverflowError):
-            raise AnalysisError(f"op[{name!r}] must be three numeric vectors (xc, xd, u)", file=d.source,
-                                block=name) from None
-        if (xc.size, xd.size, u.size) != (b.n_cont, b.n_disc, n_u):
-            raise AnalysisError(f"op[{name!r}] has sizes ({xc.size}, {xd.size}, {u.size}); block {name!r} needs "
-                                f"(xc, xd, u) of sizes ({b.n_cont}, {b.n_disc}, {n_u})", file=d.source, block=name)
-        if not (np.all(np.isfinite(xc)) and np.all(np.isfinite(xd)) and np.all(np.isfinite(u))):
-            raise AnalysisError(f"op[{name!r}] is not finite", file=d.source, block=name)
-        out[name] = (xc, xd, u)
-    return out
-
-
-def block_model(diagram, b, th: int, op=None) -> tuple[dict, str, dict | None]:
-    """Linear model of one block at mode ``th``: (matrices, Jacobian method, operating point used)."""
-    if hasattr(b, "linearize_block"):
-        if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
-            op = {**_operating_point(diagram), **(op or {})}
-        xc, xd, u = op[b.name]
-        m = b.linearize_block(xc, xd, u, th)
-        return m, m.get("method", "central"), op
-    cb = b.compiled()
-    if cb.is_affine:
-        return cb.affine(th), "exact", op
-    if op is None or b.name not in op:
-        op = {**_operating_point(diagram), **(op or {})}
-    xc, xd, u = op[b.name]
-    J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
-    return (dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8]),
-            "exact", op)
-
-
-def block_mode(b, modes: dict[str, int]) -> int:
-    """The mode a block reads: its own (a channel), its ``mode_of`` channel's, or 0."""
-    return modes.get(b.name, modes.get(b.mode_of, 0) if b.mode_of else 0)
-
-
-def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[str]]:
-    """Linear model of every block at the operating point and channel modes.
-
-    Returns the per-block matrices and the list of Jacobian methods used
-    ("exact" for casadi blocks, "directional"/"central" for FMUs).
-    """
-    mats, methods = {}, set()
-    for b in diagram.blocks.values():
-        mats[b.name], method, op = block_model(diagram, b, block_mode(b, modes), op)
-        methods.add(method)
-    return mats, sorted(methods)
 
 
 def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None):
@@ -341,37 +264,6 @@ def influencing_blocks(diagram, sig: Signals) -> set[str]:
     """
     replaced = {r for r in sig.inputs if r.split(".")[1] in diagram.blocks[r.split(".")[0]].outputs}
     return diagram.upstream([r.split(".")[0] for r in sig.outputs if r not in replaced], cut=replaced)
-
-
-def unobservable_subspace(As, Cs, tol: float = 1e-9) -> np.ndarray:
-    """Orthonormal basis of the largest subspace V with A_i V ⊆ V and C_i V = 0 for every mode.
-
-    V_0 = ∩ ker C_i, V_{k+1} = V_k ∩ ∩_i A_i⁻¹ V_k (at most n steps).
-    """
-    n = As[0].shape[0]
-    if n == 0:
-        return np.zeros((0, 0))
-    C = np.vstack(Cs) if Cs[0].shape[0] else np.zeros((0, n))
-    scale = max(1.0, max(np.abs(A).max() for A in As), np.abs(C).max() if C.size else 1.0)
-
-    def null(M):
-        if M.shape[0] == 0:
-            return np.eye(M.shape[1])
-        u, sv, vt = np.linalg.svd(M, full_matrices=True)
-        rank = int((sv > tol * scale * max(M.shape)).sum())
-        return vt[rank:].T
-
-    V = null(C)
-    for _ in range(n):
-        if V.shape[1] == 0:
-            break
-        # x ∈ V with A_i x ∈ V  ⇔  (I − V Vᵀ) A_i V c = 0
-        Pperp = np.eye(n) - V @ V.T
-        W = null(np.vstack([Pperp @ A @ V for A in As]))
-        if W.shape[1] == V.shape[1]:
-            break
-        V = np.linalg.qr(V @ W)[0] if W.shape[1] else np.zeros((n, 0))
-    return V
 
 
 def _state_names(d, is_disc: bool) -> tuple[list[str], list[str]]:

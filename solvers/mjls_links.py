@@ -206,7 +206,7 @@ class IndependentLinksMJLS:
         SMS radius, H∞ norm (Theorem 5.3) and H2 norm are exactly the
         formation's.  Links with p ∈ {0, 1} have no variance and only enter M̄.
         """
-        from .mjls import MJLS
+        from .mjls_model import MJLS
         A, B, C, D = self.mean()
         Mbar = np.block([[A, B], [C, D]])
         var = [t for t in self._links if t.variance > 0]
@@ -232,7 +232,7 @@ class IndependentLinksMJLS:
         AnalysisError
             2^k exceeds ``max_modes`` (default 4096).
         """
-        from .mjls import MJLS
+        from .mjls_model import MJLS
         k = self.n_links
         if k > 62 or 2 ** k > max_modes:
             raise AnalysisError(f"enumerating {k} independent links gives 2^{k} modes, more than {max_modes}; "
