@@ -108,7 +108,7 @@ def _linear_model(d, inputs, refs):
 
 
 def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amplitudes=AMPLITUDES, *,
-                    seed: int = 0, logdir: str | None = None) -> dict:
+                    seed: int = 0, logdir: str | None = None, rms: bool = True) -> dict:
     """Peak spacing errors of the nonlinear formation against its linear predictions over ``amplitudes``.
 
     Returns
@@ -117,6 +117,7 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         ``rows`` (per amplitude: nonlinear peak, each prediction and its relative deviation,
         or ``status`` "diverged"), ``parting`` (amplitude of the first 10 % deviation per
         prediction, None if none on the grid), the nominal runs (``runs``) and the trims' residuals.
+        ``rms=False`` leaves out the MJLS RMS envelope (its second moments cost seconds).
     """
     ov = dict(overrides or {})
     ov.setdefault("channel.p", LOSS)
@@ -139,9 +140,11 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         w = np.array([[0.0, _table(k * base.sample_time, spec["reference.times"], spec["reference.values"]), 0.0, 0.0]
                       for k in range(steps + 1)])
     rot_peak = _peak_z(mjls_run(m, w, modes)) if manoeuvre == "turn" else None
-    ez2 = second_moments(m, w, steps) if m.is_iid else None
+    ez2 = second_moments(m, w, steps) if rms and m.is_iid else None
     mjls_peak = float(np.sqrt(ez2.reshape(steps + 1, -1, 4)[:, :, :2].max())) if ez2 is not None else None
-    preds = {"hover model": lin_peak, "MJLS RMS": mjls_peak}
+    preds = {"hover model": lin_peak}
+    if mjls_peak is not None:
+        preds["MJLS RMS"] = mjls_peak
     if rot_peak is not None:
         preds["rotating-frame linearization"] = rot_peak
     rows, runs = [], {}
