@@ -49,7 +49,7 @@ MANOEUVRES = {
     "straight": {"reference.times": [0.0, 1.0, 3.0], "reference.values": [0.0, 0.0, 10.0]},
     "turn": {},
 }
-AMPLITUDES = (0.01, 0.3, 1.0, 2.0, 4.0, 8.0)
+AMPLITUDES = (0.01, 0.3, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 PARTING = 0.10
 
 
@@ -128,7 +128,7 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
     steps = int(round(T_FINAL / base.sample_time))
     # linear predictions at a = 1 (they scale with a)
     lin_d = _diagram(topology, manoeuvre, 1.0, False, ov)
-    lin_r = simulate(lin_d, T_FINAL, seed=seed, record=refs)
+    lin_r = simulate(lin_d, T_FINAL, seed=seed, record=refs, progress=False)
     lin_peak = peak(lin_r, refs)
     modes = next(iter(lin_r.modes.values())) if lin_r.modes else None
     if manoeuvre == "turn":
@@ -152,7 +152,7 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         d = _diagram(topology, manoeuvre, a, True, ov)
         log = os.path.join(logdir, f"{manoeuvre}.mcap") if logdir and a == 1.0 else None
         try:
-            r = simulate(d, T_FINAL, seed=seed, log=log, record=refs)
+            r = simulate(d, T_FINAL, seed=seed, log=log, record=refs, progress=False)
         except (SimulationError, RuntimeError) as e:    # CVODES gives up on a diverging formation
             rows.append({"amplitude": a, "status": "diverged", "reason": str(e)[:200]})
             continue
@@ -165,7 +165,7 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         rows.append(row)
         if a == 1.0:
             runs = {"nonlinear": r, "linear": simulate(_diagram(topology, manoeuvre, 1.0, False, ov), T_FINAL,
-                                                       seed=seed, record=refs)}
+                                                       seed=seed, record=refs, progress=False)}
             if log:
                 runs["log"] = log
     return {"manoeuvre": manoeuvre, "rows": rows, "parting": {k: parting(rows, k) for k in preds},
