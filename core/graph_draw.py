@@ -3,7 +3,7 @@
 ``meshflight check TOPO --draw graph.svg`` and every report use :func:`draw_graph`.
 The layout follows the formation when the diagram says what it is (its pattern
 metadata, :class:`~meshflight.topologies.Formation`): a string left to right by
-vehicle, a mesh on its grid of rows and columns, each vehicle's own blocks
+vehicle (a long one in rows of :data:`WRAP`), a mesh on its grid of rows and columns, each vehicle's own blocks
 (spacing error, controller, ...) stacked above it and the blocks several
 vehicles share (leader input, broadcast channel) in a row on top.  Otherwise the
 blocks are layered by signal flow (longest path from the sources after the
@@ -21,6 +21,7 @@ from meshflight.errors import MeshflightError
 FORMATS = (".svg", ".png")
 _W, _H = 3.2, 1.25            # horizontal and vertical pitch of the layout (data units)
 _BOX_W, _BOX_H = 2.5, 0.8
+WRAP = 12                     # vehicles per row of a drawn string
 
 
 def check_draw_path(path: str) -> str:
@@ -190,9 +191,11 @@ def _formation_layout(diagram, names, edges):
     per_col = most if f.kind == "string" else min(3, most)
     gcols = -(-most // per_col) if most else 1
     cell_w, cell_h = gcols * _W + (0.4 * _W if f.kind == "mesh" else 0.0), (per_col + 1.6) * _H
+    if f.kind == "string" and len(slots) > WRAP:    # a long string wraps into rows of WRAP vehicles
+        slots = {v: (c % WRAP, 1.0 + c // WRAP) for v, (c, _) in slots.items()}
     pos = {}
     for v, (c, r) in slots.items():
-        x, y = c * cell_w, -(r - 1.0 if f.kind == "mesh" else 0.0) * cell_h
+        x, y = c * cell_w, -(r - 1.0) * cell_h
         pos[v] = (x, y)
         members = sorted(groups[v], key=lambda n: -home[n][1])
         for k, n in enumerate(members):

@@ -47,6 +47,10 @@ def test_a_string_is_drawn_left_to_right_and_a_mesh_on_its_grid():
     assert xs == sorted(xs) and len(set(xs)) == 6
     assert len({pos[f"v{i}"][1] for i in range(6)}) == 1
     assert pos["k3"][0] == pos["v3"][0] and pos["e3"][0] == pos["v3"][0]   # a car's own blocks above it
+    long = layout(mf.load(mf.topologies.path("thesis/ch2_predecessor"), overrides={"pattern.followers": 30}))
+    # a long string wraps into rows of 12 vehicles: v12 starts the second row under v0, v24 the third
+    assert long["v12"][0] == long["v0"][0] == long["v24"][0]
+    assert long["v0"][1] > long["v12"][1] > long["v24"][1] and long["v11"][1] == long["v0"][1]
     m = mf.load(mf.topologies.path("thesis/ch6_uav_mesh_leader"))
     pos = layout(m)
     for r in (1, 2, 3):
