@@ -32,10 +32,12 @@ def channel_statistics(diagram, result) -> list[dict]:
         th = np.asarray(theta).astype(int)
         rx = np.isin(th, rx_modes)
         lost = ~rx
-        burst, run = 0, 0
-        for x in lost:          # longest run of consecutive losses
-            run = run + 1 if x else 0
-            burst = max(burst, run)
+        burst = 0
+        for row in np.atleast_2d(lost):     # longest run of consecutive losses (per run of an ensemble)
+            run = 0
+            for x in row:
+                run = run + 1 if x else 0
+                burst = max(burst, run)
         out.append({"name": name, "model": channel_model(b) or b.type_name, "sent": int(th.size),
                     "received": int(rx.sum()), "lost": int(lost.sum()),
                     "loss_rate": float(lost.mean()) if th.size else 0.0, "longest_burst": int(burst)})
