@@ -83,8 +83,11 @@ def _outputs(d, m) -> tuple[list[tuple[str, int]], np.ndarray]:
     return comps, np.array(weights, float)
 
 
-def _inputs(d, m, eng) -> list[tuple[str, int]]:
-    """(source signal, component) of every MJLS input; refuse inputs the co-simulation does not drive."""
+def _inputs(d, m, eng) -> list[tuple[str, int] | None]:
+    """(source signal, component) of every MJLS input, None for an input port (the co-simulation adds 0 there).
+
+    An input that replaces the output of a block other than a time source is refused.
+    """
     from .interconnect import is_source
     out = []
     for name in m.input_names:
@@ -92,8 +95,8 @@ def _inputs(d, m, eng) -> list[tuple[str, int]]:
         b, p = ref.split(".")
         blk = d.blocks[b]
         if p in blk.inputs:
-            raise AnalysisError(f"[analysis] input {ref!r} is an input port: the co-simulation adds no disturbance "
-                                "there, so the Monte Carlo check cannot excite it", file=d.source, block=b, port=p)
+            out.append(None)
+            continue
         if not is_source(blk):
             raise AnalysisError(f"[analysis] input {ref!r} is the output of block {b!r}, which is not a time source: "
                                 "the co-simulation computes it, the MJLS takes it as given", file=d.source,
@@ -102,25 +105,14 @@ def _inputs(d, m, eng) -> list[tuple[str, int]]:
     return out
 
 
-def _probe(d, m, steps: int):
-    """w(k) − w(0), the per-mode state excitation and output offsets, π(0): see the module docstring."""
-    if not getattr(m, "mode_tuples", None) and hasattr(m, "enumerate"):
-        m = m.enumerate()
-    tuples, chans = m.mode_tuples, [c.name for c in m.channel_blocks]
-    eng = _Engine(d, None, "exact")
-    for g in eng.groups:
-        g.tabulate(eng.h, steps + 2)
-    N = len(tuples)
-    plan = linear_step(eng, steps, runs=N)
-    if plan is None:
-        raise AnalysisError("the Monte Carlo check needs an affine diagram (every block affine in every mode, "
-                            "no FMU): only then is the MJLS exact", file=d.source)
+def _sources(d, m, eng, plan, steps):
+    """w(k) − w(0) of the MJLS inputs from the tabulated sources, and the number of source columns."""
     w_refs = _inputs(d, m, eng)
     sig_col = lambda ref, c: plan.sig_cols[eng.port_slice[ref].start + c]
     src = plan.sources                                   # (steps + 2, [r | dr]) by source column
     r0 = plan.r_cols.start
     n_r = plan.dr_cols.start - r0 if plan.dr_cols.stop > plan.dr_cols.start else src.shape[1]
-    w_cols = [sig_col(ref, c) - r0 for ref, c in w_refs]
+    w_cols = [sig_col(*wr) - r0 if wr is not None else None for wr in w_refs]
     others = [j for j in range(n_r) if j not in set(w_cols)]
     moving = [j for j in others if np.ptp(src[:steps + 1, j]) > 0]
     if moving:
@@ -128,39 +120,95 @@ def _probe(d, m, steps: int):
                                                                   for c in range(sl.stop - sl.start)))
         raise AnalysisError(f"source signal {name!r} varies over the run but is not an [analysis] input: the MJLS "
                             "cannot predict its effect", file=d.source, block=name.split(".")[0])
-    w = src[:steps + 1, w_cols] - src[0, w_cols]
-    # the operating point in every mode: x_op, sources at r(0), no slope
-    theta = np.array([[t[chans.index(c.name)] for t in tuples] for c in eng.channels], np.intp).reshape(-1, N)
-    plan.sources = np.vstack([np.concatenate([src[0, :n_r], np.zeros(src.shape[1] - n_r)])])
+    w = np.column_stack([src[:steps + 1, j] - src[0, j] if j is not None else np.zeros(steps + 1)
+                         for j in w_cols]) if w_cols else np.zeros((steps + 1, 0))
+    return w, src, n_r
+
+
+def _at_operating_point(plan, theta, src, n_r):
+    """Signals (n_sig, N) and drift x(1) − x_op (n_x, N) from x_op with sources at r(0), no slope, modes ``theta``."""
+    plan.sources = np.concatenate([src[0, :n_r], np.zeros(src.shape[1] - n_r)])[None, :]
     x_op = plan.v[:plan.n_x, 0].copy()
     plan.set_modes(theta)
     plan.outputs(0)
-    s_op = plan.signals()                                # (n_sig, N)
+    s_op = plan.signals().copy()
     plan.advance()
-    drift = plan.v[:plan.n_x] - x_op[:, None]            # (n_x, N)
-    U = plan.update[0]
-    foh = (U[:, plan.dr_cols] @ src[:steps, n_r:].T).T if plan.dr_cols.stop > plan.dr_cols.start \
+    return s_op, plan.v[:plan.n_x] - x_op[:, None]
+
+
+def _probe(d, m, steps: int):
+    """Inputs, state excitation and output offsets per term, π(0): see the module docstring.
+
+    Returns ``(w (steps+1, m), e (steps, T, n), o (steps+1, T, q), π(0), comps, weights)`` with T
+    the modes of an enumerated MJLS, or the terms 1, θ_1, …, θ_k of the moment form.
+    """
+    links = hasattr(m, "links") and hasattr(m, "A0")
+    if links:
+        chans = [t.name for t in m.links]
+        k = len(chans)
+        cols = [np.zeros(k, np.intp)] + [np.eye(k, dtype=np.intp)[i] for i in range(k)] + [np.ones(k, np.intp)]
+        full = list(m.provenance.full_state_names)
+    else:
+        chans = [c.name for c in m.channel_blocks]
+        cols = [np.asarray(t, np.intp) for t in m.mode_tuples]
+        full = m.full_state_names
+    eng = _Engine(d, None, "exact")
+    for g in eng.groups:
+        g.tabulate(eng.h, steps + 2)
+    plan = linear_step(eng, steps, runs=len(cols))
+    if plan is None:
+        raise AnalysisError("the Monte Carlo check needs an affine diagram (every block affine in every mode, "
+                            "no FMU): only then is the MJLS exact", file=d.source)
+    unknown = [c.name for c in eng.channels if c.name not in chans]
+    if unknown:
+        raise AnalysisError(f"channel {unknown[0]!r} is not a mode of the MJLS", file=d.source, block=unknown[0])
+    w, src, n_r = _sources(d, m, eng, plan, steps)
+    theta = np.array([[col[chans.index(c.name)] for col in cols] for c in eng.channels], np.intp)
+    s_op, drift = _at_operating_point(plan, theta.reshape(len(eng.channels), len(cols)), src, n_r)
+    foh = (plan.update[0][:, plan.dr_cols] @ src[:steps, n_r:].T).T if plan.dr_cols.stop > plan.dr_cols.start \
         else np.zeros((steps, plan.n_x))
-    full = m.full_state_names
     where = {nm: i for i, nm in enumerate(plan.x_names)}
     missing = [nm for nm in full if nm not in where]
     if missing:
         raise AnalysisError(f"state {missing[0]!r} of the MJLS is not a state of the co-simulation", file=d.source)
     idx = np.array([where[nm] for nm in full], np.intp)
     Q = m.basis if getattr(m, "basis", None) is not None else np.eye(len(full))
-    e = np.einsum("kn,nr->kr", foh[:, idx], Q)[:, None, :] + (drift[idx].T @ Q)[None, :, :]   # (steps, N, n)
     comps, weights = _outputs(d, m)
     rows = np.array([eng.port_slice[ref].start + c for ref, c in comps], np.intp)
-    o = (weights[:, None] * s_op[rows]).T                # (N, q)
-    pi0 = np.ones(1)
-    for c in m.channel_blocks:
-        pi0 = np.kron(pi0, np.asarray(c.initial_mode_distribution(), float))
-    return m, w, e, np.broadcast_to(o[None], (steps + 1, N, len(comps))), pi0, comps, weights
+    o = (weights[:, None] * s_op[rows]).T                # (columns, q)
+    dx = drift[idx].T @ Q                                # (columns, n)
+    if links:                                            # affine in the flags: all lost, then each link's increment
+        o, dx = _affine_terms(o, d), _affine_terms(dx, d)
+        pi0 = np.ones(1)
+    else:
+        pi0 = np.ones(1)
+        for c in m.channel_blocks:
+            pi0 = np.kron(pi0, np.asarray(c.initial_mode_distribution(), float))
+    fo = foh[:, idx] @ Q                                 # (steps, n), the same in every mode
+    e = np.repeat(dx[None], steps, axis=0)
+    if links:
+        e[:, 0] += fo                                    # on the term 1 only
+    else:
+        e += fo[:, None, :]
+    return w, e, np.broadcast_to(o[None], (steps + 1,) + o.shape), pi0, comps, weights
+
+
+def _affine_terms(vals: np.ndarray, d) -> np.ndarray:
+    """Rows [all lost, link 1 alone, …, link k alone, all received] → coefficients [1, θ_1, …, θ_k], checked."""
+    base, alone, every = vals[0], vals[1:-1], vals[-1]
+    inc = alone - base
+    pred = base + inc.sum(axis=0)
+    if not np.allclose(pred, every, rtol=1e-9, atol=1e-9 * (1 + np.abs(vals).max())):
+        raise AnalysisError("the co-simulation's offsets at the operating point are not affine in the links' flags "
+                            "(all links received differs from the sum of each link alone)", file=d.source)
+    return np.vstack([base[None], inc])
 
 
 def predict(d, m, steps: int) -> tuple[MomentTrajectory, list[tuple[str, int]], np.ndarray]:
     """Predicted E[z(k)] and E[z(k)²] of the analysed outputs, with their (signal, component) and weights."""
-    m, w, e, o, pi0, comps, weights = _probe(d, m, steps)
+    w, e, o, pi0, comps, weights = _probe(d, m, steps)
+    if hasattr(m, "links"):
+        pi0 = None                                       # i.i.d. flags: no mode distribution to carry
     traj = output_moments(m, steps, w, state_excitation=e, output_offset=o, initial=pi0)
     return traj, comps, weights
 

@@ -18,10 +18,11 @@ and E[z(k)] = Σ_i (C_i q_i + π_i d_i), E[z_r(k)²] = Σ_i [C_i Q_i Cᵢᵀ + 2
 state excitation) and d_i = D_i w(k) (+ any output offset).
 
 :func:`output_moments` takes any :class:`~meshflight.solvers.mjls.MJLS` (N
-enumerated modes, general P); its cost is N n³ per step.  A model that
-offers the moment form of independent Bernoulli links (``m.moment_terms()``,
-A(θ) = A₀ + Σ θ_l A_l with θ_l independent, received with probability r_l)
-takes :func:`_moments_independent` instead: k + 1 terms, never 2^k modes.
+enumerated modes, general P); its cost is N n³ per step.  The moment form of
+independent Bernoulli links (:class:`~meshflight.solvers.mjls_links.IndependentLinksMJLS`,
+[A B; C D](θ) = M₀ + Σ θ_l L_l R_l) takes :func:`_moments_independent`
+instead: k + 1 low-rank terms, never 2^k modes.  There the excitation terms
+are given per term of [1, θ_1, …, θ_k] instead of per mode.
 """
 from __future__ import annotations
 
@@ -83,9 +84,10 @@ def output_moments(m, steps: int, w=None, *, state_excitation=None, output_offse
     w : array_like, shape (steps + 1, n_inputs), optional
         Deterministic exogenous input w(k) (default 0).
     state_excitation : array_like, shape (steps, n) or (steps, N, n), optional
-        Added to x(k+1) (mode-independent, or per mode θ(k)).
+        Added to x(k+1) (mode-independent, or per mode θ(k); for the moment form
+        (steps, k + 1, n): the coefficients of 1, θ_1, …, θ_k).
     output_offset : array_like, shape (steps + 1, q) or (steps + 1, N, q), optional
-        Added to z(k) (mode-independent, or per mode θ(k)).
+        Added to z(k) (mode-independent, or per mode θ(k); moment form as above).
     initial : array_like, shape (N,), optional
         π(0).
     x0 : array_like, shape (n,), optional
@@ -97,7 +99,7 @@ def output_moments(m, steps: int, w=None, *, state_excitation=None, output_offse
     """
     if not isinstance(steps, (int, np.integer)) or steps < 0:
         raise AnalysisError(f"steps must be a whole number ≥ 0, got {steps!r}")
-    if hasattr(m, "moment_terms"):
+    if hasattr(m, "links") and hasattr(m, "A0"):          # the moment form of independent links
         return _moments_independent(m, int(steps), w, state_excitation, output_offset, x0)
     N, n = m.n_modes, m.n_states
     P = np.asarray(m.P, float)
@@ -132,47 +134,59 @@ def output_moments(m, steps: int, w=None, *, state_excitation=None, output_offse
     return MomentTrajectory(mean, second, probs)
 
 
-def _moments_independent(m, steps, w, state_excitation, output_offset, x0) -> MomentTrajectory:
-    """Moments of the moment form A(θ) = A₀ + Σ θ_l A_l (same for B, C, D), θ_l independent Bernoulli.
+def _link_terms(m, steps, state_excitation, output_offset):
+    """Per-term excitation of a moment-form model: e (steps, k+1, n), o (steps+1, k+1, q) on [1, θ_1, …, θ_k]."""
+    k, n, q = m.n_links, m.n_states, m.n_outputs
 
-    ``m.moment_terms()`` returns ``{"A": [A₀, A₁, …], "B": […], "C": […], "D": […], "received": [r₁, …]}``
-    with r_l = Pr(θ_l = 1).  θ(k) is independent of x(k), so with Ā = A₀ + Σ r_l A_l,
-    E[x⁺] = Ā x̄ + B̄ w and E[x⁺x⁺ᵀ] = E[M X Mᵀ] over M = [A(θ) B(θ)] acting on [x; w]:
-    the mean product plus Σ r_l (1 − r_l) times that of the l-th term (the issue's
-    E[AᵀGA] = ĀᵀGĀ + Σ p_l(1 − p_l) A_lᵀGA_l, transposed).
+    def terms(x, rows, width):
+        out = np.zeros((rows, k + 1, width))
+        if x is not None:
+            x = np.asarray(x, float)
+            if x.ndim == 2:
+                out[:, 0] = x.reshape(rows, width)
+            else:
+                out[:] = x.reshape(rows, k + 1, width)
+        return out
+    return terms(state_excitation, steps, n), terms(output_offset, steps + 1, q)
+
+
+def _moments_independent(m, steps, w, state_excitation, output_offset, x0) -> MomentTrajectory:
+    """Moments of the moment form [A B; C D](θ) = M₀ + Σ θ_l L_l R_l, θ_l independent, received w.p. q_l.
+
+    ``m`` is a :class:`~meshflight.solvers.mjls_links.IndependentLinksMJLS`.  θ(k) is independent of
+    x(k), so on ξ = [x; w; 1] with second moment Ξ, the excitation terms as a last column
+    (e_l, o_l the coefficients of θ_l, :func:`_link_terms`):
+
+        E[x⁺] = M̄_x E[ξ],   E[x⁺x⁺ᵀ] = M̄_x Ξ M̄_xᵀ + Σ v_l L̃_x,l (R̃_l Ξ R̃_lᵀ) L̃_x,lᵀ,   v_l = q_l (1 − q_l),
+
+    the issue's E[AᵀGA] = ĀᵀGĀ + Σ p_l(1 − p_l) A_lᵀGA_l transposed, with each
+    link's term kept low rank: L̃_l = [L_l, (e_l; o_l)], R̃_l = blkdiag(R_l, 1).
     """
-    t = m.moment_terms()
-    r = np.asarray(t["received"], float)
-    var = r * (1 - r)
-    A, B, C, D = ([np.asarray(x, float) for x in t[k]] for k in ("A", "B", "C", "D"))
-    n, nw, nz = A[0].shape[0], B[0].shape[1], C[0].shape[0]
-    bar = lambda L: L[0] + sum(rl * Ml for rl, Ml in zip(r, L[1:]))
+    k, n, nw, nz = m.n_links, m.n_states, m.n_inputs, m.n_outputs
+    e, o = _link_terms(m, steps, state_excitation, output_offset)
     w = np.zeros((steps + 1, nw)) if w is None else np.asarray(w, float).reshape(steps + 1, nw)
-    e = np.zeros((steps, n)) if state_excitation is None else np.asarray(state_excitation, float).reshape(steps, n)
-    o = np.zeros((steps + 1, nz)) if output_offset is None else np.asarray(output_offset, float).reshape(steps + 1, nz)
+    qs = np.array([t.q for t in m.links])
+    var = qs * (1 - qs)
+    M0 = np.block([[m.A0, m.B0], [m.C0, m.D0]])
+    Mbar0 = M0 + sum((ql * t.L) @ t.R for ql, t in zip(qs, m.links)) if k else M0
+    Rt = [np.block([[t.R, np.zeros((t.R.shape[0], 1))], [np.zeros((1, n + nw)), np.ones((1, 1))]]) for t in m.links]
     x = np.zeros(n) if x0 is None else np.asarray(x0, float).reshape(n)
     X = np.outer(x, x)
-    Ab, Bb, Cb, Db = bar(A), bar(B), bar(C), bar(D)
     mean = np.zeros((steps + 1, nz))
     second = np.zeros((steps + 1, nz))
-
-    def quad(M, N_, X_, xm, u):
-        """diag or matrix of E-part M X Mᵀ + M x uᵀNᵀ + N u xᵀMᵀ + N u uᵀ Nᵀ for one term pair."""
-        Mx = M @ xm
-        Nu = N_ @ u
-        cross = np.outer(Mx, Nu)
-        return M @ X_ @ M.T + cross + cross.T + np.outer(Nu, Nu)
-
-    for k in range(steps + 1):
-        u = w[k]
-        mean[k] = Cb @ x + Db @ u + o[k]
-        S = quad(Cb, Db, X, x, u) + sum(v * quad(Cl, Dl, X, x, u) for v, Cl, Dl in zip(var, C[1:], D[1:]))
-        zb = Cb @ x + Db @ u
-        second[k] = np.diag(S) + 2 * zb * o[k] + o[k] ** 2
-        if k == steps:
-            break
-        Xn = quad(Ab, Bb, X, x, u) + sum(v * quad(Al, Bl, X, x, u) for v, Al, Bl in zip(var, A[1:], B[1:]))
-        xn = Ab @ x + Bb @ u
-        X = Xn + np.outer(xn, e[k]) + np.outer(e[k], xn) + np.outer(e[k], e[k])
-        x = xn + e[k]
+    for kk in range(steps + 1):
+        c = np.concatenate([e[kk] if kk < steps else np.zeros((k + 1, n)), o[kk]], axis=1)   # (k+1, n+q)
+        Mbar = np.hstack([Mbar0, (c[0] + qs @ c[1:])[:, None]])
+        u = np.concatenate([w[kk], [1.0]])
+        mu = np.concatenate([x, u])
+        Xi = np.block([[X, np.outer(x, u)], [np.outer(u, x), np.outer(u, u)]])
+        S = Mbar @ Xi @ Mbar.T
+        for l, t in enumerate(m.links):
+            if var[l] > 0:
+                Lt = np.hstack([t.L, c[1 + l][:, None]])
+                S += var[l] * (Lt @ (Rt[l] @ Xi @ Rt[l].T) @ Lt.T)
+        xm = Mbar @ mu
+        mean[kk] = xm[n:]
+        second[kk] = np.diag(S)[n:]
+        x, X = xm[:n], S[:n, :n]
     return MomentTrajectory(mean, second, np.ones((steps + 1, 1)))
