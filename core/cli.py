@@ -127,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     topo_arg(s)
     s.add_argument("--json", action="store_true", help="print the graph as JSON")
     s.add_argument("--draw", metavar="GRAPH.svg", help="draw the blocks and connections to an .svg or .png file")
+    from meshflight.master_cmd import add_arguments as _master_arguments
+    _master_arguments(s)
 
     s = sub.add_parser("topologies", help="list the shipped topologies (names every TOPO accepts)")
     s.add_argument("--json", action="store_true", help="print the list as JSON")
@@ -222,6 +224,9 @@ def cmd_check(args) -> int:
         from meshflight.graph_draw import check_draw_path
         check_draw_path(args.draw)
     d = _load(args)
+    if getattr(args, "master", None):
+        from meshflight.master_cmd import master_check
+        return master_check(d, args)
     if getattr(args, "draw", None):
         from meshflight.graph_draw import draw_graph
         draw_graph(d, args.draw)
