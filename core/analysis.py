@@ -116,7 +116,7 @@ def mjls_sections(result: dict, outdir: str, name: str) -> list[Section]:
             "has an infinite norm.")
     numbers = {f"γ single mode ({s['mode']})": s["gamma"] for s in result.get("single_mode", [])}
     units = {k: ("—", "H∞ norm w → z with the channel held in this mode for ever (slycot AB13DD; ∞: that mode "
-                      "alone is unstable)") for k in numbers}
+                      "alone is not asymptotically stable, e.g. a held packet never refreshed)") for k in numbers}
     return [Section("Packet-loss analysis (MJLS)", text, numbers=numbers, units=units, figures=figs,
                     tables=[("sweep", ["p", "SMS", "radius", "γ", "certified bracket", "γ/γ(0)", "method", "status"],
                              rows)],
