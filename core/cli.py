@@ -113,7 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     def topo_arg(sp):
-        sp.add_argument("topology", help="topology file (.toml, .ssp or .ssd)")
+        sp.add_argument("topology", metavar="TOPO",
+                        help="topology file (.toml, .ssp or .ssd) or a shipped name such as thesis/ch2_predecessor "
+                             "(`meshflight topologies` lists them)")
         sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a topology value, e.g. vehicle.tau=0.2 or controller.num=[3,1]")
         sp.add_argument("--max-blocks", type=_count, metavar="N",
@@ -177,25 +179,29 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synthesize", help="mode-dependent H-infinity synthesis (Theorem 5.4)")
     topo_arg(s)
     s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT", help="loss probabilities")
-    s.add_argument("--report", metavar="DIR")
+    s.add_argument("--report", metavar="DIR",
+                   help="write an HTML/Markdown report: γ(p)/γ(0), every point, the controller as matrices "
+                        "(and controller.npz / controller.json)")
     s.add_argument("-o", "--output", metavar="CONTROLLER.toml", help="write the controller (largest p) as a topology")
     s.add_argument("--workers", type=_workers, default=1, metavar="N",
                    help="solve the loss probabilities in N local processes (0: one per core; default 1, "
                         "which warm-starts each point from the previous one)")
     s.add_argument("--time-limit", type=_seconds, metavar="S",
                    help="give up on a loss probability after S seconds (status numerical_trouble)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
     s = sub.add_parser("export-fmu", help="export a block as an FMU")
     topo_arg(s)
     s.add_argument("block", help="name of the block to export")
-    s.add_argument("-o", "--output", required=True, metavar="F.fmu")
-    s.add_argument("--fmi-version", type=int, choices=[2, 3], default=3)
-    s.add_argument("--interface", choices=["me", "cs"], default="me")
+    s.add_argument("-o", "--output", required=True, metavar="F.fmu", help="the FMU file to write")
+    s.add_argument("--fmi-version", type=int, choices=[2, 3], default=3, help="FMI standard version (default 3)")
+    s.add_argument("--interface", choices=["me", "cs"], default="me",
+                   help="model exchange (me: the importer integrates) or co-simulation (cs: the FMU steps "
+                        "itself at the topology's sample_time); default me")
 
     s = sub.add_parser("export-ssp", help="export a topology and its FMUs as an SSP archive")
     topo_arg(s)
-    s.add_argument("-o", "--output", required=True, metavar="F.ssp")
+    s.add_argument("-o", "--output", required=True, metavar="F.ssp", help="the SSP archive to write")
 
     s = sub.add_parser("reproduce", help="compute the thesis targets (table and figures into --out DIR)")
     s.add_argument("--only", nargs="+", metavar="ID", help="only these target ids (e.g. 2.1 6.4); writes no file")
