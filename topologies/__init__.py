@@ -77,7 +77,8 @@ def resolve(topology: str) -> str:
     ----------
     topology : str
         A path (``my/follow.toml``, ``x.ssp``) or a shipped name (``thesis/ch2_predecessor``,
-        with or without ``.toml``; ``topologies/thesis/ch2_predecessor.toml`` works too).
+        with or without ``.toml``; ``topologies/thesis/ch2_predecessor.toml`` works too, and so does the
+        bare ``ch2_predecessor`` when exactly one shipped folder holds that file).
 
     Returns
     -------
