@@ -58,6 +58,8 @@ def test_an_existing_path_wins_over_the_bundled_name(tmp_path, monkeypatch, caps
     assert "diagram 'mine'" in capsys.readouterr().out
     assert main(["check", "thesis/ch2_predecessor"]) == 0      # no such file here: the bundled one
     assert "diagram 'ch2_predecessor'" in capsys.readouterr().out
+    assert main(["check", "ch2_predecessor_k2"]) == 0           # a bare name only thesis/ holds
+    assert "diagram 'ch2_predecessor_k2'" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("typo, nearest", [("thesis/ch2_predecesor", "thesis/ch2_predecessor"),
