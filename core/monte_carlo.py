@@ -104,7 +104,8 @@ def _section(res: dict, outdir: str, name: str) -> Section:
     text = ("The mean and second moment of every analysed output, predicted step by step by the MJLS moment "
             "recursions (mode-conditioned first and second moments, exact for a general transition matrix), "
             f"against an ensemble of {res['runs']} co-simulations (seed {res['seed']}). Each point's z-score uses "
-            "the ensemble's own standard error; points where every run is equal must match to 1e-9. "
+            "the ensemble's own standard error, with Johnson's (1978) correction for the ensemble's skewness; "
+            "points where every run is equal must match to 1e-9. "
             f"The check agrees when the largest |z| is at most {res['bound']:.3g}: 4σ, raised to the Bonferroni "
             f"bound for a family-wise false-alarm rate of 0.1 % over the {res['points']} points compared.")
     numbers = {"runs": res["runs"], "max |z|": res["max_z_score"], "bound on max |z|": res["bound"],

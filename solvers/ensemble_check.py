@@ -29,14 +29,19 @@ The comparison
 --------------
 At every step k and analysed output z_r, the ensemble mean of z_r and of z_r² are
 compared with the prediction through z-scores with the ensemble's own standard
-error (sample std / √R).  Where the ensemble has no spread (every run equal,
+error (sample std / √R), corrected for the ensemble's skewness γ as Johnson
+(JASA 73:536, 1978) does for the t test: (x̄ − μ + γs/6R + γ(x̄ − μ)²/3s) / (s/√R).
+Without it the second moments of the control signals (right-skewed: rare
+large kicks when packets return, skewness ≈ 4, kurtosis ≈ 23 at R = 1000)
+gave one-sided max |z| of 4.2–5.3 on a correct model (5-link platoon, 15
+seeds, all below the prediction); with it 3.2–4.2, as for the means.  Where the ensemble has no spread (every run equal,
 e.g. at k = 0 or while no loss can have acted yet), the standard error is 0 and
 the point agrees when ensemble and prediction differ by at most
 1e-9 (1 + |prediction|) — then its z-score is 0 — and is reported as infinite otherwise.
 
-Each point must lie within 4σ, but the largest of n ≈ 2 × outputs × steps
-z-scores exceeds 4 by chance far too often (on the lossy platoon, 8 020
-points, a correct model gave max |z| > 4 for 2 of 6 seeds at R = 1000).  So the
+Each point should lie within 4σ, but the largest of n ≈ 2 × outputs × steps
+z-scores exceeds 4 by chance far too often (8 020 points on the lossy
+platoon: max |z| up to 4.2 on a correct model).  So the
 check agrees when the largest |z| is at most the Bonferroni bound
 Φ⁻¹(1 − α / 2n) for a family-wise false-alarm rate α = 1e-3, and never less
 than 4: 5.29 for the platoon.  Bonferroni holds for correlated points too.
@@ -213,14 +218,27 @@ def predict(d, m, steps: int) -> tuple[MomentTrajectory, list[tuple[str, int]], 
     return traj, comps, weights
 
 
-def z_scores(pred: float, samples: np.ndarray) -> np.ndarray:
-    """|z| of the ensemble mean of ``samples`` (axis 0: runs) against ``pred``; flat points as documented."""
+def z_scores(pred, samples: np.ndarray, skew_corrected: bool = True) -> np.ndarray:
+    """|z| of the ensemble mean of ``samples`` (axis 0: runs) against ``pred``; flat points as documented.
+
+    z = (x̄ − μ) / (s/√R) with the ensemble's own s; ``skew_corrected`` adds Johnson's
+    correction for a skewed population (N. J. Johnson, "Modified t tests and confidence
+    intervals for asymmetrical populations", JASA 73:536–544, 1978):
+    x̄ − μ + γ s / (6R) + γ (x̄ − μ)² / (3s), γ the ensemble's skewness.
+    """
     R = samples.shape[0]
     mean = samples.mean(axis=0)
-    se = samples.std(axis=0, ddof=1) / np.sqrt(R) if R > 1 else np.zeros_like(mean)
-    diff = np.abs(mean - pred)
+    sd = samples.std(axis=0, ddof=1) if R > 1 else np.zeros_like(mean)
+    se = sd / np.sqrt(R)
     flat = se <= 1e-14 * (1 + np.abs(mean))
-    z = np.where(flat, np.where(diff <= FLAT_TOL * (1 + np.abs(pred)), 0.0, np.inf), diff / np.where(flat, 1, se))
+    dev = mean - pred
+    if skew_corrected and R > 2:
+        sd_ = np.where(flat, 1.0, sd)
+        gamma = np.where(flat, 0.0, ((samples - mean) ** 3).mean(axis=0) / sd_ ** 3)
+        dev = dev + gamma * sd_ / (6 * R) + gamma * dev ** 2 / (3 * sd_)
+    diff = np.abs(dev)
+    z = np.where(flat, np.where(np.abs(mean - pred) <= FLAT_TOL * (1 + np.abs(pred)), 0.0, np.inf),
+                 diff / np.where(flat, 1, se))
     return z
 
 
