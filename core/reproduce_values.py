@@ -1,8 +1,9 @@
 """Numeric fields of a reproduction row: value, thesis value, unit and relative tolerance.
 
 A target may return its numbers itself, as a third element of ``compute()``:
-a list of ``{"value": float, "thesis": float | None, "unit": str,
-"tolerance_rel": float | None}`` (full precision).  Otherwise the numbers are
+a list of ``{"name": str, "value": float, "thesis": float | None, "unit": str,
+"tolerance_rel": float | None}`` (full precision; ``tolerance_abs`` where the
+target's tolerance is absolute).  Otherwise the numbers are
 read from the two printed sentences when they pair up one to one (same count
 of numbers, same units): the thesis column is the thesis' value as printed,
 the meshflight column the tool's value to the digits it prints
@@ -33,8 +34,10 @@ def numbers(text: str) -> list[tuple[float, str]]:
 
 def relative_tolerance(tolerance: str, unit: str) -> float | None:
     """The relative tolerance a target states for a quantity of ``unit``: ``"1 %"`` → 0.01;
-    ``"1 % on norms, 3 % on frequencies"`` → 0.03 for rad/s, else 0.01; None otherwise."""
-    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*% on norms, (\d+(?:\.\d+)?)\s*% on frequencies\s*", tolerance)
+    ``"1 % on norms, 3 % on frequencies"`` (or ``"… on peaks, … on ω"``) → 0.03 for rad/s, else 0.01;
+    None otherwise."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*% on (?:norms|peaks), (\d+(?:\.\d+)?)\s*% on (?:frequencies|ω)\s*",
+                     tolerance)
     if m:
         return float(m.group(2 if unit == "rad/s" else 1)) / 100
     m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*%\s*", tolerance)

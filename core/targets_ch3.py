@@ -23,7 +23,10 @@ def _t31():
     want = np.array([0.30 + 0.30j, 0.90])
     ok = (_close(p["rho_peak"], 1.30, .01) and _close(p["rho_omega"], 1.29, .03)
           and np.max(np.abs(v - want)) <= 0.01)            # the thesis prints two digits
-    return f"{p['rho_peak']:.3f}, {p['rho_omega']:.3f} rad/s, {_vec(p)}", bool(ok)
+    nums = [{"name": "peak ρ[T_o]", "value": float(p["rho_peak"]), "thesis": 1.30, "unit": "", "tolerance_rel": .01},
+            {"name": "ω at the ρ peak", "value": float(p["rho_omega"]), "thesis": 1.29, "unit": "rad/s",
+             "tolerance_rel": .03}]
+    return f"{p['rho_peak']:.3f}, {p['rho_omega']:.3f} rad/s, {_vec(p)}", bool(ok), nums
 
 
 def _t32():

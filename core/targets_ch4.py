@@ -48,7 +48,8 @@ def t42():
         plt.close(fig)
     except Exception:  # noqa: BLE001 - the figure is a courtesy; the number is the target
         pass
-    return f"{thr:.4f} (1/ρ² = {pc:.2f})", ok
+    return f"{thr:.4f} (1/ρ² = {pc:.2f})", ok, [{"name": "boundedness threshold p", "value": thr,
+                                                "thesis": 1 / 16, "unit": "", "tolerance_rel": .01}]
 
 
 def t43():

@@ -78,7 +78,9 @@ def _t64():
             break
     ok = cross is not None and 0.45 <= cross <= 0.55
     txt = (f"crossover p = {cross:.3f}" if cross is not None else "no crossover in [0.45, 0.55]")
-    return (f"{txt} (γ(0) = {g0:.3f}, γ(1) = {g1:.1f} = {g1 / g0:.1f}× nominal; policy 'zero')", ok)
+    nums = [{"name": "crossover p", "value": cross, "thesis": 0.50, "unit": "", "tolerance_rel": None,
+             "tolerance_abs": 0.05}]
+    return (f"{txt} (γ(0) = {g0:.3f}, γ(1) = {g1:.1f} = {g1 / g0:.1f}× nominal; policy 'zero')", ok, nums)
 
 
 TARGETS = [

@@ -27,7 +27,7 @@ def _tree(root):
 
 
 def test_json_writes_no_file_and_has_numbers(tmp_path):
-    p = _cli(tmp_path, "--json", "--only", "2.1", "4.2")       # 4.2 draws a figure: it must not land here
+    p = _cli(tmp_path, "--json", "--only", "2.1", "4.1", "4.2")   # 4.2 draws a figure: it must not land here
     assert p.returncode == 0, p.stderr
     assert _tree(tmp_path) == []
     rows = {r["id"]: r for r in json.loads(p.stdout)}
@@ -44,7 +44,10 @@ def test_json_writes_no_file_and_has_numbers(tmp_path):
     assert r["value"] == pytest.approx(T.max(), abs=5e-4)                     # printed to 3 decimals
     assert r["values"][1]["value"] == pytest.approx(w[T.argmax()], abs=5e-3)
     assert r["thesis_value"] == 1.21 and r["unit"] == "" and r["tolerance_rel"] == 0.01
-    assert rows["4.2"]["values"] == [] and rows["4.2"]["value"] is None        # no one-to-one numbers: none
+    v = rows["4.2"]["values"][0]                     # the target's own full-precision number
+    assert v["source"] == "compute" and v["thesis"] == 1 / 16 and abs(v["value"] - 1 / 16) <= 0.01 / 16
+    assert rows["4.2"]["value"] == v["value"] != float(rows["4.2"]["meshflight"].split()[0])   # not the rounded text
+    assert rows["4.1"]["values"] == [] and rows["4.1"]["value"] is None        # thesis "theorem": no numbers, no guess
 
 
 def test_out_dir_gets_the_table_and_figures_and_nothing_else(tmp_path):
