@@ -71,18 +71,19 @@ def check_zip(path: str) -> list[zipfile.ZipInfo]:
     return infos
 
 
-def read_member(path: str, member: str, limit: int = MAX_XML_BYTES) -> bytes:
-    """One member of a checked archive, refused above ``limit`` bytes (checked before reading)."""
+def read_member(path: str, member: str, limit: int | None = None) -> bytes:
+    """One member of a checked archive, refused above ``limit`` bytes (default ``MAX_XML_BYTES``), before reading."""
+    limit = MAX_XML_BYTES if limit is None else limit
     infos = {zi.filename: zi for zi in check_zip(path)}
     zi = infos.get(member)
     if zi is None:
         raise FMUError(f"the archive has no {member}", file=path)
     if zi.file_size > limit:
-        raise FMUError(f"{member} is {zi.file_size / 1024 ** 2:.0f} MB (limit {limit // 1024 ** 2} MB)", file=path)
+        raise FMUError(f"{member} is {zi.file_size:,} bytes (limit {limit:,})", file=path)
     with zipfile.ZipFile(path) as zf, zf.open(zi) as fh:
         data = fh.read(limit + 1)
     if len(data) > limit:
-        raise FMUError(f"{member} is larger than {limit // 1024 ** 2} MB", file=path)
+        raise FMUError(f"{member} is larger than {limit:,} bytes", file=path)
     return data
 
 
@@ -96,8 +97,7 @@ def parse_xml(data: bytes, file: str, member: str | None = None) -> ET.Element:
     """
     where = f"{member}: " if member else ""
     if len(data) > MAX_XML_BYTES:
-        raise FMUError(f"{where}the XML document is {len(data) / 1024 ** 2:.0f} MB (limit "
-                       f"{MAX_XML_BYTES // 1024 ** 2} MB)", file=file)
+        raise FMUError(f"{where}the XML document is {len(data):,} bytes (limit {MAX_XML_BYTES:,})", file=file)
     m = _DTD.search(data)
     if m:
         line = data[:m.start()].count(b"\n") + 1

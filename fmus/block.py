@@ -189,6 +189,11 @@ class FmuBlock(Block):
         those read right after the last doStep, computed with the inputs of
         t_{k-1} — the convention of Jacobi masters such as libcosim and
         ``fmpy.ssp`` (see docs/fmi.md).
+    fmu_timeout : float
+        Seconds a ``doStep``, initialization or event-iteration call may take
+        before it is abandoned with an :class:`FMUError` (0: no limit).  These
+        calls run on a worker thread (:mod:`.watchdog`), so Ctrl-C interrupts
+        an FMU stuck in one either way.
     **start_values
         Start values by FMI variable name (or, for meshflight FMUs, by the
         exported block's initial-condition parameter name).
@@ -206,6 +211,8 @@ class FmuBlock(Block):
         Parameter("path", REQUIRED, kind="str", doc="FMU file (relative to the topology file)"),
         Parameter("interface", "auto", kind="str", doc="auto, cs (co-simulation) or me (model exchange)"),
         Parameter("coupling", "direct", kind="str", doc="direct (Gauss–Seidel) or after_step (Jacobi masters)"),
+        Parameter("fmu_timeout", 0.0, unit="s", doc="seconds a doStep or initialization call may take before it "
+                  "is abandoned with an error (0: no limit; Ctrl-C interrupts a stuck call either way)"),
     )
 
     def __init__(self, name: str, **params: Any):

@@ -11,7 +11,7 @@ import numpy as np
 
 from meshflight.components.errors import FMUError
 
-from . import archive
+from . import archive, watchdog
 from .me_integrate import MeIntegration
 from .values import TypedAccess, ValueTypeError
 
@@ -92,8 +92,14 @@ class FmuInstance(MeIntegration):
             self._get, self._set = self.fmu.getFloat64, self.fmu.setFloat64
 
     # -- error handling -----------------------------------------------------------------
+    # calls that may run long (or forever) go through the watchdog's worker thread, so Ctrl-C works
+    _GUARDED = frozenset({"Instantiate", "EnterInitializationMode", "ExitInitializationMode", "DoStep",
+                          "NewDiscreteStates", "UpdateDiscreteStates"})
+
     def _call(self, what: str, fn):
         try:
+            if what in self._GUARDED:
+                return self._guarded(what, fn)
             return fn()
         except FMUError:
             raise
@@ -103,6 +109,19 @@ class FmuInstance(MeIntegration):
             func = getattr(e, "function", None) or f"{self.fmi}{what}"
             raise FMUError(f"block {self.block.name!r}: {func} returned {st} at t = {self.t:g} s"
                            + ("" if status is not None else f" ({e})"), file=self.path, block=self.block.name) from None
+
+    def _guarded(self, what: str, fn):
+        timeout = self.block.params.get("fmu_timeout") or None
+        try:
+            return watchdog.call(fn, timeout)
+        except watchdog.Abandoned:
+            self.stuck = True
+            raise FMUError(f"block {self.block.name!r}: {self.fmi}{what} did not return within {timeout:g} s "
+                           f"(fmu_timeout) at t = {self.t:g} s; the call was abandoned", file=self.path,
+                           block=self.block.name) from None
+        except KeyboardInterrupt:
+            self.stuck = True   # the worker may still be inside the FMU: never call this instance again
+            raise
 
     def _set_starts(self, starts: dict) -> None:
         if not starts:
@@ -222,6 +241,8 @@ class FmuInstance(MeIntegration):
                                      lambda: self.fmu.getDirectionalDerivative(unknowns, knowns, seed.tolist())), float)
 
     def free(self) -> None:
+        if getattr(self, "stuck", False):
+            return   # a worker thread may still be inside this instance (see .watchdog)
         if self.fmu is not None and getattr(self, "_instantiated", False):
             try:
                 self.fmu.terminate()

@@ -20,7 +20,9 @@ import weakref
 
 import numpy as np
 
-from . import archive
+from meshflight.components.errors import FMUError
+
+from . import archive, watchdog
 from .instance import FmuInstance
 from .jacobian import linearize_fmu
 
@@ -48,6 +50,9 @@ class FmuGroup:
         self._finalizer = weakref.finalize(self, _free_all, list(self.instances))
         self.after = [b.params["coupling"] == "after_step" for b in blocks]
         self.cached: list[np.ndarray | None] = [None] * len(blocks)
+        limits = [float(b.params.get("fmu_timeout") or 0.0) for b in blocks]
+        self.timeout = min((x for x in limits if x > 0), default=None)
+        self._current = 0
 
     def outputs(self, t: float, sig: np.ndarray, theta) -> None:
         for i, inst in enumerate(self.instances):
@@ -58,7 +63,29 @@ class FmuGroup:
             sig[self.out_idx[i]] = inst.get_outputs(t)
 
     def advance(self, t: float, sig: np.ndarray, theta) -> None:
+        """Step every FMU of the group from t to t + h, on the watchdog's worker thread (one hand-off per step).
+
+        Ctrl-C interrupts the wait even when an FMU never returns from ``doStep``; ``fmu_timeout``
+        (the smallest non-zero one of the group) bounds the whole step.
+        """
+        self._current = 0
+        try:
+            watchdog.call(lambda: self._advance(t, sig), self.timeout)
+        except watchdog.Abandoned:
+            for inst in self.instances:
+                inst.stuck = True
+            b = self.blocks[self._current]
+            raise FMUError(f"block {b.name!r}: {self.instances[self._current].fmi}DoStep did not return within "
+                           f"{self.timeout:g} s (fmu_timeout) at t = {t:g} s; the call was abandoned",
+                           file=b.info.path, block=b.name) from None
+        except KeyboardInterrupt:
+            for inst in self.instances:
+                inst.stuck = True   # a worker may still be inside one of them
+            raise
+
+    def _advance(self, t: float, sig: np.ndarray) -> None:
         for i, inst in enumerate(self.instances):
+            self._current = i
             inst.set_inputs(sig[self.in_idx[i]])
             inst.do_step(t, self.h)
             if self.after[i]:

@@ -8,9 +8,10 @@
  *   label                      (String parameter, vr 30: unconnected, harmless)
  * Value references of different types are separate (FMI 2.0 allows overlap; these do not overlap
  * except for the alias).  Compiled with -DNO_STATE: fmi2GetFMUstate returns fmi2Error.
- * Compiled with -DWRONG_ALIAS: the directional derivative of xo is reported as 0 (true: 1).
+ * Compiled with -DLOOP_FOREVER: fmi2DoStep never returns (the Ctrl-C and fmu_timeout fixture).
  */
 #include <math.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
@@ -130,8 +131,12 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean reset) {
     M *m = (M *)c;
 #ifdef LOOP_FOREVER
-    volatile int spin = 1;
-    while (spin) { }
+    {   /* never returns; marks the file named by MF_LOOP_MARK first, so a test knows it is inside */
+        volatile int spin = 1;
+        const char *mark = getenv("MF_LOOP_MARK");
+        if (mark) { FILE *f = fopen(mark, "w"); if (f) fclose(f); }
+        while (spin) { }
+    }
 #endif
     m->x = m->u + (m->x - m->u) * exp(-h / m->tau);
     m->t = t + h;
