@@ -419,12 +419,7 @@ class Block:
     def compiled(self) -> "CompiledBlock":
         """Numeric casadi functions of this block (shared by identical blocks)."""
         if self._compiled is None:
-            key = self.signature()
-            cb = _COMPILE_CACHE.get(key)
-            if cb is None:
-                cb = CompiledBlock(self)
-                _COMPILE_CACHE[key] = cb
-            self._compiled = cb
+            self._compiled = COMPILE_CACHE.get(self.signature(), lambda: CompiledBlock(self))
         return self._compiled
 
     def port(self, name: str, direction: str | None = None) -> Port:
@@ -462,7 +457,60 @@ class Block:
                 "xd_next": np.asarray(cb.update_fn(t, xc, xd, uvec, theta)).ravel()}
 
 
-_COMPILE_CACHE: dict[tuple, "CompiledBlock"] = {}
+class CompileCache:
+    """Bounded (least recently used) cache of :class:`CompiledBlock` by :meth:`Block.signature`.
+
+    Identical blocks (same type, same dynamics parameters) share one set of
+    casadi Functions, within a diagram and across diagrams (a sweep that
+    reloads the same topology compiles nothing new).  The cache holds at most
+    ``maxsize`` entries, so a sweep over a numeric parameter (τ, a gain),
+    whose every value is another signature, keeps memory bounded instead of
+    growing with every step.  A block keeps its own reference, so eviction
+    never invalidates a diagram in use.  Thread-safe.
+
+    Parameters
+    ----------
+    maxsize : int
+        Entries kept (default 512; linearizing the shipped 9-UAV mesh needs 16).
+    """
+
+    def __init__(self, maxsize: int = 512):
+        import collections
+        import threading
+        self.maxsize = int(maxsize)
+        self._data: "collections.OrderedDict[tuple, CompiledBlock]" = collections.OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    def get(self, key: tuple, build) -> "CompiledBlock":
+        """The entry under ``key``, built by ``build()`` (and kept) on a miss."""
+        with self._lock:
+            cb = self._data.get(key)
+            if cb is not None:
+                self._data.move_to_end(key)
+                self.hits += 1
+                return cb
+        cb = build()                     # outside the lock: compiling may take a while
+        with self._lock:
+            self.misses += 1
+            self._data[key] = cb
+            self._data.move_to_end(key)
+            while len(self._data) > self.maxsize:
+                self._data.popitem(last=False)
+        return cb
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def clear(self) -> None:
+        """Forget every entry and reset the counters."""
+        with self._lock:
+            self._data.clear()
+            self.hits = self.misses = 0
+
+
+#: the process' compile cache (bounded; see :class:`CompileCache`)
+COMPILE_CACHE = CompileCache()
 
 
 class CompiledBlock:

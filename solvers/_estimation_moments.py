@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshflight.components.errors import AnalysisError, MeshflightError
+from meshflight.components.errors import AnalysisError
 
 from ._estimation_system import LossySystem, _probability, _riccati, _spectral_radius, critical_loss_rate
 
@@ -60,7 +60,7 @@ class ExpectedCovariance:
 
 def _check_rtol(rtol) -> None:
     if not (1e-15 <= float(rtol) < 1.0):
-        raise MeshflightError(f"merge_rtol must lie in [1e-15, 1); got {rtol}")
+        raise AnalysisError(f"merge_rtol must lie in [1e-15, 1); got {rtol}")
 
 
 def _merge(Ms: np.ndarray, w: np.ndarray, rtol: float):
@@ -146,7 +146,7 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
 
     Raises
     ------
-    MeshflightError
+    AnalysisError
         Bad matrices, p outside [0, 1], unknown method.
 
     Notes
@@ -164,9 +164,9 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
     p = _probability(p)
     horizon = int(horizon)
     if horizon < 0:
-        raise MeshflightError(f"horizon must be ≥ 0; got {horizon}")
+        raise AnalysisError(f"horizon must be ≥ 0; got {horizon}")
     if method not in ("auto", "exact", "monte_carlo"):
-        raise MeshflightError(f"method must be 'auto', 'exact' or 'monte_carlo'; got {method!r}")
+        raise AnalysisError(f"method must be 'auto', 'exact' or 'monte_carlo'; got {method!r}")
     M0 = plant.initial_covariance(M0)
     _check_rtol(merge_rtol)
     if max_support is None:
@@ -181,7 +181,7 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
                                 "method='monte_carlo'")
     samples = int(samples)
     if samples < 2:
-        raise MeshflightError(f"samples must be ≥ 2; got {samples}")
+        raise AnalysisError(f"samples must be ≥ 2; got {samples}")
     rng = np.random.default_rng(seed)
     Ms = np.broadcast_to(M0, (samples, plant.n, plant.n)).copy()
     mean = np.empty((horizon + 1, plant.n, plant.n))
@@ -308,7 +308,7 @@ def boundedness_threshold(A, B, C, V, W, horizon: int = 32, tol: float = 1e-4,
     plant = LossySystem.from_matrices(A, B, C, V, W)
     _check_rtol(merge_rtol)
     if not (0.0 < float(tol) < 1.0):
-        raise MeshflightError(f"tol must lie in (0, 1); got {tol}")
+        raise AnalysisError(f"tol must lie in (0, 1); got {tol}")
     bound = float(critical_loss_rate(plant.A))
     if bound >= 1.0:
         return BoundednessThreshold(1.0, 1.0, 1.0, 1.0, int(horizon))

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshflight.components.errors import MeshflightError
+from meshflight.components.errors import AnalysisError
 
 # --------------------------------------------------------------------------- checks
 
@@ -15,17 +15,17 @@ def _matrix(name: str, value, what: str) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise MeshflightError(f"{name} ({what}) is not a real matrix: {exc}") from None
+        raise AnalysisError(f"{name} ({what}) is not a real matrix: {exc}") from None
     if arr.ndim == 0:
         arr = arr.reshape(1, 1)
     if arr.ndim == 1 and name in ("V", "W"):
-        raise MeshflightError(f"{name} ({what}) must be a square matrix; got shape {arr.shape}")
+        raise AnalysisError(f"{name} ({what}) must be a square matrix; got shape {arr.shape}")
     if arr.ndim == 1:
         arr = arr.reshape(1, -1) if name == "C" else arr.reshape(-1, 1)
     if arr.ndim != 2:
-        raise MeshflightError(f"{name} ({what}) must be 2-D; got shape {arr.shape}")
+        raise AnalysisError(f"{name} ({what}) must be 2-D; got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise MeshflightError(f"{name} ({what}) has non-finite entries")
+        raise AnalysisError(f"{name} ({what}) has non-finite entries")
     return arr
 
 
@@ -33,15 +33,15 @@ def _probability(p) -> float:
     try:
         p = float(p)
     except (TypeError, ValueError):
-        raise MeshflightError(f"loss probability p must be a number in [0, 1]; got {p!r}") from None
+        raise AnalysisError(f"loss probability p must be a number in [0, 1]; got {p!r}") from None
     if not (0.0 <= p <= 1.0):  # also rejects NaN
-        raise MeshflightError(f"loss probability p must lie in [0, 1]; got {p}")
+        raise AnalysisError(f"loss probability p must lie in [0, 1]; got {p}")
     return p
 
 
 def _square(name: str, X: np.ndarray, size: int, what: str, against: str) -> None:
     if X.shape != (size, size):
-        raise MeshflightError(f"{name} ({what}) must be {size}×{size} to match {against}; "
+        raise AnalysisError(f"{name} ({what}) must be {size}×{size} to match {against}; "
                               f"got {X.shape[0]}×{X.shape[1]}")
 
 
@@ -76,7 +76,7 @@ class LossySystem:
 
     @classmethod
     def from_matrices(cls, A, B, C, V, W) -> "LossySystem":
-        """Validate shapes, finiteness and definiteness; raise MeshflightError naming the matrix."""
+        """Validate shapes, finiteness and definiteness; raise AnalysisError naming the matrix."""
         A = _matrix("A", A, "state matrix")
         B = _matrix("B", B, "plant noise input matrix")
         C = _matrix("C", C, "output matrix")
@@ -85,18 +85,18 @@ class LossySystem:
         n = A.shape[0]
         _square("A", A, n, "state matrix", f"its {n} rows")
         if B.shape[0] != n:
-            raise MeshflightError(f"B (plant noise input matrix) has {B.shape[0]} rows; A has {n}")
+            raise AnalysisError(f"B (plant noise input matrix) has {B.shape[0]} rows; A has {n}")
         if C.shape[1] != n:
-            raise MeshflightError(f"C (output matrix) has {C.shape[1]} columns; A has {n} states")
+            raise AnalysisError(f"C (output matrix) has {C.shape[1]} columns; A has {n} states")
         _square("V", V, C.shape[0], "sensor noise variance", f"C with {C.shape[0]} rows")
         _square("W", W, B.shape[1], "plant noise variance", f"B with {B.shape[1]} columns")
         for name, X, strict in (("V", V, True), ("W", W, False)):
             if not np.allclose(X, X.T, atol=1e-12 * max(1.0, np.abs(X).max())):
-                raise MeshflightError(f"{name} must be symmetric")
+                raise AnalysisError(f"{name} must be symmetric")
             lam = np.linalg.eigvalsh(X).min()
             if (strict and lam <= 0) or lam < -1e-12 * max(1.0, np.abs(X).max()):
                 need = "positive definite (V > 0, §4.4.1)" if strict else "positive semidefinite"
-                raise MeshflightError(f"{name} must be {need}; smallest eigenvalue {lam:.3g}")
+                raise AnalysisError(f"{name} must be {need}; smallest eigenvalue {lam:.3g}")
         return cls(A, B, C, V, W)
 
     @property
@@ -122,7 +122,7 @@ class LossySystem:
         M0 = _matrix("M0", M0, "initial prediction covariance X_0")
         _square("M0", M0, self.n, "initial prediction covariance X_0", f"A ({self.n} states)")
         if np.linalg.eigvalsh(0.5 * (M0 + M0.T)).min() < -1e-12 * max(1.0, np.abs(M0).max()):
-            raise MeshflightError("M0 (initial prediction covariance X_0) must be positive semidefinite")
+            raise AnalysisError("M0 (initial prediction covariance X_0) must be positive semidefinite")
         return 0.5 * (M0 + M0.T)
 
 
@@ -151,11 +151,11 @@ def _riccati(plant: LossySystem, M: np.ndarray, received: np.ndarray | bool):
 def _theta(theta, length: int | None = None) -> np.ndarray:
     th = np.asarray(theta)
     if th.ndim != 1:
-        raise MeshflightError(f"theta (packet received flags) must be 1-D; got shape {th.shape}")
+        raise AnalysisError(f"theta (packet received flags) must be 1-D; got shape {th.shape}")
     if not np.all(np.isin(th, (0, 1))):
-        raise MeshflightError("theta (packet received flags) must contain only 0 (lost) and 1 (received)")
+        raise AnalysisError("theta (packet received flags) must contain only 0 (lost) and 1 (received)")
     if length is not None and th.shape[0] != length:
-        raise MeshflightError(f"theta has {th.shape[0]} entries; y has {length} samples")
+        raise AnalysisError(f"theta has {th.shape[0]} entries; y has {length} samples")
     return th.astype(bool)
 
 
@@ -216,7 +216,7 @@ def critical_loss_rate(A, C=None) -> CriticalLossRate:
     if C is not None:
         C = _matrix("C", C, "output matrix")
         if C.shape[1] != A.shape[0]:
-            raise MeshflightError(f"C (output matrix) has {C.shape[1]} columns; A has {A.shape[0]} states")
+            raise AnalysisError(f"C (output matrix) has {C.shape[1]} columns; A has {A.shape[0]} states")
         sufficient = C.shape[0] == C.shape[1] and np.linalg.matrix_rank(C) == C.shape[0]
     rho = _spectral_radius(A)
     return CriticalLossRate(1.0 / rho ** 2 if rho > 1.0 else 1.0, rho, bool(sufficient))

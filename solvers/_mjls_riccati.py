@@ -19,6 +19,8 @@ import ctypes
 import glob
 import math
 import os
+import threading
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
@@ -30,47 +32,84 @@ from . import _mjls_lowrank as _lr
 # BLAS threads.  OpenBLAS with two threads on a loaded two-core machine made a
 # 150×150 product 6× and a Cholesky 20× slower than one thread (measured), so
 # the small dense kernels here run single-threaded.
+#
+# The OpenBLAS thread count is one number for the whole process (threadpoolctl,
+# which would do this, is not a dependency).  So every change goes through
+# :func:`blas_threads`, which keeps the requests of all threads inside a block
+# under one lock: while any block is active the count is the smallest active
+# request, and the count found before the first block is restored when the last
+# one ends — whichever thread ends last.  Nested blocks (hinf_norm inside a
+# sweep worker) and concurrent blocks in a thread pool therefore never restore
+# a count another thread still relies on.  Only the count changes; results do
+# not depend on it (test_hinf_certified: identical rows with 1 and 2 threads).
 _BLAS = None
+_BLAS_LOCK = threading.Lock()
+_BLAS_ACTIVE: list[int] = []          # requests of the blocks now active, any thread
+_BLAS_SAVED: list[int] = []           # the counts before the first active block
 
 
 def _blas_handles():
     global _BLAS
-    if _BLAS is None:
-        _BLAS = []
-        roots = set()
-        for modname in ("numpy", "scipy"):
-            mod = __import__(modname)
-            roots.add(os.path.join(os.path.dirname(mod.__file__), os.pardir, modname + ".libs"))
-        for root in roots:
-            for f in glob.glob(os.path.join(root, "*openblas*.so*")):
-                try:
-                    lib = ctypes.CDLL(f)
-                except OSError:
-                    continue
-                for s, g in (("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
-                             ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
-                             ("openblas_set_num_threads", "openblas_get_num_threads")):
-                    if hasattr(lib, s) and hasattr(lib, g):
-                        _BLAS.append((getattr(lib, s), getattr(lib, g)))
-                        break
-    return _BLAS
+    with _BLAS_LOCK:
+        if _BLAS is None:
+            _BLAS = _find_blas()
+        return _BLAS
+
+
+def _find_blas() -> list:
+    found = []
+    roots = set()
+    for modname in ("numpy", "scipy"):
+        mod = __import__(modname)
+        roots.add(os.path.join(os.path.dirname(mod.__file__), os.pardir, modname + ".libs"))
+    for root in roots:
+        for f in glob.glob(os.path.join(root, "*openblas*.so*")):
+            try:
+                lib = ctypes.CDLL(f)
+            except OSError:
+                continue
+            for s, g in (("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+                         ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+                         ("openblas_set_num_threads", "openblas_get_num_threads")):
+                if hasattr(lib, s) and hasattr(lib, g):
+                    found.append((getattr(lib, s), getattr(lib, g)))
+                    break
+    return found
 
 
 @contextlib.contextmanager
 def blas_threads(n_threads: int | None):
-    """Limit OpenBLAS to ``n_threads`` inside the block (no-op if unknown)."""
+    """Limit OpenBLAS to ``n_threads`` inside the block (no-op if None/0 or no OpenBLAS is found).
+
+    Thread-safe and re-entrant (see the comment above): the process-wide
+    count is the smallest request of the blocks active in any thread, and
+    the original count comes back when the last block ends.
+
+    Parameters
+    ----------
+    n_threads : int or None
+        Threads for BLAS calls inside the block.
+    """
     if not n_threads:
         yield
         return
     handles = _blas_handles()
-    saved = [get() for _, get in handles]
-    try:
+    if not handles:
+        yield
+        return
+    with _BLAS_LOCK:
+        if not _BLAS_ACTIVE:
+            _BLAS_SAVED[:] = [get() for _, get in handles]
+        _BLAS_ACTIVE.append(int(n_threads))
         for set_, _ in handles:
-            set_(int(n_threads))
+            set_(min(_BLAS_ACTIVE))
+    try:
         yield
     finally:
-        for (set_, _), k in zip(handles, saved):
-            set_(int(k))
+        with _BLAS_LOCK:
+            _BLAS_ACTIVE.remove(int(n_threads))
+            for (set_, _), k in zip(handles, _BLAS_SAVED):
+                set_(min(_BLAS_ACTIVE) if _BLAS_ACTIVE else int(k))
 
 
 def threads_for(n: int) -> int | None:
@@ -92,8 +131,26 @@ def is_pd(X) -> bool:
 
 # ---------------------------------------------------------------------------
 # Generalized Stein equations  X − L(X) = R
-USE_LOWRANK = True             # i.i.d. modes with low-rank deviations: SMW Stein solves (_mjls_lowrank)
-DENSE_UNKNOWNS = 256           # n² (or N·n²) up to which the Kronecker matrix is formed; above, GMRES (measured faster from n ≈ 20)
+@dataclass(frozen=True)
+class KernelOptions:
+    """How the Stein equations are solved (configuration as an argument, not a module flag).
+
+    Attributes
+    ----------
+    lowrank : bool
+        i.i.d. modes with low-rank deviations use SMW Stein solves
+        (:mod:`._mjls_lowrank`); False forces the generic path.
+    dense_unknowns : int
+        n² (or N·n²) up to which the Kronecker matrix is formed; above, GMRES
+        (measured faster from n ≈ 20).  0 forces GMRES.
+    """
+
+    lowrank: bool = True
+    dense_unknowns: int = 256
+
+
+#: the defaults every caller gets unless it passes ``options=``
+DEFAULT_OPTIONS = KernelOptions()
 
 
 class Stein:
@@ -109,14 +166,17 @@ class Stein:
         Mode probabilities; used when ``iid`` is True.
     iid : bool
         Averaged (one unknown) or coupled (N unknowns) form.
+    options : KernelOptions, optional
+        Dense Kronecker solve or GMRES (default :data:`DEFAULT_OPTIONS`).
     """
 
-    def __init__(self, F, P, p, iid: bool):
+    def __init__(self, F, P, p, iid: bool, options: KernelOptions | None = None):
+        opts = DEFAULT_OPTIONS if options is None else options
         self.F, self.P, self.p, self.iid = F, P, p, iid
         self.n = F[0].shape[0]
         self.N = len(F)
         self.nu = 1 if iid else self.N
-        self.dense = self.nu * self.n * self.n <= DENSE_UNKNOWNS
+        self.dense = self.nu * self.n * self.n <= opts.dense_unknowns
         self.iterations = 0
         if self.dense:
             n2 = self.n * self.n
@@ -201,16 +261,17 @@ def sms_by_lyapunov(A, P, p, iid) -> bool:
     return X is not None and all(np.all(np.isfinite(x)) and is_pd(x) for x in X)
 
 
-def lyapunov_solution(A, P, p, iid):
+def lyapunov_solution(A, P, p, iid, options: KernelOptions | None = None):
     """X − L(X) = I for the open loop (list of solutions), or None if the solve failed."""
+    opts = DEFAULT_OPTIONS if options is None else options
     n = A[0].shape[0]
     try:
-        if iid and n * n > DENSE_UNKNOWNS and USE_LOWRANK:
+        if iid and n * n > opts.dense_unknowns and opts.lowrank:
             factors = _lr.deviation_factors(list(A), p)
             if factors is not None:
                 solver = _lr.ClosedLoopSolver(list(A), [np.zeros((n, 0))] * len(A), p, factors)
                 return [solver.solve(None, np.eye(n), rtol=1e-10)[0]]
-        st = Stein(list(A), P, p, iid)
+        st = Stein(list(A), P, p, iid, opts)
         return st.solve([np.eye(n)] * st.nu, rtol=1e-9)
     except (np.linalg.LinAlgError, ValueError):
         return None
@@ -228,9 +289,12 @@ class Game:
 
     and for general P the same per mode with G replaced by
     E_i(G) = Σ_j p_ij G_j and only M_i (mode-dependent bounded real lemma).
+    ``options`` (:class:`KernelOptions`, default :data:`DEFAULT_OPTIONS`) chooses
+    the Stein solver of every Newton step.
     """
 
-    def __init__(self, A, B, C, D, P, p, iid):
+    def __init__(self, A, B, C, D, P, p, iid, options: KernelOptions | None = None):
+        self.options = opts = DEFAULT_OPTIONS if options is None else options
         self.A, self.B, self.C, self.D = A, B, C, D
         self.P, self.p, self.iid = P, p, iid
         self.N = len(A)
@@ -245,7 +309,7 @@ class Game:
             self.H0 = H0
         self.nu = 1 if iid else self.N
         self.lowrank = None
-        if iid and self.n * self.n > DENSE_UNKNOWNS and USE_LOWRANK:
+        if iid and self.n * self.n > opts.dense_unknowns and opts.lowrank:
             factors = _lr.deviation_factors(self.AB, p)
             if factors is not None:
                 self.lowrank = _lr.ClosedLoopSolver(A, B, p, factors)
@@ -306,7 +370,7 @@ class Game:
     def stein(self, K):
         if self.lowrank is not None:
             return _LowRankStein(self.lowrank, K[0])
-        return Stein(self.closed_loop(K), self.P, self.p, self.iid)
+        return Stein(self.closed_loop(K), self.P, self.p, self.iid, self.options)
 
 
 class _LowRankStein:

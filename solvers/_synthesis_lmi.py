@@ -13,7 +13,6 @@ maps the results back.
 """
 from __future__ import annotations
 
-import contextvars
 import time
 import warnings
 from dataclasses import dataclass
@@ -56,24 +55,31 @@ def solver_options(solver: str, tight: bool) -> dict:
 
 
 class TimeLimit(Exception):
-    """Raised between solves once the deadline set by :func:`deadline` has passed."""
+    """Raised between solves once the ``deadline`` passed to a solve has passed."""
 
 
-#: time.perf_counter() value after which no further SDP is started (None: no limit)
-_DEADLINE: contextvars.ContextVar = contextvars.ContextVar("synthesis_deadline", default=None)
+def deadline(seconds: float | None) -> float | None:
+    """The ``deadline`` argument of the functions here for a budget of ``seconds`` from now.
+
+    Parameters
+    ----------
+    seconds : float or None
+        The budget; None for no limit.
+
+    Returns
+    -------
+    float or None
+        The ``time.perf_counter()`` value after which no further SDP is started.
+    """
+    return None if seconds is None else time.perf_counter() + float(seconds)
 
 
-def deadline(seconds: float | None):
-    """Set the time budget of the solves that follow; returns the token for reset."""
-    return _DEADLINE.set(None if seconds is None else time.perf_counter() + float(seconds))
-
-
-def _solve(prob: cp.Problem, solver: str, tight: bool) -> str:
+def _solve(prob: cp.Problem, solver: str, tight: bool, deadline: float | None = None) -> str:
     """Solve and return cvxpy's status; an inaccurate solution is not warned
     about (the callers classify it, and every controller is checked anyway).
-    Raises :class:`TimeLimit` instead of starting a solve past the deadline."""
-    end = _DEADLINE.get()
-    if end is not None and time.perf_counter() > end:
+    Raises :class:`TimeLimit` instead of starting a solve past ``deadline``
+    (a ``time.perf_counter()`` value, None: no limit)."""
+    if deadline is not None and time.perf_counter() > deadline:
         raise TimeLimit()
     try:
         with warnings.catch_warnings():
@@ -149,7 +155,7 @@ def _classify(raw: str) -> str:
     return "numerical_trouble"
 
 
-def min_gamma(modes, probs, solver="CLARABEL", tight=True, bound=None) -> LMISolution:
+def min_gamma(modes, probs, solver="CLARABEL", tight=True, bound=None, deadline=None) -> LMISolution:
     """Minimize g = (γ/γ₀)² subject to Eq 5.13 (one SDP).
 
     ``bound`` caps X, Y ≤ bound·I: when some directions of X or Y do not
@@ -164,13 +170,13 @@ def min_gamma(modes, probs, solver="CLARABEL", tight=True, bound=None) -> LMISol
         n = Y.shape[0]
         cons += [X << bound * np.eye(n), Y << bound * np.eye(n)]
     prob = cp.Problem(cp.Minimize(g), cons)
-    raw = _solve(prob, solver, tight)
+    raw = _solve(prob, solver, tight, deadline)
     gv = float(g.value) if g.value is not None else float("nan")
     return _pack(_classify(raw), gv, Y, X, Ls, Fs, Ws, 0.0, solver, raw)
 
 
 def max_margin(modes, probs, g: float, bound: float, solver="CLARABEL",
-               tight=True) -> LMISolution:
+               tight=True, deadline=None) -> LMISolution:
     """At fixed g, maximize t with Eq 5.13 ≥ t·I and X, Y ≤ bound·I.
 
     The sign of the optimal t decides feasibility; its optimum is a
@@ -183,7 +189,7 @@ def max_margin(modes, probs, g: float, bound: float, solver="CLARABEL",
     n = Y.shape[0]
     cons = [big >> t * np.eye(big.shape[0]), X << bound * np.eye(n), Y << bound * np.eye(n)]
     prob = cp.Problem(cp.Maximize(t), cons)
-    raw = _solve(prob, solver, tight)
+    raw = _solve(prob, solver, tight, deadline)
     tv = float(t.value) if t.value is not None else float("nan")
     status = _classify(raw)
     if status == "optimal" and not tv > 0:
@@ -191,7 +197,7 @@ def max_margin(modes, probs, g: float, bound: float, solver="CLARABEL",
     return _pack(status, g, Y, X, Ls, Fs, Ws, tv, solver, raw)
 
 
-def stabilizability_margin(modes, probs, solver="CLARABEL") -> tuple[float, float]:
+def stabilizability_margin(modes, probs, solver="CLARABEL", deadline=None) -> tuple[float, float]:
     """Margins of the two principal blocks of Eq 5.13 in the limit γ → ∞.
 
     The Y-rows of Eq 5.13 say that some mode-dependent observer gain
@@ -222,7 +228,7 @@ def stabilizability_margin(modes, probs, solver="CLARABEL") -> tuple[float, floa
             rows.append([R] + [G if j == i else np.zeros((n, n)) for j in range(k)])
         big = _sym(cp.bmat(rows))
         prob = cp.Problem(cp.Maximize(t), [big >> t * np.eye(n * (k + 1)), cp.trace(G) == n])
-        raw = _solve(prob, solver, tight=True)
+        raw = _solve(prob, solver, tight=True, deadline=deadline)
         if raw not in ("optimal", "optimal_inaccurate") or t.value is None:
             out.append(float("nan"))
         else:
@@ -324,7 +330,7 @@ class GammaSearch:
 _LADDER = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 
 
-def _initial_scale(modes, probs, solver, start, out: GammaSearch):
+def _initial_scale(modes, probs, solver, start, out: GammaSearch, deadline=None):
     """A first solution of Eq 5.13, accurate or not, to balance from.
 
     The disturbance is normalized by γ₀ from a ladder of scales (the warm
@@ -335,7 +341,7 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch):
     ladder = _LADDER if start is None or not np.isfinite(start[1]) else (start[1],) + _LADDER
     sol = None
     for g0 in ladder:
-        sol = min_gamma(transform(modes, T0, g0), probs, solver, tight=False)
+        sol = min_gamma(transform(modes, T0, g0), probs, solver, tight=False, deadline=deadline)
         out.solves += 1
         if sol.Y is not None and np.isfinite(sol.g) and sol.g > 0:
             return T0, g0, sol
@@ -346,7 +352,7 @@ def _initial_scale(modes, probs, solver, start, out: GammaSearch):
     return None
 
 
-def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
+def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch, deadline=None):
     """Minimize γ², re-balancing (X, Y) and re-normalizing w until two
     successive accurate optima in the current coordinates agree to
     gamma_tol/4.
@@ -358,7 +364,7 @@ def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
     Some directions of X and Y do not affect γ (the uncontrollable, shifted
     leader of §5.7.2), so they drift between solves while γ does not.
     """
-    first = _initial_scale(modes, probs, solver, start, out)
+    first = _initial_scale(modes, probs, solver, start, out, deadline)
     if first is None:
         return None
     T0, g0, sol = first
@@ -366,7 +372,7 @@ def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
     best, misses, prev_ok = None, 0, False
     for _ in range(8):
         T = T @ balancing_transform(sol.X, sol.Y)
-        sol = min_gamma(transform(modes, T, gam), probs, solver, tight=False)
+        sol = min_gamma(transform(modes, T, gam), probs, solver, tight=False, deadline=deadline)
         out.solves += 1
         if sol.Y is None or not sol.g > 0:
             break
@@ -392,7 +398,7 @@ def _minimize(modes, probs, solver, gamma_tol, start, out: GammaSearch):
     return best
 
 
-def _bisect(modes, probs, solver, gamma_tol, T, guess, out: GammaSearch):
+def _bisect(modes, probs, solver, gamma_tol, T, guess, out: GammaSearch, deadline=None):
     """Root of the feasibility margin t(γ) of :func:`max_margin` (Brent's
     safeguarded bisection).
 
@@ -403,7 +409,7 @@ def _bisect(modes, probs, solver, gamma_tol, T, guess, out: GammaSearch):
     depend on them, the conditioning does).
     """
     if T is None or guess is None or not np.isfinite(guess):
-        first = _initial_scale(modes, probs, solver, None if T is None else (T, guess), out)
+        first = _initial_scale(modes, probs, solver, None if T is None else (T, guess), out, deadline)
         if first is None:
             return None
         T0, g0, sol = first
@@ -412,7 +418,7 @@ def _bisect(modes, probs, solver, gamma_tol, T, guess, out: GammaSearch):
 
     def margin(g):
         out.solves += 1
-        sol = max_margin(transform(modes, T, g), probs, 1.0, bound, solver)
+        sol = max_margin(transform(modes, T, g), probs, 1.0, bound, solver, deadline=deadline)
         if not np.isfinite(sol.margin):
             raise _NoMargin(f"{solver} returned no point at γ = {g:.6g} ({sol.solver_status})")
         return sol.margin
@@ -434,7 +440,7 @@ def _bisect(modes, probs, solver, gamma_tol, T, guess, out: GammaSearch):
         out.message = str(err)
         return None
     top = root * (1 + 0.5 * gamma_tol)
-    sol = max_margin(transform(modes, T, top), probs, 1.0, bound, solver)
+    sol = max_margin(transform(modes, T, top), probs, 1.0, bound, solver, deadline=deadline)
     out.solves += 1
     if sol.status != "optimal":
         out.message = f"margin root γ = {root:.6g} found but not confirmed ({sol.solver_status})"
@@ -448,25 +454,28 @@ class _NoMargin(Exception):
 
 
 def optimize_gamma(modes, probs, *, solver="CLARABEL", gamma_tol=1e-4, method="auto",
-                   start=None) -> GammaSearch:
-    """Smallest γ for which Eq 5.13 is feasible, with the balancing T found."""
+                   start=None, deadline=None) -> GammaSearch:
+    """Smallest γ for which Eq 5.13 is feasible, with the balancing T found.
+
+    ``deadline`` (a ``time.perf_counter()`` value, see :func:`deadline`) stops
+    the search with :class:`TimeLimit` before an SDP would start after it."""
     out = GammaSearch("numerical_trouble", solver=solver)
     best = None
     if method in ("auto", "minimize"):
         out.method = "minimize"
-        best = _minimize(modes, probs, solver, gamma_tol, start, out)
+        best = _minimize(modes, probs, solver, gamma_tol, start, out, deadline)
     if best is None and method in ("auto", "bisection") and out.status != "infeasible":
         out.method = "bisection"
         T = out.T if out.T is not None else (None if start is None else start[0])
         guess = out.gamma if np.isfinite(out.gamma) else (None if start is None else start[1])
-        best = _bisect(modes, probs, solver, gamma_tol, T, guess, out)
+        best = _bisect(modes, probs, solver, gamma_tol, T, guess, out, deadline)
     if best is not None:
         out.gamma, out.T, out.sigma_max, out.solver_status = best
         out.status = "optimal"
     return out
 
 
-def central_controller(modes, probs, T, gamma, solver="CLARABEL", sigma_max=None):
+def central_controller(modes, probs, T, gamma, solver="CLARABEL", sigma_max=None, deadline=None):
     """Controller of Eq 5.17 from the margin-maximizing point of Eq 5.13 at γ.
 
     Solved in the balanced coordinates x = T x̃ and mapped back
@@ -483,7 +492,7 @@ def central_controller(modes, probs, T, gamma, solver="CLARABEL", sigma_max=None
     base = 100.0 if sigma_max is None else max(1.0, float(sigma_max))
     solves = 0
     for factor in (10.0, 100.0, 1000.0):
-        sol = max_margin(m2, probs, 1.0, max(10.0, factor * base), solver)
+        sol = max_margin(m2, probs, 1.0, max(10.0, factor * base), solver, deadline=deadline)
         solves += 1
         if sol.Y is None or not np.isfinite(sol.margin) or not sol.margin > 0:
             continue

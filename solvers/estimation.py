@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from meshflight.components.errors import MeshflightError
+from meshflight.components.errors import AnalysisError
 
 from ._estimation_moments import (BoundednessThreshold, ExpectedCovariance, boundedness_threshold,
                                   counterexample_443, expected_prediction_covariance, growth_factor)
@@ -121,7 +121,7 @@ class LossyKalmanFilter:
         if received:
             y = np.asarray(y, dtype=float).reshape(s.C.shape[0])
             if not np.all(np.isfinite(y)):
-                raise MeshflightError("measurement y is not finite at a sample whose packet was received")
+                raise AnalysisError("measurement y is not finite at a sample whose packet was received")
             x_filt = x_pred + F @ (y - s.C @ x_pred)
         return x_filt, Z, s.A @ x_filt, M_next, F
 
@@ -169,14 +169,14 @@ class LossyKalmanFilter:
         if y.ndim == 1 and s.C.shape[0] == 1:
             y = y[:, None]
         if y.ndim != 2 or y.shape[1] != s.C.shape[0]:
-            raise MeshflightError(f"y must have shape (N, {s.C.shape[0]}); got {y.shape}")
+            raise AnalysisError(f"y must have shape (N, {s.C.shape[0]}); got {y.shape}")
         th = _theta(theta, y.shape[0])
         N, n, ny = y.shape[0], s.n, s.C.shape[0]
         xp = np.zeros((N + 1, n))
         if x0 is not None:
             x0 = _matrix("x0", x0, "initial state mean x_0").reshape(-1)
             if x0.size != n:
-                raise MeshflightError(f"x0 (initial state mean x_0) has {x0.size} entries; A has {n} states")
+                raise AnalysisError(f"x0 (initial state mean x_0) has {x0.size} entries; A has {n} states")
             xp[0] = x0
         out = FilterResult(np.zeros((N, n)), xp, np.zeros((N + 1, n, n)), np.zeros((N, n, n)),
                            np.zeros((N, n, ny)))
@@ -248,10 +248,10 @@ def feasible_region(A_c=A_C_SECTION_45, bits: int = 16, n: int | None = None, ra
     _square("A_c", A_c, A_c.shape[0], "continuous-time state matrix", f"its {A_c.shape[0]} rows")
     n = A_c.shape[0] if n is None else int(n)
     if int(bits) <= 0 or n <= 0:
-        raise MeshflightError(f"bits and n must be positive; got bits={bits}, n={n}")
+        raise AnalysisError(f"bits and n must be positive; got bits={bits}, n={n}")
     R = np.logspace(1, 4, 200) if rates is None else np.atleast_1d(np.asarray(rates, dtype=float))
     if R.ndim != 1 or not np.all(np.isfinite(R)) or np.any(R <= 0):
-        raise MeshflightError("rates R must be a 1-D array of finite positive bit rates [bit/s]")
+        raise AnalysisError("rates R must be a 1-D array of finite positive bit rates [bit/s]")
     T = int(bits) * n / R
     rho = np.array([_spectral_radius(scipy.linalg.expm(A_c * t)) for t in T])
     return FeasibleRegion(R, T, np.minimum(1.0, rho ** -2.0), int(bits), n, A_c)

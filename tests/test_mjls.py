@@ -141,7 +141,16 @@ def test_zero_probability_mode_is_ignored():
 def test_hinf_gmres_path_matches_dense_path(monkeypatch):
     m = random_mjls(11, 8, 2, True, m=2, q=2, target=0.85)
     dense = hinf_norm(m, method="riccati", tol=1e-6)
-    monkeypatch.setattr(ric, "DENSE_UNKNOWNS", 0)       # force GMRES + Schur preconditioner
+    # force GMRES + Schur preconditioner: the option as an argument of the kernels ...
+    game = ric.Game(list(m.A), list(m.B), list(m.C), list(m.D), m.P, m.P[0], True)
+    gmres = ric.Game(list(m.A), list(m.B), list(m.C), list(m.D), m.P, m.P[0], True,
+                     ric.KernelOptions(dense_unknowns=0, lowrank=False))
+    for g in (0.999 * dense, 1.001 * dense):              # the verdict on either side of the norm
+        a, b = ric.newton_test(game, g), ric.newton_test(gmres, g)
+        assert a["feasible"] == b["feasible"] == (g > dense)
+    assert game.stein([np.zeros((2, 8))]).dense and not gmres.stein([np.zeros((2, 8))]).dense
+    # ... and as the default hinf_norm uses (hinf_norm does not take options yet)
+    monkeypatch.setattr(ric, "DEFAULT_OPTIONS", ric.KernelOptions(dense_unknowns=0))
     assert hinf_norm(m, method="riccati", tol=1e-6) == pytest.approx(dense, rel=2e-6)
 
 
@@ -276,7 +285,10 @@ def test_lowrank_path_matches_lmi_and_generic(seed, n, rank, N, monkeypatch):
     g_low = hinf_norm(m, method="riccati", tol=1e-6)
     g_lmi = hinf_norm(m, method="lmi")                     # Theorem 5.3 (eq. 5.6) via Clarabel
     assert g_low == pytest.approx(g_lmi, rel=1e-3)
-    monkeypatch.setattr(ric, "USE_LOWRANK", False)         # the generic path: GMRES + mean-closed-loop preconditioner
+    generic = ric.Game(list(m.A), list(m.B), list(m.C), list(m.D), m.P, m.P[0], True, ric.KernelOptions(lowrank=False))
+    assert generic.lowrank is None
+    # the generic path (GMRES + mean-closed-loop preconditioner) as the default hinf_norm uses
+    monkeypatch.setattr(ric, "DEFAULT_OPTIONS", ric.KernelOptions(lowrank=False))
     assert hinf_norm(m, method="riccati", tol=1e-6) == pytest.approx(g_low, rel=5e-6)
 
 

@@ -316,6 +316,5 @@ def test_time_limit_gives_numerical_trouble_not_a_hang():
     # §5.7.2 needs several SDPs of ~1 s each: a 0.2 s budget stops it after the first
     r = hinf_synthesis(vehicle_following_example(0.3, 0.1), time_limit=0.2)
     assert r.status == "numerical_trouble" and "time limit" in r.message and r.controller is None
-    from meshflight.solvers import _synthesis_lmi
-    assert _synthesis_lmi._DEADLINE.get() is None          # the budget does not leak into later calls
+    # the budget is an argument of the solves (no module state), so it does not leak into later calls
     assert hinf_synthesis(second_order_example(0.05)).verified
