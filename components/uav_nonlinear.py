@@ -109,6 +109,8 @@ class YamahaR50Nonlinear(Block):
                   doc="(x_c, y_c): vertical axis the frame of 'frame_rate' turns about"),
         Parameter("max_tilt", 0.5, "rad", doc="validity range: |φ|, |θ| at a trim"),
         Parameter("max_speed", 30.0, "ft/s", doc="validity range: |u|, |v|, |w| at a trim"),
+        Parameter("integrator", "cvodes", kind="str",
+                  doc="'cvodes' (the master's, tolerances 1e-10) or 'rk4' (batched fixed-step RK4, substeps ≤ 5 ms)"),
     )
 
     def setup(self):
@@ -116,6 +118,9 @@ class YamahaR50Nonlinear(Block):
         if p["frame_center"].shape != (2,):
             raise ParameterError(f"parameter 'frame_center' of block {self.name!r} (YamahaR50Nonlinear) must be "
                                  f"two numbers [x_c, y_c], got {p['frame_center'].tolist()}", block=self.name)
+        if p["integrator"] not in ("cvodes", "rk4"):
+            raise ParameterError(f"parameter 'integrator' of block {self.name!r} (YamahaR50Nonlinear) must be "
+                                 f"'cvodes' or 'rk4', got {p['integrator']!r}", block=self.name)
         for k in ("max_tilt", "max_speed"):
             if not p[k] > 0:
                 raise ParameterError(f"parameter {k!r} of block {self.name!r} (YamahaR50Nonlinear) must be > 0, "
@@ -172,6 +177,12 @@ class YamahaR50Nonlinear(Block):
                 "heading": xc[PSI], "angular_rate": ca.vertcat(xc[P], xc[Q], xc[R]), "flapping": xc[A_FLAP:B_FLAP + 1],
                 "pose": pose, "measurement": ca.vertcat(pose, rate)}
 
+    def numeric_group(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray):
+        """The co-simulation master's hook for blocks that step themselves: ``rk4`` only (None: CVODES)."""
+        if self.params["integrator"] != "rk4":
+            return None
+        return RK4Group(blocks, h, in_idx, out_idx)
+
     def validity_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds of the continuous state inside which the hover-identified model is trusted."""
         lo, hi = np.full(15, -np.inf), np.full(15, np.inf)
@@ -191,3 +202,46 @@ def earth_state(xf: np.ndarray, chi: float, center) -> np.ndarray:
     x[X:Y + 1] = c + np.array([cz * d[0] - sz * d[1], sz * d[0] + cz * d[1]])
     x[PSI] = x[PSI] + chi
     return x
+
+
+class RK4Group:
+    """Identical YamahaR50Nonlinear blocks stepped by one batched, fixed-step classical RK4 (casadi ``map``).
+
+    ceil(h / 5 ms) substeps per communication step with the inputs held (the master's zero-order hold);
+    relative error per 100 ms step about 3e-8 against CVODES at 1e-10 on the formation's states (measured
+    in benchmarks/bench_nonlinear_uav.py).  Used when ``integrator = "rk4"``.
+    """
+
+    MAX_SUBSTEP = 0.005
+
+    def __init__(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray):
+        self.in_idx, self.out_idx, self.nb = in_idx, out_idx, len(blocks)
+        cb = blocks[0].compiled()
+        self.cb = cb
+        self.Xc = np.array([b.initial_continuous for b in blocks], float).T          # (n_cont, nb)
+        n = max(1, int(np.ceil(h / self.MAX_SUBSTEP - 1e-9)))
+        dt = h / n
+        x, u, t0 = ca.SX.sym("x", cb.n_cont), ca.SX.sym("u", cb.n_u), ca.SX.sym("t0")
+        xd, th = ca.SX(0, 1), ca.SX(0)
+
+        def f(xx, tt):
+            return cb.deriv_fn(tt, xx, xd, u, th)
+        xk = x
+        for i in range(n):
+            t = t0 + i * dt
+            k1 = f(xk, t)
+            k2 = f(xk + dt / 2 * k1, t + dt / 2)
+            k3 = f(xk + dt / 2 * k2, t + dt / 2)
+            k4 = f(xk + dt * k3, t + dt)
+            xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.step = ca.Function("r50_rk4", [x, u, t0], [xk]).expand().map(self.nb)
+        self.out = cb.out_fn.map(self.nb)
+        self._nod, self._th = np.zeros((0, self.nb)), np.zeros((1, self.nb))
+
+    def outputs(self, t: float, sig: np.ndarray, theta) -> None:
+        U = sig[self.in_idx].T
+        Y = np.asarray(self.out(t, self.Xc, self._nod, U, self._th))
+        sig[self.out_idx] = Y.reshape(self.cb.n_y, self.nb).T
+
+    def advance(self, t: float, sig: np.ndarray, theta) -> None:
+        self.Xc = np.asarray(self.step(self.Xc, sig[self.in_idx].T, t)).reshape(self.cb.n_cont, self.nb)

@@ -3,7 +3,9 @@
 For a ``uav_mesh_*`` topology, three manoeuvres of the formation are
 co-simulated with :class:`~meshflight.components.uav_nonlinear.YamahaR50Nonlinear`
 and compared with the linear predictions, the leader broadcast lost at
-p = 0.2 (the same loss sequence in every run of a manoeuvre):
+p = 0.2 (the same loss sequence in every run of a manoeuvre).  The rigid-body
+vehicles are stepped by their batched RK4 (``integrator = "rk4"``, within 2e-8
+of CVODES over a run) unless ``vehicle.integrator`` is given:
 
 ``hover``     the thesis' reference of Fig 6.6/6.7 (rest to a·3 ft/s in x over 1–6 s);
 ``straight``  a straight acceleration, rest to a·10 ft/s in x over 1–3 s;
@@ -56,6 +58,10 @@ PARTING = 0.10
 def _diagram(topology, manoeuvre: str, a: float, nonlinear: bool, overrides: dict):
     o = dict(overrides)
     o["vehicle.type"] = "YamahaR50Nonlinear" if nonlinear else "YamahaR50"
+    if nonlinear:
+        o.setdefault("vehicle.integrator", "rk4")     # batched fixed-step RK4: 2e-8 from CVODES, 3× faster
+    else:
+        o.pop("vehicle.integrator", None)
     if manoeuvre == "turn":
         o["reference.values"] = [0.0, 0.0, 0.0]
         if nonlinear:
@@ -147,7 +153,7 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         preds["MJLS RMS"] = mjls_peak
     if rot_peak is not None:
         preds["rotating-frame linearization"] = rot_peak
-    rows, runs = [], {}
+    rows, runs, levels = [], {}, {}
     for a in amplitudes:
         d = _diagram(topology, manoeuvre, a, True, ov)
         log = os.path.join(logdir, f"{manoeuvre}.mcap") if logdir and a == 1.0 else None
@@ -168,9 +174,21 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
                                                        seed=seed, record=refs, progress=False)}
             if log:
                 runs["log"] = log
+            levels = levels_peaks(d, runs)
     return {"manoeuvre": manoeuvre, "rows": rows, "parting": {k: parting(rows, k) for k in preds},
-            "trim_residual": res, "runs": runs, "followers": refs,
+            "trim_residual": res, "runs": runs, "followers": refs, "levels": levels,
             "loss_probability": ov.get("channel.p", 0.0), "mjls_states": m.n_states}
+
+
+def levels_peaks(d, runs) -> dict:
+    """Peak |e| (y, x) per level i + j − 2 of the mesh, rigid body and hover model (mesh stability: Fig 6.7)."""
+    out: dict = {}
+    for f in d.formation.followers:
+        for key in ("nonlinear", "linear"):
+            v = float(np.abs(np.atleast_2d(runs[key][f["spacing_error"]])[:, :2]).max())
+            slot = out.setdefault(int(f["level"]), {"nonlinear": 0.0, "linear": 0.0})
+            slot[key] = max(slot[key], v)
+    return dict(sorted(out.items()))
 
 
 def _table(t, times, values) -> float:

@@ -69,10 +69,10 @@ def plot_deviation(checks: dict, filename: str) -> str:
             a.axvline(x, color="k", ls=":", lw=1)
         a.axhline(nc.PARTING, color="r", lw=1, ls="--")
         a.set_title(f"{man}" + (" (dotted: diverged)" if div else ""), fontsize=9)
+        a.legend(fontsize=7)
         a.set_xlabel("amplitude (× nominal)")
         a.grid(True, which="both", alpha=0.3)
     ax[0, 0].set_ylabel("|peak − rigid-body peak| / rigid-body peak")
-    ax[0, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(filename, dpi=100)
     plt.close(fig)
@@ -80,7 +80,10 @@ def plot_deviation(checks: dict, filename: str) -> str:
 
 
 def turn_mjls(topology, overrides: dict, yaw_rate: float = nc.TURN_RATE) -> dict:
-    """Second-moment radius of the formation's MJLS at hover and at the coordinated-turn trim (rotating frame)."""
+    """Second-moment radius of the formation's MJLS at hover and at the coordinated-turn trim (rotating frame).
+
+    The leader's reference is the exogenous input (its filter pole would otherwise set the radius).
+    """
     out = {}
     for label, o, kw in (("hover", {}, {}),
                          ("turn", {"vehicle.frame_center": [0.0, nc.TURN_RADIUS]}, {"yaw_rate": yaw_rate})):
@@ -88,7 +91,8 @@ def turn_mjls(topology, overrides: dict, yaw_rate: float = nc.TURN_RATE) -> dict
         ov.setdefault("channel.p", nc.LOSS)
         d = load(topology, overrides=ov)
         t = trim(d, "turn" if kw else "hover", **kw)
-        m = linearize(d, op=t)
+        # w replaces the leader's reference: the radius is the formation's, not the pole 0.01 of F_c(s)
+        m = linearize(d, inputs=["ref.reference"], op=t)
         stable, radius = sms(m)
         out[label] = {"trim_residual": t.residual, "sms": bool(stable), "radius": float(radius),
                       "states": m.n_states, "leader_speed": float(np.linalg.norm(t["v_1_1"][0][[0, 1, 8]]))}
@@ -133,6 +137,10 @@ def nonlinear_sections(topology, overrides=None, outdir: str | None = None, ampl
                   key="nonlinear_check", data=doc)
     sec.tables = [(f"{man}: worst follower's peak |e| (ft) and deviation from the rigid body", *_table(c))
                   for man, c in checks.items()]
+    sec.tables += [(f"{man}: peak |e| (ft) per level i + j − 2 at the nominal amplitude (mesh stability: "
+                    "no growth with the level)", ["level", "rigid body", "hover model"],
+                    [[lv, f"{v['nonlinear']:.4g}", f"{v['linear']:.4g}"] for lv, v in c["levels"].items()])
+                   for man, c in checks.items() if c.get("levels")]
     sec.numbers = {f"{man} parting amplitude ({k})": (v if v is not None else "none on the grid")
                    for man, c in checks.items() for k, v in c["parting"].items()}
     sec.numbers.update({f"{k} second-moment radius": v["radius"] for k, v in tm.items()})

@@ -92,6 +92,19 @@ def test_parameters_are_checked():
         YamahaR50Nonlinear("v", frame_center=[1.0, 2.0, 3.0])
     with pytest.raises(ParameterError, match="max_tilt"):
         YamahaR50Nonlinear("v", max_tilt=0.0)
+    with pytest.raises(ParameterError, match="integrator"):
+        YamahaR50Nonlinear("v", integrator="euler")
+
+
+def test_rk4_stepping_matches_cvodes(topo):
+    # the batched RK4 of the nonlinear check against the master's CVODES (tolerances 1e-10), thesis manoeuvre
+    ov = {"channel.p": 0.2}
+    runs = {}
+    for integ in ("rk4", "cvodes"):
+        d = nc._diagram(topo(LEADER), "hover", 1.0, True, dict(ov, **{"vehicle.integrator": integ}))
+        refs = nc._followers(d)
+        runs[integ] = _series(mf.simulate(d, 30.0, seed=0, record=refs), refs)
+    assert np.abs(runs["rk4"] - runs["cvodes"]).max() <= 1e-6 * np.abs(runs["cvodes"]).max()   # 2e-8 measured
 
 
 def _series(r, refs):
