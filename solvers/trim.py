@@ -303,6 +303,26 @@ def trim(diagram, motion: str = "hover", *, speed: float = 0.0, direction=(1.0, 
         if not isinstance(ref, str) or ref.count(".") != 1 or ref.split(".")[0] not in d.blocks \
                 or ref.split(".")[1] not in d.blocks[ref.split(".")[0]].outputs:
             raise AnalysisError(f"trim: free signal {ref!r} must name an output port 'block.port'", file=d.source)
+    vel, omega = _motion(d, motion, speed, direction, yaw_rate, fi)
+    for b in d.blocks.values():
+        if hasattr(b, "linearize_block"):
+            raise AnalysisError(f"trim: block {b.name!r} ({b.type_name}) is a black box without symbolic "
+                                f"dynamics; it cannot be trimmed", file=d.source, block=b.name)
+
+    def rate_of(b, s):
+        f = _DRIFT.get((b.type_name, s))
+        return f(vel, 0.0) if f else np.zeros(b.continuous_states[s].size)
+
+    held = set(fo) | {tuple(r.split(".")) for r in free}
+    cut = _cut_blocks(d, held)
+    sym = _Symbolic(d, float(time), fs, fi, fo, free, cut, rate_of)
+    z, r, status = _solve_certified(d, sym, tol, motion)
+    steady = _check_steady(d, sym, z, _drift_rate(d, sym, rate_of), motion, vel)
+    return _result(d, sym, z, r, steady, status, motion, vel, omega, time, fix, free)
+
+
+def _motion(d, motion, speed, direction, yaw_rate, fi) -> tuple[np.ndarray, float]:
+    """Velocity of the drift states and Ω of the turning frame; a turn holds every free ``frame_rate`` at Ω."""
     vel = np.zeros(3)
     if motion == "straight":
         dvec = _value(direction, 3, "direction", d)
@@ -319,18 +339,11 @@ def trim(diagram, motion: str = "hover", *, speed: float = 0.0, direction=(1.0, 
                                 "input, e.g. --set vehicle.type=YamahaR50Nonlinear)", file=d.source)
         for key in turning:
             fi.setdefault(key, np.array([omega]))
-    for b in d.blocks.values():
-        if hasattr(b, "linearize_block"):
-            raise AnalysisError(f"trim: block {b.name!r} ({b.type_name}) is a black box without symbolic "
-                                f"dynamics; it cannot be trimmed", file=d.source, block=b.name)
+    return vel, omega
 
-    def rate_of(b, s):
-        f = _DRIFT.get((b.type_name, s))
-        return f(vel, 0.0) if f else np.zeros(b.continuous_states[s].size)
 
-    held = set(fo) | {tuple(r.split(".")) for r in free}
-    cut = _cut_blocks(d, held)
-    sym = _Symbolic(d, float(time), fs, fi, fo, free, cut, rate_of)
+def _solve_certified(d, sym, tol, motion):
+    """Solve without bounds; outside a validity range, again with them; refuse what does not reach ``tol``."""
     inf = np.full(sym.z.numel(), np.inf)
     z, status = _solve(sym, sym.z0, -inf, inf, tol)
     gfun = ca.Function("g", [sym.z], [sym.g])
@@ -349,7 +362,11 @@ def trim(diagram, motion: str = "hover", *, speed: float = 0.0, direction=(1.0, 
         raise AnalysisError(f"trim: no {motion} trim found (IPOPT: {status}); largest residual {r[k]:.3g} in the "
                             f"equation of state {s!r} of block {n!r} ({d.blocks[n].type_name}), tolerance {tol:g}",
                             file=d.source, block=n)
-    zdot = _drift_rate(d, sym, rate_of)
+    return z, r, status
+
+
+def _check_steady(d, sym, z, zdot, motion, vel) -> np.ndarray:
+    """|J ż|: the equations must stay satisfied as the drift states move (a steady motion), else refuse."""
     steady = np.abs(np.asarray(ca.Function("jv", [sym.z], [ca.jtimes(sym.g, sym.z, ca.DM(zdot))])(z),
                                float).reshape(-1)) if sym.g.numel() else np.zeros(0)
     if steady.size and steady.max() > 1e-7 * max(1.0, np.abs(zdot).max()):
@@ -359,7 +376,7 @@ def trim(diagram, motion: str = "hover", *, speed: float = 0.0, direction=(1.0, 
                             f"state {s!r} of block {n!r} ({d.blocks[n].type_name}) drifts at {steady[k]:.3g} per "
                             f"second along it (the block reads an absolute position; for a ReferenceFilter set "
                             f"pole = 0)", file=d.source, block=n)
-    return _result(d, sym, z, r, steady, status, motion, vel, omega, time, fix, free)
+    return steady
 
 
 def _refuse_range(d, sym, z, bad, motion):
