@@ -111,7 +111,10 @@ class ProgressRenderer:
                     s[1:4] = i, n, note
                     break
             else:
+                k = len(self.stages)
                 self.stages.append([stage, i, n, note, now])
+            if k > 0 and 0 < n <= i:                 # a nested stage that has finished leaves the line
+                del self.stages[k:]
             self._maybe_draw(now)
 
     def message(self, text: str) -> None:

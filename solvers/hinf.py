@@ -366,6 +366,8 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         progress("H∞ norm", 0, 0, f"certifying the bracket [{out['lo']:.6g}, {out['hi']:.6g}] both ways")
     cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
     detail["certificate_seconds"] = time.perf_counter() - t1
+    if progress is not None:
+        progress("H∞ norm", 1, 1, "done")
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
     if reason is None:

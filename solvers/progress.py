@@ -8,7 +8,8 @@ Long solver work reports ``progress(stage, i, n, note)``:
 * ``note`` — a short free text (the current p, γ, bracket …).
 
 A stage reported after another one is nested in it until the outer stage
-reports again (a sweep point's γ search lives inside the sweep).  The
+reports again (a sweep point's γ search lives inside the sweep); a nested
+stage that reports ``i == n > 0`` has finished.  The
 renderer — a bar on a terminal, a line every few seconds otherwise — lives
 in the face (:mod:`meshflight.progress`), which installs itself as the
 *active* callback for the duration of a command with :func:`reporting`; a

@@ -83,6 +83,11 @@ def test_nested_stages_and_estimate():
     assert s.endswith("(test γ = 0.75 feasible, bracket [0.74, 0.75])")
     r("loss sweep", 4, 10, "p=0.3")          # the outer stage moves on: the point's search has ended
     assert [st[0] for st in r.stages] == ["loss sweep"]
+    r("H∞ norm", 0, 0, "certifying")
+    r("H∞ norm", 1, 1, "done")               # a nested stage that finished leaves the line at once
+    assert [st[0] for st in r.stages] == ["loss sweep"]
+    r("loss sweep", 10, 10)                  # the outermost stays, complete
+    assert r.status().startswith("loss sweep 10/10")
 
 
 def test_tty_bar_redraws_in_place_and_close_ends_the_line():
