@@ -35,9 +35,10 @@ def synthesize_sweep(diagram, ps, progress=None, workers: int = 1, time_limit: f
     bar = Progress("synthesis", len(order), enabled=progress)
     n = (os.cpu_count() or 1) if workers == 0 else workers
     executor = n if n > 1 and len(order) > 1 else None
+    bar.update(0, f"solving the LMI of Eq 5.13 at p={order[0]:.3g}" if executor is None else f"{n} processes")
     points = [(p, generalized_plant(diagram, p)) for p in order]
     done = run(synthesis_chunk, points, {"time_limit": time_limit}, executor=executor, piece=None,
-               progress=lambda k, total, row: bar.update(k, f"p={row[0]:.3g} γ={row[1].gamma:.4g}"))
+               progress=lambda k, total, row: bar.update(k, _note(order, k, row, executor)))
     results = dict(done)
     bar.close()
     g0 = results[0.0].gamma if results[0.0].status == "success" else math.inf
@@ -48,6 +49,14 @@ def synthesize_sweep(diagram, ps, progress=None, workers: int = 1, time_limit: f
                      "closed_loop_gamma": r.closed_loop_gamma, "verified": bool(r.verified), "status": r.status,
                      "message": r.message})
     return rows, results
+
+
+def _note(order, k, row, executor) -> str:
+    """The progress note after ``k`` points: the last one's γ, and the point now solving (serial runs)."""
+    last = f"p={row[0]:.3g} gave γ={row[1].gamma:.4g}"
+    if executor is None and k < len(order):
+        return f"{last}; solving the LMI of Eq 5.13 at p={order[k]:.3g}"
+    return last
 
 
 def _toml_value(v) -> str:
