@@ -34,6 +34,18 @@ import time
 import numpy as np
 import scipy.linalg as sla
 
+class IterativeSolveError(np.linalg.LinAlgError):
+    """A GMRES (or low-rank) Stein solve did not reach its tolerance.
+
+    The one failure signal of the iterative kernels here and in
+    :mod:`._mjls_riccati` (it used to be ``StopIteration`` in places).  A
+    subclass of ``LinAlgError``, so a caller that treats any linear-algebra
+    failure alike needs no change; the public functions turn it into a
+    :class:`~meshflight.components.errors.SolverError` or an "undecided" verdict.
+    """
+
+
+
 TRSYL_BLOCK = 96            # leaf size of the recursive Sylvester solver (64–140 alike at n = 139, 64 best at 1500)
 RANK_TOL = 1e-13            # singular values below RANK_TOL·‖[Ā B̄]‖_F count as zero
 MAX_RANK = 6                # above, r(r+1)/2 + 1 Stein solves per reference cost more than GMRES
@@ -285,7 +297,7 @@ class ClosedLoopSolver:
             X, its2, ok = _gmres(apply, self.ref.solve, R, rtol, 4)
             its += its2
         if not ok:
-            raise np.linalg.LinAlgError(f"low-rank Stein solve: residual above rtol={rtol:g} (plus rounding) after rebuild")
+            raise IterativeSolveError(f"low-rank Stein solve: residual above rtol={rtol:g} (plus rounding) after rebuild")
         if not exact and its > max(2, budget // 2):
             self.stale = True           # the next gain gets a fresh reference
         return X, its

@@ -246,7 +246,7 @@ class Stein:
             res = np.linalg.norm(matvec(x) - b)
             if not np.isfinite(res) or res > max(1e3 * rtol, 1e-9) * np.linalg.norm(b) \
                     + _lr.ROUNDING_FLOOR * np.linalg.norm(x):
-                raise np.linalg.LinAlgError(f"GMRES did not converge (info={info}, residual {res:.2e})")
+                raise _lr.IterativeSolveError(f"GMRES did not converge (info={info}, residual {res:.2e})")
         return [sym(X) for X in split(x)]
 
 

@@ -76,7 +76,7 @@ def fast_sms(m, game=None) -> bool:
                 X = _ric.lyapunov_solution([m.A[j] for j in modes], None, [m.P[0, j] for j in modes], True)
             else:
                 X = _ric.lyapunov_solution(list(m.A), m.P, None, False)
-        except (StopIteration, np.linalg.LinAlgError, ValueError):
+        except (np.linalg.LinAlgError, ValueError):          # incl. _mjls_lowrank.IterativeSolveError
             X = None
         # Inside the single-thread block: a threaded Cholesky took 27 ms CPU, not 0.3 (n = 139, loaded cores).
         pd = X is not None and all(np.all(np.isfinite(x)) and _ric.is_pd(x) for x in X)
