@@ -25,7 +25,8 @@ def executor_from(address: str | None):
     Raises
     ------
     MeshflightError
-        When dask.distributed is missing or the scheduler cannot be reached within 10 s.
+        When dask.distributed is missing or the scheduler cannot be reached within
+        ``MESHFLIGHT_SCHEDULER_TIMEOUT`` seconds (default 10).
     """
     if not address:
         yield None
@@ -35,7 +36,11 @@ def executor_from(address: str | None):
     except ImportError:
         raise MeshflightError("--scheduler needs dask.distributed (pip install 'dask[distributed]')") from None
     try:
-        client = Client(address, timeout="10s")
+        wait = float(os.environ.get("MESHFLIGHT_SCHEDULER_TIMEOUT", "10"))
+    except ValueError:
+        raise MeshflightError("MESHFLIGHT_SCHEDULER_TIMEOUT must be a number of seconds") from None
+    try:
+        client = Client(address, timeout=f"{wait}s")
     except (OSError, TimeoutError, ValueError) as e:
         raise MeshflightError(f"cannot connect to the Dask scheduler at {address!r}: {e}"[:300]) from None
     try:

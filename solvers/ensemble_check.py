@@ -89,7 +89,8 @@ def _outputs(d, m) -> tuple[list[tuple[str, int]], np.ndarray]:
 
 
 def _inputs(d, m, eng) -> list[tuple[str, int] | None]:
-    """(source signal, component) of every MJLS input, None for an input port (the co-simulation adds 0 there).
+    """(source signal, component) of every MJLS input; None for an input port (the co-simulation adds 0 there)
+    or the output of a constant block (w(k) − w(0) = 0).
 
     An input that replaces the output of a block other than a time source is refused.
     """
@@ -99,7 +100,8 @@ def _inputs(d, m, eng) -> list[tuple[str, int] | None]:
         ref, _, idx = name.partition("[")
         b, p = ref.split(".")
         blk = d.blocks[b]
-        if p in blk.inputs:
+        constant = not blk.inputs and not blk.n_cont and not blk.n_disc and not blk.compiled().time_varying
+        if p in blk.inputs or constant:      # an added disturbance, or a constant: no deviation from w(0)
             out.append(None)
             continue
         if not is_source(blk):

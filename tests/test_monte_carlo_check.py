@@ -159,3 +159,34 @@ def test_cli_analyze_monte_carlo(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "meshflight.cli", "analyze", PLATOON, "--monte-carlo", "0"],
                          capture_output=True, text=True, cwd=tmp_path)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_check_and_sweep_on_a_dask_cluster_give_the_local_numbers():
+    # item 7: --scheduler ADDRESS maps the ensemble's pieces and the loss sweep's pieces over the cluster
+    import contextlib
+    import io
+    distributed = pytest.importorskip("dask.distributed")
+    from meshflight.cli import main
+    ch5 = os.path.join(ROOT, "topologies", "thesis", "ch5_second_order.toml")
+    local = ec.monte_carlo_check(mf.load(PLATOON), 50, seed=2, t_final=10.0)
+    docs = []
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            remote = ec.monte_carlo_check(mf.load(PLATOON), 50, seed=2, t_final=10.0, executor=client)
+        for extra in ([], ["--scheduler", cluster.scheduler_address]):
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                assert main(["-q", "analyze", ch5, "--loss", "0:0.1:3", "--json"] + extra) == 0
+            docs.append(json.loads(buf.getvalue()))
+    assert remote["max_z_score"] == local["max_z_score"]
+    assert np.array_equal(remote["ensemble_mean"], local["ensemble_mean"])
+    assert docs[0]["mjls"] == docs[1]["mjls"] and len(docs[0]["mjls"]["hinf"]) == 3
+
+
+def test_unreachable_scheduler_is_one_error_line(tmp_path):
+    env = {**os.environ, "MESHFLIGHT_SCHEDULER_TIMEOUT": "1"}
+    out = subprocess.run([sys.executable, "-m", "meshflight.cli", "run", PLATOON, "--runs", "2", "--scheduler",
+                          "tcp://127.0.0.1:9"], capture_output=True, text=True, cwd=tmp_path, timeout=120, env=env)
+    assert out.returncode == 2 and "cannot connect to the Dask scheduler" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
