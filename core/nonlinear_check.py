@@ -82,6 +82,14 @@ def _diagram(topology, manoeuvre: str, a: float, nonlinear: bool, overrides: dic
     return d
 
 
+def with_loss(topology, overrides: dict | None) -> dict:
+    """The overrides with ``channel.p`` = :data:`LOSS` when the formation has a leader broadcast (and none is given)."""
+    ov = dict(overrides or {})
+    if load(topology, overrides=ov).channels:
+        ov.setdefault("channel.p", LOSS)
+    return ov
+
+
 def _followers(d) -> list[str]:
     return [f["spacing_error"] for f in d.formation.followers]
 
@@ -125,11 +133,8 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
         prediction, None if none on the grid), the nominal runs (``runs``) and the trims' residuals.
         ``rms=False`` leaves out the MJLS RMS envelope (its second moments cost seconds).
     """
-    ov = dict(overrides or {})
-    ov.setdefault("channel.p", LOSS)
+    ov = with_loss(topology, overrides)
     base = _diagram(topology, manoeuvre, 1.0, True, ov)
-    if not base.channels:
-        ov.pop("channel.p")
     refs = _followers(base)
     steps = int(round(T_FINAL / base.sample_time))
     # linear predictions at a = 1 (they scale with a)

@@ -14,6 +14,7 @@ import sys
 import numpy as np
 
 from meshflight import nonlinear_check as nc
+from meshflight.errors import AnalysisError
 from meshflight.report import Section
 from meshflight.solvers.linearize import linearize
 from meshflight.solvers.mjls import sms
@@ -87,8 +88,7 @@ def turn_mjls(topology, overrides: dict, yaw_rate: float = nc.TURN_RATE) -> dict
     out = {}
     for label, o, kw in (("hover", {}, {}),
                          ("turn", {"vehicle.frame_center": [0.0, nc.TURN_RADIUS]}, {"yaw_rate": yaw_rate})):
-        ov = dict(overrides, **o, **{"vehicle.type": "YamahaR50Nonlinear"})
-        ov.setdefault("channel.p", nc.LOSS)
+        ov = dict(nc.with_loss(topology, overrides), **o, **{"vehicle.type": "YamahaR50Nonlinear"})
         d = load(topology, overrides=ov)
         t = trim(d, "turn" if kw else "hover", **kw)
         # w replaces the leader's reference: the radius is the formation's, not the pole 0.01 of F_c(s)
@@ -121,6 +121,11 @@ def nonlinear_sections(topology, overrides=None, outdir: str | None = None, ampl
     ov = parse_overrides(overrides) if isinstance(overrides, (list, tuple)) else dict(overrides or {})
     ov = {k: v for k, v in ov.items() if k != "vehicle.type"}
     amps = tuple(amplitudes or nc.AMPLITUDES)
+    d = load(topology, overrides=ov)
+    if d.formation.pattern not in ("uav_mesh_leader", "uav_mesh_predecessor"):
+        raise AnalysisError("--nonlinear-check needs a formation of R-50 helicopters (pattern uav_mesh_leader or "
+                            f"uav_mesh_predecessor), not {d.formation.pattern or 'an explicit diagram'!r}",
+                            file=d.source)
     checks = {}
     for man in nc.MANOEUVRES:
         if progress:

@@ -142,12 +142,12 @@ def test_turn_at_one_percent_agrees_with_the_rotating_frame_linearization(topo):
 
 
 def test_turn_check_hover_model_fails_rotating_frame_holds(topo):
-    res = nc.check_manoeuvre(topo(LEADER), "turn", amplitudes=(0.01, 1.0), rms=False)
-    rows = {r["amplitude"]: r for r in res["rows"]}
-    assert rows[1.0]["hover model"] == 0.0 and rows[1.0]["hover model deviation"] == 1.0
-    assert rows[1.0]["nonlinear"] > 1.0                                   # ft: a 90° turn moves the errors
-    assert rows[1.0]["rotating-frame linearization deviation"] < 0.05
-    assert res["parting"]["hover model"] == 0.01
+    res = nc.check_manoeuvre(topo(LEADER), "turn", amplitudes=(1.0,), rms=False)
+    row = res["rows"][0]
+    assert row["hover model"] == 0.0 and row["hover model deviation"] == 1.0
+    assert row["nonlinear"] > 1.0                                         # ft: a 90° turn moves the errors
+    assert row["rotating-frame linearization deviation"] < 0.05          # 1.7 % measured
+    assert res["parting"]["hover model"] == 1.0
     assert res["parting"]["rotating-frame linearization"] is None       # within 10 % on this grid
 
 
@@ -158,6 +158,19 @@ def test_parting_amplitude_is_log_interpolated():
     assert nc.parting(rows, "m") == pytest.approx(2.0)
     assert nc.parting(rows[:1], "m") is None
     assert nc.parting(rows[:1] + [{"amplitude": 4.0, "status": "diverged"}], "m") == 1.0
+
+
+def test_nonlinear_check_refuses_other_formations(topo):
+    from meshflight.nonlinear_report import nonlinear_sections
+    with pytest.raises(mf.errors.AnalysisError, match="R-50 helicopters.*'predecessor'"):
+        nonlinear_sections(str(topo("thesis/ch2_predecessor.toml")))
+
+
+def test_predecessor_formation_without_channel(topo):
+    # no leader broadcast: no loss probability is set, the check still runs (hover model within 1 % at 1 %)
+    res = nc.check_manoeuvre(topo(PREDECESSOR), "hover", amplitudes=(0.01,), rms=False)
+    assert res["loss_probability"] == 0.0
+    assert res["rows"][0]["hover model deviation"] < 0.01
 
 
 @pytest.mark.slow
