@@ -5,6 +5,8 @@ Shared by the linearizer (:mod:`.linearize`) and the moment-form extraction
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from meshflight.components.errors import AnalysisError
@@ -52,13 +54,36 @@ def _check_op(d, op) -> dict:
     return out
 
 
-def block_model(diagram, b, th: int, op=None) -> tuple[dict, str, dict | None]:
-    """Linear model of one block at mode ``th``: (matrices, Jacobian method, operating point used)."""
+def flag_inputs(diagram, b, u, modes: dict[str, int] | None):
+    """``u`` with every input fed by a channel's ``received`` output set to that channel's flag in ``modes``.
+
+    A controller that switches on the flag (policy ``flag``) is bilinear in
+    it; its Jacobian in a mode must be taken at that mode's flag, not at the
+    operating point's (which is one mode's).  Without this the lost modes
+    of a ``flag`` formation linearized exactly like ``hold``.
+    """
+    if not modes:
+        return u
+    out, k = None, 0
+    for name, port in b.inputs.items():
+        src = diagram.connections.get((b.name, name))
+        if src is not None and src[1] == "received" and src[0] in modes:
+            out = np.array(u, dtype=float, copy=True) if out is None else out
+            out[k:k + port.size] = float(diagram.blocks[src[0]].received(modes[src[0]]))
+        k += port.size
+    return u if out is None else out
+
+
+def block_model(diagram, b, th: int, op=None, modes=None) -> tuple[dict, str, dict | None]:
+    """Linear model of one block at mode ``th``: (matrices, Jacobian method, operating point used).
+
+    ``modes`` (channel name → mode) sets the inputs read from channels' flags (:func:`flag_inputs`).
+    """
     if hasattr(b, "linearize_block"):
         if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
             op = {**_operating_point(diagram), **(op or {})}
         xc, xd, u = op[b.name]
-        m = b.linearize_block(xc, xd, u, th)
+        m = b.linearize_block(xc, xd, flag_inputs(diagram, b, u, modes), th)
         return m, m.get("method", "central"), op
     cb = b.compiled()
     if cb.is_affine:
@@ -66,7 +91,7 @@ def block_model(diagram, b, th: int, op=None) -> tuple[dict, str, dict | None]:
     if op is None or b.name not in op:
         op = {**_operating_point(diagram), **(op or {})}
     xc, xd, u = op[b.name]
-    J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, u, th)]
+    J = [np.array(M, float) for M in cb.jac_fn(0.0, xc, xd, flag_inputs(diagram, b, u, modes), th)]
     return (dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8]),
             "exact", op)
 
@@ -84,7 +109,7 @@ def block_models(diagram, modes: dict[str, int], op=None) -> tuple[dict, list[st
     """
     mats, methods = {}, set()
     for b in diagram.blocks.values():
-        mats[b.name], method, op = block_model(diagram, b, block_mode(b, modes), op)
+        mats[b.name], method, op = block_model(diagram, b, block_mode(b, modes), op, modes)
         methods.add(method)
     return mats, sorted(methods)
 
@@ -118,3 +143,35 @@ def unobservable_subspace(As, Cs, tol: float = 1e-9) -> np.ndarray:
             break
         V = np.linalg.qr(V @ W)[0] if W.shape[1] else np.zeros((n, 0))
     return V
+
+
+def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Orthonormal basis of the observable subspace span{Cᵀ, AᵀCᵀ, (Aᵀ)²Cᵀ, …} by block Krylov.
+
+    Each new block AᵀQ_new is orthogonalized twice against the basis (classical Gram–Schmidt with
+    re-orthogonalization) and its directions kept above ``tol`` × the scale (QR with column norms),
+    so the cost is a few products with A per step — O(n² · dim) instead of one SVD of the
+    stacked observability conditions per step.  The unobservable subspace is its orthogonal
+    complement.
+    """
+    n = A.shape[0]
+    if n == 0 or C.shape[0] == 0:
+        return np.zeros((n, 0))
+    scale = max(1.0, float(np.abs(A).max()), float(np.abs(C).max()))
+    import scipy.sparse as sp
+    At = sp.csr_matrix(A.T) if np.count_nonzero(A) < 0.2 * A.size else A.T
+
+    def new_directions(X, Q):
+        for _ in range(2):
+            if Q.shape[1]:
+                X = X - Q @ (Q.T @ X)
+        if X.shape[1] == 0:
+            return X
+        U, s, _ = np.linalg.svd(X, full_matrices=False)
+        return U[:, s > tol * scale * max(1.0, math.sqrt(n))]
+    Q = new_directions(C.T.astype(float), np.zeros((n, 0)))
+    block = Q
+    while block.shape[1] and Q.shape[1] < n:
+        block = new_directions(np.asarray(At @ block), Q)
+        Q = np.hstack([Q, block])
+    return Q

@@ -29,7 +29,7 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
-from ._block_models import block_model, unobservable_subspace
+from ._block_models import block_mode, block_model, observable_basis, unobservable_subspace
 from .mjls_links import IndependentLinksMJLS, LinkTerm, Provenance
 
 #: relative tolerance of the check against the full closed loop
@@ -54,18 +54,22 @@ def _readers(d, chans) -> dict[str, list]:
     for b in d.blocks.values():
         if b.mode_of and b.mode_of in out and b not in out[b.mode_of]:
             out[b.mode_of].append(b)
+    for (db, _), (sb, sp) in d.connections.items():      # controllers switching on a channel's flag
+        if sp == "received" and sb in out and d.blocks[db] not in out[sb]:
+            out[sb].append(d.blocks[db])
     return out
 
 
-def _compress(L, R, tol=1e-13):
-    """Same product L R with the inner dimension cut to its numerical rank."""
-    if L.shape[1] == 0:
-        return L, R
-    QL, RL = np.linalg.qr(L)
-    core = RL @ R
-    U, s, Vt = np.linalg.svd(core, full_matrices=False)
-    keep = s > tol * max(s[0] if s.size else 0.0, 1e-300)
-    return QL @ (U[:, keep] * s[keep]), Vt[keep]
+def _compress(L, R):
+    """Same product L R without the inner directions that vanish exactly (a zero column of L or row of R).
+
+    A link's terms are the few scalars its channel carries (8 for a UAV
+    broadcast, 2 for a held platoon packet), so no numerical rank cut is
+    needed; exact zeros (the ``received`` flag's output, a lost component
+    that nothing reads) are dropped.
+    """
+    keep = np.any(L != 0, axis=0) & np.any(R != 0, axis=1)
+    return np.ascontiguousarray(L[:, keep]), np.ascontiguousarray(R[keep])
 
 
 def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
@@ -87,7 +91,8 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
     for c in chans:
         Ls, Rs = [], []
         for b in readers[c.name]:
-            m1 = block_model(d, b, 1, op)[0]
+            on = {**lost, c.name: 1}
+            m1 = block_model(d, b, block_mode(b, on), op, on)[0]
             delta = {k: np.asarray(m1[k], float) - np.asarray(mats0[b.name][k], float) for k in m1}
             if any(np.any(delta[k]) for k in _DYN_KEYS if k in delta):
                 raise NotAffine(f"block {b.name!r} has continuous dynamics that depend on link {c.name!r}",
@@ -152,7 +157,8 @@ def _check(mf: IndependentLinksMJLS, chans, keep_idx, nw, model, seed=0):
         rand[:2] = 1
     one = np.zeros(k, int)
     one[k // 2] = 1
-    for theta in (np.ones(k, int), one, rand):
+    # every flag vector costs one closed-loop evaluation: the single-link check only for few links
+    for theta in ((np.ones(k, int), one, rand) if k <= 8 else (np.ones(k, int), rand)):
         A, B, C, D, _, _ = model({c.name: int(t) for c, t in zip(chans, theta)}, (), None)
         want = [A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw], C[:, keep_idx], D[:, :nw]]
         got = mf.at(theta)
@@ -185,13 +191,14 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
     if (len(terms) + 1) * n <= DENSE_REDUCTION_ROWS:
         As = [mf.A0] + [mf.A0 + Lx @ Rx for Lx, Rx, _ in terms]
         Cs = [mf.C0] + [mf.C0 + Lz @ Rx for _, Rx, Lz in terms]
+        V = unobservable_subspace(As, Cs)
+        if not V.shape[1]:
+            return mf
+        Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
     else:
-        As = [mf.A0]
-        Cs = [np.vstack([mf.C0] + [Rx for _, Rx, _ in terms])]
-    V = unobservable_subspace(As, Cs)
-    if not V.shape[1]:
-        return mf
-    Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
+        Q = observable_basis(mf.A0, np.vstack([mf.C0] + [Rx for _, Rx, _ in terms]))
+        if Q.shape[1] == n:
+            return mf
     links = [LinkTerm(t.name, t.p, np.vstack([Q.T @ t.L[:n], t.L[n:]]), np.hstack([t.R[:, :n] @ Q, t.R[:, n:]]))
              for t in mf.links]
     pv = mf.provenance

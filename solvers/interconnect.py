@@ -140,9 +140,21 @@ def solve_outputs(D: sp.spmatrix, M: sp.spmatrix, rhs: np.ndarray | sp.spmatrix)
     K = (sp.identity(n, format="csc") - (D @ M).tocsc())
     if n == 0:
         return np.zeros((0, rhs.shape[1]))
-    rhs = rhs.toarray() if sp.issparse(rhs) else np.asarray(rhs)
     if rhs.shape[1] == 0:
         return np.zeros((n, 0))
+    # (I − DM)⁻¹ = Σ_k (DM)^k, a finite sum (DM is nilpotent: its powers follow chains of direct
+    # feedthrough): sparse products keep a sparse right-hand side sparse, where a sparse LU with a
+    # dense right-hand side of thousands of columns cost 80 s on a 10×10 UAV mesh.
+    DM = (D @ M).tocsr()
+    if sp.issparse(rhs) and DM.nnz:
+        y = term = sp.csr_matrix(rhs)
+        for _ in range(n):
+            term = DM @ term
+            term.eliminate_zeros()
+            if term.nnz == 0:
+                return y.toarray()
+            y = y + term
+    rhs = rhs.toarray() if sp.issparse(rhs) else np.asarray(rhs)
     lu = spla.splu(K)
     return lu.solve(rhs)
 

@@ -39,7 +39,7 @@ from ._block_models import (_check_op, _operating_point, block_mode, block_model
                             block_models, unobservable_subspace)
 from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
-from .interconnect import foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
+from .interconnect import EXACT_STATE_LIMIT, foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
 
 
 @dataclass
@@ -103,12 +103,15 @@ def _check_ref(diagram, ref: str, what: str) -> None:
                             file=diagram.source, block=b, port=p)
 
 
-def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None):
+def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None,
+                method: str = "auto", cache: dict | None = None):
     """Closed-loop matrices at one joint mode.
 
     ``added`` output refs get extra input columns after w that *add* to
     those outputs (the injections of the moment form); ``extras``, a dict,
     receives the block models, the layout and the input map U = [UX, Uw].
+    ``method`` is the co-simulation master's ("auto", "exact", "blockwise");
+    ``cache`` keeps matrix exponentials between calls of one linearization.
     """
     blocks = list(diagram.blocks.values())
     lay = layout(diagram, blocks)
@@ -172,59 +175,17 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
     B = np.zeros((n, nw))
     YX = np.hstack([Yx, Yd])        # all outputs at t_k as functions of [xc; xd]
     UX = np.hstack([Ux, Ud])
-    lti = [b for b in blocks if is_lti_continuous(b) and b.n_cont]
-    lti_names = {b.name for b in blocks if is_lti_continuous(b)}
-    if lti:
-        # the LTI continuous set as one system with held inputs (the co-simulation's exact method)
-        cset = [b for b in blocks if b.name in lti_names]
-        clay = layout(diagram, cset)
-        CS = stacked(cset, {b.name: mats[b.name] for b in cset}, clay)
-        CM, coutside = routing(diagram, clay)
-        # held columns: (a) outside signals, read from the full output solve; (b) w added into C-set inputs
-        rows, cols, held_rows = [], [], []
-        for r, src, c in coutside:
-            rows.append(r)
-            cols.append(len(held_rows))
-            held_rows.append(lay.port_y[src].start + c)
-        nh = len(held_rows)
-        N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(clay.n_u, nh))
-        # rows of E for C-set inputs; C-set outputs replaced by w (F), as in the full solve above
-        Ec = np.zeros((clay.n_u, nw))
-        Fc = np.zeros((clay.n_y, nw))
-        rep_c = np.zeros(clay.n_y, bool)
-        Ed, Fd = E.toarray(), F.toarray()
-        for b in cset:
-            Ec[clay.u[b.name]] = Ed[lay.u[b.name]]
-            Fc[clay.y[b.name]] = Fd[lay.y[b.name]]
-            rep_c[clay.y[b.name]] = replaced[lay.y[b.name]]
-        keep_c = sp.diags((~rep_c).astype(float))
-        Dc_, Cc_ = keep_c @ CS["D"], keep_c @ CS["Cc"]
-        HY = (Dc_ @ N).toarray()
-        CYx = solve_outputs(Dc_, CM, Cc_)
-        CYh = solve_outputs(Dc_, CM, HY)
-        CYw = solve_outputs(Dc_, CM, (Dc_ @ sp.csr_matrix(Ec)).toarray() + Fc)
-        BM = (CS["Bc"] @ CM).toarray()
-        Ac = CS["Acc"].toarray() + BM @ CYx
-        Bh = BM @ CYh + (CS["Bc"] @ N).toarray()
-        Bw = BM @ CYw + CS["Bc"].toarray() @ Ec
-        Phi, Gh, _, _ = foh_matrices(Ac, np.hstack([Bh, Bw]), np.zeros((Ac.shape[0], 0)), h)
-        Gh, Gw = Gh[:, :nh], Gh[:, nh:]
-        # map C-set states into the full state vector
-        idx = np.concatenate([np.arange(lay.xc[b.name].start, lay.xc[b.name].stop) for b in cset if b.n_cont])
-        cidx = np.concatenate([np.arange(clay.xc[b.name].start, clay.xc[b.name].stop) for b in cset if b.n_cont])
-        Phi_full = np.zeros((len(idx), n))
-        Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
-        H_X = YX[held_rows] if nh else np.zeros((0, n))
-        H_W = Yw[held_rows] if nh else np.zeros((0, nw))
-        A[idx] = Phi_full + Gh[cidx] @ H_X
-        B[idx] = Gh[cidx] @ H_W + Gw[cidx]
+    lti_names = _exact_set(blocks, method)
+    for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
+        if any(b.n_cont for b in cset):
+            _lti_rows(diagram, cset, lay, mats, (YX, Yw, E, F, replaced), h, A, B, cache)
     for b in blocks:
         if b.n_cont and b.name not in lti_names:
             m = mats[b.name]
             xs, us = lay.xc[b.name], lay.u[b.name]
             nb_d = b.n_disc
             Bin = np.hstack([m["Acd"], m["Bc"]])
-            Phi, G = foh_matrices(m["Acc"], Bin, np.zeros((b.n_cont, 0)), h)[:2]
+            Phi, G = _foh_cached(cache, np.asarray(m["Acc"], float), np.asarray(Bin, float), h)
             rows = np.arange(xs.start, xs.stop)
             A[rows] = 0
             A[np.ix_(rows, rows)] = Phi
@@ -239,6 +200,108 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
         A[rows] = np.hstack([Adc, Add]) + Bd @ UX
         B[rows] = Bd @ Uw
     return A, B, Cz, Dz, lay, methods
+
+
+
+def _exact_set(blocks, method: str) -> set[str]:
+    """The blocks advanced as one exact LTI set: the co-simulation master's choice (cosim._Engine)."""
+    lti = [b for b in blocks if is_lti_continuous(b)]
+    n_lti = sum(b.n_cont for b in lti)
+    if n_lti and (method == "exact" or (method == "auto" and n_lti <= EXACT_STATE_LIMIT)):
+        return {b.name for b in lti}
+    return set()
+
+
+def _components(diagram, cset) -> list[list]:
+    """The exact LTI set split into groups that no connection joins (advanced exactly, each alone).
+
+    exp of a block-diagonal matrix is block-diagonal, so this changes no
+    number; identical groups (the vehicles of a formation) share one
+    exponential through the cache.
+    """
+    names = {b.name for b in cset}
+    # only blocks that feed a continuous state of the set couple it (a spacing error that feeds only
+    # sampled controllers does not): walk the set's connections backwards from its continuous blocks
+    into: dict[str, set] = {}
+    for (db, _), (sb, _) in diagram.connections.items():
+        if db in names and sb in names:
+            into.setdefault(db, set()).add(sb)
+    feeding = {b.name for b in cset if b.n_cont}
+    stack = list(feeding)
+    while stack:
+        for src in into.get(stack.pop(), ()):
+            if src not in feeding:
+                feeding.add(src)
+                stack.append(src)
+    names = feeding
+    cset = [b for b in cset if b.name in names]
+    parent = {n: n for n in names}
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    for (db, _), (sb, _) in diagram.connections.items():
+        if db in names and sb in names:
+            parent[find(db)] = find(sb)
+    groups: dict[str, list] = {}
+    for b in cset:
+        groups.setdefault(find(b.name), []).append(b)
+    return list(groups.values())
+
+
+def _foh_cached(cache, A, Bin, h):
+    """foh_matrices(A, Bin, 0, h)[:2], once per distinct (A, Bin) within one linearization."""
+    key = (A.shape, Bin.shape, A.tobytes(), Bin.tobytes())
+    if cache is None or key not in cache:
+        val = foh_matrices(A, Bin, np.zeros((A.shape[0], 0)), h)[:2]
+        if cache is None:
+            return val
+        cache[key] = val
+    return cache[key]
+
+
+def _lti_rows(diagram, cset, lay, mats, full, h, A, B, cache):
+    """Rows of A, B for one group of the exact LTI set: one system with the outside signals held (ZOH)."""
+    YX, Yw, E, F, replaced = full
+    n, nw = A.shape[0], B.shape[1]
+    clay = layout(diagram, cset)
+    CS = stacked(cset, {b.name: mats[b.name] for b in cset}, clay)
+    CM, coutside = routing(diagram, clay)
+    # held columns: (a) outside signals, read from the full output solve; (b) w added into C-set inputs
+    rows, cols, held_rows = [], [], []
+    for r, src, c in coutside:
+        rows.append(r)
+        cols.append(len(held_rows))
+        held_rows.append(lay.port_y[src].start + c)
+    nh = len(held_rows)
+    N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(clay.n_u, nh))
+    # rows of E for C-set inputs; C-set outputs replaced by w (F), as in the full solve above
+    urows = np.concatenate([np.arange(lay.u[b.name].start, lay.u[b.name].stop) for b in cset]).astype(np.intp)
+    yrows = np.concatenate([np.arange(lay.y[b.name].start, lay.y[b.name].stop) for b in cset]).astype(np.intp)
+    Ec, Fc, rep_c = E[urows].toarray(), F[yrows].toarray(), replaced[yrows]
+    keep_c = sp.diags((~rep_c).astype(float))
+    Dc_, Cc_ = keep_c @ CS["D"], keep_c @ CS["Cc"]
+    HY = (Dc_ @ N).toarray()
+    CYx = solve_outputs(Dc_, CM, Cc_)
+    CYh = solve_outputs(Dc_, CM, HY)
+    CYw = solve_outputs(Dc_, CM, (Dc_ @ sp.csr_matrix(Ec)).toarray() + Fc)
+    BM = (CS["Bc"] @ CM).toarray()
+    Ac = CS["Acc"].toarray() + BM @ CYx
+    Bh = BM @ CYh + (CS["Bc"] @ N).toarray()
+    Bw = BM @ CYw + CS["Bc"].toarray() @ Ec
+    Phi, Gh = _foh_cached(cache, Ac, np.hstack([Bh, Bw]), h)
+    Gh, Gw = Gh[:, :nh], Gh[:, nh:]
+    # map C-set states into the full state vector
+    idx = np.concatenate([np.arange(lay.xc[b.name].start, lay.xc[b.name].stop) for b in cset if b.n_cont])
+    cidx = np.concatenate([np.arange(clay.xc[b.name].start, clay.xc[b.name].stop) for b in cset if b.n_cont])
+    Phi_full = np.zeros((len(idx), n))
+    Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
+    H_X = YX[held_rows] if nh else np.zeros((0, n))
+    H_W = Yw[held_rows] if nh else np.zeros((0, nw))
+    A[idx] = Phi_full + Gh[cidx] @ H_X
+    B[idx] = Gh[cidx] @ H_W + Gw[cidx]
 
 
 def joint_modes(diagram):
@@ -279,7 +342,7 @@ def _state_names(d, is_disc: bool) -> tuple[list[str], list[str]]:
 
 
 def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None,
-              prune: bool = True, reduce: bool = True, moment: bool | None = None):
+              prune: bool = True, reduce: bool = True, moment: bool | None = None, method: str = "auto"):
     """Linearize a diagram into a (one- or many-mode) :class:`~meshflight.solvers.mjls.MJLS`.
 
     Parameters
@@ -316,6 +379,13 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         enumerated modes; True: the moment form or an error; False: always
         enumerate.
 
+    method : {"auto", "exact", "blockwise"}
+        The co-simulation master's discretization, which the linearization
+        reproduces (:func:`~meshflight.solvers.cosim.simulate`): ``exact``
+        advances the LTI continuous blocks as one system, ``blockwise`` each
+        block alone with its inputs held; ``auto`` is exact up to
+        :data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states.
+
     Returns
     -------
     MJLS or IndependentLinksMJLS
@@ -325,6 +395,9 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     """
     from .mjls import MJLS
     d = diagram.build()
+    if method not in ("auto", "exact", "blockwise"):
+        raise AnalysisError(f"method must be 'auto', 'exact' or 'blockwise', got {method!r}"[:200], file=d.source)
+    cache: dict = {}
     if op is not None:
         op = _check_op(d, op)
     sig = _resolve(d, inputs, outputs)
@@ -338,7 +411,7 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     chans = d.channels
     if is_disc and independent_bernoulli(chans) and moment is not False:
         def model(modes, added, extras):
-            return _mode_model(d, sig, modes, True, op, added, extras)
+            return _mode_model(d, sig, modes, True, op, added, extras, method, cache)
         try:
             mf = moment_form(d, sig, chans, True, op, names, idx, model)
         except NotAffine as e:
@@ -352,7 +425,7 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     methods: set[str] = set()
     for tup in tuples:
         modes = {c.name: m for c, m in zip(chans, tup)}
-        A, B, C, D, lay, meth = _mode_model(d, sig, modes, is_disc, op)
+        A, B, C, D, lay, meth = _mode_model(d, sig, modes, is_disc, op, method=method, cache=cache)
         methods.update(meth)
         As.append(A[np.ix_(idx, idx)]); Bs.append(B[idx]); Cs.append(C[:, idx]); Ds.append(D)
     for M in As + Bs + Cs + Ds:

@@ -169,9 +169,11 @@ class IndependentLinksMJLS:
         if theta.size != self.n_links:
             raise AnalysisError(f"at(): θ has {theta.size} entries for {self.n_links} links")
         M = self._M0()
-        for t, th in zip(self._links, theta):
-            if th:
-                M += th * (t.L @ t.R)
+        on = [(t, th) for t, th in zip(self._links, theta) if th]
+        if on:      # one product M₀ + [L_i] diag(θ_i) [R_i] instead of k rank-r updates
+            L = np.hstack([t.L for t, _ in on])
+            R = np.vstack([th * t.R for t, th in on])
+            M += L @ R
         return self._split(M)
 
     def mean(self) -> tuple[np.ndarray, ...]:

@@ -302,7 +302,8 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         overrides = overrides or {}
         # in a patterned file, ``NAME.param`` may set a parameter of a block the pattern generates
         # (``--set ch_v3.p=0.5``): those keys wait until the pattern is expanded
-        later = ({k: v for k, v in overrides.items() if k.split(".")[0] not in doc and k.split(".")[0] not in TOP_KEYS}
+        later = ({k: v for k, v in overrides.items()
+                  if "." in k and k.split(".")[0] not in doc and k.split(".")[0] not in TOP_KEYS}
                  if "pattern" in doc else {})
         doc = apply_overrides(doc, {k: v for k, v in overrides.items() if k not in later}, source)
         check_values(doc, source, lines)
