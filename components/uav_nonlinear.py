@@ -6,7 +6,8 @@ earth-frame position and heading and writes gravity as −gθ, gφ (§6.2).
 :class:`YamahaR50Nonlinear` keeps every identified rotor/flapping and
 stability-derivative term of Eq 6.1 as it is and replaces the kinematics and
 gravity by those of a rigid body (NED axes, Euler angles in the order ψ, θ, φ;
-e.g. Stevens & Lewis, *Aircraft Control and Simulation*, Eqs 1.4-2 and 2.4-5):
+the standard flat-earth equations, e.g. Stevens & Lewis, *Aircraft Control and
+Simulation*, ch. 1):
 
 * translational equations in body axes with the Coriolis terms and gravity
   through the full rotation,

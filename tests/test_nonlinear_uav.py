@@ -55,7 +55,7 @@ def test_rigid_body_terms_against_closed_forms():
     R = Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
     assert np.abs(dx[11:14] - R @ uvw).max() <= 1e-12
     assert np.abs(np.array(rotation(phi, theta, psi), float) - R).max() <= 1e-12
-    # Euler-angle rates (Stevens & Lewis Eq 1.4-4)
+    # Euler-angle rates of the ZYX sequence (closed form)
     assert dx[4] == pytest.approx(p + np.tan(theta) * (q * np.sin(phi) + r * np.cos(phi)), abs=1e-12)
     assert dx[5] == pytest.approx(q * np.cos(phi) - r * np.sin(phi), abs=1e-12)
     assert dx[14] == pytest.approx((q * np.sin(phi) + r * np.cos(phi)) / np.cos(theta), abs=1e-12)
