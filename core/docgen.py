@@ -49,7 +49,23 @@ def update(path: str) -> bool:
     return False
 
 
-if __name__ == "__main__":
+def main(argv: list[str]) -> int:
+    """``python -m meshflight.docgen [FILE]``: FILE (default: the checkout's docs/topology.md) updated in place."""
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    target = sys.argv[1] if len(sys.argv) > 1 else os.path.join(here, "docs", "topology.md")
+    target = argv[0] if argv else os.path.join(here, "docs", "topology.md")
+    try:
+        with open(target, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as e:
+        sys.stderr.write(f"meshflight.docgen: error: {target}: {e.strerror or e} (installed from {here}, not a "
+                         "development checkout? give the Markdown file to update)\n")
+        return 2
+    if BEGIN not in text or END not in text:
+        sys.stderr.write(f"meshflight.docgen: error: {target}: no generated-reference markers ({BEGIN})\n")
+        return 2
     print(("updated " if update(target) else "up to date: ") + target)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

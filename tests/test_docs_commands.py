@@ -144,3 +144,13 @@ def test_matcher_accepts_rounding_and_refuses_drift():
     assert check_output("x 1\ny 2\nz 3\n", ["x 1", "...", "z 3"]) is None
     assert check_output("x 1\ny 2\n", ["y 2", "x 1"]) == "x 1"            # order matters
     assert _strip_comment("$ meshflight run T      # a note") == "$ meshflight run T"
+
+
+def test_docgen_refuses_a_file_without_markers_and_writes_nothing(tmp_path, capsys):
+    from meshflight import docgen
+    f = tmp_path / "notes.md"
+    f.write_text("no markers here\n")
+    assert docgen.main([str(f)]) == 2 and docgen.main([str(tmp_path / "missing.md")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "no generated-reference markers" in err[0] and "No such file" in err[1]
+    assert f.read_text() == "no markers here\n" and sorted(os.listdir(tmp_path)) == ["notes.md"]
