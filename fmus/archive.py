@@ -90,25 +90,33 @@ def read_member(path: str, member: str, limit: int | None = None) -> bytes:
 def parse_xml(data: bytes, file: str, member: str | None = None) -> ET.Element:
     """Parse an XML document with no DTD (hence no entities) and a bounded size.
 
+    ``member`` names the document inside the archive ``file``; without it the document is
+    ``file`` itself and the error carries its line (``file:line: …``).
+
     Raises
     ------
     FMUError
-        Naming the file (and archive member) and the line of a syntax error.
+        Naming the file (and archive member) and the line of the offending declaration or syntax error.
     """
     where = f"{member}: " if member else ""
+
+    def fail(msg: str, line):
+        if member is None and isinstance(line, int):
+            return FMUError(msg, file=file, line=line)
+        return FMUError(f"{where}line {line}: {msg}", file=file)
+
     if len(data) > MAX_XML_BYTES:
         raise FMUError(f"{where}the XML document is {len(data):,} bytes (limit {MAX_XML_BYTES:,})", file=file)
     m = _DTD.search(data)
     if m:
-        line = data[:m.start()].count(b"\n") + 1
-        raise FMUError(f"{where}line {line}: a DTD or entity declaration (<!{m.group(1).decode().upper()}) is not "
-                       "allowed: FMI and SSP documents have none, and entities can read files or expand "
-                       "without bound", file=file)
+        raise fail(f"a DTD or entity declaration (<!{m.group(1).decode().upper()}) is not allowed: FMI and SSP "
+                   "documents have none, and entities can read files or expand without bound",
+                   data[:m.start()].count(b"\n") + 1)
     try:
         return ET.fromstring(data)
     except ET.ParseError as e:
-        line = e.position[0] if getattr(e, "position", None) else "?"
-        raise FMUError(f"{where}line {line}: malformed XML ({str(e).split(':')[0]})", file=file) from None
+        raise fail(f"malformed XML ({str(e).split(':')[0]})",
+                   e.position[0] if getattr(e, "position", None) else "?") from None
 
 
 def _alive(pid: int) -> bool:

@@ -26,6 +26,8 @@ import zipfile
 
 from meshflight.components.errors import FMUError, MeshflightError
 
+from . import archive
+
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
 ANNOTATION = "org.meshflight.topology"
@@ -60,7 +62,9 @@ def _schema_validate(root_xml: bytes, source: str) -> None:
     import fmpy.ssp
     xsd = os.path.join(os.path.dirname(fmpy.ssp.__file__), "schema", "SystemStructureDescription.xsd")
     schema = etree.XMLSchema(file=xsd)
-    doc = etree.fromstring(root_xml)
+    # no DTD, bounded size, syntax errors with their line (of the .ssd itself, or of the archive's member)
+    archive.parse_xml(root_xml, source, None if source.lower().endswith(".ssd") else "SystemStructure.ssd")
+    doc = etree.fromstring(root_xml, etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False))
     if not schema.validate(doc):
         errs = "; ".join(f"line {e.line}: {e.message}" for e in list(schema.error_log)[:3])
         raise FMUError(f"SystemStructure.ssd does not validate against the SSP 1.0 schema: {errs}", file=source)
@@ -191,15 +195,16 @@ def _unpack(path: str) -> tuple[str, bytes]:
     with zipfile.ZipFile(path) as zf:
         if "SystemStructure.ssd" not in zf.namelist():
             raise FMUError("the archive has no SystemStructure.ssd", file=path)
+        infos = archive.check_zip(path)   # entries validated before anything is extracted
         if not os.path.isdir(target):
             tmp = tempfile.mkdtemp(dir=os.path.dirname(target) if os.path.isdir(os.path.dirname(target)) else None)
-            zf.extractall(tmp)
+            zf.extractall(tmp, members=infos)
             os.makedirs(os.path.dirname(target), exist_ok=True)
             try:
                 os.replace(tmp, target)
             except OSError:
                 shutil.rmtree(tmp, ignore_errors=True)
-        return target, zf.read("SystemStructure.ssd")
+    return target, archive.read_member(path, "SystemStructure.ssd")
 
 
 def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = None,
@@ -234,7 +239,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     coupling = str(overrides.pop("ssp.coupling", coupling or "direct"))
     base, text = _unpack(path)
     _schema_validate(text, path)
-    root = ET.fromstring(text)
+    root = archive.parse_xml(text, path, None if path.lower().endswith(".ssd") else "SystemStructure.ssd")
     system = root.find("ssd:System", NS)
     meta = {}
     for a in root.findall("ssd:Annotations/ssc:Annotation", NS):

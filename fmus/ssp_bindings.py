@@ -63,10 +63,13 @@ def _validate(el: ET.Element, xsd: str, what: str, ssp: str) -> None:
 
 
 def _parse_file(path: str, tag: str, what: str, ssp: str) -> ET.Element:
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as e:
-        raise FMUError(f"{what}: cannot parse {os.path.basename(path)}: {e}", file=ssp) from None
+    from . import archive
+    size = os.path.getsize(path)
+    if size > archive.MAX_XML_BYTES:
+        raise FMUError(f"{what}: {os.path.basename(path)} is {size:,} bytes (limit {archive.MAX_XML_BYTES:,})",
+                       file=ssp)
+    with open(path, "rb") as fh:
+        root = archive.parse_xml(fh.read(), ssp, f"{what}: {os.path.basename(path)}")
     if root.tag != tag:
         raise FMUError(f"{what}: {os.path.basename(path)} is not an {tag.split('}')[1]} document", file=ssp)
     return root

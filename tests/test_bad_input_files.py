@@ -41,7 +41,7 @@ CASES = {
     "F_runtime_divergence_partial_log.toml": ("run", ["non-finite", "t = "]),
     "fmu_bad_meshflight_json.toml": ("check", [":13:", "block 'v1'", "cannot load the FMU"]),
     "fmu_illegal_zip_entry.toml": ("check", [":10:", "block 'v1'", "illegal entry '/pwn_abs.txt'"]),
-    "xxe.ssd": ("check", [":6:", "Entity 'e' not defined"]),   # the external entity is never resolved
+    "xxe.ssd": ("check", [":2:", "a DTD or entity declaration"]),   # refused before parsing (fmus/archive.py)
 }
 XFAIL: dict[str, str] = {}
 NOT_BAD = {"good.toml", "B17_zero_state_mjls_analyze.toml", "README.md"}

@@ -246,7 +246,7 @@ def test_a_huge_file_is_refused_before_parsing(tmp_path, capsys):
 
 def test_billion_laughs_ssd_is_one_line(tmp_path, capsys):
     # nine levels of ten-fold entity expansion (10^9 "lol"s) in the component name of the XXE sample:
-    # libxml2 stops the amplification; that must reach the user as one line with the file and line
+    # refused before any parsing (no DTD allowed, fmus/archive.py): one line with the file and line
     xxe = os.path.join(os.path.dirname(__file__), "resources", "bad_inputs", "xxe.ssd")
     lol = ('<!DOCTYPE x [<!ENTITY a "lollollollollollollollollollol">'
            + "".join(f'<!ENTITY {chr(98 + i)} "' + f"&{chr(97 + i)};" * 10 + '">' for i in range(9)) + "]>")
@@ -254,5 +254,5 @@ def test_billion_laughs_ssd_is_one_line(tmp_path, capsys):
     path = tmp_path / "laughs.ssd"
     path.write_text(text.replace('name="&e;"', 'name="&j;"'))
     t0 = time.perf_counter()
-    one_line(capsys, main(["check", str(path)]), str(path), "cannot read this .ssd file")
+    one_line(capsys, main(["check", str(path)]), f"{path}:2:", "a DTD or entity declaration")
     assert time.perf_counter() - t0 < 10.0
