@@ -21,6 +21,7 @@ import math
 import os
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -73,7 +74,7 @@ def plot_propagation(diagram, filename: str) -> str:
     ws = np.logspace(-2, math.log10(30.0), 800)
     fig, ax = plt.subplots(figsize=(7, 4))
     for sampled, style in ((False, "-"), (True, "--")):
-        T = ua.complementary_sensitivity(diagram, sampled=sampled)
+        T = ua.sensed_complementary_sensitivity(diagram, sampled=sampled)
         w = ws[ws < 0.999 * T.nyquist]
         Tw = T(w)
         tag = "sampled 100 ms" if sampled else "continuous (Fig 6.5)"
@@ -141,6 +142,189 @@ def _peaks(r, vehicles=FIG_VEHICLES) -> dict:
             for v in vehicles}
 
 
+def _round4(x) -> float:
+    return round(float(x), 4)
+
+
+def _reporter(t_start: float, progress: bool):
+    """(renderer, say): the command's progress renderer if any, and the study's line printer."""
+    from meshflight.progress import current
+    shown = current()       # the command's renderer: kept lines, and a heartbeat through the silent sweep
+
+    def say(msg: str, stage: str | None = "uav study") -> None:
+        line = f"[uav study {time.perf_counter() - t_start:6.1f} s] {msg}"
+        if shown is not None:
+            if stage is not None:
+                shown(stage, 0, 0, msg.strip())
+            shown.message(line)
+        elif progress:
+            sys.stderr.write(line + "\n")
+            sys.stderr.flush()
+    return shown, say
+
+
+def _propagation_stage(policy: str, figure: str):
+    """Fig 6.5: T_o of predecessor following (continuous, sampled) and T_lp of the λ design."""
+    pred = load(path(PREDECESSOR))
+    prop = ua.mesh_propagation(pred)
+    prop_s = ua.mesh_propagation(pred, sampled=True)
+    lead = load(path(LEADER), overrides={"channel.policy": policy})
+    lam = float(lead.formation.info["lambda"])
+    tlp = ua.mesh_propagation(lead, follower="v_1_3")
+    plot_propagation(pred, figure)
+    return lead, lam, prop, prop_s, tlp
+
+
+def _lossy_stage(overrides: dict, seed: int, log: str, figure: str):
+    """The nine UAVs with random leader-packet losses, logged: (peaks, fraction of packets lost)."""
+    r_loss = simulate(load(path(LEADER), overrides=overrides), 30.0, seed=seed, log=log)
+    plot_lossy_run(r_loss, figure)
+    return _peaks(r_loss), float(1.0 - np.mean(r_loss.modes["leader_link"]))
+
+
+def _hinf_stage(lead, policy: str, quick: bool, points, say, shown, lap):
+    """The MJLS of Fig 6.8 and its H∞ curve (Fig 6.9): (m, refs, ps, tol, rows)."""
+    t0 = time.perf_counter()
+    say(f"extracting the MJLS of Fig 6.8 (policy {policy!r})")
+    m = linearize(lead)
+    lap("linearize", t0)
+    refs = None
+    if not quick:       # the 'X' marks; the quick run keeps the Riccati end points only
+        t0 = time.perf_counter()
+        say(f"single-mode H∞ norms at p = 0 and p = 1 (slycot AB13DD), {m.n_states} states")
+        refs = ua.reference_norms(m)
+        lap("reference_norms", t0)
+    ps = np.linspace(0.0, 1.0, points if points else (11 if quick else 51))
+    tol = 5e-3 if quick else 1e-3
+    t0 = time.perf_counter()
+    say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")
+
+    if shown is not None:       # the pieces run in worker processes: the stage is what the heartbeat shows
+        shown("H∞ sweep", 0, len(ps), "in worker processes")
+
+    def tick(k, n, row):
+        lo, hi = row.get("bracket", (float("nan"), float("nan")))
+        if shown is not None:
+            shown("H∞ sweep", k, n, f"p = {row['p']:.3f} done")
+        say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g} ({row['status']}, certified "
+            f"[{lo:.5g}, {hi:.5g}]), {row['tests']} tests, {row['seconds']:.1f} s", stage=None)
+    rows = ua.loss_curve(m, ps, tol=tol, workers=min(2, os.cpu_count() or 1), progress=tick)
+    lap("hinf_sweep", t0)
+    return m, refs, ps, tol, rows
+
+
+def _propagation_section(s) -> Section:
+    """The Fig 6.5 section: T_o peaks, continuous and sampled, and T_lp."""
+    P = _round4
+    lam, prop_s, prop, tlp = s.lam, s.prop_s, s.prop, s.tlp
+    return Section("Mesh stability of predecessor following (Fig 6.5)",
+            text=("T_o is the map from a predecessor's position p = [y x z ψ] to its follower's, from the "
+                  "linearized diagram (Eq 6.5 with Shim's controller, Eqs 6.3–6.4, and the R-50 of Eqs "
+                  "6.1–6.2 with the corrected A₁ row 2 and 11-row B₁). The thesis' Fig 6.5 is the "
+                  "continuous design model; the sampled loop (ZOH at 100 ms, z = e^{jωh}) amplifies "
+                  "more.\n\n"
+                  f"λ = {lam:g} < 1/‖T_o‖∞ = {prop['lambda_bound']:.3f} (§3.5), so T_lp = λT_o is below 1: "
+                  f"σ̄(T_lp) peak {tlp['sigma_peak']:.3f}."),
+            numbers={"σ̄(T_o) peak (thesis 2.27)": P(prop["sigma_peak"]),
+                     "ω at σ̄ peak, rad/s (thesis 2.44)": P(prop["sigma_omega"]),
+                     "ρ[T_o] peak (thesis 1.77)": P(prop["rho_peak"]),
+                     "ω at ρ peak, rad/s (thesis 1.15)": P(prop["rho_omega"]),
+                     "eigenvector (thesis [−0.08+0.32i; 0.94; 0.01−0.01i; 0])":
+                         "[" + "; ".join(f"{c[0]:+.2f}{c[1]:+.2f}i" for c in prop["rho_vector"]) + "]",
+                     "sampled loop: σ̄ peak": P(prop_s["sigma_peak"]),
+                     "sampled loop: ω at σ̄ peak, rad/s": P(prop_s["sigma_omega"]),
+                     "sampled loop: ρ peak": P(prop_s["rho_peak"]),
+                     "sampled loop: ω at ρ peak, rad/s": P(prop_s["rho_omega"]),
+                     "1/‖T_o‖∞": P(prop["lambda_bound"]),
+                     f"σ̄(T_lp) peak, λ = {lam:g}": P(tlp["sigma_peak"])},
+            units={f"σ̄(T_lp) peak, λ = {lam:g}": ("—", "T_lp = λ T_o with the leader's broadcast: below 1, "
+                                                       "errors shrink from level to level")},
+            figures=[("fig6_5_propagation.png", "σ̄(T_o(jω)) and ρ[T_o(jω)]: continuous (solid), sampled "
+                                                "100 ms (dashed)")],
+            key="propagation", data={"continuous": prop, "sampled": prop_s, "T_lp": tlp})
+
+
+def _time_section(s) -> Section:
+    """The Figs 6.6/6.7 section: peak x errors and δ_lon per vehicle."""
+    P = _round4
+    peaks = s.peaks
+    return Section("Time responses (Figs 6.6, 6.7)",
+            text=("The leader tracks a reference from rest to 3 ft/s in x (Fig 6.3). With predecessor "
+                  "following the x errors and δ_lon grow from (1,2) to (3,3); with λ = 0.4 and the leader's "
+                  "broadcast they shrink level by level. Same axes in both rows."),
+            tables=[("peak |x spacing error| (ft) and peak |δ_lon| (normalized stick input; the thesis "
+                     "gives δ no unit)", ["vehicle", "level",
+                     "predecessor: error", "predecessor: δ_lon", "λ = 0.4: error", "λ = 0.4: δ_lon"],
+                     [[f"({v.replace('_', ',')})", int(v[0]) + int(v[2]) - 2,
+                       P(peaks["predecessor"][v][0]), P(peaks["predecessor"][v][1]),
+                       P(peaks["leader_predecessor"][v][0]), P(peaks["leader_predecessor"][v][1])]
+                      for v in FIG_VEHICLES])],
+            figures=[("fig6_6_7_time_responses.png", "δ_lon, normalized stick input without unit (left), "
+                                                     "and x spacing errors in ft (right): "
+                                                     "predecessor following (top), λ = 0.4 (bottom)")],
+            key="time_responses", data={"peaks": peaks})
+
+
+def _lossy_section(s) -> Section:
+    """The lossy co-simulation section (policy flag, MCAP log)."""
+    P = _round4
+    peaks, loss, seed, lost_frac = s.peaks, s.loss, s.seed, s.lost_frac
+    return Section("Co-simulation with packet losses",
+            text=(f"The nine UAVs with the leader broadcast lost with probability {loss:g} (seed {seed}); a "
+                  "follower that misses the packet falls back to predecessor-only control with the full "
+                  "gain K (policy 'flag'). The run is logged to lossy_run.mcap.\n\n"
+                  "Why 'flag' here and 'zero' below: a follower in flight knows that a packet is missing, so "
+                  "the co-simulation uses what it would do. Policy 'zero' (y_c = θ y) reads the lost broadcast "
+                  "(leader position and velocity) as zero, a jump by the whole leader position that a real "
+                  "follower would never act on (at p = 0.2, seed 0, the peak x error of the four vehicles "
+                  "of Fig 6.6 is 11.8 ft with 'zero' against 1.65 ft with 'flag'). It is the model of thesis Chapters 4–5 and Fig 6.8, so the "
+                  "MJLS analysis uses it to reproduce Fig 6.9 (docs/uav.md, 'What a follower does with a "
+                  "lost packet')."),
+            numbers={"loss probability": loss, "fraction of packets lost": P(lost_frac),
+                     "peak x error (3,3), ft": P(peaks["lossy_flag"]["3_3"][0])},
+            figures=[("lossy_run.png", "x spacing errors and the leader-link mode (1 = received)")],
+            key="lossy_cosimulation")
+
+
+def _loss_section(s) -> Section:
+    """The Figs 6.8/6.9 section: the MJLS and its certified H∞ curve."""
+    P = _round4
+    m, policy, tol, refs, cross, rows = s.m, s.policy, s.tol, s.refs, s.cross, s.rows
+    g0, g1, ps, timings = s.g0, s.g1, s.ps, s.timings
+    return Section("Packet-loss analysis (Figs 6.8, 6.9)",
+            text=(f"The generalized plant of Fig 6.8 extracted with meshflight.linearize: a two-mode MJLS "
+                  f"with {m.n_states} states, w = the leader's velocity command through F_c(s) = 1/(s + 0.01) "
+                  f"(ZOH at 100 ms), z = every spacing error and every control effort "
+                  f"({m.n_outputs} outputs). Lost-packet policy '{policy}'"
+                  + (" (y_c = θ y: the thesis' model of a lost packet, which its Fig 6.9 crossover "
+                     "assumes; the co-simulation above uses 'flag', what a flying follower would do)"
+                     if policy == "zero" else "")
+                  + f". The curve is the Riccati "
+                  f"bisection of Appendix C (relative tolerance {tol:g})"
+                  + ("; the X marks are slycot's single-mode H∞ norms at p = 0 and p = 1." if refs else
+                     " (quick run: no slycot cross-check).")
+                  + ("\n\nEach γ is certified from above by matrices satisfying the strict Theorem 5.3 "
+                     "inequality (the 'certified upper' column). The lower end is certified by an explicit "
+                     "disturbance; for this formation the worst-case closed loop at the norm is within "
+                     "~1e-6 of marginal, so the disturbances found in the time budget prove only the "
+                     "'certified lower' column and such points are flagged 'numerical_trouble' (see "
+                     "docs/api.md).")
+                  + (f"\n\nAbove p ≈ {cross:.3f} the formation does worse than with no leader information "
+                     f"(thesis: about 0.50)." if cross is not None else
+                     "\n\nNo crossover with γ(1) was found on this grid.")),
+            numbers={"states": m.n_states, "γ(0), Riccati": P(g0),
+                     "γ(0), slycot": P(refs["p0"]) if refs else None,
+                     "γ(1), Riccati": P(g1), "γ(1), slycot": P(refs["p1"]) if refs else None,
+                     "γ(1)/γ(0)": P(g1 / g0), "crossover p (thesis ≈ 0.50)": P(cross) if cross else None,
+                     "sweep points": len(ps), "sweep time, s": timings["hinf_sweep"]},
+            tables=[("normalized H∞ performance",
+                     ["p", "γ", "γ/γ(0)", "certified lower", "certified upper", "status", "Riccati tests"],
+                     [[P(r["p"]), P(r["gamma"]), P(r["normalized"]), P(r["bracket"][0]), P(r["bracket"][1]),
+                       r["status"], r["tests"]] for r in rows])],
+            figures=[("fig6_9_loss.png", "normalized H∞ performance vs packet loss rate (Fig 6.9)")],
+            key="packet_loss", data={"rows": rows, "reference_norms": refs})
+
+
 def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy: str = "zero",
               loss: float = 0.2, seed: int = 0, points: int | None = None) -> dict:
     """Run the whole Chapter 6 study and write its report into ``outdir``.
@@ -176,18 +360,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
 
-    from meshflight.progress import current
-    shown = current()       # the command's renderer: kept lines, and a heartbeat through the silent sweep
-
-    def say(msg: str, stage: str | None = "uav study") -> None:
-        line = f"[uav study {time.perf_counter() - t_start:6.1f} s] {msg}"
-        if shown is not None:
-            if stage is not None:
-                shown(stage, 0, 0, msg.strip())
-            shown.message(line)
-        elif progress:
-            sys.stderr.write(line + "\n")
-            sys.stderr.flush()
+    shown, say = _reporter(t_start, progress)
 
     def lap(key: str, t0: float) -> None:
         timings[key] = round(time.perf_counter() - t0, 3)
@@ -198,13 +371,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     # 1. mesh stability (Fig 6.5)
     t0 = time.perf_counter()
     say("mesh stability of predecessor following (Fig 6.5)")
-    pred = load(path(PREDECESSOR))
-    prop = ua.mesh_propagation(pred)
-    prop_s = ua.mesh_propagation(pred, sampled=True)
-    lead = load(path(LEADER), overrides={"channel.policy": policy})
-    lam = float(lead.formation.info["lambda"])
-    tlp = ua.mesh_propagation(lead, follower="v_1_3")
-    plot_propagation(pred, fig("fig6_5_propagation.png"))
+    lead, lam, prop, prop_s, tlp = _propagation_stage(policy, fig("fig6_5_propagation.png"))
     lap("mesh_stability", t0)
 
     # 2. time responses (Figs 6.6, 6.7): an exact integrator for the reference, so the cruise is 3 ft/s
@@ -221,137 +388,23 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     # 3. the nine UAVs with random leader-packet losses (flag fallback), logged
     t0 = time.perf_counter()
     say(f"co-simulating the formation with leader packets lost at p = {loss:g} (MCAP log)")
-    lossy_d = load(path(LEADER), overrides=dict(cruise, **{"channel.p": loss, "channel.policy": "flag"}))
     log = fig("lossy_run.mcap")
-    r_loss = simulate(lossy_d, 30.0, seed=seed, log=log)
-    plot_lossy_run(r_loss, fig("lossy_run.png"))
-    lost_frac = float(1.0 - np.mean(r_loss.modes["leader_link"]))
-    peaks["lossy_flag"] = _peaks(r_loss)
+    peaks["lossy_flag"], lost_frac = _lossy_stage(dict(cruise, **{"channel.p": loss, "channel.policy": "flag"}),
+                                                  seed, log, fig("lossy_run.png"))
     lap("lossy_cosim", t0)
 
     # 4. the MJLS of Fig 6.8 and the sweep of Fig 6.9
-    t0 = time.perf_counter()
-    say(f"extracting the MJLS of Fig 6.8 (policy {policy!r})")
-    m = linearize(lead)
-    lap("linearize", t0)
-    refs = None
-    if not quick:       # the 'X' marks; the quick run keeps the Riccati end points only
-        t0 = time.perf_counter()
-        say(f"single-mode H∞ norms at p = 0 and p = 1 (slycot AB13DD), {m.n_states} states")
-        refs = ua.reference_norms(m)
-        lap("reference_norms", t0)
-    ps = np.linspace(0.0, 1.0, points if points else (11 if quick else 51))
-    tol = 5e-3 if quick else 1e-3
-    t0 = time.perf_counter()
-    say(f"H∞ sweep over {len(ps)} loss probabilities (Riccati, warm starts)")
-
-    if shown is not None:       # the pieces run in worker processes: the stage is what the heartbeat shows
-        shown("H∞ sweep", 0, len(ps), "in worker processes")
-
-    def tick(k, n, row):
-        lo, hi = row.get("bracket", (float("nan"), float("nan")))
-        if shown is not None:
-            shown("H∞ sweep", k, n, f"p = {row['p']:.3f} done")
-        say(f"  [{k}/{n}] p = {row['p']:.3f}: γ = {row['gamma']:.5g} ({row['status']}, certified "
-            f"[{lo:.5g}, {hi:.5g}]), {row['tests']} tests, {row['seconds']:.1f} s", stage=None)
-    rows = ua.loss_curve(m, ps, tol=tol, workers=min(2, os.cpu_count() or 1), progress=tick)
-    lap("hinf_sweep", t0)
+    m, refs, ps, tol, rows = _hinf_stage(lead, policy, quick, points, say, shown, lap)
     cross = ua.crossover(rows)
     plot_loss_curve(rows, fig("fig6_9_loss.png"), refs)
     g0, g1 = rows[0]["gamma"], rows[-1]["gamma"]
 
     # 5. the report
     say("writing the report")
-    P = lambda x: round(float(x), 4)
-    sections = [
-        Section("Mesh stability of predecessor following (Fig 6.5)",
-                text=("T_o is the map from a predecessor's position p = [y x z ψ] to its follower's, from the "
-                      "linearized diagram (Eq 6.5 with Shim's controller, Eqs 6.3–6.4, and the R-50 of Eqs "
-                      "6.1–6.2 with the corrected A₁ row 2 and 11-row B₁). The thesis' Fig 6.5 is the "
-                      "continuous design model; the sampled loop (ZOH at 100 ms, z = e^{jωh}) amplifies "
-                      "more.\n\n"
-                      f"λ = {lam:g} < 1/‖T_o‖∞ = {prop['lambda_bound']:.3f} (§3.5), so T_lp = λT_o is below 1: "
-                      f"σ̄(T_lp) peak {tlp['sigma_peak']:.3f}."),
-                numbers={"σ̄(T_o) peak (thesis 2.27)": P(prop["sigma_peak"]),
-                         "ω at σ̄ peak, rad/s (thesis 2.44)": P(prop["sigma_omega"]),
-                         "ρ[T_o] peak (thesis 1.77)": P(prop["rho_peak"]),
-                         "ω at ρ peak, rad/s (thesis 1.15)": P(prop["rho_omega"]),
-                         "eigenvector (thesis [−0.08+0.32i; 0.94; 0.01−0.01i; 0])":
-                             "[" + "; ".join(f"{c[0]:+.2f}{c[1]:+.2f}i" for c in prop["rho_vector"]) + "]",
-                         "sampled loop: σ̄ peak": P(prop_s["sigma_peak"]),
-                         "sampled loop: ω at σ̄ peak, rad/s": P(prop_s["sigma_omega"]),
-                         "sampled loop: ρ peak": P(prop_s["rho_peak"]),
-                         "sampled loop: ω at ρ peak, rad/s": P(prop_s["rho_omega"]),
-                         "1/‖T_o‖∞": P(prop["lambda_bound"]),
-                         f"σ̄(T_lp) peak, λ = {lam:g}": P(tlp["sigma_peak"])},
-                units={f"σ̄(T_lp) peak, λ = {lam:g}": ("—", "T_lp = λ T_o with the leader's broadcast: below 1, "
-                                                           "errors shrink from level to level")},
-                figures=[("fig6_5_propagation.png", "σ̄(T_o(jω)) and ρ[T_o(jω)]: continuous (solid), sampled "
-                                                    "100 ms (dashed)")],
-                key="propagation", data={"continuous": prop, "sampled": prop_s, "T_lp": tlp}),
-        Section("Time responses (Figs 6.6, 6.7)",
-                text=("The leader tracks a reference from rest to 3 ft/s in x (Fig 6.3). With predecessor "
-                      "following the x errors and δ_lon grow from (1,2) to (3,3); with λ = 0.4 and the leader's "
-                      "broadcast they shrink level by level. Same axes in both rows."),
-                tables=[("peak |x spacing error| (ft) and peak |δ_lon| (normalized stick input; the thesis "
-                         "gives δ no unit)", ["vehicle", "level",
-                         "predecessor: error", "predecessor: δ_lon", "λ = 0.4: error", "λ = 0.4: δ_lon"],
-                         [[f"({v.replace('_', ',')})", int(v[0]) + int(v[2]) - 2,
-                           P(peaks["predecessor"][v][0]), P(peaks["predecessor"][v][1]),
-                           P(peaks["leader_predecessor"][v][0]), P(peaks["leader_predecessor"][v][1])]
-                          for v in FIG_VEHICLES])],
-                figures=[("fig6_6_7_time_responses.png", "δ_lon, normalized stick input without unit (left), "
-                                                         "and x spacing errors in ft (right): "
-                                                         "predecessor following (top), λ = 0.4 (bottom)")],
-                key="time_responses", data={"peaks": peaks}),
-        Section("Co-simulation with packet losses",
-                text=(f"The nine UAVs with the leader broadcast lost with probability {loss:g} (seed {seed}); a "
-                      "follower that misses the packet falls back to predecessor-only control with the full "
-                      "gain K (policy 'flag'). The run is logged to lossy_run.mcap.\n\n"
-                      "Why 'flag' here and 'zero' below: a follower in flight knows that a packet is missing, so "
-                      "the co-simulation uses what it would do. Policy 'zero' (y_c = θ y) reads the lost broadcast "
-                      "(leader position and velocity) as zero, a jump by the whole leader position that a real "
-                      "follower would never act on (at p = 0.2, seed 0, the peak x error of the four vehicles "
-                      "of Fig 6.6 is 11.8 ft with 'zero' against 1.65 ft with 'flag'). It is the model of thesis Chapters 4–5 and Fig 6.8, so the "
-                      "MJLS analysis uses it to reproduce Fig 6.9 (docs/uav.md, 'What a follower does with a "
-                      "lost packet')."),
-                numbers={"loss probability": loss, "fraction of packets lost": P(lost_frac),
-                         "peak x error (3,3), ft": P(peaks["lossy_flag"]["3_3"][0])},
-                figures=[("lossy_run.png", "x spacing errors and the leader-link mode (1 = received)")],
-                key="lossy_cosimulation"),
-        Section("Packet-loss analysis (Figs 6.8, 6.9)",
-                text=(f"The generalized plant of Fig 6.8 extracted with meshflight.linearize: a two-mode MJLS "
-                      f"with {m.n_states} states, w = the leader's velocity command through F_c(s) = 1/(s + 0.01) "
-                      f"(ZOH at 100 ms), z = every spacing error and every control effort "
-                      f"({m.n_outputs} outputs). Lost-packet policy '{policy}'"
-                      + (" (y_c = θ y: the thesis' model of a lost packet, which its Fig 6.9 crossover "
-                         "assumes; the co-simulation above uses 'flag', what a flying follower would do)"
-                         if policy == "zero" else "")
-                      + f". The curve is the Riccati "
-                      f"bisection of Appendix C (relative tolerance {tol:g})"
-                      + ("; the X marks are slycot's single-mode H∞ norms at p = 0 and p = 1." if refs else
-                         " (quick run: no slycot cross-check).")
-                      + ("\n\nEach γ is certified from above by matrices satisfying the strict Theorem 5.3 "
-                         "inequality (the 'certified upper' column). The lower end is certified by an explicit "
-                         "disturbance; for this formation the worst-case closed loop at the norm is within "
-                         "~1e-6 of marginal, so the disturbances found in the time budget prove only the "
-                         "'certified lower' column and such points are flagged 'numerical_trouble' (see "
-                         "docs/api.md).")
-                      + (f"\n\nAbove p ≈ {cross:.3f} the formation does worse than with no leader information "
-                         f"(thesis: about 0.50)." if cross is not None else
-                         "\n\nNo crossover with γ(1) was found on this grid.")),
-                numbers={"states": m.n_states, "γ(0), Riccati": P(g0),
-                         "γ(0), slycot": P(refs["p0"]) if refs else None,
-                         "γ(1), Riccati": P(g1), "γ(1), slycot": P(refs["p1"]) if refs else None,
-                         "γ(1)/γ(0)": P(g1 / g0), "crossover p (thesis ≈ 0.50)": P(cross) if cross else None,
-                         "sweep points": len(ps), "sweep time, s": timings["hinf_sweep"]},
-                tables=[("normalized H∞ performance",
-                         ["p", "γ", "γ/γ(0)", "certified lower", "certified upper", "status", "Riccati tests"],
-                         [[P(r["p"]), P(r["gamma"]), P(r["normalized"]), P(r["bracket"][0]), P(r["bracket"][1]),
-                           r["status"], r["tests"]] for r in rows])],
-                figures=[("fig6_9_loss.png", "normalized H∞ performance vs packet loss rate (Fig 6.9)")],
-                key="packet_loss", data={"rows": rows, "reference_norms": refs}),
-    ]
+    st = SimpleNamespace(lam=lam, prop=prop, prop_s=prop_s, tlp=tlp, peaks=peaks, loss=loss, seed=seed,
+                         lost_frac=lost_frac, m=m, policy=policy, tol=tol, refs=refs, cross=cross, g0=g0, g1=g1,
+                         ps=ps, timings=timings, rows=rows)
+    sections = [_propagation_section(st), _time_section(st), _lossy_section(st), _loss_section(st)]
     from meshflight.graph_draw import graph_section
     sections.insert(0, graph_section(lead, outdir, title="The diagram (λ = 0.4 design, Eq 6.6)"))
     timings["total"] = round(time.perf_counter() - t_start, 3)

@@ -1,6 +1,6 @@
 """Analyses of the thesis' Chapter 6 on a linearized UAV formation diagram.
 
-* :func:`complementary_sensitivity` and :func:`mesh_propagation` — T_o of
+* :func:`sensed_complementary_sensitivity` and :func:`mesh_propagation` — T_o of
   §6.3 from the linearized diagram: the map from a predecessor's position
   p = [y x z ψ] to the follower's, and the peaks of σ̄(T_o) and ρ[T_o] of
   Fig 6.5 (mesh stability, §3.4–3.5: the design needs λ < 1/‖T_o‖∞).
@@ -76,9 +76,14 @@ class FrequencyResponse:
         return T if np.ndim(omega) else T[0]
 
 
-def complementary_sensitivity(diagram, follower: str = "v_1_2", ahead: str | None = None, *,
-                              sampled: bool = False, mode: str | int = "received") -> FrequencyResponse:
-    """T_o of §6.3 from the linearized diagram: predecessor position → follower position.
+def sensed_complementary_sensitivity(diagram, follower: str = "v_1_2", ahead: str | None = None, *,
+                                     sampled: bool = False, mode: str | int = "received") -> FrequencyResponse:
+    """T_o of §6.3 from the linearized diagram: predecessor position → follower position, through the sensor.
+
+    The UAV form: the follower senses its predecessor's state [p; ṗ], so T_o
+    is evaluated as G [I; sI] on a frequency grid.  For vehicles that read
+    positions directly (strings, the meshes of Chapter 3) the minimal
+    realization of T is :func:`meshflight.solvers.stability.complementary_sensitivity`.
 
     The predecessor's sensed signal ``AHEAD.measurement`` ([p; ṗ], §6.4) is
     replaced by an exogenous input and the follower's ``pose`` p taken as
@@ -109,7 +114,7 @@ def complementary_sensitivity(diagram, follower: str = "v_1_2", ahead: str | Non
     if ahead is None:
         f = next((f for f in d.formation.followers if f["name"] == follower), None)
         if f is None or not f.get("ahead"):
-            raise AnalysisError(f"complementary_sensitivity: {follower!r} is not a follower of the formation",
+            raise AnalysisError(f"sensed_complementary_sensitivity: {follower!r} is not a follower of the formation",
                                 file=d.source, block=follower)
         ahead = f["ahead"][0]
     m = linearize(d, inputs=[f"{ahead}.measurement"], outputs=[f"{follower}.pose"], discrete=sampled,
@@ -154,7 +159,7 @@ def mesh_propagation(diagram, follower: str = "v_1_2", ahead: str | None = None,
         as ``[[re, im], ...]``), ``lambda_bound`` = 1/σ̄ peak, ``dc_gain``
         σ̄(T_o(0)), ``sampled``, ``dt``, ``follower``, ``ahead``.
     """
-    T = complementary_sensitivity(diagram, follower, ahead, sampled=sampled)
+    T = sensed_complementary_sensitivity(diagram, follower, ahead, sampled=sampled)
     hi = min(omega_range[1], 0.999 * T.nyquist)
     sig = lambda w: np.linalg.svd(T(w), compute_uv=False)[:, 0]
     rho = lambda w: np.max(np.abs(np.linalg.eigvals(T(w))), axis=1)
