@@ -149,6 +149,11 @@ def nonlinear_sections(topology, overrides=None, outdir: str | None = None, ampl
     sec.numbers = {f"{man} parting amplitude ({k})": (v if v is not None else "none on the grid")
                    for man, c in checks.items() for k, v in c["parting"].items()}
     sec.numbers.update({f"{k} second-moment radius": v["radius"] for k, v in tm.items()})
+    sec.units = {k: ("× nominal", "smallest amplitude at which the prediction's peak |e| is 10 % off the rigid "
+                               "body's (log-interpolated on the grid)") for k in sec.numbers if "parting" in k}
+    sec.units.update({f"{k} second-moment radius": ("1", f"spectral radius of the second-moment operator of the "
+                                                     f"formation's MJLS at the {k} trim, p = {doc['loss_probability']:g}")
+                      for k in tm})
     if outdir:
         sec.figures = [(os.path.basename(plot_runs(checks, os.path.join(outdir, "nonlinear_runs.png"))),
                         "nominal manoeuvres (p = 0.2): rigid body (solid) against the hover model (dashed)"),
