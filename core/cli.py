@@ -222,7 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _load(args):
     from meshflight import load  # the face's load: SSP and FMU support registered
     from meshflight.topologies import parse_overrides
-    return load(args.topology, overrides=parse_overrides(args.set))
+    d = load(args.topology, overrides=parse_overrides(args.set))
+    if args.command in ("run", "analyze", "synthesize"):   # long commands: the heartbeat names them from here on
+        from meshflight.solvers.progress import active
+        shown = active()
+        if shown is not None:
+            shown(args.command, 0, 0, d.name)
+    return d
 
 
 def cmd_check(args) -> int:
