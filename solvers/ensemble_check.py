@@ -34,8 +34,8 @@ error (sample std / √R), corrected for the ensemble's skewness γ as Johnson
 Without it the second moments of the control signals (right-skewed: rare
 large kicks when packets return, skewness ≈ 4, kurtosis ≈ 23 at R = 1000)
 gave one-sided max |z| of 4.2–5.3 on a correct model (5-link platoon, 15
-seeds, all below the prediction); with it 3.2–4.2, as for the means.  Where the ensemble has no spread (every run equal,
-e.g. at k = 0 or while no loss can have acted yet), the standard error is 0 and
+seeds, all below the prediction); with it 3.4–4.2, as for the means.
+Where the ensemble has no spread (every run equal, e.g. at k = 0 or while no loss can have acted yet), the standard error is 0 and
 the point agrees when ensemble and prediction differ by at most
 1e-9 (1 + |prediction|) — then its z-score is 0 — and is reported as infinite otherwise.
 
