@@ -134,7 +134,17 @@ def uniform_bound(T_abs, SH_abs, T_norm: float | None = None,
 # -- design (§3.5) ---------------------------------------------------------------------------------
 @dataclass
 class LambdaDesign:
-    """Result of :func:`design_lambda`: λ, K_p = λK, K_l = (1−λ)K and the predicted ‖T_lp‖∞ = λ‖T_o‖∞."""
+    """Result of :func:`design_lambda`: λ, K_p = λK, K_l = (1−λ)K and the predicted ‖T_lp‖∞ = λ‖T_o‖∞.
+
+    Attributes
+    ----------
+    lam : float
+        λ of Eq 3.17.
+    Kp, Kl : control.TransferFunction
+        The predecessor and leader controllers λK and (1 − λ)K.
+    To_norm, Tlp_norm : float
+        ‖T_o‖∞ and the predicted ‖T_lp‖∞ = λ‖T_o‖∞.
+    """
 
     lam: float
     Kp: object

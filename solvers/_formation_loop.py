@@ -23,7 +23,17 @@ OMEGA = np.logspace(-2, 2, 1601)
 
 # -- the formation and its linearized loop -------------------------------------------------------------------------------------
 def nominal_mode(m) -> int:
-    """Index of the mode with every channel delivering (the lossless loop analysed here)."""
+    """Index of the mode with every channel delivering (the lossless loop analysed here).
+
+    Parameters
+    ----------
+    m : MJLS
+        A linearized diagram; its ``mode_labels`` name each channel's mode.
+
+    Returns
+    -------
+    int
+    """
     labels = getattr(m, "mode_labels", None) or ["nominal"]
     if len(labels) == 1:
         return 0

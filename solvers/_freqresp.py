@@ -52,6 +52,17 @@ def frequency_response(A, B, C, D, omega, dt: float = 0.0, chunk: int = 256) -> 
     vectorized over the grid — plus one step of iterative refinement, and
     G = (C Q) Y + D.  (No inverse is formed.)
 
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        State space.
+    omega : array_like
+        Frequencies (rad/s).
+    dt : float
+        0 for continuous time, else the sample time (z = e^{jω dt}).
+    chunk : int
+        Frequencies solved at once (memory).
+
     Returns
     -------
     ndarray, shape (len(omega), p, m), complex
@@ -85,6 +96,17 @@ def l1_norm(sys, rtol: float = 1e-6) -> float:
     max_i Σ_j ‖t_ij‖₁.  Continuous systems are integrated on a uniform grid
     fine against the fastest pole and long against the slowest (exact
     propagation e^{A dτ}, composite Simpson); discrete ones sum |t_k|.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Stable, continuous or discrete.
+    rtol : float
+        Relative accuracy of the integral.
+
+    Returns
+    -------
+    float
     """
     A, B, C, D = (np.atleast_2d(np.asarray(M, float)) for M in (sys.A, sys.B, sys.C, sys.D))
     n = A.shape[0]

@@ -168,7 +168,15 @@ class GeneralizedPlant:
 
 @dataclass(frozen=True)
 class MJLSControllerMatrices:
-    """Mode-dependent controller of Eq 5.10: lists A_c,i, B_c,i, C_c,i."""
+    """Mode-dependent controller of Eq 5.10: lists A_c,i, B_c,i, C_c,i.
+
+    Attributes
+    ----------
+    Ac, Bc, Cc : list of ndarray
+        One matrix per mode: x_c(k+1) = A_c,θ x_c + B_c,θ y, u = C_c,θ x_c.
+    dt : float
+        Sample time (s).
+    """
 
     Ac: list
     Bc: list

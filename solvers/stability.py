@@ -103,6 +103,10 @@ class Propagation:
         Minimal realization of T (see the module docstring).
     ratio_mismatch : float
         Largest relative difference between the level ratios (consistency check).
+    levels : dict
+        Followers by level (level → list of follower entries of the formation).
+    note : str
+        Why T is undefined, when it is.
     """
 
     kind: str
@@ -229,6 +233,15 @@ def _reaching(diagram, ref: str, cut: str) -> set[str]:
 
 def complementary_sensitivity(diagram):
     """Minimal state-space realization of T (T, T_lp or T_o) from the diagram (see module docstring).
+
+    The one definition of the complementary sensitivity for vehicles that read
+    positions; the UAV mesh, whose followers sense [p; ṗ], has
+    :func:`meshflight.solvers.uav_analysis.sensed_complementary_sensitivity`.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A string or mesh formation (e.g. from a pattern).
 
     Returns
     -------

@@ -44,6 +44,29 @@ class SynthesisResult:
     controller of the form Eq 5.10 stabilizes: certified by the γ → ∞ limit of
     Eq 5.13) or "numerical_trouble" (the solvers could not decide, or the
     check failed; ``message`` says which).
+
+    Attributes
+    ----------
+    gamma : float
+        Level of the rebuilt controller (inf if none).
+    controller : MJLSControllerMatrices or None
+    closed_loop_gamma : float
+        ‖closed loop‖∞ from :func:`~meshflight.solvers.mjls.hinf_norm` (NaN unless verified).
+    verified : bool
+    status : {"success", "infeasible", "numerical_trouble"}
+    gamma_lmi : float
+        The LMI optimum.
+    solver, solver_status, method : str
+        The SDP solver, its last status, and "minimize" or "bisection".
+    stabilizability_margins : tuple of float
+        (observer, state feedback) margins of :func:`_synthesis_lmi.stabilizability_margin`.
+    scaling : ndarray or None
+        The balancing T of the coordinates (warm start of a neighbour).
+    solves : int
+        SDPs solved.
+    wall_time : float
+        Seconds.
+    message : str
     """
 
     gamma: float
@@ -229,7 +252,20 @@ def _full_controller(plant, idx, Ac, Bc, Cc) -> MJLSControllerMatrices:
 
 @dataclass
 class LossSweep:
-    """Normalized H∞ curve γ(p)/γ(0) of §5.7 (Fig 5.3, Fig 5.5)."""
+    """Normalized H∞ curve γ(p)/γ(0) of §5.7 (Fig 5.3, Fig 5.5).
+
+    Attributes
+    ----------
+    p, gamma, normalized : ndarray
+        Loss probabilities, γ(p) (inf where not "success") and γ(p)/γ(0).
+    closed_loop_gamma : ndarray
+        The independent closed-loop norms.
+    verified : ndarray of bool
+    status : list of str
+    gamma_nominal : float
+        γ(0).
+    results : list of SynthesisResult
+    """
 
     p: np.ndarray
     gamma: np.ndarray
@@ -349,6 +385,28 @@ def critical_loss_probability(build_plant: Callable[[float], GeneralizedPlant], 
     Eq 5.13, see :func:`_synthesis_lmi.stabilizability_margin`), which is a
     well-posed SDP even at p*, unlike Eq 5.13 itself whose γ blows up there.
     ``lo`` must be feasible and ``hi`` infeasible; ``tol`` is absolute in p.
+
+    Parameters
+    ----------
+    build_plant : callable
+        ``build_plant(p)`` returns the :class:`GeneralizedPlant` at loss probability p.
+    lo, hi : float
+        A feasible and an infeasible loss probability.
+    tol : float
+        Absolute tolerance in p.
+    solver : str
+        cvxpy solver of the SDPs.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    AnalysisError
+        ``lo`` is infeasible or ``hi`` feasible.
+    SolverError
+        An SDP failed.
     """
     def margin(p):
         _, modes, probs = _active(build_plant(p))
