@@ -69,7 +69,7 @@ def run_command(d, args) -> int:
         print(json.dumps({"runs": e.runs, "seed": args.seed, "t_final": float(e.time[-1]), "steps": e.steps,
                           "batched": e.meta["batched"], "followers": rows, "received_fraction": received}))
         return 0
-    how = "batched" if e.meta["batched"] else "run by run"
+    how = {"sparse": "batched, sparse step", "generic": "batched, generic step"}.get(e.meta["path"], "run by run")
     print(f"{d.name}: {e.runs} runs ({how}) of {e.steps} steps to t = {e.time[-1]:g} s; "
           f"run r has seed run_seed({args.seed}, r)")
     for r in rows:

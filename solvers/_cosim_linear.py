@@ -99,16 +99,16 @@ class LinearStep:
         self.v[:self.n_x] = x
 
 
-def linear_step(eng, steps: int, runs: int | None = None) -> LinearStep | None:
+def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | None = _EXACT_STATES) -> LinearStep | None:
     """The step of an engine whose batches are all affine (in every mode) or tabulated sources, else None.
 
     ``eng`` is a :class:`~meshflight.solvers.cosim._Engine`, its sources tabulated for ``steps + 2``
-    instants, its exact LTI set (if any) at most ``_EXACT_STATES`` states.  ``runs``: step that many
+    instants, its exact LTI set (if any) at most ``exact_limit`` states (None: any).  ``runs``: step that many
     realizations at once (columns of ``v``); a diagram with channels is always stepped as columns
     (``runs`` = 1 when not given), one without channels and ``runs`` None as a vector, as before.
     """
     ex = eng.exact
-    if ex is not None and ex.n > _EXACT_STATES:
+    if ex is not None and exact_limit is not None and ex.n > exact_limit:
         return None
     if runs is None and eng.channels:
         runs = 1

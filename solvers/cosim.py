@@ -33,6 +33,7 @@ from meshflight.components.discretize import zoh_matrices
 from meshflight.components.errors import MeshflightError, SimulationError
 from meshflight.components.limits import limits
 
+from ._cosim_batch import step_generic
 from ._cosim_linear import linear_step
 from ._exact_lti import ExactLTI
 from .interconnect import EXACT_STATE_LIMIT, is_lti_continuous
@@ -518,19 +519,19 @@ def _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, pr
                               file=d.source)
     job = (d, t_final, record, method)
     if executor is not None:
-        from .sweep import map_jobs
+        from .executors import map_jobs
         pieces = [list(c) for c in np.array_split(np.array(seeds, dtype=object), min(runs, 64)) if len(c)]
         parts = map_jobs(_ensemble_piece, [job + (p,) for p in pieces], executor)
-        batched = all(p[3] for p in parts)
+        path = parts[0][3]
         parts = [p[:3] for p in parts]
     else:
-        seeds_, rec, modes, batched = _ensemble_piece(job + (seeds,), eng=eng, progress=progress)
+        seeds_, rec, modes, path = _ensemble_piece(job + (seeds,), eng=eng, progress=progress)
         parts = [(seeds_, rec, modes)]
     time = np.arange(steps + 1) * eng.h
     sizes = [eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names]
     meta = {"topology": d.source or d.name, "seed": seed if seed is None else int(seed), "base_seed": base,
             "runs": runs, "sample_time": eng.h, "t_final": steps * eng.h, "method": eng.method,
-            "batched": batched, "formation": _formation_dict(d)}
+            "batched": path != "run by run", "path": path, "formation": _formation_dict(d)}
     res = ens.assemble(time, parts, eng.record_names, sizes, [b.name for b in eng.channels],
                        {r: eng.units[r] for r in eng.record_names}, meta)
     if log:
@@ -549,14 +550,18 @@ def _ensemble_piece(job, eng=None, progress=None):
         g.tabulate(eng.h, steps + 2)
     out = ens.step_batched(eng, steps, seeds, progress)
     if out is not None:
-        return seeds, out[0], out[1], True
-    # the generic path: realization by realization, the same seeds and the same numbers
+        return seeds, out[0], out[1], "sparse"
+    theta = ens.draw_modes(eng, steps, seeds)
+    rec = step_generic(eng, steps, theta, lambda cb: _integrator(cb, eng.h))
+    if rec is not None:
+        return seeds, rec, theta, "generic"
+    # FMUs step themselves: realization by realization, the same seeds and the same numbers
     one = [simulate(d, t_final, seed=s, record=record, method=method) for s in seeds]
     rec = np.stack([np.column_stack([np.reshape(r.signals[n], (r.steps + 1, -1)) for n in eng.record_names])
                     if eng.record_names else np.zeros((r.steps + 1, 0)) for r in one], axis=2)
     modes = np.stack([np.column_stack([r.modes[b.name] for b in eng.channels]) if eng.channels
                       else np.zeros((steps + 1, 0)) for r in one], axis=2).astype(np.int8)
-    return seeds, rec, modes, False
+    return seeds, rec, modes, "run by run"
 
 
 def _mode_sequence(seq: Any, name: str, n_modes: int, source: str | None) -> np.ndarray:

@@ -10,10 +10,13 @@ batched step evaluates each run's column with the same sums in the same order,
 
 The modes do not depend on the state, so all R mode sequences are drawn
 before stepping; the states of the R runs are the columns of one matrix and
-each communication step is a few sparse products for all of them.  Diagrams
-the batched step cannot take (nonlinear blocks, FMUs, an exact LTI set of more
-than 200 states) run realization by realization, with the same seeds and the
-same results, and the result says so (``meta["batched"]``).
+each communication step is a few sparse products for all of them
+(``meta["path"] == "sparse"``).  Diagrams the sparse step cannot take
+(nonlinear blocks, an exact LTI set of more than 200 states) take the generic
+step with an ensemble axis, every batch of identical blocks R times as large
+(:mod:`._cosim_batch`, ``"generic"``; a run then equals its single run to
+rounding, not bit for bit); diagrams with FMUs run realization by realization
+(``"run by run"``, ``meta["batched"]`` False), with the same seeds and results.
 """
 from __future__ import annotations
 

@@ -162,7 +162,7 @@ def _probe(d, m, steps: int):
     eng = _Engine(d, None, "exact")
     for g in eng.groups:
         g.tabulate(eng.h, steps + 2)
-    plan = linear_step(eng, steps, runs=len(cols))
+    plan = linear_step(eng, steps, runs=len(cols), exact_limit=None)     # a few columns: any size is cheap
     if plan is None:
         raise AnalysisError("the Monte Carlo check needs an affine diagram (every block affine in every mode, "
                             "no FMU): only then is the MJLS exact", file=d.source)

@@ -78,20 +78,28 @@ def test_loss_rate_of_the_ensemble_is_the_channels(platoon):
     assert abs((th == 1).mean() - 0.8) < 4 * np.sqrt(0.8 * 0.2 / n)
 
 
-def test_generic_path_runs_realization_by_realization_with_the_same_numbers(platoon, monkeypatch):
-    # without the sparse step (as for FMUs or nonlinear blocks) the ensemble steps run by run; same seeds
+def test_generic_step_batches_the_runs_with_the_single_run_numbers(platoon, monkeypatch):
+    # without the sparse step (nonlinear blocks, a big exact LTI set) every batch of identical blocks takes
+    # an ensemble axis; the sums are grouped as in the single run but over larger matrices: equal to rounding
     import meshflight.solvers.cosim as cosim
     import meshflight.solvers.ensemble as ens
-    batched = mf.simulate(platoon, 2.0, seed=4, runs=3)
+    sparse = mf.simulate(platoon, 2.0, seed=4, runs=3)
     monkeypatch.setattr(ens, "linear_step", lambda *a, **k: None)
     monkeypatch.setattr(cosim, "linear_step", lambda *a, **k: None)
     e = mf.simulate(platoon, 2.0, seed=4, runs=3)
-    assert e.meta["batched"] is False
+    assert e.meta["path"] == "generic" and e.meta["batched"] is True
     for r in range(3):
-        _same(e.run(r), mf.simulate(platoon, 2.0, seed=run_seed(4, r)))
-    assert np.array_equal(e.modes, batched.modes)
-    # the per-batch evaluation and the sparse step differ by rounding only
-    np.testing.assert_allclose(e.records, batched.records, rtol=0, atol=1e-9)
+        one = mf.simulate(platoon, 2.0, seed=run_seed(4, r))          # the batch-by-batch single run
+        for n in one.names:
+            np.testing.assert_allclose(e.run(r)[n], one[n], rtol=1e-12, atol=1e-12)
+        assert all(np.array_equal(e.run(r).modes[c], one.modes[c]) for c in one.modes)
+    assert np.array_equal(e.modes, sparse.modes)
+    np.testing.assert_allclose(e.records, sparse.records, rtol=0, atol=1e-9)
+    # FMU batches step themselves: then run by run, bit for bit the single runs
+    monkeypatch.setattr(cosim, "step_generic", lambda *a, **k: None)
+    e = mf.simulate(platoon, 2.0, seed=4, runs=2)
+    assert e.meta["path"] == "run by run" and e.meta["batched"] is False
+    _same(e.run(1), mf.simulate(platoon, 2.0, seed=run_seed(4, 1)))
 
 
 def test_ensemble_log_holds_the_runs_and_the_statistics(platoon, tmp_path):
