@@ -47,7 +47,7 @@ def _run_piece(job) -> list:
     # In a worker: one BLAS thread for everything (AB13DD, the reduction, the
     # radius, the SDPs), as OMP_NUM_THREADS=1 would; the Riccati kernels already are.
     chunk, piece, context = job
-    from ._mjls_riccati import blas_threads
+    from ._blas import blas_threads
     with blas_threads(1):
         return chunk(piece, context, _ignore)
 

@@ -1,11 +1,11 @@
-"""blas_threads (solvers/_mjls_riccati.py) is safe when threads overlap (issue 12, item 8)."""
+"""blas_threads (solvers/_blas.py) is safe when threads overlap (issue 12, item 8)."""
 from __future__ import annotations
 
 import threading
 
 import pytest
 
-from meshflight.solvers import _mjls_riccati as ric
+from meshflight.solvers import _blas as ric
 
 
 @pytest.fixture
