@@ -381,6 +381,11 @@ class FmuBlock(Block):
         plus ``method`` (``"directional"`` or ``"central"``).
         """
         from .jacobian import linearize_discrete_fmu, linearize_fmu
+        if int(self.info.meta.get("n_modes", 1)) > 1:
+            raise FMUError(f"block {self.name!r}: the FMU is a channel with its own random mode process; it "
+                           "cannot be linearized as a black box (load the SSP archive with ssp.native=true, "
+                           "which rebuilds the channel natively, to analyze it)", file=self.info.path,
+                           block=self.name)
         if self.n_disc:
             return linearize_discrete_fmu(self, np.asarray(xc, float).reshape(-1), np.asarray(xd, float).reshape(-1),
                                           np.asarray(u, float).reshape(-1) if not isinstance(u, dict)

@@ -66,9 +66,10 @@ class BlockModel:
 
     def __post_init__(self):
         b = self.block
-        if getattr(b, "n_modes", 1) > 1:
-            raise FMUError(f"block {b.name!r} ({b.type_name}) has {b.n_modes} modes (a channel); "
-                           "channels cannot be exported as FMUs", block=b.name)
+        self.n_modes = int(getattr(b, "n_modes", 1))
+        if self.n_modes > 1 and not (hasattr(b, "received") and hasattr(b, "mode_transition")):
+            raise FMUError(f"block {b.name!r} ({b.type_name}) has {b.n_modes} modes but is not a lossy channel; "
+                           "only Bernoulli and Gilbert–Elliott channels export their mode process", block=b.name)
         if not (self.sample_time > 0 and np.isfinite(self.sample_time)):
             raise FMUError(f"export step must be a positive number, got {self.sample_time}", block=b.name)
         self.nx, self.nxd = b.n_cont, b.n_disc
@@ -91,21 +92,24 @@ class BlockModel:
                       and isinstance(b.params.get(p.name), float)]
         saved = dict(b.params)
         syms = {p.name: ca.SX.sym(p.name) for p in candidates}
+        # a channel's mode θ is the last casadi parameter; the C core draws it (mf_core.c, mf_draw)
+        theta = ca.SX.sym("theta") if self.n_modes > 1 else 0
         try:
             b.params.update(syms)
-            exprs = self._expressions(t, xc, xd, u)
+            exprs = self._expressions(t, xc, xd, u, theta)
         except Exception:  # noqa: BLE001 - a block may branch on a parameter's value: keep it numeric
             b.params.clear()
             b.params.update(saved)
             syms, candidates = {}, []
-            exprs = self._expressions(t, xc, xd, u)
+            exprs = self._expressions(t, xc, xd, u, theta)
         finally:
             b.params.clear()
             b.params.update(saved)
         dx, y, xn = exprs
         allx = ca.vertcat(dx, y, xn)
         self.params = [p for p in candidates if ca.depends_on(allx, syms[p.name])]
-        pvec = ca.vertcat(*[syms[p.name] for p in self.params]) if self.params else ca.SX(0, 1)
+        plist = [syms[p.name] for p in self.params] + ([theta] if self.n_modes > 1 else [])
+        pvec = ca.vertcat(*plist) if plist else ca.SX(0, 1)
         self.np_ = len(self.params)
         args, names = [t, xc, xd, uvec, pvec], ["t", "xc", "xd", "u", "p"]
         self.fn_out = ca.Function("mf_out", args, [ca.densify(y)], names, ["y"])
@@ -119,11 +123,10 @@ class BlockModel:
         self.dep_dx = np.array(ca.DM(ca.jacobian(dx, z).sparsity(), 1)).astype(bool).reshape(self.nx, self.nx + self.nu)
         cb = b.compiled()
         self.lti = bool(cb.is_affine and not cb.time_varying)
-        self.p0 = np.array([b.params[p.name] for p in self.params], float)
+        self.p0 = np.array([b.params[p.name] for p in self.params] + ([0.0] if self.n_modes > 1 else []), float)
 
-    def _expressions(self, t, xc, xd, u):
+    def _expressions(self, t, xc, xd, u, theta=0):
         b = self.block
-        theta = 0
         yd = b.output(t, xc, xd, u, theta)
         parts = []
         for n, p in b.outputs.items():
@@ -163,6 +166,12 @@ class BlockModel:
         self.vr_p = len(V)
         for p in self.params:
             add(p.name, "parameter", float(b.params[p.name]), p.unit, p.doc)
+        self.vr_theta = self.vr_seed = len(V)
+        if self.n_modes > 1:
+            # right after the parameters: the casadi functions read θ as their last parameter
+            add("theta", "mode", None, "1", f"channel mode (0 … {self.n_modes - 1}, drawn by the FMU each step)")
+            self.vr_seed = len(V)
+            add("seed", "parameter", 1.0, "1", "seed of the FMU's mode process (an integer)")
         self.vr_x = len(V)
         x0 = b.initial_continuous
         self.state_names = []
@@ -237,7 +246,9 @@ class BlockModel:
             "#ifndef MF_MODEL_H", "#define MF_MODEL_H",
             f'#define MF_GUID "{guid}"', f'#define MF_MODEL_ID "{model_id}"',
             f"#define MF_NX {self.nx}", f"#define MF_NXD {self.nxd}", f"#define MF_NU {self.nu}",
-            f"#define MF_NY {self.ny}", f"#define MF_NP {self.np_}", f"#define MF_NV {self.nv}",
+            f"#define MF_NY {self.ny}", f"#define MF_NP {self.np_ + (self.n_modes > 1)}", f"#define MF_NV {self.nv}",
+            f"#define MF_NMODES {self.n_modes}", f"#define MF_VR_THETA {self.vr_theta}",
+            f"#define MF_VR_SEED {self.vr_seed}",
             f"#define MF_NX_ALLOC {al(self.nx)}", f"#define MF_NXD_ALLOC {al(self.nxd)}",
             f"#define MF_NU_ALLOC {al(self.nu)}",
             f"#define MF_NJAC_ALLOC {al((self.nx + self.ny) * (self.nx + self.nu))}",
@@ -253,6 +264,10 @@ class BlockModel:
         text += arr("MF_GU", padded(self.Gu, self.nx, self.nu), al(self.nx) * al(self.nu))
         text += arr("MF_GD", padded(self.Gd, self.nx, self.nxd), al(self.nx) * al(self.nxd))
         text += arr("MF_G0", self.g0, al(self.nx))
+        P = np.asarray(self.block.mode_transition(), float) if self.n_modes > 1 else np.ones((1, 1))
+        pi0 = np.asarray(self.block.initial_mode_distribution(), float) if self.n_modes > 1 else np.ones(1)
+        text += arr("MF_PMODE", P, self.n_modes * self.n_modes)
+        text += arr("MF_PI0", pi0, self.n_modes)
         return text + "\n#endif\n"
 
     def write_casadi(self, directory: str) -> str:

@@ -87,7 +87,10 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     Parameters
     ----------
     block : Block
-        A native meshflight block (not a channel, not an :class:`~.block.FmuBlock`).
+        A native meshflight block (not an :class:`~.block.FmuBlock`).  A Bernoulli or Gilbert–Elliott
+        channel exports as co-simulation only, with its mode process inside: θ(0) drawn from the
+        initial distribution, θ(k+1) from row θ(k) of the transition matrix after every step, from a
+        generator seeded by the FMU parameter ``seed``; the mode is the variable ``theta``.
     path : str
         The ``.fmu`` file to write (directories are created).
     fmi_version : {3, 2}
@@ -119,6 +122,9 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     if getattr(block, "is_fmu", False):
         raise FMUError(f"block {block.name!r} is already an FMU ({block.params.get('path')})", block=block.name)
     model = BlockModel(block, float(sample_time))
+    if interface == "me" and model.n_modes > 1:
+        raise FMUError(f"block {block.name!r} ({block.type_name}) is a channel: its mode process steps once per "
+                       "communication step, so it exports as co-simulation only (--interface cs)", block=block.name)
     if interface == "me" and model.nxd:
         raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
                        "co-simulation (--interface cs)", block=block.name)
@@ -138,8 +144,8 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     meta = block_record(block)
     meta.update(fmi_version=fmi_version, interface=interface, sample_time=float(sample_time),
                 lti=model.lti, initial_parameters=model.initial_map, rk4_substeps=RK4_SUBSTEPS,
-                required_inputs=[n for n, p in block.inputs.items() if not p.optional])
-    with tempfile.TemporaryDirectory(prefix="meshflight-fmu-") as build:
+                required_inputs=[n for n, p in block.inputs.items() if not p.optional], n_modes=model.n_modes)
+    with tempfile.TemporaryDirectory(prefix="meshflight-build-") as build:
         with open(os.path.join(build, "mf_model.h"), "w") as fh:
             fh.write(model.model_header(guid, model_id, me, cs, RK4_SUBSTEPS))
         csrc = model.write_casadi(build)

@@ -24,6 +24,7 @@ _FMI3_VAR = {
     "state": dict(causality="local", variability="continuous", initial="exact"),
     "derivative": dict(causality="local", variability="continuous", initial="calculated"),
     "discrete": dict(causality="local", variability="discrete", initial="exact"),
+    "mode": dict(causality="local", variability="discrete", initial="calculated"),
 }
 
 

@@ -150,7 +150,7 @@ def export_ssp(diagram, path: str) -> str:
     Raises
     ------
     FMUError
-        If a block cannot be exported (a channel) or the SSD fails the schema.
+        If a block cannot be exported (an FmuBlock without co-simulation) or the SSD fails the schema.
     """
     from .export import cached_fmu
     d = diagram.build()

@@ -214,6 +214,7 @@ def test_unsupported_exports(vehicle, tmp_path):
         export_fmu(vehicle, str(tmp_path / "a.fmu"), interface="se")
     with pytest.raises(FMUError, match="discrete states"):
         export_fmu(DelayChannel("z", steps=2), str(tmp_path / "z.fmu"), interface="me")
-    with pytest.raises(FMUError, match="modes"):
-        export_fmu(BernoulliChannel("c", p=0.5) if "p" in {p.name for p in BernoulliChannel.parameters}
-                   else BernoulliChannel("c"), str(tmp_path / "c.fmu"))
+    # a channel exports as co-simulation only (its mode process steps per communication step;
+    # tests/test_fmi_channels.py tests the CS export)
+    with pytest.raises(FMUError, match="is a channel: .* co-simulation only"):
+        export_fmu(BernoulliChannel("c", p=0.5), str(tmp_path / "c.fmu"))

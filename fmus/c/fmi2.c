@@ -130,13 +130,14 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
 
 /* FMU state: the variable array (time, inputs, parameters, states…) and the two flags; the rest of
  * mf_core is scratch space recomputed by every call */
-typedef struct { double v[MF_NV]; int exact_steps, initialized; double last_time; } mf2_state;
+typedef struct { double v[MF_NV]; unsigned long long rng; int exact_steps, initialized; double last_time; } mf2_state;
 
 FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
     mf2 *s = (mf2 *)c;
     mf2_state *p = *st ? (mf2_state *)*st : (mf2_state *)malloc(sizeof(mf2_state));
     if (!p) return fmi2Error;
     memcpy(p->v, s->core.v, sizeof(p->v));
+    p->rng = s->core.rng;
     p->exact_steps = s->core.exact_steps;
     p->initialized = s->core.initialized;
     p->last_time = s->last_time;
@@ -148,6 +149,7 @@ FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
     const mf2_state *p = (const mf2_state *)st;
     if (!p) return fmi2Error;
     memcpy(s->core.v, p->v, sizeof(p->v));
+    s->core.rng = p->rng;
     s->core.exact_steps = p->exact_steps;
     s->core.initialized = p->initialized;
     s->last_time = p->last_time;

@@ -48,11 +48,34 @@ void mf_core_reset(mf_core *m) {
     m->initialized = 0;
 }
 
+/* a channel's mode process: θ(0) ~ MF_PI0, θ(k+1) ~ row θ(k) of MF_PMODE, from splitmix64 seeded by "seed" */
+static double mf_uniform(mf_core *m) {
+    unsigned long long z = (m->rng += 0x9E3779B97F4A7C15ULL);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+    z ^= z >> 31;
+    return (double)(z >> 11) * (1.0 / 9007199254740992.0);   /* 53 random bits in [0, 1) */
+}
+
+static double mf_draw(mf_core *m, const double *p) {
+    double r = mf_uniform(m), c = 0.0;
+    for (int k = 0; k < MF_NMODES - 1; k++) {
+        c += p[k];
+        if (r < c) return (double)k;
+    }
+    return (double)(MF_NMODES - 1);
+}
+
 void mf_core_exit_init(mf_core *m) {
     /* Φ and Γ were computed at export time for the export parameter values */
     m->exact_steps = MF_LTI;
     for (int i = 0; i < MF_NP; i++)
         if (m->v[MF_VR_P + i] != MF_START[MF_VR_P + i]) m->exact_steps = 0;
+    if (MF_NMODES > 1) {
+        double seed = m->v[MF_VR_SEED];
+        m->rng = (unsigned long long)(seed < 0 ? -seed : seed) * 0x2545F4914F6CDD1DULL + 1ULL;
+        m->v[MF_VR_THETA] = mf_draw(m, MF_PI0);
+    }
     m->initialized = 1;
 }
 
@@ -133,6 +156,7 @@ static int mf_substep(mf_core *m, double t, double dt, int exact) {
         }
     }
     if (MF_NXD > 0) memcpy(&m->v[MF_VR_XD], m->xd_next, sizeof(double) * MF_NXD);
+    if (MF_NMODES > 1) m->v[MF_VR_THETA] = mf_draw(m, &MF_PMODE[(int)m->v[MF_VR_THETA] * MF_NMODES]);
     return 0;
 }
 
@@ -160,7 +184,9 @@ int mf_core_valid_vr(unsigned int vr) { return vr < MF_NV; }
 int mf_core_settable(unsigned int vr, int initializing) {
     if (vr >= MF_VR_U && vr < MF_VR_U + MF_NU) return 1;                 /* inputs */
     if (!initializing) return 0;
+    if (MF_NMODES > 1 && vr == MF_VR_THETA) return 0;                     /* drawn, not set */
     if (vr >= MF_VR_P && vr < MF_VR_P + MF_NP) return 1;                 /* parameters */
+    if (MF_NMODES > 1 && vr == MF_VR_SEED) return 1;
     if (vr >= MF_VR_X && vr < MF_VR_X + MF_NX) return 1;                 /* state start values */
     if (vr >= MF_VR_XD && vr < MF_VR_XD + MF_NXD) return 1;
     return 0;

@@ -19,6 +19,7 @@ typedef struct {
     double **res;
     long long *iw;
     double *w;
+    unsigned long long rng;   /* state of a channel's mode process (splitmix64) */
     int exact_steps;   /* 1 while the parameters equal the export values (Φ, Γ valid) */
     int initialized;
     char name[256];
