@@ -11,7 +11,10 @@ of CVODES over a run) unless ``vehicle.integrator`` is given:
 ``straight``  a straight acceleration, rest to a·10 ft/s in x over 1–3 s;
 ``turn``      a coordinated 90° turn: the formation's frame turns at Ω(t), ramped to
               a·Ω₀ over 1–3 s with Ω₀ = (π/2)/28 s⁻¹ (90° at t = 30 s for a = 1), about a
-              centre 100 ft to the leader's right (15 ft/s... 5.6 ft/s for a = 1).
+              centre 100 ft to the leader's right (5.6 ft/s for a = 1);
+``earth_turn`` the same heading change in earth axes while flying north at a·3 ft/s: the
+              errors formed as Eqs 6.5–6.6 are written (earth axes), the leader's heading
+              reference turning at a·Ω₀.
 
 Predictions, each at the same amplitude a:
 
@@ -47,11 +50,16 @@ LOSS = 0.2
 TURN_RADIUS = 100.0                      # ft, centre of the turn to the leader's right
 TURN_RATE = (math.pi / 2) / 28.0         # rad/s: 90° by t = 30 s after the 1–3 s ramp
 MANOEUVRES = {
-    "hover": {"reference.times": [0.0, 1.0, 6.0], "reference.values": [0.0, 0.0, 3.0]},
-    "straight": {"reference.times": [0.0, 1.0, 3.0], "reference.values": [0.0, 0.0, 10.0]},
+    "hover": {"reference.times": [0.0, 1.0, 6.0], "reference.values": [0.0, 0.0, 3.0],
+              "reference.direction": [0.0, 1.0, 0.0, 0.0]},
+    "straight": {"reference.times": [0.0, 1.0, 3.0], "reference.values": [0.0, 0.0, 10.0],
+                 "reference.direction": [0.0, 1.0, 0.0, 0.0]},
     "turn": {},
+    # the same 90° of heading in earth axes, flying north at 3 ft/s: the errors of Eqs 6.5–6.6 as written
+    "earth_turn": {"reference.times": [0.0, 1.0, 3.0], "reference.values": [0.0, 0.0, 3.0],
+                   "reference.direction": [0.0, 1.0, 0.0, TURN_RATE / 3.0]},
 }
-AMPLITUDES = (0.01, 0.3, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
+AMPLITUDES = (0.01, 0.3, 0.6, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0)
 PARTING = 0.10
 
 
@@ -70,6 +78,7 @@ def _diagram(topology, manoeuvre: str, a: float, nonlinear: bool, overrides: dic
         spec = MANOEUVRES[manoeuvre]
         o["reference.times"] = spec["reference.times"]
         o["reference.values"] = [v * a for v in spec["reference.values"]]
+        o["reference.direction"] = spec["reference.direction"]
     d = load(topology, overrides=o)
     if d.formation.pattern not in ("uav_mesh_leader", "uav_mesh_predecessor"):
         raise AnalysisError("--nonlinear-check needs a formation of R-50 helicopters (pattern uav_mesh_leader or "
@@ -137,33 +146,13 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
     base = _diagram(topology, manoeuvre, 1.0, True, ov)
     refs = _followers(base)
     steps = int(round(T_FINAL / base.sample_time))
-    # linear predictions at a = 1 (they scale with a)
-    lin_d = _diagram(topology, manoeuvre, 1.0, False, ov)
-    lin_r = simulate(lin_d, T_FINAL, seed=seed, record=refs, progress=False)
-    lin_peak = peak(lin_r, refs)
-    modes = next(iter(lin_r.modes.values())) if lin_r.modes else None
-    if manoeuvre == "turn":
-        m, res = _linear_model(base, ["turn.y"], refs)
-        w = np.array([[_table(k * base.sample_time, [0.0, 1.0, 3.0], [0.0, 0.0, TURN_RATE])] for k in range(steps + 1)])
-    else:
-        m, res = _linear_model(lin_d, ["cmd.y"], refs)
-        spec = MANOEUVRES[manoeuvre]
-        w = np.array([[0.0, _table(k * base.sample_time, spec["reference.times"], spec["reference.values"]), 0.0, 0.0]
-                      for k in range(steps + 1)])
-    rot_peak = _peak_z(mjls_run(m, w, modes)) if manoeuvre == "turn" else None
-    ez2 = second_moments(m, w, steps) if rms and m.is_iid else None
-    mjls_peak = float(np.sqrt(ez2.reshape(steps + 1, -1, 4)[:, :, :2].max())) if ez2 is not None else None
-    preds = {"hover model": lin_peak}
-    if mjls_peak is not None:
-        preds["MJLS RMS"] = mjls_peak
-    if rot_peak is not None:
-        preds["rotating-frame linearization"] = rot_peak
+    lin_r, m, res, preds = _predictions(topology, manoeuvre, ov, base, refs, seed, rms)
     rows, runs, levels = [], {}, {}
     for a in amplitudes:
         d = _diagram(topology, manoeuvre, a, True, ov)
         log = os.path.join(logdir, f"{manoeuvre}.mcap") if logdir and a == 1.0 else None
         try:
-            r = simulate(d, T_FINAL, seed=seed, log=log, record=refs, progress=False)
+            r = simulate(d, T_FINAL, seed=seed, log=log, record=None if log else refs, progress=False)
         except (SimulationError, RuntimeError) as e:    # CVODES gives up on a diverging formation
             rows.append({"amplitude": a, "status": "diverged", "reason": str(e)[:200]})
             continue
@@ -175,14 +164,38 @@ def check_manoeuvre(topology, manoeuvre: str, overrides: dict | None = None, amp
                 row[f"{k} deviation"] = abs(nl - a * v) / nl if nl > 0 else math.inf
         rows.append(row)
         if a == 1.0:
-            runs = {"nonlinear": r, "linear": simulate(_diagram(topology, manoeuvre, 1.0, False, ov), T_FINAL,
-                                                       seed=seed, record=refs, progress=False)}
+            runs = {"nonlinear": r}
             if log:
                 runs["log"] = log
-            levels = levels_peaks(d, runs)
+            levels = levels_peaks(d, {"nonlinear": r, "linear": lin_r})
+    runs["linear"] = lin_r
     return {"manoeuvre": manoeuvre, "rows": rows, "parting": {k: parting(rows, k) for k in preds},
             "trim_residual": res, "runs": runs, "followers": refs, "levels": levels,
             "loss_probability": ov.get("channel.p", 0.0), "mjls_states": m.n_states}
+
+
+def _predictions(topology, manoeuvre, ov, base, refs, seed, rms):
+    """The linear predictions of the peak at a = 1 (they scale with a): the hover model's run, the MJLS RMS,
+    and for the turn the rotating-frame MJLS on the same loss sequence."""
+    steps = int(round(T_FINAL / base.sample_time))
+    lin_d = _diagram(topology, manoeuvre, 1.0, False, ov)
+    lin_r = simulate(lin_d, T_FINAL, seed=seed, record=refs, progress=False)
+    modes = next(iter(lin_r.modes.values())) if lin_r.modes else None
+    tk = np.arange(steps + 1) * base.sample_time
+    if manoeuvre == "turn":
+        m, res = _linear_model(base, ["turn.y"], refs)
+        w = np.interp(tk, [0.0, 1.0, 3.0], [0.0, 0.0, TURN_RATE]).reshape(-1, 1)
+    else:
+        m, res = _linear_model(lin_d, ["cmd.y"], refs)
+        spec = MANOEUVRES[manoeuvre]
+        w = np.outer(np.interp(tk, spec["reference.times"], spec["reference.values"]), spec["reference.direction"])
+    preds = {"hover model": peak(lin_r, refs)}
+    if rms and m.is_iid:
+        ez2 = second_moments(m, w, steps)
+        preds["MJLS RMS"] = float(np.sqrt(ez2.reshape(steps + 1, -1, 4)[:, :, :2].max()))
+    if manoeuvre == "turn":
+        preds["rotating-frame linearization"] = _peak_z(mjls_run(m, w, modes))
+    return lin_r, m, res, preds
 
 
 def levels_peaks(d, runs) -> dict:

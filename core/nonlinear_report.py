@@ -38,13 +38,15 @@ def plot_runs(checks: dict, filename: str) -> str:
         for comp, label in ((1, "x"), (0, "y")):
             a = ax[row, 0 if comp == 1 else 1]
             for k, e in enumerate(FIG_ERRORS):
-                ref = f"{e}.e"
-                if "nonlinear" in runs and ref in runs["nonlinear"]:
+                ref, lab = f"{e}.e", e[2:].replace("_", ",")
+                if "nonlinear" in runs:
                     a.plot(runs["nonlinear"].time, runs["nonlinear"][ref][:, comp], color=f"C{k}",
-                           label=f"({e[2:].replace('_', ',')}) rigid body")
-                    a.plot(runs["linear"].time, runs["linear"][ref][:, comp], color=f"C{k}", ls="--", lw=1,
-                           label=f"({e[2:].replace('_', ',')}) hover model")
+                           label=f"({lab}) rigid body")
+                a.plot(runs["linear"].time, runs["linear"][ref][:, comp], color=f"C{k}", ls="--", lw=1,
+                       label=f"({lab}) hover model")
             a.set_ylabel(f"{man}: {label} spacing error (ft)")
+            if "nonlinear" not in runs:
+                a.set_title("rigid body diverged at the nominal amplitude (hover model only)", fontsize=8)
             a.grid(True, alpha=0.3)
         ax[row, 0].legend(fontsize=7, ncol=2)
     for a in ax[-1]:
@@ -69,6 +71,7 @@ def plot_deviation(checks: dict, filename: str) -> str:
         for x in div:
             a.axvline(x, color="k", ls=":", lw=1)
         a.axhline(nc.PARTING, color="r", lw=1, ls="--")
+        a.set_ylim(top=1.5)
         a.set_title(f"{man}" + (" (dotted: diverged)" if div else ""), fontsize=9)
         a.legend(fontsize=7)
         a.set_xlabel("amplitude (× nominal)")
@@ -186,8 +189,12 @@ def headline(doc: dict) -> str:
         a = p.get(main)
         where = f"parts by 10 % at {a:.3g}× the nominal amplitude" if a is not None else \
             "holds within 10 % over the whole grid"
+        div = [r["amplitude"] for r in c["rows"] if r["status"] != "ok"]
+        if div:
+            where += f" (the rigid body diverges from {min(div):g}×)"
         parts.append(f"{man}: the {main} {where}")
-    if doc["manoeuvres"]["turn"]["parting"].get("hover model") is not None:
+    turn = doc["manoeuvres"].get("turn")
+    if turn and turn["parting"].get("hover model") is not None:
         parts.append("the hover model predicts no spacing error in a turn at all (it has no turning frame)")
     return "; ".join(parts) + "."
 

@@ -151,6 +151,19 @@ def test_turn_check_hover_model_fails_rotating_frame_holds(topo):
     assert res["parting"]["rotating-frame linearization"] is None       # within 10 % on this grid
 
 
+def test_earth_axis_turn_diverges_where_the_hover_model_stays_bounded(topo):
+    # 90° of heading while flying north at 3 ft/s with the errors of Eqs 6.5–6.6 in earth axes: Shim's gains act
+    # through the heading rotation; the hover model (ψ decoupled from x, y) sees a bounded manoeuvre
+    ov = {"channel.p": 0.2}
+    refs = nc._followers(nc._diagram(topo(LEADER), "earth_turn", 1.0, False, ov))
+    lin = mf.simulate(nc._diagram(topo(LEADER), "earth_turn", 1.0, False, ov), 30.0, seed=0, record=refs)
+    assert nc.peak(lin, refs) < 20.0                                     # 11.4 ft measured
+    with pytest.raises(mf.errors.SimulationError, match="non-finite"):
+        mf.simulate(nc._diagram(topo(LEADER), "earth_turn", 1.0, True, ov), 30.0, seed=0, record=refs)
+    small = mf.simulate(nc._diagram(topo(LEADER), "earth_turn", 0.01, True, ov), 30.0, seed=0, record=refs)
+    assert abs(nc.peak(small, refs) / (0.01 * nc.peak(lin, refs)) - 1) < 0.01   # 0.17 % at 1 %
+
+
 def test_parting_amplitude_is_log_interpolated():
     rows = [{"amplitude": 1.0, "status": "ok", "m deviation": 0.05},
             {"amplitude": 4.0, "status": "ok", "m deviation": 0.15}]
@@ -182,6 +195,9 @@ def test_analyze_nonlinear_check_report(topo, tmp_path, capsys):
     assert "nonlinear check" in text and "turn" in text and "straight" in text
     import json
     doc = json.loads((out / "report.json").read_text())
-    sec = doc["sections"]["nonlinear_check"] if "sections" in doc else doc["nonlinear_check"]
-    assert set(sec["data"]["manoeuvres"] if "data" in sec else sec["manoeuvres"]) == {"hover", "straight", "turn"}
+    sec = doc["nonlinear_check"]
+    assert set(sec["manoeuvres"]) == {"hover", "straight", "turn", "earth_turn"}
+    # docs/nonlinear.md: the hover model parts by 10 % at 2.85× the thesis' manoeuvre, the rotating frame at 3.91×
+    assert sec["manoeuvres"]["hover"]["parting"]["hover model"] == pytest.approx(2.85, rel=0.01)
+    assert sec["manoeuvres"]["turn"]["parting"]["rotating-frame linearization"] == pytest.approx(3.91, rel=0.01)
     assert (out / "nonlinear_deviation.png").exists() and (out / "hover.mcap").exists()
