@@ -25,6 +25,8 @@ from meshflight.solvers.cosim import simulate
 from meshflight.topologies import path
 
 REPEATS = 5
+#: the three manoeuvres of issue 16 (the earth-axis turn diverges at its nominal amplitude)
+MANOEUVRES = ("hover", "straight", "turn")
 BUDGET = 10.0
 
 
@@ -38,7 +40,7 @@ def main() -> dict:
     topo = path("thesis/ch6_uav_mesh_leader.toml")
     out = {"budget_ratio": BUDGET, "repeats": REPEATS, "t_final": nc.T_FINAL, "loss_probability": nc.LOSS,
            "manoeuvres": {}}
-    for man in nc.MANOEUVRES:
+    for man in MANOEUVRES:
         ov = {"channel.p": nc.LOSS}
         runs = {"rk4": nc._diagram(topo, man, 1.0, True, dict(ov, **{"vehicle.integrator": "rk4"})),
                 "cvodes": nc._diagram(topo, man, 1.0, True, dict(ov, **{"vehicle.integrator": "cvodes"})),

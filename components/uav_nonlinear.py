@@ -108,8 +108,8 @@ class YamahaR50Nonlinear(Block):
         Parameter("psi0", 0.0, "rad", doc="initial heading ψ", initial=True),
         Parameter("frame_center", [0.0, 0.0], "ft", kind="vector",
                   doc="(x_c, y_c): vertical axis the frame of 'frame_rate' turns about"),
-        Parameter("max_tilt", 0.5, "rad", doc="validity range: |φ|, |θ| at a trim"),
-        Parameter("max_speed", 30.0, "ft/s", doc="validity range: |u|, |v|, |w| at a trim"),
+        Parameter("max_tilt", 0.5, "rad", doc="validity range: largest roll and pitch at a trim"),
+        Parameter("max_speed", 30.0, "ft/s", doc="validity range: largest body velocity component at a trim"),
         Parameter("integrator", "cvodes", kind="str",
                   doc="'cvodes' (the master's, tolerances 1e-10) or 'rk4' (batched fixed-step RK4, substeps ≤ 5 ms)"),
     )
