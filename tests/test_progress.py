@@ -155,18 +155,20 @@ def test_piped_synthesize_prints_stamped_progress():
     assert p.returncode == 0, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.startswith("[meshflight ")]
     assert lines, p.stderr
-    assert all(re.search(r"\] synthesis [0-2]/2, \d+ s elapsed", ln) for ln in lines)
+    assert all(re.search(r"\] synthesize(?: › synthesis [0-2]/2(?: › H∞ norm(?: #\d+)?)?)?, \d+ s elapsed", ln)
+               for ln in lines), lines
+    assert any(" › synthesis 1/2, " in ln and " left (p=0 gave γ=" in ln for ln in lines)   # i/N, estimate, note
     stamps = [sum(int(x) * w for x, w in zip(re.match(r"\[meshflight (\d\d):(\d\d):(\d\d)\]", ln).groups(),
                                              (3600, 60, 1))) for ln in lines]
     assert max(b - a for a, b in zip([stamps[0]] + stamps, stamps)) <= 3   # interval 1 s + heartbeat 1 s
 
 
 def test_quiet_and_env_silence_progress_and_change_no_number():
-    lossy = "topologies/examples/platoon_leader_lossy.toml"       # a 3 s command, for the silencers
-    loud = _cli("analyze", lossy)
-    assert "[meshflight " in loud.stderr
-    for args, env in ((["--quiet", "analyze", lossy], None), (["analyze", lossy, "-q"], None),
-                      (["analyze", lossy], {"MESHFLIGHT_PROGRESS": "0"})):
+    lossy = "topologies/examples/platoon_leader_lossy.toml"       # a 1 s command (delay 0 here), for the silencers
+    loud = _cli("run", lossy)
+    assert re.search(r"\[meshflight \d\d:\d\d:\d\d\] run", loud.stderr), loud.stderr
+    for args, env in ((["--quiet", "run", lossy], None), (["run", lossy, "-q"], None),
+                      (["run", lossy], {"MESHFLIGHT_PROGRESS": "0"})):
         q = _cli(*args, env=env)
         assert q.returncode == 0 and q.stderr == "", q.stderr
         assert q.stdout == loud.stdout     # progress only watches: the same numbers
