@@ -47,6 +47,29 @@ def export_ssp_command(args: argparse.Namespace) -> int:
     from meshflight.fmus.ssp import export_ssp
     d = _load(args)
     out = args.output or f"{d.name}.ssp"
-    export_ssp(d, out)
+    note = jacobi_note(d)
+    export_ssp(d, out, notes={"jacobi_master": note})
+    if note.get("verdict") == "unstable":
+        print(f"meshflight: warning: the archive is unstable under a Jacobi master (libcosim, fmpy.ssp) at its step "
+              f"{d.sample_time:g} s (spectral radius {note['spectral_radius']:.6g}); `meshflight check "
+              f"{args.topology} --master jacobi` gives the largest stable step", file=sys.stderr)
     print(os.path.abspath(out), file=sys.stdout)
     return 0
+
+
+def jacobi_note(d) -> dict:
+    """Stability of the diagram under a Jacobi master at its step, for the SSD annotation.
+
+    The spectral radius at the step only (the largest stable step costs a search: ``check --master``).
+    A diagram that cannot be linearized is noted as not checked, with the reason.
+    """
+    from meshflight.components.errors import MeshflightError
+    from meshflight.solvers.master_stability import MARGIN, one_step_map
+    import numpy as np
+    try:
+        T = one_step_map(d, "jacobi", d.sample_time)
+    except MeshflightError as e:
+        return {"checked": False, "reason": e.detail}
+    rho = float(np.max(np.abs(np.linalg.eigvals(T)))) if T.size else 0.0
+    verdict = "unstable" if rho > 1 + MARGIN else "stable" if rho < 1 - MARGIN else "marginal"
+    return {"checked": True, "step": d.sample_time, "spectral_radius": rho, "verdict": verdict}

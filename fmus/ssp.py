@@ -70,7 +70,7 @@ def _schema_validate(root_xml: bytes, source: str) -> None:
         raise FMUError(f"SystemStructure.ssd does not validate against the SSP 1.0 schema: {errs}", file=source)
 
 
-def system_structure(diagram, fmu_names: dict[str, str]) -> bytes:
+def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = None) -> bytes:
     """The ``SystemStructure.ssd`` text of a built diagram whose blocks are ``resources/<name>.fmu``."""
     d = diagram
     q = lambda ns, tag: f"{{{NS[ns]}}}{tag}"
@@ -128,12 +128,13 @@ def system_structure(diagram, fmu_names: dict[str, str]) -> bytes:
     info = {"sample_time": d.sample_time, "t_final": d.t_final, "analysis": d.analysis,
             "formation": {"kind": f.kind, "pattern": f.pattern, "leader": f.leader, "followers": f.followers,
                           "info": f.info}}
+    info.update(notes or {})
     ET.SubElement(ann, "{urn:meshflight}Topology").text = json.dumps(info, default=float)
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def export_ssp(diagram, path: str) -> str:
+def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
     """Write a diagram and its blocks (as FMI 2.0 co-simulation FMUs) as an SSP archive.
 
     Parameters
@@ -141,6 +142,9 @@ def export_ssp(diagram, path: str) -> str:
     diagram : Diagram
     path : str
         The ``.ssp`` file to write.
+    notes : dict, optional
+        Further entries of the ``org.meshflight.topology`` annotation (``export-ssp`` records the
+        diagram's stability under a Jacobi master there as ``jacobi_master``).
 
     Returns
     -------
@@ -167,7 +171,7 @@ def export_ssp(diagram, path: str) -> str:
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
         names[name] = f"{name}.fmu"
-    ssd = system_structure(d, names)
+    ssd = system_structure(d, names, notes)
     _schema_validate(ssd, path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".part"

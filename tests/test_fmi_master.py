@@ -98,3 +98,21 @@ def test_cli_bad_master_arguments_are_one_line(capsys, argv, message):
 def test_unknown_master_is_an_analysis_error(pair):
     with pytest.raises(AnalysisError, match="unknown master 'seidel'"):
         master_stability(pair, "seidel", 0.1)
+
+
+def test_export_ssp_warns_and_annotates_an_archive_unstable_under_jacobi(tmp_path, capsys, monkeypatch):
+    # the stiff pair at H = 0.2 s: Jacobi ρ = √(γ k) = 1.34636 > 1 (closed form above); export-ssp says so on
+    # stderr and in the SSD's org.meshflight.topology annotation, and still writes the archive (exit 0)
+    import zipfile
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "pair.ssp"
+    assert main(["export-ssp", PAIR, "--set", "sample_time=0.2", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "unstable under a Jacobi master (libcosim, fmpy.ssp) at its step 0.2 s (spectral radius 1.34636)" in err
+    with zipfile.ZipFile(out) as zf:
+        ssd = zf.read("SystemStructure.ssd").decode()
+    doc = json.loads(ssd.split("<ns2:Topology>")[1].split("</ns2:Topology>")[0]) if "<ns2:Topology>" in ssd else \
+        json.loads(ssd.split("Topology>")[1].split("</")[0])
+    note = doc["jacobi_master"]
+    assert note["verdict"] == "unstable" and note["step"] == 0.2
+    assert note["spectral_radius"] == pytest.approx(math.sqrt(_gamma(0.2) * K), rel=1e-12)
