@@ -15,4 +15,6 @@ from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatr
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
-           "tf_realization", "DiscreteStateSpace", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid"]
+           "tf_realization", "DiscreteStateSpace", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid",
+           "MeshSpacingError", "ReferenceFilter", "ShimController", "YamahaR50", "YamahaR50Nonlinear",
+           "CoupledVehicle", "DiagonalTransferFunction", "TransferFunctionMatrix", "tfm_realization"]

@@ -43,6 +43,15 @@ def register(cls: type["Block"]) -> type["Block"]:
 def block_type(name: str) -> type["Block"]:
     """Return the registered block class called ``name``.
 
+    Parameters
+    ----------
+    name : str
+        The topology ``type`` (the class name).
+
+    Returns
+    -------
+    type
+
     Raises
     ------
     MeshflightError
@@ -118,7 +127,16 @@ REQUIRED = object()
 
 @dataclass(frozen=True)
 class State:
-    """A named slice of a block's continuous or discrete state vector."""
+    """A named slice of a block's continuous or discrete state vector.
+
+    Attributes
+    ----------
+    name : str
+    size : int
+    offset : int
+        Position of the slice in the block's state vector.
+    unit : str
+    """
 
     name: str
     size: int
@@ -130,6 +148,16 @@ def describe_port(block: "Block", port: Port) -> str:
     """Format a port the same way in every message.
 
     Example: ``input 'accel' (1, m/s2) of block 'car3' (LagVehicle)``.
+
+    Parameters
+    ----------
+    block : Block
+    port : Port
+        One of ``block``'s ports.
+
+    Returns
+    -------
+    str
     """
     kind = "input" if port.direction == "in" else "output"
     return f"{kind} {port.name!r} ({port.size}, {port.unit}) of block {block.name!r} ({block.type_name})"

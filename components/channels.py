@@ -103,8 +103,10 @@ class GilbertElliottChannel(_Lossy):
     """
 
     _probabilities = ("p_gb", "p_bg", "loss_good", "loss_bad")
-    parameters = (Parameter("p_gb", 0.05), Parameter("p_bg", 0.5), Parameter("loss_good", 0.0),
-                  Parameter("loss_bad", 1.0)) + _Lossy.common
+    parameters = (Parameter("p_gb", 0.05, doc="Pr(good → bad) per step"),
+                  Parameter("p_bg", 0.5, doc="Pr(bad → good) per step"),
+                  Parameter("loss_good", 0.0, doc="loss probability in the good state"),
+                  Parameter("loss_bad", 1.0, doc="loss probability in the bad state")) + _Lossy.common
 
     def setup(self):
         self.n_modes = 4
@@ -135,8 +137,8 @@ class DelayChannel(Block):
 
     parameters = (
         Parameter("steps", 1, kind="int", doc="delay d in communication steps"),
-        Parameter("size", 1, kind="int"),
-        Parameter("unit", "", kind="str"),
+        Parameter("size", 1, kind="int", doc="size of the signal"),
+        Parameter("unit", "", kind="str", doc="unit of the signal"),
         Parameter("initial", 0.0, doc="output before the first delayed sample arrives", initial=True),
     )
 
@@ -178,7 +180,8 @@ class SampleHold(Block):
     """
 
     sampled = True
-    parameters = (Parameter("size", 1, kind="int"), Parameter("unit", "", kind="str"))
+    parameters = (Parameter("size", 1, kind="int", doc="size of the signal"),
+                  Parameter("unit", "", kind="str", doc="unit of the signal"))
 
     def setup(self):
         self.declare_input("u", self.params["size"], self.params["unit"])

@@ -19,6 +19,13 @@ def tf_realization(num, den, block: str = "?"):
 
     Coefficients are highest power first, as in python-control.
 
+    Parameters
+    ----------
+    num, den : array_like
+        Numerator and denominator coefficients.
+    block : str
+        Block name for error messages.
+
     Returns
     -------
     A, B, C, D : ndarray
@@ -109,8 +116,8 @@ class Gain(Block):
 
     parameters = (
         Parameter("k", REQUIRED, kind="matrix", doc="gain: a number or a matrix (rows = outputs)"),
-        Parameter("input_unit", "", kind="str"),
-        Parameter("output_unit", "", kind="str"),
+        Parameter("input_unit", "", kind="str", doc="unit of the input signal"),
+        Parameter("output_unit", "", kind="str", doc="unit of the output signal"),
     )
 
     def setup(self):
@@ -177,10 +184,13 @@ class DiscreteStateSpace(Block):
     """Discrete-time LTI block at the communication step: x(k+1) = A x + B u, y = C x + D u."""
 
     parameters = (
-        Parameter("A", REQUIRED, kind="matrix"), Parameter("B", REQUIRED, kind="matrix"),
-        Parameter("C", REQUIRED, kind="matrix"), Parameter("D", None, kind="matrix", doc="default zero"),
+        Parameter("A", REQUIRED, kind="matrix", doc="state matrix (n × n)"),
+        Parameter("B", REQUIRED, kind="matrix", doc="input matrix (n × m)"),
+        Parameter("C", REQUIRED, kind="matrix", doc="output matrix (q × n)"),
+        Parameter("D", None, kind="matrix", doc="default zero"),
         Parameter("x0", None, kind="vector", doc="initial state (default zeros)", initial=True),
-        Parameter("input_unit", "", kind="str"), Parameter("output_unit", "", kind="str"),
+        Parameter("input_unit", "", kind="str", doc="unit of the input signal"),
+        Parameter("output_unit", "", kind="str", doc="unit of the output signal"),
     )
 
     def setup(self):

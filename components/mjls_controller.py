@@ -43,8 +43,8 @@ class MJLSController(Block):
         Parameter("Bc", REQUIRED, kind="any", doc="B_c per mode (list of n_c×n_y matrices)"),
         Parameter("Cc", REQUIRED, kind="any", doc="C_c per mode (list of n_u×n_c matrices)"),
         Parameter("channel", REQUIRED, kind="str", doc="name of the channel whose mode the controller reads"),
-        Parameter("input_unit", "", kind="str"),
-        Parameter("output_unit", "", kind="str"),
+        Parameter("input_unit", "", kind="str", doc="unit of the measurement y"),
+        Parameter("output_unit", "", kind="str", doc="unit of the control u"),
         Parameter("x0", None, kind="vector", doc="initial controller state (default zeros)", initial=True),
     )
 
@@ -83,7 +83,7 @@ class Mux(Block):
     """Stack inputs ``u1`` … ``uN`` (sizes ``sizes``) into one vector output ``y``."""
 
     parameters = (Parameter("sizes", [1, 1], kind="vector", doc="size of each input"),
-                  Parameter("unit", "", kind="str"))
+                  Parameter("unit", "", kind="str", doc="unit of every signal"))
 
     def setup(self):
         sizes = [int(s) for s in self.params["sizes"]]
@@ -103,7 +103,7 @@ class Demux(Block):
     """Split a vector input ``u`` into outputs ``y1`` … ``yN`` of sizes ``sizes``."""
 
     parameters = (Parameter("sizes", [1, 1], kind="vector", doc="size of each output"),
-                  Parameter("unit", "", kind="str"))
+                  Parameter("unit", "", kind="str", doc="unit of every signal"))
 
     def setup(self):
         self.sizes = [int(s) for s in self.params["sizes"]]

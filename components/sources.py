@@ -41,8 +41,8 @@ def _table(t, times: np.ndarray, values: np.ndarray):
 class PiecewiseLinear(_Profile):
     """Piecewise-linear table f(t) through (times[k], values[k]), constant outside."""
 
-    parameters = (Parameter("times", REQUIRED, "s", kind="vector"),
-                  Parameter("values", REQUIRED, kind="vector")) + _Profile.common
+    parameters = (Parameter("times", REQUIRED, "s", kind="vector", doc="breakpoint times, increasing"),
+                  Parameter("values", REQUIRED, kind="vector", doc="value at each breakpoint")) + _Profile.common
 
     def setup(self):
         t, v = self.params["times"], self.params["values"]
@@ -68,8 +68,9 @@ class Trapezoid(_Profile):
     """
 
     parameters = (
-        Parameter("t0", 1.0, "s"), Parameter("rise", 2.0, "s"), Parameter("dwell", 8.0, "s"),
-        Parameter("fall", 2.0, "s"), Parameter("amplitude", 2.0),
+        Parameter("t0", 1.0, "s", doc="start of the rise"), Parameter("rise", 2.0, "s", doc="rise time"),
+        Parameter("dwell", 8.0, "s", doc="time at the amplitude"), Parameter("fall", 2.0, "s", doc="fall time"),
+        Parameter("amplitude", 2.0, doc="height of the pulse"),
     ) + _Profile.common
 
     def setup(self):
@@ -96,8 +97,8 @@ class LeadAcceleration(Trapezoid):
 class Step(_Profile):
     """Step from ``initial`` to ``final`` at ``t_step``."""
 
-    parameters = (Parameter("t_step", 0.0, "s"), Parameter("initial", 0.0),
-                  Parameter("final", 1.0)) + _Profile.common
+    parameters = (Parameter("t_step", 0.0, "s", doc="time of the step"), Parameter("initial", 0.0, doc="value before"),
+                  Parameter("final", 1.0, doc="value from t_step on")) + _Profile.common
 
     def profile(self, t):
         p = self.params
@@ -108,8 +109,9 @@ class Step(_Profile):
 class Ramp(_Profile):
     """Ramp of ``slope`` starting at ``t_start`` from ``initial``."""
 
-    parameters = (Parameter("t_start", 0.0, "s"), Parameter("slope", 1.0),
-                  Parameter("initial", 0.0)) + _Profile.common
+    parameters = (Parameter("t_start", 0.0, "s", doc="start of the ramp"),
+                  Parameter("slope", 1.0, doc="rate of change per second"),
+                  Parameter("initial", 0.0, doc="value before t_start")) + _Profile.common
 
     def profile(self, t):
         p = self.params
@@ -120,7 +122,7 @@ class Ramp(_Profile):
 class Constant(_Profile):
     """Constant output ``value`` (times ``direction``)."""
 
-    parameters = (Parameter("value", 0.0),) + _Profile.common
+    parameters = (Parameter("value", 0.0, doc="the constant"),) + _Profile.common
 
     def profile(self, t):
         return self.params["value"] + 0 * t

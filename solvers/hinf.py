@@ -99,6 +99,13 @@ class HinfResult(float):
 def verify_certificate(m, certificate) -> tuple[bool, bool]:
     """Re-run the independent checks of a :class:`HinfCertificate` on ``m``.
 
+    Parameters
+    ----------
+    m : MJLS
+        The system the certificate is claimed for.
+    certificate : HinfCertificate
+        From ``hinf_norm(m).certificate``.
+
     Returns
     -------
     (upper_ok, lower_ok) : bool, bool

@@ -205,6 +205,15 @@ def read_log(path: str):
 
     A log cut short (a run killed half-way) is read up to its last complete step.
 
+    Parameters
+    ----------
+    path : str
+        The ``.mcap`` file.
+
+    Returns
+    -------
+    SimulationResult
+
     Raises
     ------
     MeshflightError

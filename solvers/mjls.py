@@ -182,6 +182,10 @@ def h2_norm(m: MJLS) -> float:
     modes one Gramian Ḡ = Σ_j p_j (C_jᵀC_j + A_jᵀ Ḡ A_j) (cf. Appendix B,
     eq. B.5).
 
+    Parameters
+    ----------
+    m : MJLS
+
     Returns
     -------
     float

@@ -115,7 +115,17 @@ def resolve(topology: str) -> str:
 
 
 def path(rel: str) -> str:
-    """Absolute path of a shipped topology, e.g. ``path("thesis/ch2_predecessor.toml")`` (``.toml`` optional)."""
+    """Absolute path of a shipped topology, e.g. ``path("thesis/ch2_predecessor.toml")`` (``.toml`` optional).
+
+    Parameters
+    ----------
+    rel : str
+        Path relative to the topologies folder.
+
+    Returns
+    -------
+    str
+    """
     found = _bundled_file(rel)
     if found is None:
         p = os.path.join(HERE, rel)

@@ -148,7 +148,17 @@ def parse_value(text: str) -> Any:
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """Turn ``["vehicle.tau=0.2", ...]`` into ``{"vehicle.tau": 0.2, ...}``."""
+    """Turn ``["vehicle.tau=0.2", ...]`` into ``{"vehicle.tau": 0.2, ...}``.
+
+    Parameters
+    ----------
+    items : list of str or None
+        ``KEY=VALUE`` strings, as given to ``--set``.
+
+    Returns
+    -------
+    dict
+    """
     out = {}
     for it in items or []:
         if "=" not in it:
@@ -166,6 +176,19 @@ def apply_overrides(doc: dict, overrides: dict[str, Any], source: str | None) ->
 
     ``vehicle.tau`` sets a key of a table; in explicit files ``NAME.param``
     sets a parameter of block ``NAME``.
+
+    Parameters
+    ----------
+    doc : dict
+        The parsed document.
+    overrides : dict
+        Dotted keys and values (:func:`parse_overrides`).
+    source : str or None
+        File name for error messages.
+
+    Returns
+    -------
+    dict
     """
     doc = copy.deepcopy(doc)
     for key, value in overrides.items():
