@@ -147,7 +147,8 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
     Raises
     ------
     AnalysisError
-        Bad matrices, p outside [0, 1], unknown method.
+        Bad matrices, p outside [0, 1], unknown method; ``method='exact'`` and
+        the distribution needs more than ``max_support`` points.
 
     Notes
     -----
@@ -157,8 +158,6 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
     (1/256 instead of 1/16 for §4.4.3).  There the Monte Carlo mean
     underestimates ``E[M(k)]`` and its standard error is not a reliable error
     bar; use the exact recursion, which is why ``'auto'`` tries it first.
-    AnalysisError
-        ``method='exact'`` and the distribution needs more than ``max_support`` points.
     """
     plant = LossySystem.from_matrices(A, B, C, V, W)
     p = _probability(p)
@@ -179,7 +178,11 @@ def expected_prediction_covariance(A, B, C, V, W, p, horizon: int, M0=None, meth
             raise AnalysisError(f"exact E[M(k)] needs more than {max_support} distinct covariances "
                                 f"by k = {horizon}; shorten the horizon, raise max_support or use "
                                 "method='monte_carlo'")
-    samples = int(samples)
+    return _monte_carlo_moments(plant, p, horizon, M0, int(samples), seed)
+
+
+def _monte_carlo_moments(plant, p, horizon, M0, samples, seed) -> ExpectedCovariance:
+    """E[M(k)] as the mean of ``samples`` Riccati paths under random losses, with its standard error."""
     if samples < 2:
         raise AnalysisError(f"samples must be ≥ 2; got {samples}")
     rng = np.random.default_rng(seed)

@@ -59,18 +59,7 @@ class TimeLimit(Exception):
 
 
 def deadline(seconds: float | None) -> float | None:
-    """The ``deadline`` argument of the functions here for a budget of ``seconds`` from now.
-
-    Parameters
-    ----------
-    seconds : float or None
-        The budget; None for no limit.
-
-    Returns
-    -------
-    float or None
-        The ``time.perf_counter()`` value after which no further SDP is started.
-    """
+    """The ``deadline`` argument (a ``time.perf_counter()`` value, None: no limit) for ``seconds`` from now."""
     return None if seconds is None else time.perf_counter() + float(seconds)
 
 
