@@ -180,6 +180,18 @@ def _destination(args) -> str | None:
     return os.path.abspath(os.path.join("out", "reproduce", "reproduction.md"))
 
 
+def _check_writable(out: str) -> None:
+    """Refuse, before minutes of work, a table path that is a folder or lies under a file or a read-only folder."""
+    from meshflight.errors import MeshflightError
+    if os.path.isdir(out):
+        raise MeshflightError("output path is a folder; give a file name", file=out)
+    probe = os.path.dirname(out)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe) or not os.access(probe, os.W_OK | os.X_OK):
+        raise MeshflightError(f"cannot write the reproduction table: {probe!r} is not a writable folder", file=out)
+
+
 def _write(out: str, outcomes: list[Outcome], figdir: str) -> None:
     figures = sorted(f for f in os.listdir(figdir) if f.endswith(".png")) if os.path.isdir(figdir) else []
     os.makedirs(os.path.dirname(out), exist_ok=True)
@@ -198,8 +210,7 @@ def reproduce_command(args) -> int:
     import tempfile
     out = _destination(args)
     if out is not None:
-        from meshflight.cli import check_output_file
-        check_output_file(out)
+        _check_writable(out)
     scratch = tempfile.TemporaryDirectory(prefix="meshflight-reproduce-") if out is None else None
     figdir = scratch.name if scratch else os.path.join(os.path.dirname(out), "figures")
     saved = os.environ.get("MESHFLIGHT_FIGURES")

@@ -64,3 +64,10 @@ def test_docs_is_not_combined_with_json(tmp_path):
     p = _cli(tmp_path, "--docs", "--json")
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--docs" in p.stderr
     assert _tree(tmp_path) == []
+
+
+def test_an_unwritable_out_is_refused_before_any_work(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    p = _cli(tmp_path, "--out", "afile/sub")                   # a folder under a file: refused at once
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "afile" in p.stderr
+    assert "reproduce [1/" not in p.stderr and _tree(tmp_path) == ["afile"]
