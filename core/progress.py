@@ -174,13 +174,15 @@ class ProgressRenderer:
     def _bar(self, now: float) -> str:
         counted = [s for s in self.stages if s[2] > 0]
         frac = min(counted[0][1] / counted[0][2], 1.0) if counted else 0.0
-        fill = "#" * int(frac * 24)
-        width = 120
+        width = 0
         try:
             width = os.get_terminal_size(self.stream.fileno()).columns - 1
         except (OSError, ValueError, AttributeError):
             pass
-        return f"[{fill:<24}] {self.status(now)}"[:max(width, 40)]
+        width = width if width > 0 else 120          # a pseudo-terminal that reports no size
+        cells = 24 if width >= 100 else 10
+        fill = "#" * int(frac * cells)
+        return f"[{fill:<{cells}}] {self.status(now)}"[:max(width, 40)]
 
     def _redraw_bar(self, now: float) -> None:
         if not self.tty or not self.stages or now - self.t0 < self.delay:
