@@ -22,7 +22,7 @@ import numpy as np
 
 from meshflight.components.errors import FMUError
 
-from . import archive, watchdog
+from . import archive, fastgroup, watchdog
 from .instance import FmuInstance
 from .jacobian import linearize_fmu
 
@@ -50,11 +50,18 @@ class FmuGroup:
         self._finalizer = weakref.finalize(self, _free_all, list(self.instances))
         self.after = [b.params["coupling"] == "after_step" for b in blocks]
         self.cached: list[np.ndarray | None] = [None] * len(blocks)
+        self.loop = fastgroup.CompiledLoop.build(self.instances, in_idx, out_idx, self.after)
         limits = [float(b.params.get("fmu_timeout") or 0.0) for b in blocks]
         self.timeout = min((x for x in limits if x > 0), default=None)
         self._current = 0
 
     def outputs(self, t: float, sig: np.ndarray, theta) -> None:
+        if self.loop is not None and _flat(sig):
+            cached = np.array([a and c is not None for a, c in zip(self.after, self.cached)])
+            self._check(self.loop.outputs(sig, cached), t)
+            for i in np.flatnonzero(cached):
+                sig[self.out_idx[i]] = self.cached[i]
+            return
         for i, inst in enumerate(self.instances):
             if self.after[i] and self.cached[i] is not None:
                 sig[self.out_idx[i]] = self.cached[i]
@@ -84,6 +91,12 @@ class FmuGroup:
             raise
 
     def _advance(self, t: float, sig: np.ndarray) -> None:
+        if self.loop is not None and _flat(sig):
+            self._check(self.loop.advance(sig, t, self.h), t)
+            for i, a in enumerate(self.after):
+                if a:
+                    self.cached[i] = self.loop.cache[i, :self.instances[i].n_y].copy()
+            return
         for i, inst in enumerate(self.instances):
             self._current = i
             inst.set_inputs(sig[self.in_idx[i]])
@@ -91,8 +104,26 @@ class FmuGroup:
             if self.after[i]:
                 self.cached[i] = inst.get_outputs(t + self.h)
 
+    def _check(self, result: tuple[int, int, int], t: float) -> None:
+        """Turn a failure reported by the compiled loop into the FMUError the Python loop would raise."""
+        rc, call, status = result
+        if not rc:
+            return
+        inst = self.instances[rc - 1]
+        self._current = rc - 1
+        st = _STATUS[status] if 0 <= status < len(_STATUS) else "failed"
+        raise FMUError(f"block {inst.block.name!r}: fmi2{('SetReal', 'DoStep', 'GetReal')[call]} returned {st} at "
+                       f"t = {t:g} s", file=inst.path, block=inst.block.name)
+
     def close(self) -> None:
         self._finalizer()
+
+
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+
+def _flat(sig: np.ndarray) -> bool:
+    return sig.dtype == np.float64 and sig.ndim == 1 and sig.flags.c_contiguous
 
 
 def _free_all(instances) -> None:
