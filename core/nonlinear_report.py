@@ -9,7 +9,6 @@ nonlinear against linear, and the relative deviation against amplitude);
 from __future__ import annotations
 
 import os
-import sys
 
 import numpy as np
 
@@ -18,6 +17,7 @@ from meshflight.errors import AnalysisError
 from meshflight.report import Section
 from meshflight.solvers.linearize import linearize
 from meshflight.solvers.mjls import sms
+from meshflight.solvers.progress import resolve
 from meshflight.solvers.trim import trim
 from meshflight.topologies import load, parse_overrides
 
@@ -116,6 +116,8 @@ def nonlinear_sections(topology, overrides=None, outdir: str | None = None, ampl
         Where figures and the MCAP logs go (no figures without it).
     amplitudes : sequence of float, optional
         Manoeuvre amplitudes relative to the nominal one (default :data:`~meshflight.nonlinear_check.AMPLITUDES`).
+    progress : bool
+        Report the stages to the active progress callback (the CLI's renderer), if any.
 
     Returns
     -------
@@ -129,14 +131,17 @@ def nonlinear_sections(topology, overrides=None, outdir: str | None = None, ampl
         raise AnalysisError("--nonlinear-check needs a formation of R-50 helicopters (pattern uav_mesh_leader or "
                             f"uav_mesh_predecessor), not {d.formation.pattern or 'an explicit diagram'!r}",
                             file=d.source)
-    checks = {}
-    for man in nc.MANOEUVRES:
-        if progress:
-            print(f"nonlinear check: {man} ({len(amps)} amplitudes)", file=sys.stderr, flush=True)
+    report = resolve(None) if progress else None      # the command's progress renderer (silent under --quiet)
+    checks, total = {}, len(nc.MANOEUVRES) + 1
+    for k, man in enumerate(nc.MANOEUVRES):
+        if report:
+            report("nonlinear check", k, total, f"{man}, {len(amps)} amplitudes")
         checks[man] = nc.check_manoeuvre(topology, man, ov, amps, logdir=outdir)
-    if progress:
-        print("nonlinear check: turn trim and its MJLS", file=sys.stderr, flush=True)
+    if report:
+        report("nonlinear check", total - 1, total, "turn trim and its MJLS")
     tm = turn_mjls(topology, ov)
+    if report:
+        report("nonlinear check", total, total, "done")
     doc = {"loss_probability": checks["hover"]["loss_probability"], "amplitudes": list(amps),
            "manoeuvres": {m: {k: v for k, v in c.items() if k != "runs"} for m, c in checks.items()},
            "turn_mjls": tm}
