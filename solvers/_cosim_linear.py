@@ -224,14 +224,6 @@ def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | Non
         v0 = np.repeat(v0[:, None], runs, axis=1)
     plan = LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], slice(r0, dr_cols.stop), R)
     plan.dr_cols = dr_cols
-    plan.x_names = [""] * n_x       # the linearizer's state names ("block.state[i]") of the columns x
-    for g in affine:
-        for b, blk in enumerate(g.blocks):
-            names = [f"{blk.name}.{sn}[{i}]" if st.size > 1 else f"{blk.name}.{sn}"
-                     for states in (blk.continuous_states, blk.discrete_states)
-                     for sn, st in states.items() for i in range(st.size)]
-            for c, nm in zip(x_cols[id(g)][b], names):
-                plan.x_names[c] = nm
     return plan
 
 

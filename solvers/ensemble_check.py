@@ -61,12 +61,16 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
+from ._check_coordinates import left_map, sim_linear_parts
 from ._cosim_linear import linear_step
 from .cosim import _Engine, simulate
 from .mjls_moments import MomentTrajectory, output_moments
 
 #: the per-point bound on |z|: the family-wise bound is never below it
 Z_BOUND = 4.0
+#: largest relative residual of Λ A = Â Λ, Ĉ Λ = C accepted (rounding grows along the observability rows:
+#: 4e-6 measured on the 3x3 UAV mesh at p = 0, 139 states, whose prediction still matches the run to 1e-9)
+RESIDUAL_TOL = 1e-4
 #: family-wise false-alarm rate of the check (Bonferroni over all compared points)
 ALPHA = 1e-3
 #: relative tolerance where the ensemble has no spread
@@ -154,11 +158,9 @@ def _probe(d, m, steps: int):
         chans = [t.name for t in m.links]
         k = len(chans)
         cols = [np.zeros(k, np.intp)] + [np.eye(k, dtype=np.intp)[i] for i in range(k)] + [np.ones(k, np.intp)]
-        full = list(m.provenance.full_state_names)
     else:
         chans = [c.name for c in m.channel_blocks]
         cols = [np.asarray(t, np.intp) for t in m.mode_tuples]
-        full = m.full_state_names
     eng = _Engine(d, None, "exact")
     for g in eng.groups:
         g.tabulate(eng.h, steps + 2)
@@ -174,16 +176,11 @@ def _probe(d, m, steps: int):
     s_op, drift = _at_operating_point(plan, theta.reshape(len(eng.channels), len(cols)), src, n_r)
     foh = (plan.update[0][:, plan.dr_cols] @ src[:steps, n_r:].T).T if plan.dr_cols.stop > plan.dr_cols.start \
         else np.zeros((steps, plan.n_x))
-    where = {nm: i for i, nm in enumerate(plan.x_names)}
-    missing = [nm for nm in full if nm not in where]
-    if missing:
-        raise AnalysisError(f"state {missing[0]!r} of the MJLS is not a state of the co-simulation", file=d.source)
-    idx = np.array([where[nm] for nm in full], np.intp)
-    Q = m.basis if getattr(m, "basis", None) is not None else np.eye(len(full))
     comps, weights = _outputs(d, m)
     rows = np.array([eng.port_slice[ref].start + c for ref, c in comps], np.intp)
+    Lam = _state_map(d, m, eng, steps, chans, links, src, n_r, rows, weights)
     o = (weights[:, None] * s_op[rows]).T                # (columns, q)
-    dx = drift[idx].T @ Q                                # (columns, n)
+    dx = (Lam @ drift).T                                 # (columns, n)
     if links:                                            # affine in the flags: all lost, then each link's increment
         o, dx = _affine_terms(o, d), _affine_terms(dx, d)
         pi0 = np.ones(1)
@@ -191,13 +188,38 @@ def _probe(d, m, steps: int):
         pi0 = np.ones(1)
         for c in m.channel_blocks:
             pi0 = np.kron(pi0, np.asarray(c.initial_mode_distribution(), float))
-    fo = foh[:, idx] @ Q                                 # (steps, n), the same in every mode
+    fo = foh @ Lam.T                                     # (steps, n), the same in every mode
     e = np.repeat(dx[None], steps, axis=0)
     if links:
         e[:, 0] += fo                                    # on the term 1 only
     else:
         e += fo[:, None, :]
     return w, e, np.broadcast_to(o[None], (steps + 1,) + o.shape), pi0, comps, weights
+
+
+def _state_map(d, m, eng, steps, chans, links, src, n_r, rows, weights) -> np.ndarray:
+    """Λ: the co-simulation's states to the MJLS's coordinates (:mod:`._check_coordinates`), certified.
+
+    The cases are the modes that can occur (a reduction only answers for those): the enumerated
+    modes reachable from θ(0), or for the moment form the flags that can occur, one link changed at a time.
+    """
+    if links:
+        ps = [t.p for t in m.links]
+        base = np.array([1 if p == 0.0 else 0 for p in ps], np.intp)
+        cases = [base] + [np.where(np.arange(len(ps)) == i, 1 - base, base) for i, p in enumerate(ps) if 0 < p < 1]
+        model = [(lambda M: (M[0], M[2]))(m.at(c)) for c in cases]
+    else:
+        from .linearize import active_modes
+        act = active_modes(m)
+        cases = [np.asarray(m.mode_tuples[i], np.intp) for i in act]
+        model = [(m.A[i], m.C[i]) for i in act]
+    theta = np.array([[c[chans.index(ch.name)] for c in cases] for ch in eng.channels], np.intp)
+    As, Cs = sim_linear_parts(eng, steps, theta.reshape(len(eng.channels), len(cases)), src, n_r, rows, weights)
+    Lam, res = left_map(model, list(zip(As, Cs)))
+    if res > RESIDUAL_TOL:
+        raise AnalysisError(f"the MJLS is not the co-simulation's step seen from z: relative residual {res:.2g} of "
+                            "Λ A = Â Λ, Ĉ Λ = C (the linearization disagrees with the master)", file=d.source)
+    return Lam
 
 
 def _affine_terms(vals: np.ndarray, d) -> np.ndarray:
