@@ -258,11 +258,11 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
                        "simulates from t = 0)", file=path)
     d = Diagram(sample_time=float(meta.get("sample_time", 0.01)), t_final=t_final,
                 name=root.get("name") or os.path.splitext(os.path.basename(path))[0], source=path)
-    comps = system.findall("ssd:Elements/ssd:Component", NS)
-    if system.findall("ssd:Elements/ssd:System", NS):
-        raise FMUError("nested systems are not supported", file=path)
+    from .ssp_nested import component_binding_target, flatten
+    flat = flatten(system, path)          # nested systems and their connectors, resolved to components
+    comps = flat.components
     per_block: dict[str, dict] = {}
-    names = {c.get("name") for c in comps}
+    names = {name for name, _ in comps}
     for k, v in overrides.items():
         b, _, var = k.partition(".")
         if b not in names or not var:
@@ -272,15 +272,16 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     from .ssp_connections import connect_elements
     # system-level bindings (hierarchical names "component.variable") win over component-level ones
     system_bound: dict[str, dict] = {}
-    for k, val in binding_values(system, base, path, f"system {system.get('name')!r}").items():
-        b, _, var = k.partition(".")
-        if b not in names or not var:
-            warnings.warn(f"{path}: the system's parameter binding {k!r} matches no component variable; ignored "
-                          "(SSP 1.0)", stacklevel=2)
-            continue
-        system_bound.setdefault(b, {})[var] = val
-    for c in comps:
-        name, src = c.get("name"), c.get("source")
+    for prefix, sysel in reversed(flat.systems):       # inner systems first: an enclosing system's binding wins
+        for k, val in binding_values(sysel, base, path, f"system {sysel.get('name')!r}").items():
+            target = component_binding_target(k, prefix, flat.paths)
+            if target is None:
+                warnings.warn(f"{path}: the parameter binding {prefix + k!r} of system {sysel.get('name')!r} matches "
+                              "no component variable; ignored (SSP 1.0)", stacklevel=2)
+                continue
+            system_bound.setdefault(target[0], {})[target[1]] = val
+    for name, c in comps:
+        src = c.get("source")
         if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
             raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
         fmu = resolve_inside(base, src, f"component {name!r}", path)
@@ -302,7 +303,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         except MeshflightError as e:
             raise FMUError(f"component {name!r}: {e.detail}", file=path, block=name) from None
         d.add(blk)
-    connect_elements(d, system.findall("ssd:Connections/ssd:Connection", NS), path)
+    connect_elements(d, flat.connections, path)
     fm = meta.get("formation")
     if fm:
         d.formation = Formation(kind=fm.get("kind", "none"), pattern=fm.get("pattern", ""), leader=fm.get("leader", {}),

@@ -1,0 +1,123 @@
+"""Nested SSP systems and system connectors (issue 13, SSP import), flattened into one diagram.
+
+The pair archive of test_fmi_ssp_import.py (a constant command split by a Demux to two LagVehicles a, b)
+is rewritten with subsystems, the way an SSP tool groups components.  Reference: the same native diagram
+(with τ_a = 0.3 where a subsystem binds it), to the last bit — flattening adds nothing to the dynamics.
+"""
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+
+from test_fmi_ssp_import import SSV, edit_ssd, pair  # noqa: E402
+from meshflight.errors import FMUError  # noqa: E402
+from meshflight.fmus.ssp import export_ssp, load_ssp  # noqa: E402
+from meshflight.solvers.cosim import simulate  # noqa: E402
+
+SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+
+
+def q(tag, ns=SSD):
+    return f"{{{ns}}}{tag}"
+
+
+@pytest.fixture(scope="module")
+def pair_ssp(tmp_path_factory):
+    os.environ["MESHFLIGHT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    return export_ssp(pair(), str(tmp_path_factory.mktemp("nested") / "pair.ssp"))
+
+
+def _regroup(members, inputs, outputs, inner, outer, binding=None, name="grp"):
+    """An edit moving components ``members`` into subsystem ``name`` with the given connectors and
+    connections (inner: inside the subsystem; outer: replacing the top level's connections)."""
+    def edit(text):
+        ET.register_namespace("ssd", SSD)
+        ET.register_namespace("ssc", SSC)
+        root = ET.fromstring(text)
+        top = root.find(q("System"))
+        elements = top.find(q("Elements"))
+        sub = ET.Element(q("System"), name=name)
+        conns = ET.SubElement(sub, q("Connectors"))
+        for cname, kind in [(c, "input") for c in inputs] + [(c, "output") for c in outputs]:
+            ET.SubElement(ET.SubElement(conns, q("Connector"), name=cname, kind=kind), q("Real", SSC), unit="m/s2")
+        if binding:
+            pb = ET.SubElement(ET.SubElement(sub, q("ParameterBindings")), q("ParameterBinding"))
+            ps = ET.SubElement(ET.SubElement(pb, q("ParameterValues")), f"{{{SSV}}}ParameterSet", version="1.0",
+                               name="set")
+            params = ET.SubElement(ps, f"{{{SSV}}}Parameters")
+            for var, val in binding.items():
+                ET.SubElement(ET.SubElement(params, f"{{{SSV}}}Parameter", name=var), f"{{{SSV}}}Real",
+                              value=repr(val), unit="s")
+        sub_el = ET.SubElement(sub, q("Elements"))
+        for comp in [c for c in elements if c.get("name") in members]:
+            elements.remove(comp)
+            sub_el.append(comp)
+        sub_conn = ET.SubElement(sub, q("Connections"))
+        for attrs in inner:
+            ET.SubElement(sub_conn, q("Connection"), attrs)
+        elements.append(sub)
+        top_conn = top.find(q("Connections"))
+        for c in list(top_conn):
+            top_conn.remove(c)
+        for attrs in outer:
+            ET.SubElement(top_conn, q("Connection"), attrs)
+        return ET.tostring(root, encoding="unicode")
+    return edit
+
+
+def _c(sb, sc, db, dc):
+    return {k: v for k, v in (("startElement", sb), ("startConnector", sc), ("endElement", db),
+                              ("endConnector", dc)) if v is not None}
+
+
+def _positions(r, a="a", b="b"):
+    return np.c_[r[f"{a}.position"], r[f"{b}.position"]]
+
+
+def test_subsystem_input_connectors_and_binding(pair_ssp, tmp_path):
+    # cars = {a, b}: inputs cmd_a, cmd_b feed a.accel, b.accel; the subsystem binds a.tau = 0.3 (a name
+    # relative to it): the flat diagram has blocks cars_a, cars_b and equals the native pair with τ_a = 0.3
+    edit = _regroup(["a", "b"], ["cmd_a", "cmd_b"], [],
+                    inner=[_c(None, "cmd_a", "a", "accel"), _c(None, "cmd_b", "b", "accel")],
+                    outer=[_c("c", "y[1]", "s", "u[1]"), _c("c", "y[2]", "s", "u[2]"),
+                           _c("s", "y1", "cars", "cmd_a"), _c("s", "y2", "cars", "cmd_b")],
+                    binding={"a.tau": 0.3}, name="cars")
+    d = load_ssp(edit_ssd(pair_ssp, tmp_path / "cars.ssp", edit))
+    assert {"cars_a", "cars_b"} <= set(d.blocks) and d.blocks["cars_a"].params["tau"] == 0.3
+    ref = simulate(pair(tau_a=0.3), 2.0)
+    np.testing.assert_array_equal(_positions(simulate(d, 2.0), "cars_a", "cars_b"), _positions(ref))
+
+
+def test_subsystem_output_connectors(pair_ssp, tmp_path):
+    # split = {s}: inputs u1, u2 feed s.u[1], s.u[2]; outputs o1, o2 are driven by s.y1, s.y2 and feed the
+    # cars at the top level: the same pair, the Demux renamed split_s
+    edit = _regroup(["s"], ["u1", "u2"], ["o1", "o2"],
+                    inner=[_c(None, "u1", "s", "u[1]"), _c(None, "u2", "s", "u[2]"),
+                           _c("s", "y1", None, "o1"), _c("s", "y2", None, "o2")],
+                    outer=[_c("c", "y[1]", "split", "u1"), _c("c", "y[2]", "split", "u2"),
+                           _c("split", "o1", "a", "accel"), _c("split", "o2", "b", "accel")], name="split")
+    d = load_ssp(edit_ssd(pair_ssp, tmp_path / "split.ssp", edit))
+    assert "split_s" in d.blocks and "s" not in d.blocks
+    np.testing.assert_array_equal(_positions(simulate(d, 2.0)), _positions(simulate(pair(), 2.0)))
+
+
+def test_undriven_output_connector_and_top_level_connector_are_refused(pair_ssp, tmp_path):
+    edit = _regroup(["s"], ["u1", "u2"], ["o1", "o2"],
+                    inner=[_c(None, "u1", "s", "u[1]"), _c(None, "u2", "s", "u[2]"), _c("s", "y1", None, "o1")],
+                    outer=[_c("c", "y[1]", "split", "u1"), _c("c", "y[2]", "split", "u2"),
+                           _c("split", "o1", "a", "accel"), _c("split", "o2", "b", "accel")], name="split")
+    with pytest.raises(FMUError, match=r"output connector split.o2 of the subsystem is driven by nothing"):
+        load_ssp(edit_ssd(pair_ssp, tmp_path / "undriven.ssp", edit))
+
+    def top_connector(text):
+        return text.replace('<ssd:Connection startElement="s" startConnector="y2" endElement="b" '
+                            'endConnector="accel" />',
+                            '<ssd:Connection startConnector="ext" endElement="b" endConnector="accel" />')
+    with pytest.raises(FMUError, match="connector 'ext' of the top-level system 'pair' is connected"):
+        load_ssp(edit_ssd(pair_ssp, tmp_path / "top.ssp", top_connector))
