@@ -81,6 +81,19 @@ def test_straight_flight_refusals_and_free_command(topo):
     assert np.abs(t.signals["cmd.y"] - [0.0, 5.0, 0.0, 0.0]).max() <= 1e-9   # [ẏ ẋ ż ψ̇]
 
 
+def test_fixed_output_moves_the_hover_point(topo):
+    # the leader's reference held at y = 5 ft, x = 20 ft: cmd and ref drop out, the formation hovers there
+    # (at hover δ = 0, so Shim's PD law needs e = 0: every vehicle at its place of Eq 3.1 relative to the reference)
+    d = mf.load(topo(LEADER), overrides=NL)
+    t = mf.trim(d, fix={"ref.reference": [5.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]})
+    assert t.residual <= 1e-9 and "ref" not in t.residuals and "cmd" not in t.residuals
+    for n in VEHICLES:
+        place = d.blocks[n].initial_continuous[11:13]
+        assert np.abs(t[n][0][11:13] - (place + [20.0, 5.0])).max() <= 1e-9
+    with pytest.raises(AnalysisError, match="no state or port 'nope'"):
+        mf.trim(d, fix={"v_1_1.nope": 0.0})
+
+
 def test_turn_trim_of_the_formation(turn):
     d, t = turn
     assert t.residual <= 1e-9
