@@ -12,18 +12,22 @@ the UAV meshes are) one co-simulation step in joint mode i is *exactly*
 with F_i, G_i affine, r the time sources' values and ṙ_k = (r(t_{k+1}) − r(t_k))/h
 their slope over the step, which the exact method first-order holds into the
 LTI set while the MJLS zero-order holds w.  With the [analysis] inputs w = the
-sources' outputs and x_op = the initial state, ξ = basisᵀ(x − x_op) (the
-linearizer's kept coordinates) follows
+sources' outputs, x_op = the initial state and Λ the map from the co-simulation's
+states to the linearizer's kept coordinates, ξ = Λ(x − x_op) follows
 
-    ξ(k+1) = A_i ξ(k) + B_i (w(k) − w(0)) + basisᵀ (δ_i + G₁ ṙ_k)
+    ξ(k+1) = A_i ξ(k) + B_i (w(k) − w(0)) + Λ (δ_i + G₁ ṙ_k)
     z(k)   = W s(k) = o_i + C_i ξ(k) + D_i (w(k) − w(0))
 
 where δ_i = F_i(x_op, r(0), 0) − x_op (the drift at the operating point, zero
 at an equilibrium), G₁ the first-order-hold gain of the sources, o_i = W G_i(x_op, r(0))
 and W the outputs' weights.  δ_i, G₁ and o_i are read off the co-simulation's
 own step (:mod:`._cosim_linear`) at x_op — never from the MJLS — so a wrong
-A, B, C or D shows as a disagreement.  The unobservable part the linearizer
-removed is invariant under every A_i and invisible in z, so the projection is exact.
+A, B, C or D shows as a disagreement.  Λ is found from the observable
+behaviour, Λ A_i^sim = A_i Λ and C_i Λ = C_i^sim on what z sees
+(:mod:`._check_coordinates`), whatever coordinates the reducer chose; its
+residual is certified (a model that is not the co-simulation's step is refused).
+The part of ξ that z cannot see in the modes that occur never reaches z, so
+the prediction is exact.
 
 The comparison
 --------------
