@@ -1,6 +1,7 @@
 """Where the hover analysis of Chapter 6 holds: the rigid-body R-50 formation against its linear models (issue 16).
 
-For a ``uav_mesh_*`` topology, three manoeuvres of the formation are
+For a ``uav_mesh_*`` topology, four manoeuvres of the formation (the three of
+issue 16 and the earth-axis version of the turn) are
 co-simulated with :class:`~meshflight.components.uav_nonlinear.YamahaR50Nonlinear`
 and compared with the linear predictions, the leader broadcast lost at
 p = 0.2 (the same loss sequence in every run of a manoeuvre).  The rigid-body
