@@ -106,6 +106,10 @@ class CompiledLoop:
         self.cached_mask = np.zeros(self.n, np.int32)
         self.cache = np.zeros((self.n, self.max_ny))
         self.err = np.zeros(2, np.int32)
+        # addresses taken once: numpy's .ctypes is a costly object to build on every step
+        self._p = (ctypes.addressof(self.slots), self.after.ctypes.data, self.cache.ctypes.data,
+                   self.err.ctypes.data, self.cached_mask.ctypes.data)
+        self._sig: tuple = (None, 0)
 
     @classmethod
     def build(cls, instances, in_idx, out_idx, after):
@@ -115,16 +119,21 @@ class CompiledLoop:
         lib = _library()
         return cls(lib, instances, in_idx, out_idx, after) if lib is not None else None
 
-    def outputs(self, sig: np.ndarray, cached: np.ndarray) -> tuple[int, int, int]:
-        """Set inputs and read outputs of every slot not ``cached``; (0, …) or (1 + slot, call, status)."""
-        self.cached_mask[:] = cached
-        rc = self.lib.mf_group_outputs(self.n, ctypes.addressof(self.slots), sig.ctypes.data,
-                                       self.cached_mask.ctypes.data, self.err.ctypes.data)
-        return rc, int(self.err[0]), int(self.err[1])
+    def _sig_ptr(self, sig: np.ndarray) -> int:
+        if self._sig[0] is not sig:
+            self._sig = (sig, sig.ctypes.data)
+        return self._sig[1]
+
+    def outputs(self, sig: np.ndarray, cached=None) -> tuple[int, int, int]:
+        """Set inputs and read outputs of every slot not ``cached`` (bool per slot, None: none);
+        (0, …) or (1 + slot, call, status)."""
+        if cached is not None:
+            self.cached_mask[:] = cached
+        rc = self.lib.mf_group_outputs(self.n, self._p[0], self._sig_ptr(sig), self._p[4], self._p[3])
+        return (rc, int(self.err[0]), int(self.err[1])) if rc else (0, 0, 0)
 
     def advance(self, sig: np.ndarray, t: float, h: float) -> tuple[int, int, int]:
         """Step every slot over [t, t + h]; outputs of ``after`` slots land in ``self.cache``."""
-        rc = self.lib.mf_group_advance(self.n, ctypes.addressof(self.slots), sig.ctypes.data, t, h,
-                                       self.after.ctypes.data, self.cache.ctypes.data, self.max_ny,
-                                       self.err.ctypes.data)
-        return rc, int(self.err[0]), int(self.err[1])
+        rc = self.lib.mf_group_advance(self.n, self._p[0], self._sig_ptr(sig), t, h, self._p[1], self._p[2],
+                                       self.max_ny, self._p[3])
+        return (rc, int(self.err[0]), int(self.err[1])) if rc else (0, 0, 0)

@@ -112,6 +112,8 @@ class FmuInstance(MeIntegration):
 
     def _guarded(self, what: str, fn):
         timeout = self.block.params.get("fmu_timeout") or None
+        if timeout is None and self.info.bounded:
+            return fn()     # meshflight's own FMUs cannot hang: no thread hand-off
         try:
             return watchdog.call(fn, timeout)
         except watchdog.Abandoned:
