@@ -141,7 +141,44 @@ def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | Non
     dr_cols = slice(k, k + (k - r0 if ex is not None and ex.f_idx.size else 0))   # (r_{k+1} - r_k)/h
     k = dr_cols.stop
 
-    # stage of each pass: one after the latest stage it reads through D (in any mode)
+    found = _assign_stages(eng, affine, mats, sig_cols, x_cols, k)
+    if found is None:
+        return None
+    staged, computed, n_v = found
+
+    v0 = np.zeros(n_v)
+    for g in affine:
+        v0[x_cols[id(g)]] = np.hstack([g.Xc, g.Xd])
+    v0[one] = 1.0
+    v0[one + 1:r0] = eng.sig0[n_out:]
+    zero = np.zeros(n_v, bool)
+    zero[one + 1:r0] = v0[one + 1:r0] == 0.0          # inputs left at a zero default add nothing
+    ctx = _Ctx(n_v, zero, runs is not None, max((g.n_modes for g in affine), default=1))
+
+    stages = []
+    for s in sorted({s for s, _ in staged}):
+        groups = [affine[i] for t, i in staged if t == s]
+        parts = [p for g in groups for p in _output_parts(g, mats[id(g)], computed[id(g)], sig_cols, x_cols, one)]
+        lo = min(sig_cols[g.out_idx[:, computed[id(g)]]].min() for g in groups)
+        hi = max(sig_cols[g.out_idx[:, computed[id(g)]]].max() for g in groups) + 1
+        S, sw = ctx.matrices(parts, slice(lo, hi))
+        stages.append((slice(lo, hi), S, sw))
+    update = ctx.matrices(_update_parts(ex, affine, mats, x_cols, sig_cols, one, r0, dr_cols), slice(0, n_x))
+
+    R = np.hstack([g.table[:steps + 2] for g in sources]) if sources else np.zeros((steps + 2, 0))
+    if dr_cols.stop > dr_cols.start:
+        R = np.hstack([R[:-1], (R[1:] - R[:-1]) / eng.h])
+    if runs is not None:
+        v0 = np.repeat(v0[:, None], runs, axis=1)
+    plan = LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], slice(r0, dr_cols.stop), R)
+    plan.dr_cols = dr_cols
+    return plan
+
+
+def _assign_stages(eng, affine, mats, sig_cols, x_cols, k):
+    """Stage of each pass (one after the latest stage it reads through D, in any mode) and the columns
+    of the signals it computes; ``(staged, computed, n_v)``, or None when the passes are no composition of stages.
+    """
     stage_of_sig = np.full(eng.n_sig, -1)
     stage = {}
     for g in eng.passes:
@@ -168,34 +205,23 @@ def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | Non
             computed[id(g)] = rest
             sig_cols[g.out_idx[:, rest]] = k + np.arange(g.nb * len(rest)).reshape(g.nb, len(rest))
             k += g.nb * len(rest)
-    staged = [(t, i) for t, i in staged if id(affine[i]) in computed]
-    n_v = k
+    return [(t, i) for t, i in staged if id(affine[i]) in computed], computed, k
 
-    v0 = np.zeros(n_v)
-    for g in affine:
-        v0[x_cols[id(g)]] = np.hstack([g.Xc, g.Xd])
-    v0[one] = 1.0
-    v0[one + 1:r0] = eng.sig0[n_out:]
-    zero = np.zeros(n_v, bool)
-    zero[one + 1:r0] = v0[one + 1:r0] == 0.0          # inputs left at a zero default add nothing
-    ctx = _Ctx(n_v, zero, runs is not None, max((g.n_modes for g in affine), default=1))
 
-    stages = []
-    for s in sorted({s for s, _ in staged}):
-        groups = [affine[i] for t, i in staged if t == s]
-        parts = []
-        for g in groups:
-            rest = computed[id(g)]
-            out = sig_cols[g.out_idx[:, rest]]
-            for m, M in enumerate(mats[id(g)]):
-                pm = [(out, M["C"][rest], x_cols[id(g)]), (out, M["y0"][rest, None], np.full((g.nb, 1), one))]
-                if g.cb.n_u:
-                    pm.append((out, M["D"][rest], sig_cols[g.in_idx]))
-                parts.append((g, m, out, pm))
-        lo = min(sig_cols[g.out_idx[:, computed[id(g)]]].min() for g in groups)
-        hi = max(sig_cols[g.out_idx[:, computed[id(g)]]].max() for g in groups) + 1
-        S, sw = ctx.matrices(parts, slice(lo, hi))
-        stages.append((slice(lo, hi), S, sw))
+def _output_parts(g, mats, rest, sig_cols, x_cols, one) -> list:
+    """(group, mode, rows, pieces) of the computed outputs ``rest`` of one batch, for every mode."""
+    out = sig_cols[g.out_idx[:, rest]]
+    parts = []
+    for m, M in enumerate(mats):
+        pm = [(out, M["C"][rest], x_cols[id(g)]), (out, M["y0"][rest, None], np.full((g.nb, 1), one))]
+        if g.cb.n_u:
+            pm.append((out, M["D"][rest], sig_cols[g.in_idx]))
+        parts.append((g, m, out, pm))
+    return parts
+
+
+def _update_parts(ex, affine, mats, x_cols, sig_cols, one, r0, dr_cols) -> list:
+    """(group, mode, rows, pieces) of x_{k+1}: the exact LTI set as one system, the other batches' updates."""
     parts = []
     exact = set(map(id, ex.groups)) if ex is not None else set()
     if ex is not None:                       # the LTI set as one system, sources first-order held
@@ -215,16 +241,7 @@ def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | Non
                 if g.cb.n_u:
                     pm.append((rows, M["Wu"], sig_cols[g.in_idx]))
                 parts.append((g, m, rows, pm))
-    update = ctx.matrices(parts, slice(0, n_x))
-
-    R = np.hstack([g.table[:steps + 2] for g in sources]) if sources else np.zeros((steps + 2, 0))
-    if dr_cols.stop > dr_cols.start:
-        R = np.hstack([R[:-1], (R[1:] - R[:-1]) / eng.h])
-    if runs is not None:
-        v0 = np.repeat(v0[:, None], runs, axis=1)
-    plan = LinearStep(v0, n_x, stages, update, sig_cols, sig_cols[eng.record_idx], slice(r0, dr_cols.stop), R)
-    plan.dr_cols = dr_cols
-    return plan
+    return parts
 
 
 class _Ctx:
