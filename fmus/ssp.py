@@ -70,6 +70,28 @@ def _schema_validate(root_xml: bytes, source: str) -> None:
         raise FMUError(f"SystemStructure.ssd does not validate against the SSP 1.0 schema: {errs}", file=source)
 
 
+def _connector_types(b, kind: str, port: str, size: int) -> list[tuple[str, dict]]:
+    """SSP 1.0 connector type per element of a port: ``Real`` for native blocks; for an FmuBlock its
+    variables' types (integers → ``Integer``, ``Boolean``, ``Enumeration`` with its type name, floats → ``Real``)."""
+    if not getattr(b, "is_fmu", False):
+        return [("Real", {})] * size
+    ports = b.input_ports if kind == "input" else b.output_ports
+    out = []
+    for v, n in ports[port]["vars"]:
+        t = v.type
+        if t == "Boolean":
+            entry = ("Boolean", {})
+        elif t == "Enumeration":
+            dt = getattr(v, "declaredType", None)
+            entry = ("Enumeration", {"name": dt.name} if dt is not None and getattr(dt, "name", None) else {})
+        elif t in ("Real", "Float64", "Float32"):
+            entry = ("Real", {})
+        else:
+            entry = ("Integer", {})
+        out.extend([entry] * n)
+    return out
+
+
 def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = None) -> bytes:
     """The ``SystemStructure.ssd`` text of a built diagram whose blocks are ``resources/<name>.fmu``."""
     d = diagram
@@ -87,13 +109,15 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
         connected = {n: p for n, p in b.inputs.items() if (name, n) in d.connections}
         for kind, ports in (("input", connected), ("output", b.outputs)):
             for pn, p in ports.items():
-                for s in ([pn] if p.size == 1 else [f"{pn}[{i + 1}]" for i in range(p.size)]):
+                types = _connector_types(b, kind, pn, p.size)
+                for s, (ctype, extra) in zip([pn] if p.size == 1 else [f"{pn}[{i + 1}]" for i in range(p.size)],
+                                             types):
                     c = ET.SubElement(conns, q("ssd", "Connector"), name=s, kind=kind)
-                    attrs = {}
-                    if base_unit(p.unit) is not None:
+                    attrs = dict(extra)
+                    if ctype == "Real" and base_unit(p.unit) is not None:
                         attrs["unit"] = p.unit
                         units.add(p.unit)
-                    ET.SubElement(c, q("ssc", "Real"), attrs)
+                    ET.SubElement(c, q("ssc", ctype), attrs)
         starts = getattr(b, "start_values", None) if getattr(b, "is_fmu", False) else None
         if starts:
             # an FmuBlock's start values are not in its FMU file: bind them, or the archive would lose them

@@ -121,3 +121,29 @@ def test_undriven_output_connector_and_top_level_connector_are_refused(pair_ssp,
                             '<ssd:Connection startConnector="ext" endElement="b" endConnector="accel" />')
     with pytest.raises(FMUError, match="connector 'ext' of the top-level system 'pair' is connected"):
         load_ssp(edit_ssd(pair_ssp, tmp_path / "top.ssp", top_connector))
+
+
+def test_typed_fmu_ports_export_with_their_ssp_connector_types(tmp_path, monkeypatch):
+    # the typed FMI 2 CS fixture in an archive: Integer, Enumeration (type "Mode") and Boolean connectors
+    # keep their types in the SSD (SSP 1.0's ssc:Integer / ssc:Enumeration / ssc:Boolean), Reals keep units
+    import re
+    import zipfile
+    from fmi_fixtures import TYPED, build_fmu
+    from meshflight.components import block_type
+    from meshflight.fmus.block import FmuBlock
+    from meshflight.topologies.diagram import Diagram
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    d = Diagram(sample_time=0.01, name="typed")
+    for name, v in (("cu", 1.0), ("cn", 3.0), ("cm", 2.0), ("cb", 1.0)):
+        d.add(block_type("Constant")(name, value=v))
+    d.add(FmuBlock("t", path=build_fmu("typed2", tmp_path, resources=TYPED)))
+    for src, port in (("cu", "u"), ("cn", "n"), ("cm", "mode"), ("cb", "b")):
+        d.connect(f"{src}.y", f"t.{port}")
+    ssp = export_ssp(d.build(), str(tmp_path / "typed.ssp"))
+    ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    comp = ssd[ssd.index('<ssd:Component name="t"'):]
+    comp = comp[:comp.index("</ssd:Component>")]
+    types = dict(re.findall(r'<ssd:Connector name="(\w+)" kind="\w+">\s*<ssc:(\w+)', comp))
+    assert types == {"u": "Real", "n": "Integer", "mode": "Enumeration", "b": "Boolean", "y": "Real",
+                     "xo": "Real", "cnt": "Integer", "flag": "Boolean"}
+    assert '<ssc:Enumeration name="Mode"' in comp and '<ssc:Real unit="m"' in comp
