@@ -1,10 +1,15 @@
-"""FMU-block stepping against native blocks, in one run (ratio), for the design budget.
+"""FMU-block stepping against native blocks and libcosim, in one run (ratios), for the design budget.
 
-Native: N LagVehicles driven by a constant, batched by the master.  FMU: the
-same vehicles as FMI 2.0 co-simulation FMUs (exact ZOH doStep) and as FMI 3.0
-model-exchange FMUs (integrated per step with DOP853), stepped through fmpy
-by FmuBlock.  Prints µs per vehicle-step and writes
-benchmarks/results/fmu_stepping.json.
+1. Per vehicle-step: N LagVehicles driven by a constant, native (batched by the master), as FMI 2.0
+   co-simulation FMUs through the compiled stepping loop (fmus/fastgroup.py) and through the Python
+   loop (``MESHFLIGHT_FMU_LOOP=python``), and as FMI 3.0 model-exchange FMUs (integrated per step in
+   Python).  Setup (instantiating the FMUs) is excluded: the cost is the difference between a long
+   and a short run, divided by the extra steps.
+2. The archive of issue 13: ``topologies/thesis/ch2_predecessor.toml`` exported as SSP (17 FMI 2 CS
+   FMUs), 40 s at 100 Hz, run by meshflight as black-box FMUs and by libcosim (if libcosimpy is
+   installed), best of three each, whole runs including setup.
+
+Prints the figures and writes benchmarks/results/fmu_stepping.json.
 
 Run: ``python benchmarks/bench_fmu_stepping.py``
 """
@@ -22,6 +27,7 @@ from meshflight.solvers.cosim import simulate
 from meshflight.topologies.diagram import Diagram
 
 H = 0.01
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def diagram(n: int, fmu: str | None = None) -> Diagram:
@@ -33,25 +39,80 @@ def diagram(n: int, fmu: str | None = None) -> Diagram:
     return d.build()
 
 
-def per_vehicle_step(d: Diagram, t_final: float, n: int) -> float:
+def _run(d, t_final: float) -> float:
     t0 = time.perf_counter()
     simulate(d, t_final, method="blockwise")
-    return (time.perf_counter() - t0) / (n * round(t_final / H)) * 1e6
+    return time.perf_counter() - t0
+
+
+def per_vehicle_step(d: Diagram, t_short: float, t_long: float, n: int) -> float:
+    """µs per vehicle-step of stepping alone: (best long run − best short run) / extra steps."""
+    short = min(_run(d, t_short) for _ in range(3))
+    long_ = min(_run(d, t_long) for _ in range(3))
+    return max(long_ - short, 0.0) / (n * round((t_long - t_short) / H)) * 1e6
+
+
+def _loop(value: str | None):
+    if value is None:
+        os.environ.pop("MESHFLIGHT_FMU_LOOP", None)
+    else:
+        os.environ["MESHFLIGHT_FMU_LOOP"] = value
+
+
+def archive_runs() -> dict:
+    """Issue 13's side-by-side: the exported ch2 platoon, meshflight black-box FMUs against libcosim."""
+    import meshflight as mf
+    from meshflight.fmus.ssp import export_ssp, load_ssp
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        ssp = export_ssp(mf.load(os.path.join(ROOT, "topologies", "thesis", "ch2_predecessor.toml")),
+                         os.path.join(tmp, "p.ssp"))
+        n = load_ssp(ssp, native=False, coupling="after_step")
+        out["fmus_in_archive"] = sum(1 for b in n.blocks.values() if getattr(b, "is_fmu", False))
+        out["meshflight_fmu_s"] = min(_run(n, 40.0) for _ in range(3))
+        _loop("python")
+        out["meshflight_fmu_python_loop_s"] = min(_run(n, 40.0) for _ in range(3))
+        _loop(None)
+        try:
+            import libcosimpy.CosimExecution as cosim
+            from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        except ImportError:
+            out["libcosim_s"] = None
+        else:
+            log_output_level(CosimLogLevel.ERROR)
+            runs = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                ex = cosim.CosimExecution.from_ssp_file(ssp, step_size=10_000_000)
+                ex.step(4000)
+                runs.append(time.perf_counter() - t0)
+            out["libcosim_s"] = min(runs)
+            out["ratio_meshflight_to_libcosim"] = out["meshflight_fmu_s"] / out["libcosim_s"]
+    return out
 
 
 def main() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cs = export_fmu(LagVehicle("v"), os.path.join(tmp, "cs.fmu"), fmi_version=2, interface="cs", sample_time=H)
         me = export_fmu(LagVehicle("v"), os.path.join(tmp, "me.fmu"), fmi_version=3, interface="me", sample_time=H)
-        native = per_vehicle_step(diagram(1000), 10.0, 1000)
-        fmu_cs = per_vehicle_step(diagram(20, cs), 2.0, 20)
-        fmu_me = per_vehicle_step(diagram(4, me), 0.5, 4)
+        native = per_vehicle_step(diagram(1000), 1.0, 5.0, 1000)
+        d = diagram(50, cs)
+        fmu_cs = per_vehicle_step(d, 0.5, 4.0, 50)
+        _loop("python")
+        fmu_cs_python = per_vehicle_step(d, 0.5, 4.0, 50)
+        _loop(None)
+        fmu_me = per_vehicle_step(diagram(4, me), 0.05, 0.3, 4)
     out = {"native_us_per_vehicle_step": native, "fmu_cs_us_per_vehicle_step": fmu_cs,
+           "fmu_cs_python_loop_us_per_vehicle_step": fmu_cs_python,
            "fmu_me_us_per_vehicle_step": fmu_me, "ratio_cs_to_native": fmu_cs / native,
-           "ratio_me_to_native": fmu_me / native,
-           "setup": "LagVehicle, h = 0.01 s; native 1000 cars x 10 s, FMI2 CS 20 x 2 s, FMI3 ME 4 x 0.5 s"}
+           "ratio_cs_python_loop_to_compiled": fmu_cs_python / fmu_cs,
+           "ratio_me_to_native": fmu_me / native}
+    out.update(archive_runs())
+    out["setup"] = ("LagVehicle, h = 0.01 s, stepping only (long minus short run, best of 3): native 1000 cars, "
+                    "FMI2 CS 50 cars, FMI3 ME 4 cars; archive: ch2_predecessor as SSP, 40 s at 100 Hz, "
+                    "whole runs, best of 3")
     for k, v in out.items():
-        print(f"{k:32s} {v:.4g}" if isinstance(v, float) else f"{k:32s} {v}")
+        print(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}")
     res = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
     os.makedirs(res, exist_ok=True)
     with open(os.path.join(res, "fmu_stepping.json"), "w") as fh:
