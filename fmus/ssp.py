@@ -282,7 +282,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
                        "simulates from t = 0)", file=path)
     d = Diagram(sample_time=float(meta.get("sample_time", 0.01)), t_final=t_final,
                 name=root.get("name") or os.path.splitext(os.path.basename(path))[0], source=path)
-    from .ssp_nested import component_binding_target, flatten
+    from .ssp_nested import flatten
     flat = flatten(system, path)          # nested systems and their connectors, resolved to components
     comps = flat.components
     per_block: dict[str, dict] = {}
@@ -295,15 +295,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     from .ssp_bindings import binding_values, resolve_inside
     from .ssp_connections import connect_elements
     # system-level bindings (hierarchical names "component.variable") win over component-level ones
-    system_bound: dict[str, dict] = {}
-    for prefix, sysel in reversed(flat.systems):       # inner systems first: an enclosing system's binding wins
-        for k, val in binding_values(sysel, base, path, f"system {sysel.get('name')!r}").items():
-            target = component_binding_target(k, prefix, flat.paths)
-            if target is None:
-                warnings.warn(f"{path}: the parameter binding {prefix + k!r} of system {sysel.get('name')!r} matches "
-                              "no component variable; ignored (SSP 1.0)", stacklevel=2)
-                continue
-            system_bound.setdefault(target[0], {})[target[1]] = val
+    system_bound = _system_bindings(flat, base, path)
     for name, c in comps:
         src = c.get("source")
         if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
@@ -338,6 +330,22 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         return d.build()
     except MeshflightError as e:
         raise e.with_file(path) from None
+
+
+def _system_bindings(flat, base: str, path: str) -> dict[str, dict]:
+    """Bindings of every (sub)system by block name; inner systems first, so an enclosing system's wins."""
+    from .ssp_bindings import binding_values
+    from .ssp_nested import component_binding_target
+    system_bound: dict[str, dict] = {}
+    for prefix, sysel in reversed(flat.systems):
+        for k, val in binding_values(sysel, base, path, f"system {sysel.get('name')!r}").items():
+            target = component_binding_target(k, prefix, flat.paths)
+            if target is None:
+                warnings.warn(f"{path}: the parameter binding {prefix + k!r} of system {sysel.get('name')!r} matches "
+                              "no component variable; ignored (SSP 1.0)", stacklevel=3)
+                continue
+            system_bound.setdefault(target[0], {})[target[1]] = val
+    return system_bound
 
 
 def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict:
