@@ -232,3 +232,27 @@ def test_sampled_cs_fmu_gives_the_native_discrete_model(tmp_path, monkeypatch):
     assert native.dt == fmu.dt == h
     np.testing.assert_allclose(fmu.A[0], native.A[0], atol=1e-9)
     np.testing.assert_allclose(fmu.C[0], native.C[0], atol=1e-9)
+
+
+def test_continuous_diagram_through_an_me_fmu_stays_continuous(tmp_path, monkeypatch):
+    # dt = 0 through model-exchange FMUs: a LagVehicle exported as FMI 3 ME in a loop with a native
+    # TransferFunction gives the native continuous model (dt = 0, A to 1e-9 with the FMU's checked
+    # directional derivatives); reference: the native diagram's exact casadi linearization
+    import meshflight as mf
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+
+    def loop(car):
+        d = Diagram(sample_time=0.01, name="loop")
+        d.add(car)
+        d.add(block_type("TransferFunction")("k", num=[-2.0, -1.0], den=[0.1, 1.0]))
+        d.connect("car.position", "k.u")
+        d.connect("k.y", "car.accel")
+        return d.build()
+    native_car = block_type("LagVehicle")("car", tau=0.3, x0=1.0)
+    me = export_fmu(native_car, str(tmp_path / "car.fmu"), fmi_version=3, interface="me", sample_time=0.01)
+    native = mf.linearize(loop(native_car), inputs=[], outputs=["car.position"], reduce=False, prune=False)
+    fmu = mf.linearize(loop(FmuBlock("car", path=me)), inputs=[], outputs=["car.position"], reduce=False,
+                       prune=False)
+    assert native.dt == fmu.dt == 0
+    np.testing.assert_allclose(fmu.A[0], native.A[0], atol=1e-9)
