@@ -256,3 +256,19 @@ def test_continuous_diagram_through_an_me_fmu_stays_continuous(tmp_path, monkeyp
                        prune=False)
     assert native.dt == fmu.dt == 0
     np.testing.assert_allclose(fmu.A[0], native.A[0], atol=1e-9)
+
+
+def test_me_fmu_discrete_integer_input_is_set_in_event_mode(tmp_path):
+    # gain_me.c refuses fmi2SetInteger of its discrete input k in continuous-time mode (FMI 2.0); driven by
+    # Constants u = 1, k = 3 it follows der(x) = k u − x: x(t) = 3 + (x0 − 3) e^{−t} (closed form, x0 = 0.5,
+    # DOP853 at rtol 1e-10), and its Integer output m = 2k = 6
+    path = build_fmu("gain_me", tmp_path, resources=TYPED)
+    d = Diagram(sample_time=0.01, name="gain")
+    d.add(block_type("Constant")("cu", value=1.0))
+    d.add(block_type("Constant")("ck", value=3.0))
+    d.add(FmuBlock("g", path=path))
+    d.connect("cu.y", "g.u")
+    d.connect("ck.y", "g.k")
+    r = simulate(d.build(), 1.0)
+    np.testing.assert_allclose(r["g.y"], 3.0 + (0.5 - 3.0) * np.exp(-r.time), atol=1e-8)
+    np.testing.assert_array_equal(r["g.m"], 6.0)
