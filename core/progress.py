@@ -53,6 +53,26 @@ def enabled_by_env(default: bool = True) -> bool:
     return env.strip().lower() not in ("0", "", "false", "no", "off")
 
 
+def format_status(stages, t0: float, now: float) -> str:
+    """One line for ``stages`` (``[stage, i, n, note, t_start]``, outermost first): stages with i/N,
+    elapsed since ``t0``, an estimate from the outermost counted stage (linear in i), the innermost note."""
+    parts = []
+    eta = None
+    for stage, i, n, note, t_start in stages:
+        if n > 0:
+            parts.append(f"{stage} {min(i, n)}/{n}")
+            if eta is None and 0 < i < n:
+                eta = (now - t_start) * (n - i) / i
+        else:
+            parts.append(f"{stage}" + (f" #{i}" if i else ""))
+    head = " › ".join(parts) if parts else "working"
+    note = next((s[3] for s in reversed(stages) if s[3]), "")
+    text = f"{head}, {_clock_text(now - t0)} elapsed"
+    if eta is not None:
+        text += f", ~{_clock_text(eta)} left"
+    return text + (f" ({note})" if note else "")
+
+
 def _clock_text(seconds: float) -> str:
     seconds = max(0.0, seconds)
     if seconds < 60:
@@ -93,6 +113,13 @@ class ProgressRenderer:
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._thread = None
+        # On a pipe the lines come from a watchdog process: scipy's LAPACK wrappers and slycot hold
+        # the GIL for whole calls (a 400-state Schur form: 19 s without a thread switch), so a thread
+        # alone could not keep the promise of a line every `interval` seconds.  Started at the first stage.
+        self._dog = None
+        self._dog_wanted = (heartbeat and not self.tty and stream is None and clock is time.monotonic
+                            and sys.stderr is sys.__stderr__ and _dog_allowed())
+        self._sent = (None, 0.0)
         if heartbeat:
             self._thread = threading.Thread(target=self._beat, name="meshflight-progress", daemon=True)
             self._thread.start()
@@ -115,11 +142,20 @@ class ProgressRenderer:
                 self.stages.append([stage, i, n, note, now])
             if k > 0 and 0 < n <= i:                 # a nested stage that has finished leaves the line
                 del self.stages[k:]
-            self._maybe_draw(now)
+            if self._dog_wanted and self._dog is None:
+                self._dog = _Watchdog.start()
+                self._dog_wanted = self._dog is not None
+            if self._dog is not None:
+                self._send(now)
+            else:
+                self._maybe_draw(now)
 
     def message(self, text: str) -> None:
         """A permanent line (a finished step worth keeping in a log), printed at once."""
         with self._lock:
+            if self._dog is not None and self._dog.send({"message": text.rstrip("\n")}):
+                self.lines += 1
+                return
             self._clear_bar()
             self._write(text.rstrip("\n") + "\n")
             self.last_line = self.clock()
@@ -129,6 +165,10 @@ class ProgressRenderer:
     def tick(self) -> None:
         """What the heartbeat does every second: draw if a line (or the bar's clock) is due."""
         with self._lock:
+            if self._dog is not None:
+                if not self._dog.alive():          # the watchdog is gone: the thread takes over
+                    self._dog = None
+                return
             self._maybe_draw(self.clock())
 
     def close(self) -> None:
@@ -136,6 +176,9 @@ class ProgressRenderer:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
+        if self._dog is not None:
+            self._dog.stop()
+            self._dog = None
         with self._lock:
             self._clear_bar(end_line=True)
             self.stages.clear()
@@ -143,22 +186,17 @@ class ProgressRenderer:
     # -- drawing --------------------------------------------------------------------------------
     def status(self, now: float | None = None) -> str:
         """The current state in one line: elapsed, stages with i/N, estimate, innermost note."""
-        now = self.clock() if now is None else now
-        parts = []
-        eta = None
-        for stage, i, n, note, t_start in self.stages:
-            if n > 0:
-                parts.append(f"{stage} {min(i, n)}/{n}")
-                if eta is None and 0 < i < n:
-                    eta = (now - t_start) * (n - i) / i
-            else:
-                parts.append(f"{stage}" + (f" #{i}" if i else ""))
-        head = " › ".join(parts) if parts else "working"
-        note = next((s[3] for s in reversed(self.stages) if s[3]), "")
-        text = f"{head}, {_clock_text(now - self.t0)} elapsed"
-        if eta is not None:
-            text += f", ~{_clock_text(eta)} left"
-        return text + (f" ({note})" if note else "")
+        return format_status(self.stages, self.t0, self.clock() if now is None else now)
+
+    def _send(self, now: float) -> None:
+        """The state to the watchdog: at once when the stages or a note changed, else at most every 0.25 s."""
+        shape = tuple((s[0], s[3]) for s in self.stages)
+        if shape == self._sent[0] and now - self._sent[1] < 0.25:
+            return
+        self._sent = (shape, now)
+        if not self._dog.send({"t0": self.t0, "delay": self.delay, "interval": self.interval,
+                               "stages": self.stages}):
+            self._dog = None
 
     def _maybe_draw(self, now: float) -> None:
         if now - self.t0 < self.delay or not self.stages:
@@ -205,6 +243,50 @@ class ProgressRenderer:
     def _beat(self) -> None:
         while not self._stop.wait(1.0):
             self.tick()
+
+
+def _dog_allowed() -> bool:
+    return os.environ.get("MESHFLIGHT_PROGRESS_WATCHDOG", "1") != "0"
+
+
+class _Watchdog:
+    """The process that prints the plain lines (:mod:`meshflight.progress_watchdog`), fed JSON on its stdin."""
+
+    def __init__(self, proc):
+        self.proc = proc
+
+    @classmethod
+    def start(cls):
+        import subprocess
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", "meshflight.progress_watchdog"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.DEVNULL, stderr=None, close_fds=True)
+        except OSError:
+            return None
+        return cls(proc)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def send(self, doc: dict) -> bool:
+        import json
+        try:
+            self.proc.stdin.write((json.dumps(doc) + "\n").encode())
+            self.proc.stdin.flush()
+            return True
+        except (OSError, ValueError):
+            return False
+
+    def stop(self) -> None:
+        self.send({"quit": True})
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=5)
+        except Exception:  # noqa: BLE001 - never let the watchdog outlive the command
+            self.proc.kill()
 
 
 class _Silent:

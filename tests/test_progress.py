@@ -182,3 +182,34 @@ def test_library_reporting_context_renders_a_sweep():
         loss_sweep(m, [0.0, 0.3])
     text = out.getvalue()
     assert "loss sweep 1/2" in text and "H∞ norm" in text
+
+
+GIL_SCRIPT = r"""
+import io, re, sys, time
+from meshflight.progress import ProgressRenderer, reporting
+n = int(sys.argv[1])
+with reporting(interval=0.5, delay=0.0) as r:          # stderr is the process's: the watchdog prints
+    r("GIL-holding call", 0, 0, "a backtracking regex")
+    t0 = time.monotonic()
+    re.match(r"(a+)+$", "a" * n + "b")                   # sre holds the GIL for the whole match
+    dt = time.monotonic() - t0
+buf = io.StringIO()                                      # the same call under an in-process thread only
+t = ProgressRenderer(buf, tty=False, interval=0.5, delay=0.0)
+t("GIL-holding call", 0, 0, "thread")
+re.match(r"(a+)+$", "a" * n + "b")
+t.close()
+print(f"{dt:.3f} {buf.getvalue().count(chr(10))}")
+"""
+
+
+def test_watchdog_prints_while_a_call_holds_the_gil():
+    env = dict(os.environ)
+    env.pop("MESHFLIGHT_PROGRESS", None)
+    p = subprocess.run([sys.executable, "-c", GIL_SCRIPT, "26"], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    dt, thread_lines = p.stdout.split()
+    lines = [ln for ln in p.stderr.splitlines() if "GIL-holding call" in ln]
+    # one line per ≤ 1 s (interval 0.5 s, the watchdog wakes every 0.5 s) while the match runs dt seconds
+    assert float(dt) > 1.0 and len(lines) >= float(dt) / 1.0 - 1, (dt, p.stderr)
+    assert int(thread_lines) <= 2           # a thread gets the GIL only before and after the call
