@@ -24,3 +24,8 @@ def test_demo_quick_writes_report_figures_and_log(tmp_path):
     assert len(log.time) > 100 and log.modes        # the realised leader-link losses are in the log
     # the crossover of Fig 6.9 (thesis: about 0.50; thesis-targets: 0.45-0.55)
     assert "stops helping above p ≈ 0.4" in res.stdout or "stops helping above p ≈ 0.5" in res.stdout
+    # issue 17: no staging path is printed; the report says which loss policy each section uses and why
+    assert ".staging" not in res.stdout + res.stderr and res.stderr == ""          # MESHFLIGHT_PROGRESS=0: silent
+    md = (out / "report.md").read_text()
+    assert "Why 'flag' here and 'zero' below" in md and "the thesis' model of a lost packet" in md
+    assert "the co-simulation uses 'flag'" in res.stdout and "the MJLS analysis uses 'zero'" in res.stdout
