@@ -46,22 +46,31 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
             raise AnalysisError("the diagram has no Bernoulli channel to sweep", file=diagram.source)
         ps = [float(bern[0].params["p"])]
     rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress, executor=executor)
-    base = getattr(m, "unreduced", None) or m
     single = []
     from meshflight.components.errors import MeshflightError
     from meshflight.solvers.linearize import reduce_unobservable
     from meshflight.solvers.mjls import MJLS
-    for k in range(base.n_modes):
-        one = MJLS(A=[base.A[k]], B=[base.B[k]], C=[base.C[k]], D=[base.D[k]], P=np.array([1.0]), dt=base.dt,
-                   mode_labels=[base.mode_labels[k]])
+    from meshflight.solvers.mjls_links import IndependentLinksMJLS
+    if isinstance(m, IndependentLinksMJLS):
+        # 2^k modes are never formed: the two extreme flag patterns stand for them
+        k = m.n_links
+        n_modes = 2 ** k
+        labels = [f"moment form of {k} independent links ({', '.join(m.channels)}): {k + 1} terms"]
+        extremes = [("every link received", m.at(np.ones(k))), ("every link lost", m.at(np.zeros(k)))]
+    else:
+        base = getattr(m, "unreduced", None) or m
+        n_modes, labels = base.n_modes, list(base.mode_labels)
+        extremes = [(base.mode_labels[j], (base.A[j], base.B[j], base.C[j], base.D[j])) for j in range(n_modes)]
+    for label, (A, B, C, D) in extremes:
+        one = MJLS(A=[A], B=[B], C=[C], D=[D], P=np.array([1.0]), dt=m.dt, mode_labels=[label])
         try:
             r = hinf_norm(reduce_unobservable(one))
-            single.append({"mode": base.mode_labels[k], "gamma": float(r), "status": r.status,
+            single.append({"mode": label, "gamma": float(r), "status": r.status,
                            "bracket": list(r.bracket)})
         except MeshflightError as e:        # reported in the row, not hidden as a NaN
-            single.append({"mode": base.mode_labels[k], "gamma": float("nan"), "status": "error",
+            single.append({"mode": label, "gamma": float("nan"), "status": "error",
                            "reason": str(e)})
-    return {"modes": base.n_modes, "states": m.n_states, "mode_labels": list(base.mode_labels),
+    return {"modes": n_modes, "states": m.n_states, "mode_labels": labels,
             "jacobian": m.jacobian_method,
             "sms": [{"p": r["p"], "stable": r["stable"], "radius": r["radius"]} for r in rows],
             "hinf": [{k: r[k] for k in ("p", "gamma", "normalized", "method", "status", "bracket", "reason")

@@ -158,6 +158,7 @@ def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = 1e-9) -> np.ndar
     if n == 0 or C.shape[0] == 0:
         return np.zeros((n, 0))
     scale = max(1.0, float(np.abs(A).max()), float(np.abs(C).max()))
+    import scipy.linalg as sla
     import scipy.sparse as sp
     At = sp.csr_matrix(A.T) if np.count_nonzero(A) < 0.2 * A.size else A.T
 
@@ -167,11 +168,61 @@ def observable_basis(A: np.ndarray, C: np.ndarray, tol: float = 1e-9) -> np.ndar
                 X = X - Q @ (Q.T @ X)
         if X.shape[1] == 0:
             return X
-        U, s, _ = np.linalg.svd(X, full_matrices=False)
-        return U[:, s > tol * scale * max(1.0, math.sqrt(n))]
+        # rank-revealing QR (LAPACK geqp3): |R_jj| decreasing, several times cheaper than an SVD here
+        Qx, Rx, _ = sla.qr(X, mode="economic", pivoting=True)
+        d = np.abs(np.diag(Rx))
+        return Qx[:, d > tol * scale * max(1.0, math.sqrt(n))]
     Q = new_directions(C.T.astype(float), np.zeros((n, 0)))
     block = Q
     while block.shape[1] and Q.shape[1] < n:
         block = new_directions(np.asarray(At @ block), Q)
         Q = np.hstack([Q, block])
     return Q
+
+
+#: entries of the pivot map W below this (relative) are the rounding of the SVD basis, not couplings
+W_ROUNDING = 1e-11
+
+
+def quotient_coordinates(V: np.ndarray, pattern: np.ndarray, tol: float = 1e-6):
+    """Coordinates for removing an invariant subspace V without destroying the block-triangular structure.
+
+    Picks dim V *pivot* coordinates P, as far upstream as possible (the
+    first diagonal blocks of ``pattern``'s triangular form, largest |V|
+    entries first) with V[P] well conditioned, and returns ``(keep, P, W)``
+    with W = V[keep] V[P]⁻¹.  With x = E_keep ξ + V a, an A with AV ⊆ V
+    acts on ξ as A[keep, keep] − W A[P, keep] (and B as B[keep] − W B[P]; a
+    C with CV = 0 as C[:, keep]).  The correction only adds entries from the
+    pivots' block to the blocks below it, so the reduced matrices keep the
+    triangular form — an orthonormal complement fills them instead (the
+    10×10 mesh became one 1500-state block).  Every complement gives a
+    similar quotient: spectra, radii and norms are the same.
+    """
+    from ._mjls_structure import triangular_blocks
+    n, r = V.shape
+    if r == 0:
+        return np.arange(n), np.zeros(0, dtype=int), np.zeros((n, 0))
+    scale = float(np.abs(V).max())
+    chosen: list[int] = []
+    for blk in triangular_blocks([pattern.astype(float)]):
+        for i in sorted(blk, key=lambda i: -float(np.abs(V[i]).max())):
+            if np.abs(V[i]).max() <= tol * scale:
+                break
+            trial = V[chosen + [int(i)]]
+            s = np.linalg.svd(trial, compute_uv=False)
+            if s[-1] > tol * scale:
+                chosen.append(int(i))
+                if len(chosen) == r:
+                    break
+        if len(chosen) == r:
+            break
+    if len(chosen) < r:
+        raise AnalysisError("reducing the unobservable subspace: no well-conditioned pivot coordinates")
+    P = np.array(chosen, dtype=int)
+    keep = np.setdiff1d(np.arange(n), P)
+    W = V[keep] @ np.linalg.inv(V[P])
+    # V is an orthonormal basis from an SVD, so its entries carry ~1e-16 of every direction; W's
+    # exact zeros (a direction that does not touch a state) come out as that rounding, and would
+    # couple every block.  Below W_ROUNDING they are zeros.
+    W[np.abs(W) < W_ROUNDING * max(1.0, float(np.abs(W).max()))] = 0.0
+    return keep, P, W

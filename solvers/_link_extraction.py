@@ -29,7 +29,7 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
-from ._block_models import block_mode, block_model, observable_basis, unobservable_subspace
+from ._block_models import block_mode, block_model, observable_basis, quotient_coordinates, unobservable_subspace
 from .mjls_links import IndependentLinksMJLS, LinkTerm, Provenance
 
 #: relative tolerance of the check against the full closed loop
@@ -192,17 +192,19 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
         As = [mf.A0] + [mf.A0 + Lx @ Rx for Lx, Rx, _ in terms]
         Cs = [mf.C0] + [mf.C0 + Lz @ Rx for _, Rx, Lz in terms]
         V = unobservable_subspace(As, Cs)
-        if not V.shape[1]:
-            return mf
-        Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
     else:
         Q = observable_basis(mf.A0, np.vstack([mf.C0] + [Rx for _, Rx, _ in terms]))
-        if Q.shape[1] == n:
-            return mf
-    links = [LinkTerm(t.name, t.p, np.vstack([Q.T @ t.L[:n], t.L[n:]]), np.hstack([t.R[:, :n] @ Q, t.R[:, n:]]))
+        V = sla.null_space(Q.T) if Q.shape[1] < n else np.zeros((n, 0))
+    if not V.shape[1]:
+        return mf
+    keep, P, W = quotient_coordinates(V, mf.structure())
+    red = lambda X: X[keep] - W @ X[P]          # rows of an update: x⁺ in ξ coordinates
+    links = [LinkTerm(t.name, t.p, np.vstack([red(t.L[:n]), t.L[n:]]), np.hstack([t.R[:, keep], t.R[:, n:]]))
              for t in mf.links]
     pv = mf.provenance
-    prov = Provenance(source=pv.source, state_names=tuple(f"xi[{i}]" for i in range(Q.shape[1])),
+    basis = np.eye(n)[:, keep]
+    prov = Provenance(source=pv.source, state_names=tuple(pv.state_names[i] for i in keep) if pv.state_names else (),
                       full_state_names=pv.full_state_names, input_names=pv.input_names,
-                      output_names=pv.output_names, basis=Q, jacobian_method=pv.jacobian_method)
-    return IndependentLinksMJLS(Q.T @ mf.A0 @ Q, Q.T @ mf.B0, mf.C0 @ Q, mf.D0, links, mf.dt, prov)
+                      output_names=pv.output_names, basis=basis, jacobian_method=pv.jacobian_method)
+    A0 = mf.A0[np.ix_(keep, keep)] - W @ mf.A0[np.ix_(P, keep)]
+    return IndependentLinksMJLS(A0, red(mf.B0), mf.C0[:, keep], mf.D0, links, mf.dt, prov)

@@ -30,13 +30,12 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 from meshflight.components.errors import AnalysisError
 
 from ._block_models import (_check_op, _operating_point, block_mode, block_model,  # noqa: F401
-                            block_models, unobservable_subspace)
+                            block_models, quotient_coordinates, unobservable_subspace)
 from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
 from .interconnect import EXACT_STATE_LIMIT, foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
@@ -251,11 +250,34 @@ def _components(diagram, cset) -> list[list]:
     return list(groups.values())
 
 
+def _reach(A, Bin) -> np.ndarray:
+    """Structural pattern of exp([[A, Bin], [0, 0]]): which state or input can reach which state."""
+    n, m = Bin.shape
+    R = np.zeros((n + m, n + m), dtype=np.float32)
+    R[:n, :n] = A != 0
+    R[:n, n:] = Bin != 0
+    R[np.arange(n + m), np.arange(n + m)] = 1.0
+    while True:          # squaring: the transitive closure in log₂(n) products
+        R2 = ((R @ R) > 0).astype(np.float32)
+        if np.array_equal(R2, R):
+            return R[:n] > 0
+        R = R2
+
+
 def _foh_cached(cache, A, Bin, h):
-    """foh_matrices(A, Bin, 0, h)[:2], once per distinct (A, Bin) within one linearization."""
+    """foh_matrices(A, Bin, 0, h)[:2], once per distinct (A, Bin) within one linearization.
+
+    Entries that are structurally zero (no path in the graph of A from that
+    state or input) are set to exactly zero: the Padé solve of ``expm``
+    leaves ~1e-17 there, which hid the block-triangular structure of a
+    platoon from the SMS solver.
+    """
     key = (A.shape, Bin.shape, A.tobytes(), Bin.tobytes())
     if cache is None or key not in cache:
-        val = foh_matrices(A, Bin, np.zeros((A.shape[0], 0)), h)[:2]
+        Phi, G = foh_matrices(A, Bin, np.zeros((A.shape[0], 0)), h)[:2]
+        mask = _reach(A, Bin)
+        n = A.shape[0]
+        val = (np.where(mask[:, :n], Phi, 0.0), np.where(mask[:, n:n + G.shape[1]], G, 0.0))
         if cache is None:
             return val
         cache[key] = val
@@ -467,7 +489,10 @@ def reduce_unobservable(m):
     """Remove the subspace unobservable from z in every mode that can occur.
 
     The returned MJLS has the same modes and w → z behaviour; its states are
-    coordinates ξ with x = basis · ξ + (unobservable part); it keeps the
+    the kept coordinates ξ = x[keep] of the unreduced state (a few pivot
+    coordinates are dropped, :func:`~._block_models.quotient_coordinates`,
+    which keeps the block-triangular structure), with
+    x = basis · ξ + (unobservable part); it keeps the
     unreduced model as ``.unreduced`` so a sweep over loss probabilities can
     reduce again for the modes active at each p.
     """
@@ -478,14 +503,19 @@ def reduce_unobservable(m):
         m.unreduced = getattr(m, "unreduced", None) or m
         return m
     n = m.n_states
-    Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
-    r = MJLS(A=[Q.T @ A @ Q for A in m.A], B=[Q.T @ B for B in m.B], C=[C @ Q for C in m.C], D=list(m.D),
+    pattern = np.zeros((n, n), dtype=bool)
+    for i in modes:
+        pattern |= m.A[i] != 0
+    keep, piv, W = quotient_coordinates(V, pattern)
+    r = MJLS(A=[A[np.ix_(keep, keep)] - W @ A[np.ix_(piv, keep)] for A in m.A],
+             B=[B[keep] - W @ B[piv] for B in m.B], C=[C[:, keep] for C in m.C], D=list(m.D),
              P=m.P[0] if m.is_iid else m.P, dt=m.dt)
     for attr in ("input_names", "output_names", "channels", "mode_labels", "jacobian_method", "source",
                  "full_state_names", "channel_blocks", "mode_tuples"):
         setattr(r, attr, getattr(m, attr, None))
-    r.state_names = [f"xi[{i}]" for i in range(Q.shape[1])]
-    r.basis = Q
+    names = getattr(m, "state_names", None)
+    r.state_names = [names[i] for i in keep] if names else None
+    r.basis = np.eye(n)[:, keep]
     r.unreduced = getattr(m, "unreduced", None) or m
     return r
 

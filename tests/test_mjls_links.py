@@ -157,8 +157,9 @@ def test_reduced_moment_form_norms_equal_the_enumeration():
     h_m, h_f = hinf_norm(mm), hinf_norm(full, method="lmi")
     assert h_m.status == "success" and h_m.gamma == pytest.approx(h_f.gamma, rel=1e-4)
     assert h2_norm(mm) == pytest.approx(h2_norm(full), rel=1e-6)
-    # identical followers give repeated eigenvalues: both radii are only as good as their sensitivity
-    assert sms(mm)[1] == pytest.approx(sms(full)[1], rel=1e-4)
+    # the reduction keeps the block-triangular structure, so each radius is computed block by block
+    # (identical followers' repeated eigenvalues never meet in one eigenproblem)
+    assert sms(mm)[1] == pytest.approx(sms(full)[1], rel=1e-9)
 
 
 def test_per_link_probability_override_and_sweep():

@@ -1,0 +1,117 @@
+"""Benchmark: formations with one independent lossy link per vehicle (issue 14), in one run.
+
+For each formation, the same diagram with ONE shared link (2 modes, the
+baseline measured in this run) and with independent links (the moment form,
+k + 1 terms):
+
+* extraction (``linearize(reduce=False)``), reduction, SMS;
+* the ratio of each to the shared-link time;
+* memory: the moment form stores M₀ and Σ r_i (2n + q + m) numbers for the
+  links; a Gramian is n² doubles (8 n² bytes) whichever form;
+* H∞ at one p with its certificate where it fits the budget, against the
+  full 2^k-mode enumeration's time on a small formation.
+
+Formations: the 9-UAV mesh (8 links), the 10×10 UAV mesh (99 links), the
+lossy platoon at 5, 100 and 1000 followers (``--quick``: up to 100).
+
+    python benchmarks/bench_links.py [--quick]
+
+Results: benchmarks/results/links.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import time
+
+import meshflight as mf
+from meshflight.solvers.hinf import hinf_norm
+from meshflight.solvers.mjls import sms
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+PLATOON = "examples/platoon_independent_links.toml"
+UAV = "examples/uav_mesh_independent_links.toml"
+
+
+def timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t
+
+
+def load(name, links, **over):
+    over = {"channel.links": links, **over}
+    if name == PLATOON and "pattern.followers" in over:
+        n = over["pattern.followers"]
+        over["analysis.outputs"] = [f"e{i}.e" for i in range(1, n + 1)] + [
+            {"signal": f"u{i}.y", "weight": 0.1} for i in range(1, n + 1)]
+    return mf.load(mf.topologies.path(name), overrides=over)
+
+
+def formation(label, name, hinf=False, **over):
+    row = dict(formation=label)
+    for links in ("shared", "independent"):
+        d = load(name, links, **over)
+        m_raw, t_x = timed(lambda: mf.linearize(d, reduce=False))
+        m, t_lin = timed(lambda: mf.linearize(d))
+        (stable, radius), t_sms = timed(lambda: sms(m))
+        r = dict(states=m.n_states, links=len(d.channels), extract_seconds=t_x, linearize_seconds=t_lin,
+                 reduce_seconds=max(t_lin - t_x, 0.0), sms_seconds=t_sms, stable=stable, radius=radius,
+                 gramian_mb=8 * m.n_states ** 2 / 1e6)
+        if links == "independent":
+            r["terms"] = m.n_links + 1
+            r["stored_mb"] = 8 * (m.A0.size + m.B0.size + m.C0.size + m.D0.size
+                                  + sum(t.L.size + t.R.size for t in m.links)) / 1e6
+        if hinf:
+            h, t_h = timed(lambda: hinf_norm(m))
+            r.update(hinf_seconds=t_h, gamma=h.gamma, bracket=list(h.bracket), status=h.status)
+        row[links] = r
+    s, i = row["shared"], row["independent"]
+    row["ratio_extract"] = i["extract_seconds"] / s["extract_seconds"]
+    row["ratio_sms"] = i["sms_seconds"] / max(s["sms_seconds"], 1e-9)
+    print(f"{label:>24}: n={i['states']:5d} k={i['links']:4d}  extract {i['extract_seconds']:7.2f} s "
+          f"(shared {s['extract_seconds']:6.2f} s, ×{row['ratio_extract']:.1f})  reduce {i['reduce_seconds']:6.2f} s  "
+          f"SMS {i['sms_seconds']:6.2f} s (shared {s['sms_seconds']:.2f} s)  radius {i['radius']:.10f}"
+          + (f"  H∞ {i['gamma']:.6g} {i['status']} in {i['hinf_seconds']:.1f} s" if hinf else ""))
+    return row
+
+
+def enumeration_baseline():
+    """H∞ of the 5-link platoon: moment form (6 terms) against the enumerated 32-mode MJLS."""
+    m = mf.linearize(load(PLATOON, "independent"))
+    hm, t_m = timed(lambda: hinf_norm(m))
+    en = m.enumerate()
+    he, t_e = timed(lambda: hinf_norm(en))
+    print(f"platoon, 5 links, H∞: moment form {t_m:.2f} s ({hm.gamma:.6f}, {hm.status}), enumeration of "
+          f"{en.n_modes} modes {t_e:.2f} s ({he.gamma:.6f}, {he.status}): ×{t_e / t_m:.1f}")
+    return dict(moment_seconds=t_m, enumeration_seconds=t_e, modes=en.n_modes, ratio=t_e / t_m,
+                gamma_moment=hm.gamma, gamma_enumeration=he.gamma, status=[hm.status, he.status])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the 1000-car platoon and the 10×10 mesh")
+    args = ap.parse_args()
+    out = dict(machine=platform.platform(), cpus=os.cpu_count(), load_before=os.getloadavg())
+    out["hinf_enumeration"] = enumeration_baseline()
+    rows = [formation("platoon, 5 followers", PLATOON, hinf=True),
+            formation("UAV mesh 3×3", UAV, hinf=True),
+            formation("platoon, 100 followers", PLATOON, **{"pattern.followers": 100})]
+    if not args.quick:
+        rows.append(formation("UAV mesh 10×10", UAV, **{"pattern.rows": 10, "pattern.cols": 10}))
+        rows.append(formation("platoon, 1000 followers", PLATOON, **{"pattern.followers": 1000}))
+    out["formations"] = rows
+    out["max_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    out["load_after"] = os.getloadavg()
+    path = os.path.join(HERE, "results", "links.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(out, f, indent=1)
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
