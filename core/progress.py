@@ -246,7 +246,8 @@ class ProgressRenderer:
 
 
 def _dog_allowed() -> bool:
-    return os.environ.get("MESHFLIGHT_PROGRESS_WATCHDOG", "1") != "0"
+    # select() on a pipe is POSIX; elsewhere the heartbeat thread prints
+    return os.name == "posix" and os.environ.get("MESHFLIGHT_PROGRESS_WATCHDOG", "1") != "0"
 
 
 class _Watchdog:
