@@ -121,9 +121,17 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--max-blocks", type=_count, metavar="N",
                         help="allow diagrams of up to N blocks (default 20000; see docs/topology.md, Limits)")
 
-    s = sub.add_parser("demo", help="the main job on the embedded default topology")
-    s.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
-    s.add_argument("--quick", action="store_true", help="a coarser loss sweep (for smoke tests)")
+    s = sub.add_parser(
+        "demo", help="the thesis' Chapter 6 study: nine helicopters, mesh stability, packet losses, H∞ curve",
+        description="Formation flight of nine Yamaha R-50 helicopters in a 3×3 mesh (thesis Chapter 6): mesh "
+                    "stability of predecessor following (Fig 6.5), time responses (Figs 6.6, 6.7), a co-simulation "
+                    "with lost leader packets logged to MCAP, the packet-loss MJLS of the whole formation and its "
+                    "H∞ curve against the loss probability (Fig 6.9). Writes report.html/.md/.json, figures and "
+                    "lossy_run.mcap into --out; a few minutes (--quick: about one). Progress on "
+                    "stderr; the summary on stdout.")
+    s.add_argument("--out", default="out/demo", metavar="DIR",
+                   help="folder of the report, figures and log (default out/demo; replaced only on success)")
+    s.add_argument("--quick", action="store_true", help="11 loss probabilities instead of 21 (a smoke run)")
 
     s = sub.add_parser("check", help="validate a topology and print its graph")
     topo_arg(s)
