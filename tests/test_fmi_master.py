@@ -116,3 +116,34 @@ def test_export_ssp_warns_and_annotates_an_archive_unstable_under_jacobi(tmp_pat
     note = doc["jacobi_master"]
     assert note["verdict"] == "unstable" and note["step"] == 0.2
     assert note["spectral_radius"] == pytest.approx(math.sqrt(_gamma(0.2) * K), rel=1e-12)
+
+
+@pytest.mark.slow     # exports the 38-block UAV mesh twice (~3 min of gcc)
+def test_ch6_mesh_jacobi_prediction_matches_libcosim(tmp_path, monkeypatch):
+    # issue 13's acceptance: check --master jacobi at 0.1 s on the ch6 mesh says unstable (ρ = 1.0186), and
+    # libcosim running the exported archive at that step diverges (|values| ~ 2.5e5 after 30 s, measured);
+    # the mesh sampled at 0.05 s is stable under Jacobi (ρ = 0.9995) and libcosim stays bounded (~70 ft)
+    import meshflight as mf
+    from meshflight.fmus.ssp import export_ssp
+    cosim = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not installed")
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    topo = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "topologies", "thesis",
+                        "ch6_uav_mesh_leader.toml")
+    for h, unstable in ((0.1, True), (0.05, False)):
+        d = mf.load(topo, overrides={"sample_time": h})
+        rho = master_stability(d, "jacobi", h).spectral_radius if unstable else \
+            float(np.max(np.abs(np.linalg.eigvals(one_step_map(d, "jacobi", h)))))
+        assert (rho > 1.01) if unstable else (rho < 1.0)
+        ex = cosim.CosimExecution.from_ssp_file(export_ssp(d, str(tmp_path / f"ch6_{h}.ssp")),
+                                                step_size=int(round(h * 1e9)))
+        obs = CosimObserver.create_last_value()
+        ex.add_observer(obs)
+        ex.step(int(round(30.0 / h)))
+        peak = 0.0
+        for n in d.blocks:
+            i = ex.slave_index_from_instance_name(n)
+            peak = max([peak] + [abs(v) for v in obs.last_real_values(i, [v.reference for v in ex.slave_variables(i)])])
+        assert (peak > 1e4) if unstable else (peak < 1e3), (h, peak)
