@@ -67,7 +67,8 @@ def run_command(d, args) -> int:
     received = {c: float((e.modes[:, i, :] % 2 == 1).mean()) for i, c in enumerate(e.channels)}
     if args.json:
         print(json.dumps({"runs": e.runs, "seed": args.seed, "t_final": float(e.time[-1]), "steps": e.steps,
-                          "batched": e.meta["batched"], "followers": rows, "received_fraction": received}))
+                          "batched": e.meta["batched"], "path": e.meta["path"], "followers": rows,
+                          "received_fraction": received}))
         return 0
     how = {"sparse": "batched, sparse step", "generic": "batched, generic step"}.get(e.meta["path"], "run by run")
     print(f"{d.name}: {e.runs} runs ({how}) of {e.steps} steps to t = {e.time[-1]:g} s; "

@@ -174,7 +174,7 @@ class EnsembleResult:
             x = self.records[:, self._cols(n), r]
             signals[n] = x[:, 0].copy() if x.shape[1] == 1 else x.copy()
         modes = {c: self.modes[:, i, r].astype(np.intp) for i, c in enumerate(self.channels)}
-        meta = {k: v for k, v in self.meta.items() if k not in ("runs", "batched", "seeds")}
+        meta = {k: v for k, v in self.meta.items() if k not in ("runs", "batched", "path", "base_seed")}
         meta["seed"] = self.seeds[r]
         return SimulationResult(self.time.copy(), signals, modes, dict(self.units), meta)
 
