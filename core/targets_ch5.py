@@ -111,7 +111,15 @@ def t55():
     return (f"γ(0.9)/γ(0) = {curves[0.02][i9]:.2f} at T = 0.02 s; knee (γ/γ(0) = 2) at p = "
             + ", ".join(f"{knees[T]:.2f}" for T in FIG55_T)
             + f" for T = {', '.join(f'{T:g}' for T in FIG55_T)} s; "
-            f"{'all verified' if verified else 'NOT all verified'}"), ok
+            f"{'all verified' if verified else 'NOT all verified'}"), ok, _t55_numbers(curves[0.02][i9], knees)
+
+
+def _t55_numbers(g09, knees) -> list[dict]:
+    """The numbers behind 5.5's sentence; the thesis gives a curve (Fig 5.5), no values to compare."""
+    return ([{"name": "γ(0.9)/γ(0) at T = 0.02 s", "value": float(g09), "thesis": None, "unit": "",
+              "tolerance_rel": None}]
+            + [{"name": f"knee p (γ/γ(0) = 2) at T = {T:g} s", "value": float(knees[T]), "thesis": None, "unit": "",
+                "tolerance_rel": None} for T in FIG55_T])
 
 
 TARGETS = [
