@@ -138,7 +138,9 @@ def test_fmu_timeout_abandons_a_dostep_that_never_returns(looping):
     assert inst.stuck
 
 
-def test_ctrl_c_interrupts_an_fmu_looping_in_dostep(looping, tmp_path):
+@pytest.mark.parametrize("signum, rc, line", [(signal.SIGINT, 130, "meshflight: interrupted"),
+                                             (signal.SIGTERM, 143, "meshflight: terminated by SIGTERM")])
+def test_ctrl_c_interrupts_an_fmu_looping_in_dostep(looping, tmp_path, signum, rc, line):
     topo = tmp_path / "spin.toml"
     topo.write_text(textwrap.dedent(f"""
         sample_time = 0.01
@@ -166,12 +168,12 @@ def test_ctrl_c_interrupts_an_fmu_looping_in_dostep(looping, tmp_path):
             assert time.monotonic() < deadline, "the FMU never entered doStep"
             time.sleep(0.05)
         time.sleep(0.3)                          # well inside the loop
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         out, err = proc.communicate(timeout=20)  # without the worker thread this would wait forever
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "meshflight: interrupted"   # progress lines may precede it
+    assert proc.returncode == rc, err
+    assert err.strip().splitlines()[-1] == line   # progress lines may precede it
     assert not [f for f in os.listdir(tmp_path) if f.startswith("meshflight-fmu-")]   # unpacked FMU removed
