@@ -39,6 +39,11 @@ _DTD = re.compile(rb"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
 def check_zip(path: str) -> list[zipfile.ZipInfo]:
     """Validate every entry of a zip archive before anything is extracted; return the entries.
 
+    Parameters
+    ----------
+    path : str
+        The ``.fmu`` or ``.ssp`` file.
+
     Raises
     ------
     FMUError
@@ -90,8 +95,15 @@ def read_member(path: str, member: str, limit: int | None = None) -> bytes:
 def parse_xml(data: bytes, file: str, member: str | None = None) -> ET.Element:
     """Parse an XML document with no DTD (hence no entities) and a bounded size.
 
-    ``member`` names the document inside the archive ``file``; without it the document is
-    ``file`` itself and the error carries its line (``file:line: …``).
+    Parameters
+    ----------
+    data : bytes
+        The document.
+    file : str
+        The file it comes from (an archive, or the document itself), for messages.
+    member : str, optional
+        The document's name inside the archive ``file``; without it the document is ``file``
+        itself and the error carries its line (``file:line: …``).
 
     Raises
     ------
@@ -149,6 +161,11 @@ def extract(path: str) -> str:
     """Extract a checked archive into a new ``meshflight-fmu-<pid>-*`` directory; return it.
 
     The first call in a process removes the stale directories of dead processes.
+
+    Parameters
+    ----------
+    path : str
+        The archive (checked with :func:`check_zip` first).
     """
     global _STALE_DONE
     if not _STALE_DONE:

@@ -58,7 +58,16 @@ def _enum_values(v) -> set[int] | None:
 
 
 def to_fmi(v, x: float, version: int):
-    """Convert one float signal value for variable ``v``; raise :class:`ValueTypeError` if it does not fit."""
+    """Convert one float signal value for variable ``v``; raise :class:`ValueTypeError` if it does not fit.
+
+    Parameters
+    ----------
+    v : fmpy ModelVariable
+    x : float
+        The signal value.
+    version : {2, 3}
+        FMI version (Enumeration values are Integers in FMI 2, Int64 in FMI 3).
+    """
     t = v.type
     if t in ("Real", "Float64"):
         return float(x)

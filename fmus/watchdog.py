@@ -44,6 +44,13 @@ _lock = threading.Lock()
 def call(fn, timeout: float | None = None):
     """Run ``fn()`` on the worker thread and wait for it, interruptibly (Ctrl-C) and at most ``timeout`` s.
 
+    Parameters
+    ----------
+    fn : callable
+        The FMU call, without arguments.
+    timeout : float, optional
+        Seconds to wait (None or 0: no limit).
+
     Raises
     ------
     KeyboardInterrupt

@@ -200,6 +200,21 @@ def one_step_map(diagram, master: str, step: float, order: list[str] | None = No
 
     z stacks every block's (x_c, x_d) in diagram order; w holds u(k−1) of the inputs that feed
     through somewhere (D[:, j] ≠ 0), in input order.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A built diagram (linearized at its initial condition).
+    master : {"jacobi", "gauss-seidel", "direct"}
+    step : float
+        Communication step H in seconds.
+    order : list of str, optional
+        Gauss–Seidel block order (default: the diagram's block order).
+
+    Returns
+    -------
+    numpy.ndarray
+        The square matrix T (its spectral radius decides stability).
     """
     if master not in MASTERS:
         raise AnalysisError(f"unknown master {master!r} (masters: {', '.join(MASTERS)})", file=diagram.source)
