@@ -190,3 +190,11 @@ def test_unreachable_scheduler_is_one_error_line(tmp_path):
                           "tcp://127.0.0.1:9"], capture_output=True, text=True, cwd=tmp_path, timeout=120, env=env)
     assert out.returncode == 2 and "cannot connect to the Dask scheduler" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["examples/platoon_independent_links.toml", "examples/uav_mesh_independent_links.toml"])
+def test_shipped_independent_link_examples_agree(name):
+    # the moment form (one Bernoulli link per follower) against 1000 runs: max |z| 3.65 and 4.50 measured
+    res = ec.monte_carlo_check(mf.load(os.path.join(ROOT, "topologies", name)), 1000, seed=0)
+    assert res["agrees"], res["worst"]
