@@ -326,7 +326,10 @@ class FmuBlock(Block):
                 to_fmi(var, float(v), self.info.version)
             except ValueTypeError as e:
                 raise FMUError(f"block {self.name!r}: start value: {e}", file=self.info.path, block=self.name) from None
-            if var.causality == "output" or var.initial == "calculated" or var.variability == "constant":
+            # FMI 2.0 §2.2.7 / FMI 3.0 §2.4.7: a start value may be set before initialization for
+            # parameters, inputs, and any variable (outputs and states included) with initial exact/approx
+            settable = var.causality in ("parameter", "input") or var.initial in ("exact", "approx")
+            if not settable or var.initial == "calculated" or var.variability == "constant":
                 raise FMUError(f"block {self.name!r}: variable {k!r} ({var.causality}, initial "
                                f"{var.initial}) has no settable start value", file=self.info.path, block=self.name)
             out[name] = float(v)

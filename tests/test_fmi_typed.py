@@ -272,3 +272,23 @@ def test_me_fmu_discrete_integer_input_is_set_in_event_mode(tmp_path):
     r = simulate(d.build(), 1.0)
     np.testing.assert_allclose(r["g.y"], 3.0 + (0.5 - 3.0) * np.exp(-r.time), atol=1e-8)
     np.testing.assert_array_equal(r["g.m"], 6.0)
+
+
+def test_start_value_of_an_output_with_initial_exact_is_settable(tmp_path):
+    # FMI 2.0 allows setting a start value of any variable with initial="exact" (outputs too); the alias
+    # output of lag.c made exact shares x's value reference, so its start value starts the state: y(0) = 2
+    path = build_fmu("lag", tmp_path, fmu_name="lag_exact", resources=RESOURCES,
+                     xml_edit=lambda s: s.replace('name="y" valueReference="3" causality="output" variability='
+                                                  '"continuous" initial="calculated">\n      <Real/>',
+                                                  'name="y" valueReference="0" causality="output" variability='
+                                                  '"continuous" initial="exact">\n      <Real start="0.5"/>'))
+    b = FmuBlock("lag", path=path, y=2.0)
+    assert b.start_values == {"y": 2.0}
+    assert _io(path, [0.0, 1.0])[0] == 0.5                  # the file's start value
+    inst = FmuInstance(b)
+    try:
+        assert inst.get_outputs(0.0)[0] == 2.0 and inst.get_states()[0] == 2.0
+    finally:
+        inst.free()
+    with pytest.raises(FMUError, match=r"variable 'der\(x\)' \(local, initial calculated\) has no settable start"):
+        FmuBlock("lag", path=path, **{"der(x)": 1.0})
