@@ -137,15 +137,20 @@ def _ports(info: FmuInfo, causality: str) -> "OrderedDict[str, dict]":
             raise FMUError(f"{e}; it cannot be connected", file=info.path) from None
         m = _INDEXED.match(v.name)
         base, k = (m.group(1), int(m.group(2))) if m else (v.name, None)
-        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None) or ""
-        p = ports.setdefault(base, {"vars": [], "unit": unit, "index": []})
+        unit = v.unit or (getattr(v.declaredType, "unit", None) if v.declaredType is not None else None) or ""
+        p = ports.setdefault(base, {"vars": [], "units": [], "index": []})
         n = _size(v)
         p["vars"].append((v, n))
+        p["units"].append(unit)
         p["index"].append(k if k is not None else 0)
     for name, p in ports.items():
         order = np.argsort(p["index"], kind="stable")
         p["vars"] = [p["vars"][i] for i in order]
+        units = [p["units"][i] for i in order]
         p["size"] = sum(n for _, n in p["vars"])
+        # per-element units of a vector port in meshflight's convention ("ft,ft,ft,rad") when they differ
+        p["unit"] = units[0] if len(set(units)) == 1 else ",".join(u for u, (_, n) in zip(units, p["vars"])
+                                                                   for _ in range(n))
     return ports
 
 

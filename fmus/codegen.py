@@ -28,6 +28,8 @@ import numpy as np
 
 from meshflight.components.errors import FMUError
 
+from .values import element_units
+
 C_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "c")
 
 
@@ -157,12 +159,12 @@ class BlockModel:
 
         self.vr_u = len(V)
         for n, p in b.inputs.items():
-            for s in scalar_names(n, p.size):
-                add(s, "input", p.default, p.unit, f"input {n}")
+            for s, u in zip(scalar_names(n, p.size), element_units(p.unit, p.size)):
+                add(s, "input", p.default, u, f"input {n}")
         self.vr_y = len(V)
         for n, p in b.outputs.items():
-            for s in scalar_names(n, p.size):
-                add(s, "output", None, p.unit, f"output {n}")
+            for s, u in zip(scalar_names(n, p.size), element_units(p.unit, p.size)):
+                add(s, "output", None, u, f"output {n}")
         self.vr_p = len(V)
         for p in self.params:
             add(p.name, "parameter", float(b.params[p.name]), p.unit, p.doc)
@@ -176,19 +178,21 @@ class BlockModel:
         x0 = b.initial_continuous
         self.state_names = []
         for n, st in b.continuous_states.items():
-            for i, s in enumerate(scalar_names(f"x.{n}", st.size)):
-                add(s, "state", float(x0[st.offset + i]), st.unit, f"continuous state {n}")
+            for i, (s, u) in enumerate(zip(scalar_names(f"x.{n}", st.size), element_units(st.unit, st.size))):
+                add(s, "state", float(x0[st.offset + i]), u, f"continuous state {n}")
                 self.state_names.append(s)
         self.vr_dx = len(V)
         for n, st in b.continuous_states.items():
-            for i, s in enumerate(scalar_names(f"x.{n}", st.size)):
-                add(f"der({s})", "derivative", None, "", f"derivative of {n}",
+            for i, (s, u) in enumerate(zip(scalar_names(f"x.{n}", st.size), element_units(st.unit, st.size))):
+                # the derivative's unit is the state's per second ("m" -> "m/s"; dimensionless -> "1/s")
+                du = "" if not u else ("1/s" if u == "1" else f"{u}/s")
+                add(f"der({s})", "derivative", None, du, f"derivative of {n}",
                     state_vr=self.vr_x + st.offset + i)
         self.vr_xd = len(V)
         xd0 = b.initial_discrete
         for n, st in b.discrete_states.items():
-            for i, s in enumerate(scalar_names(f"xd.{n}", st.size)):
-                add(s, "discrete", float(xd0[st.offset + i]), st.unit, f"discrete state {n}")
+            for i, (s, u) in enumerate(zip(scalar_names(f"xd.{n}", st.size), element_units(st.unit, st.size))):
+                add(s, "discrete", float(xd0[st.offset + i]), u, f"discrete state {n}")
         self.nv = len(V)
         self.initial_map = _initial_parameter_map(b, self.state_names)
 

@@ -27,6 +27,7 @@ import zipfile
 from meshflight.components.errors import FMUError, MeshflightError
 
 from . import archive
+from .values import element_units
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
@@ -110,13 +111,13 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
         for kind, ports in (("input", connected), ("output", b.outputs)):
             for pn, p in ports.items():
                 types = _connector_types(b, kind, pn, p.size)
-                for s, (ctype, extra) in zip([pn] if p.size == 1 else [f"{pn}[{i + 1}]" for i in range(p.size)],
-                                             types):
+                for s, (ctype, extra), eu in zip([pn] if p.size == 1 else [f"{pn}[{i + 1}]" for i in range(p.size)],
+                                                 types, element_units(p.unit, p.size)):
                     c = ET.SubElement(conns, q("ssd", "Connector"), name=s, kind=kind)
                     attrs = dict(extra)
-                    if ctype == "Real" and base_unit(p.unit) is not None:
-                        attrs["unit"] = p.unit
-                        units.add(p.unit)
+                    if ctype == "Real" and base_unit(eu) is not None:
+                        attrs["unit"] = eu
+                        units.add(eu)
                     ET.SubElement(c, q("ssc", ctype), attrs)
         starts = getattr(b, "start_values", None) if getattr(b, "is_fmu", False) else None
         if starts:

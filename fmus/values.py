@@ -173,3 +173,13 @@ def start_value(v) -> float:
             raise ValueTypeError(f"variable {v.name!r} ({v.type}) has a start value {s!r} that is not a "
                                  "number") from None
     return float(s)
+
+
+def element_units(unit: str, size: int) -> list[str]:
+    """Per-element units of a port or state: meshflight writes a vector's units as ``"ft,ft,ft,rad"``.
+
+    A unit with exactly ``size`` comma-separated parts gives one per element; any other unit is every
+    element's.  (An FMU variable is a scalar: ``"ft,ft,ft,rad"`` is not a unit an importer knows.)
+    """
+    parts = [u.strip() for u in (unit or "").split(",")]
+    return parts if size > 1 and len(parts) == size else [unit or ""] * size

@@ -147,3 +147,25 @@ def test_typed_fmu_ports_export_with_their_ssp_connector_types(tmp_path, monkeyp
     assert types == {"u": "Real", "n": "Integer", "mode": "Enumeration", "b": "Boolean", "y": "Real",
                      "xo": "Real", "cnt": "Integer", "flag": "Boolean"}
     assert '<ssc:Enumeration name="Mode"' in comp and '<ssc:Real unit="m"' in comp
+
+
+def test_vector_ports_get_per_element_units_and_derivatives_units(tmp_path, monkeypatch):
+    # issue 13: a vector port's unit "ft/s,ft/s,ft/s,rad/s" was declared as one Unit for each element; each
+    # element now has its own unit, der() variables the state's unit per second, and FmuBlock rebuilds the
+    # port's comma-separated unit; fmpy's validator reports nothing
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+    from meshflight.components import LagVehicle, block_type
+    from meshflight.fmus.block import FmuBlock
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    ref = block_type("ReferenceFilter")("ref")
+    p = export_fmu(ref, str(tmp_path / "ref.fmu"), fmi_version=2, interface="cs", sample_time=0.1)
+    assert validate_fmu(p) == []
+    units = {v.name: v.unit for v in read_model_description(p).modelVariables}
+    assert [units[f"command[{i}]"] for i in (1, 2, 3, 4)] == ["ft/s", "ft/s", "ft/s", "rad/s"]
+    assert units["x.r[4]"] == "rad" and units["der(x.r[4])"] == "rad/s"
+    assert FmuBlock("r", path=p).inputs["command"].unit == ref.inputs["command"].unit == "ft/s,ft/s,ft/s,rad/s"
+    car = export_fmu(LagVehicle("v"), str(tmp_path / "v.fmu"), fmi_version=3, interface="me", sample_time=0.01)
+    units = {v.name: v.unit for v in read_model_description(car).modelVariables}
+    assert units["der(x.position)"] == "m/s" and validate_fmu(car) == []
