@@ -41,11 +41,20 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
                             file=diagram.source, block=channel)
     m = linearize(diagram)
     bern = [c for c in chans if isinstance(c, BernoulliChannel)]
+    ps_given = ps
     if ps is None:
         if not bern:
             raise AnalysisError("the diagram has no Bernoulli channel to sweep", file=diagram.source)
         ps = [float(bern[0].params["p"])]
-    rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress, executor=executor)
+    from meshflight.solvers.mjls_links import IndependentLinksMJLS
+    link_p = None
+    if (ps_given is None and channel is None and isinstance(m, IndependentLinksMJLS)
+            and len(set(m.loss_probabilities)) > 1):
+        # links with their own p (--set ch_v3.p=0.5): analyse the model as loaded, not at one common p
+        link_p = dict(zip(m.channels, map(float, m.loss_probabilities)))
+        rows = [_as_loaded(m, method)]
+    else:
+        rows = loss_sweep(m, ps, channel=channel, method=method, progress=progress, executor=executor)
     single = []
     from meshflight.components.errors import MeshflightError
     from meshflight.solvers.linearize import reduce_unobservable
@@ -75,7 +84,7 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
             "sms": [{"p": r["p"], "stable": r["stable"], "radius": r["radius"]} for r in rows],
             "hinf": [{k: r[k] for k in ("p", "gamma", "normalized", "method", "status", "bracket", "reason")
                       if k in r} for r in rows],
-            "single_mode": single,
+            "single_mode": single, **({"link_p": link_p} if link_p else {}),
             "inputs": m.input_names, "outputs": m.output_names}
 
 
@@ -269,6 +278,19 @@ def propagation_lines(prop: dict, tde_unit: str = "") -> list[str]:
     return out
 
 
+def _as_loaded(m, method) -> dict:
+    """One sweep row for a moment-form model whose links keep their own loss probabilities."""
+    from meshflight.solvers.hinf import hinf_norm
+    from meshflight.solvers.linearize import with_loss_probability
+    from meshflight.solvers.mjls import sms
+    stable, radius = sms(m)
+    h = hinf_norm(m, method=method)
+    h0 = hinf_norm(with_loss_probability(m, 0.0), method=method)
+    return {"p": float(max(m.loss_probabilities)), "stable": stable, "radius": radius, "gamma": float(h),
+            "normalized": float(h) / float(h0) if float(h0) > 0 else float("nan"), "method": h.method,
+            "status": h.status, "bracket": list(h.bracket)}
+
+
 def mjls_lines(mj: dict) -> list[str]:
     """The packet-loss sweep as an aligned table, with what each column means."""
     from meshflight.quantities import describe
@@ -280,6 +302,9 @@ def mjls_lines(mj: dict) -> list[str]:
                      f"{h['normalized']:.5g}", _bracket_text(h), h["status"]])
     out += table_lines(["p", "SMS", "radius", "γ", "γ/γ(0)", "certified bracket", "status"], rows,
                        right={0, 2, 3, 4})
+    if mj.get("link_p"):
+        out.append("  each link keeps its own loss probability (p above is the largest): "
+                   + ", ".join(f"{k} {v:g}" for k, v in mj["link_p"].items()))
     for h in mj["hinf"]:
         if h.get("reason"):
             out.append(f"  p = {h['p']:.3f}: {h['reason']}")

@@ -225,6 +225,6 @@ def _h2(m: MJLS) -> float:
                 E = [sum(m.P[i, j] * G[j] for j in range(N)) for i in range(N)]
                 val = sum(m.initial[i] * (np.trace(m.D[i].T @ m.D[i]) + np.trace(m.B[i].T @ E[i] @ m.B[i]))
                           for i in range(N))
-        except StopIteration as e:
+        except np.linalg.LinAlgError as e:      # IterativeSolveError (GMRES) or a singular Gramian equation
             raise SolverError(f"h2_norm: Gramian equation: {e}", status="numerical_trouble") from e
     return math.sqrt(max(float(val), 0.0))

@@ -210,3 +210,20 @@ def test_links_option_is_checked():
         mf.load(PLATOON, overrides={"channel.links": "each"})
     with pytest.raises(mf.errors.TopologyError, match="no table or block named 'ch_v9'"):
         mf.load(PLATOON, overrides={"channel.links": "independent", "ch_v9.p": 0.1})
+
+
+def test_analyze_keeps_per_link_probabilities(tmp_path):
+    # without --loss, analyze reports the model as loaded: one worse link is not reset to the others' p
+    import json
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "meshflight.cli", "analyze", "examples/platoon_independent_links",
+                          "--set", "ch_v3.p=0.5", "--json", "--quiet"], capture_output=True, text=True, cwd=tmp_path,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    mj = json.loads(out.stdout)["mjls"]
+    assert mj["link_p"] == {"ch_v1": 0.2, "ch_v2": 0.2, "ch_v3": 0.5, "ch_v4": 0.2, "ch_v5": 0.2}
+    m = mf.linearize(mf.load(PLATOON, overrides={"ch_v3.p": 0.5}))
+    h = hinf_norm(m)
+    assert mj["hinf"][0]["gamma"] == pytest.approx(h.gamma, rel=1e-4)
+    assert mj["hinf"][0]["bracket"][0] <= h.bracket[1] and h.bracket[0] <= mj["hinf"][0]["bracket"][1]

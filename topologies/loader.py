@@ -346,6 +346,8 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
                 raise TopologyError(f"[{stray[0]}] is only read by a [pattern]; an explicit file lists its blocks "
                                     "in [[blocks]]", line=lines.table_key(stray[0], stray[0]))
         d = build_explicit(doc, source, lines)
+        if isinstance(doc.get("pattern"), dict):     # for rebuilding the formation (topologies.rebuild)
+            d.meta["pattern"] = copy.deepcopy(doc["pattern"])
     except MeshflightError as e:
         if e.line is None:  # "[pattern] lambda ...": the line of that key
             m = re.match(r"\[(\w+)\]:? (?:unknown key ')?(\w+)", e.detail)
