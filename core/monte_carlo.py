@@ -41,8 +41,9 @@ def executor_from(address: str | None):
         raise MeshflightError("MESHFLIGHT_SCHEDULER_TIMEOUT must be a number of seconds") from None
     try:
         client = Client(address, timeout=f"{wait}s")
-    except (OSError, TimeoutError, ValueError) as e:
-        raise MeshflightError(f"cannot connect to the Dask scheduler at {address!r}: {e}"[:300]) from None
+    except Exception as e:      # noqa: BLE001 — any failure to connect (refused, timed out, bad address, comm)
+        raise MeshflightError(f"cannot connect to the Dask scheduler at {address!r}: "
+                              f"{type(e).__name__}: {e}"[:300]) from None
     try:
         yield client
     finally:
