@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 
 import numpy as np
@@ -39,11 +40,16 @@ def executor_from(address: str | None):
         wait = float(os.environ.get("MESHFLIGHT_SCHEDULER_TIMEOUT", "10"))
     except ValueError:
         raise MeshflightError("MESHFLIGHT_SCHEDULER_TIMEOUT must be a number of seconds") from None
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)     # its connection warnings would add lines to the one error line
     try:
         client = Client(address, timeout=f"{wait}s")
     except Exception as e:      # noqa: BLE001 — any failure to connect (refused, timed out, bad address, comm)
         raise MeshflightError(f"cannot connect to the Dask scheduler at {address!r}: "
                               f"{type(e).__name__}: {e}"[:300]) from None
+    finally:
+        quiet.setLevel(level)
     try:
         yield client
     finally:
