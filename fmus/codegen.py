@@ -335,7 +335,7 @@ def compile_library(build_dir: str, sources: list[str], out: str) -> None:
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise FMUError("FMU export needs a C compiler (gcc) on PATH")
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wl,-Bsymbolic",
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-std=c99", "-fvisibility=hidden", "-Wl,-Bsymbolic", "-DMF_FMU_STATE_DEFINED",
            "-I", build_dir, "-I", C_DIR, "-I", fmi_headers(),
            "-o", out, os.path.join(C_DIR, "mf_core.c"), *sources, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)

@@ -89,7 +89,7 @@ class _Evaluator:
                                "linearization", file=self.info.path, block=block.name)
         self.inst = self._instance(xc, u)
         if self.iface == "cs" and need_differences and self.info.can_get_set_state("cs"):
-            self.saved = self.inst._call("GetFMUstate", self.inst.fmu.getFMUstate)
+            self.saved = self.inst._call("GetFMUstate", self.inst.fmu.getFMUState)
 
     def _instance(self, x, u):
         starts = dict(zip(self.names, map(float, x))) if self.iface == "cs" else {}
@@ -115,7 +115,7 @@ class _Evaluator:
                 self.inst.set_states(z[:nx], 0.0)
             return self._read(self.inst, nx)
         if np.array_equal(z[:nx], self.xc) and self.saved is not None:
-            self.inst._call("SetFMUstate", lambda: self.inst.fmu.setFMUstate(self.saved))
+            self.inst._call("SetFMUstate", lambda: self.inst.fmu.setFMUState(self.saved))
             self.inst.set_inputs(z[nx:])
             return self._read(self.inst, nx)
         other = self._instance(z[:nx], z[nx:])
@@ -127,7 +127,7 @@ class _Evaluator:
     def restore(self) -> None:
         """Back to the operating point (for the directional derivatives after a cross-check)."""
         if self.saved is not None:
-            self.inst._call("SetFMUstate", lambda: self.inst.fmu.setFMUstate(self.saved))
+            self.inst._call("SetFMUstate", lambda: self.inst.fmu.setFMUState(self.saved))
         self.inst.set_inputs(self.u)
         if self.iface == "me" and self.nx:
             self.inst.set_states(self.xc, 0.0)
@@ -135,7 +135,7 @@ class _Evaluator:
     def free(self) -> None:
         if self.saved is not None:
             try:
-                self.inst.fmu.freeFMUstate(self.saved)
+                self.inst.fmu.freeFMUState(self.saved)
             except Exception:  # noqa: BLE001 - freeing must not mask the result or an earlier error
                 pass
             self.saved = None
@@ -322,11 +322,11 @@ def linearize_discrete_fmu(block, xc: np.ndarray, xd: np.ndarray, u: np.ndarray)
         return np.concatenate([xn, y])
 
     base = start(xd)
-    saved = base._call("GetFMUstate", base.fmu.getFMUstate)
+    saved = base._call("GetFMUstate", base.fmu.getFMUState)
     try:
         def F(z):
             if np.array_equal(z[:nd], xd):
-                base._call("SetFMUstate", lambda: base.fmu.setFMUstate(saved))
+                base._call("SetFMUstate", lambda: base.fmu.setFMUState(saved))
                 return read(base, z[nd:])
             other = start(z[:nd])
             try:
@@ -347,7 +347,7 @@ def linearize_discrete_fmu(block, xc: np.ndarray, xd: np.ndarray, u: np.ndarray)
             J[:, j] = (F(zp) - F(zm)) / (2 * steps[j])
     finally:
         try:
-            base.fmu.freeFMUstate(saved)
+            base.fmu.freeFMUState(saved)
         except Exception:  # noqa: BLE001 - freeing must not mask the result
             pass
         base.free()

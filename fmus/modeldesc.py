@@ -61,11 +61,11 @@ def fmi3_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
     root = ET.Element("fmiModelDescription", fmiVersion="3.0")
     _header(root, model, "instantiationToken", guid, description)
     if me:
-        ET.SubElement(root, "ModelExchange", modelIdentifier=model_id, canGetAndSetFMUState="false",
+        ET.SubElement(root, "ModelExchange", modelIdentifier=model_id, canGetAndSetFMUState="true",
                       canSerializeFMUState="false", providesDirectionalDerivatives="true",
                       needsCompletedIntegratorStep="false")
     if cs:
-        ET.SubElement(root, "CoSimulation", modelIdentifier=model_id, canGetAndSetFMUState="false",
+        ET.SubElement(root, "CoSimulation", modelIdentifier=model_id, canGetAndSetFMUState="true",
                       canSerializeFMUState="false", providesDirectionalDerivatives="true",
                       canHandleVariableCommunicationStepSize="true", fixedInternalStepSize=_fmt(model.sample_time))
     _units_and_experiment(root, model, stop_time)

@@ -206,10 +206,11 @@ def test_cs_fmu_hiding_its_states_is_refused(fmus):
         b.linearize_block(np.zeros(0), np.zeros(0), np.array([1.0, 0, 1, 0]), 0)
 
 
-def test_sampled_cs_fmu_gives_the_native_discrete_model(tmp_path, monkeypatch):
+@pytest.mark.parametrize("version", [2, 3])
+def test_sampled_cs_fmu_gives_the_native_discrete_model(tmp_path, monkeypatch, version):
     # issue 13: a diagram with a sampled controller linearized through FMUs is discrete at the same step
     # as natively (it was dt = 0 with the controller taken as a static gain).  The DiscreteStateSpace
-    # exported as an FMI 2 CS FMU is linearized through its own doStep and get/set FMU state; reference:
+    # exported as an FMI 2 or FMI 3 CS FMU is linearized through its own doStep and get/set FMU state; reference:
     # the native linearization of the same diagram (exact casadi Jacobians), to 1e-9.
     import meshflight as mf
     from meshflight.fmus.export import export_fmu
@@ -225,7 +226,8 @@ def test_sampled_cs_fmu_gives_the_native_discrete_model(tmp_path, monkeypatch):
         return d.build()
     k = block_type("DiscreteStateSpace")("k", A=[[0.5, 0.1], [0.0, 0.8]], B=[[1.0], [0.5]], C=[[-0.3, -0.2]],
                                          D=[[-0.4]], x0=[0.2, -0.1])
-    fb = FmuBlock("k", path=export_fmu(k, str(tmp_path / "k.fmu"), fmi_version=2, interface="cs", sample_time=h))
+    fb = FmuBlock("k", path=export_fmu(k, str(tmp_path / "k.fmu"), fmi_version=version, interface="cs",
+                                       sample_time=h))
     assert fb.n_disc == 2 and fb.is_discrete
     native = mf.linearize(loop(k), inputs=[], outputs=["car.position"], reduce=False, prune=False)
     fmu = mf.linearize(loop(fb), inputs=[], outputs=["car.position"], reduce=False, prune=False)

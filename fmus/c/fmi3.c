@@ -197,3 +197,33 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance i, fmi3Float64 t, fmi3Float64 h, 
     if (rc == -2) { mf3_log(s, fmi3Error, "doStep: step %g is not a multiple of the export step %g", h, MF_H); return fmi3Error; }
     return rc ? fmi3Error : fmi3OK;
 }
+
+/* FMU state, as in fmi2.c: the variable array, the generator of a channel and the flags */
+typedef struct { double v[MF_NV]; unsigned long long rng; int exact_steps, initialized; } mf3_state;
+
+FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance i, fmi3FMUState *st) {
+    mf3 *s = (mf3 *)i;
+    mf3_state *p = *st ? (mf3_state *)*st : (mf3_state *)malloc(sizeof(mf3_state));
+    if (!p) return fmi3Error;
+    memcpy(p->v, s->core.v, sizeof(p->v));
+    p->rng = s->core.rng;
+    p->exact_steps = s->core.exact_steps;
+    p->initialized = s->core.initialized;
+    *st = p;
+    return fmi3OK;
+}
+FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance i, fmi3FMUState st) {
+    mf3 *s = (mf3 *)i;
+    const mf3_state *p = (const mf3_state *)st;
+    if (!p) return fmi3Error;
+    memcpy(s->core.v, p->v, sizeof(p->v));
+    s->core.rng = p->rng;
+    s->core.exact_steps = p->exact_steps;
+    s->core.initialized = p->initialized;
+    return fmi3OK;
+}
+FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance i, fmi3FMUState *st) {
+    (void)i;
+    if (st && *st) { free(*st); *st = NULL; }
+    return fmi3OK;
+}

@@ -10,7 +10,9 @@ MF_STUB(fmi3SetFloat32) MF_STUB(fmi3SetInt8) MF_STUB(fmi3SetUInt8) MF_STUB(fmi3S
 MF_STUB(fmi3SetInt32) MF_STUB(fmi3SetUInt32) MF_STUB(fmi3SetInt64) MF_STUB(fmi3SetUInt64)
 MF_STUB(fmi3SetBoolean) MF_STUB(fmi3SetString) MF_STUB(fmi3SetBinary) MF_STUB(fmi3SetClock)
 MF_STUB(fmi3GetNumberOfVariableDependencies) MF_STUB(fmi3GetVariableDependencies)
+#ifndef MF_FMU_STATE_DEFINED   /* meshflight's fmi3.c defines these; a test fixture linking the stubs may not */
 MF_STUB(fmi3GetFMUState) MF_STUB(fmi3SetFMUState) MF_STUB(fmi3FreeFMUState)
+#endif
 MF_STUB(fmi3GetFMUStateSize) MF_STUB(fmi3SerializedFMUStateSize) MF_STUB(fmi3SerializeFMUState)
 MF_STUB(fmi3DeserializeFMUState) MF_STUB(fmi3GetAdjointDerivative) MF_STUB(fmi3EvaluateDiscreteStates)
 MF_STUB(fmi3GetIntervalDecimal) MF_STUB(fmi3GetIntervalFraction) MF_STUB(fmi3GetShiftDecimal)
