@@ -14,7 +14,6 @@ import textwrap
 import time
 import zipfile
 
-import numpy as np
 import pytest
 
 pytest.importorskip("fmpy")
