@@ -172,6 +172,10 @@ def _check(mf: IndependentLinksMJLS, chans, keep_idx, nw, model, seed=0):
 
 #: above this many stacked rows the reduction uses the sufficient LTI test (see reduce_links)
 DENSE_REDUCTION_ROWS = 4000
+#: above this many states only the marginal unobservable modes are removed, block by block
+STRUCTURED_REDUCTION_STATES = 2000
+#: diagonal blocks whose sub-MJLS radius is above 1 − MARGINAL are searched for unobservable modes
+MARGINAL = 1e-6
 
 
 def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
@@ -192,9 +196,11 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
         As = [mf.A0] + [mf.A0 + Lx @ Rx for Lx, Rx, _ in terms]
         Cs = [mf.C0] + [mf.C0 + Lz @ Rx for _, Rx, Lz in terms]
         V = unobservable_subspace(As, Cs)
-    else:
+    elif n <= STRUCTURED_REDUCTION_STATES:
         Q = observable_basis(mf.A0, np.vstack([mf.C0] + [Rx for _, Rx, _ in terms]))
         V = sla.null_space(Q.T) if Q.shape[1] < n else np.zeros((n, 0))
+    else:
+        V = marginal_unobservable(mf)
     if not V.shape[1]:
         return mf
     keep, P, W = quotient_coordinates(V, mf.structure())
@@ -203,8 +209,62 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
              for t in mf.links]
     pv = mf.provenance
     basis = np.eye(n)[:, keep]
+    proj = np.eye(n)[keep]
+    proj[:, P] -= W
     prov = Provenance(source=pv.source, state_names=tuple(pv.state_names[i] for i in keep) if pv.state_names else (),
                       full_state_names=pv.full_state_names, input_names=pv.input_names,
-                      output_names=pv.output_names, basis=basis, jacobian_method=pv.jacobian_method)
+                      output_names=pv.output_names, basis=basis, jacobian_method=pv.jacobian_method,
+                      projection=proj)
     A0 = mf.A0[np.ix_(keep, keep)] - W @ mf.A0[np.ix_(P, keep)]
     return IndependentLinksMJLS(A0, red(mf.B0), mf.C0[:, keep], mf.D0, links, mf.dt, prov)
+
+
+def marginal_unobservable(mf: IndependentLinksMJLS, tol: float = 1e-9) -> np.ndarray:
+    """Unobservable modes on or outside the unit circle, found block by block (large formations).
+
+    The union pattern of A₀ and the A_i is block lower-triangular (upstream
+    blocks first).  Only a block whose own second-moment radius reaches
+    1 − MARGINAL can make the formation fail SMS, so only those are
+    searched: for each eigenvalue λ of Ā[b, b] with |λ|² ≥ 1 − MARGINAL, the
+    eigenvector is extended downstream by block forward substitution,
+    (Ā[d, d] − λI) x_d = −Ā[d, <d] x_{<d}, and kept when Āx = λx,
+    R_i x = 0 for every link (so A(θ)x = λx for every flag pattern) and
+    C₀x = 0 — an exactly invariant, unobservable direction (the common
+    translation of a platoon: λ = 1).  Stable unobservable modes stay: they
+    change neither the verdict nor the norms.  Costs a few small eigen- and
+    block solves instead of an O(n³) observability computation.
+    """
+    import scipy.sparse as sps
+    from . import _mjls_structure as _st
+    from .mjls_links import sub_links
+    n = mf.n_states
+    blocks = _st.triangular_blocks([mf.structure().astype(float)])
+    Abar = mf.mean()[0]          # Āx = λx with R_i x = 0 is A(θ)x = λx for every θ; Ā's held states are not marginal
+    A = sps.csr_matrix(Abar)
+    R = np.vstack([t.R[:, :n] for t in mf.links]) if mf.links else np.zeros((0, n))
+    found = []
+    for k, b in enumerate(blocks):
+        if _st.operator_radius(sub_links(mf, b).equivalent()) < 1.0 - MARGINAL:
+            continue
+        lam, vec = np.linalg.eig(Abar[np.ix_(b, b)])
+        for j in np.flatnonzero(np.abs(lam) ** 2 >= 1.0 - MARGINAL):
+            x = np.zeros(n, dtype=complex)
+            x[b] = vec[:, j]
+            ok = True
+            for d in blocks[k + 1:]:
+                rhs = -(A[d] @ x)
+                try:
+                    x[d] = np.linalg.solve(Abar[np.ix_(d, d)] - lam[j] * np.eye(d.size), rhs)
+                except np.linalg.LinAlgError:
+                    ok = False           # λ is also a downstream eigenvalue: not decided here
+                    break
+            scale = max(1.0, float(np.abs(x).max()))
+            if not ok or np.abs(A @ x - lam[j] * x).max() > tol * scale or (
+                    R.size and np.abs(R @ x).max() > tol * scale) or np.abs(mf.C0 @ x).max() > tol * scale:
+                continue
+            found += [x.real, x.imag] if abs(lam[j].imag) > 0 else [x.real]
+    if not found:
+        return np.zeros((n, 0))
+    U, sv, _ = np.linalg.svd(np.array(found).T, full_matrices=False)
+    return U[:, sv > 1e-12 * sv[0]]
+

@@ -492,7 +492,9 @@ def reduce_unobservable(m):
     the kept coordinates ξ = x[keep] of the unreduced state (a few pivot
     coordinates are dropped, :func:`~._block_models.quotient_coordinates`,
     which keeps the block-triangular structure), with
-    x = basis · ξ + (unobservable part); it keeps the
+    x = basis · ξ + (unobservable part) and ξ = projection · x (an oblique
+    projection along the unobservable subspace: ξ = x[keep] − W x[P], not
+    basisᵀ x); it keeps the
     unreduced model as ``.unreduced`` so a sweep over loss probabilities can
     reduce again for the modes active at each p.
     """
@@ -516,6 +518,10 @@ def reduce_unobservable(m):
     names = getattr(m, "state_names", None)
     r.state_names = [names[i] for i in keep] if names else None
     r.basis = np.eye(n)[:, keep]
+    # ξ = x[keep] − W x[P]: the oblique projection along the unobservable subspace (not basisᵀ x)
+    proj = np.eye(n)[keep]
+    proj[:, piv] -= W
+    r.projection = proj
     r.unreduced = getattr(m, "unreduced", None) or m
     return r
 

@@ -76,6 +76,8 @@ class Provenance:
     output_names: tuple = ()
     basis: np.ndarray | None = field(default=None, compare=False)
     jacobian_method: str = "exact"
+    #: ξ = projection · x (x = basis · ξ + an unobservable part); None when nothing was reduced
+    projection: np.ndarray | None = field(default=None, compare=False)
 
 
 class IndependentLinksMJLS:
@@ -148,6 +150,7 @@ class IndependentLinksMJLS:
     source = property(lambda self: self._prov.source)
     jacobian_method = property(lambda self: self._prov.jacobian_method)
     basis = property(lambda self: self._prov.basis)
+    projection = property(lambda self: self._prov.projection)
     is_iid = True
 
     def __repr__(self):

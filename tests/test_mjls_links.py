@@ -227,3 +227,17 @@ def test_analyze_keeps_per_link_probabilities(tmp_path):
     h = hinf_norm(m)
     assert mj["hinf"][0]["gamma"] == pytest.approx(h.gamma, rel=1e-4)
     assert mj["hinf"][0]["bracket"][0] <= h.bracket[1] and h.bracket[0] <= mj["hinf"][0]["bracket"][1]
+
+
+def test_reduced_coordinates_are_the_oblique_projection():
+    # ξ = projection · x and x = basis · ξ + (unobservable part): reduced A = projection · A · basis in every mode
+    d = _independent(PLATOON, **{"pattern.followers": 3})
+    raw, red = mf.linearize(d, reduce=False), mf.linearize(d)
+    full_raw, full_red = mf.linearize(d, reduce=False, moment=False), mf.linearize(d, moment=False)
+    T, E = red.projection, red.basis
+    np.testing.assert_allclose(T @ E, np.eye(red.n_states), atol=1e-12)
+    for theta in ([0, 0, 0], [1, 0, 1], [1, 1, 1]):
+        np.testing.assert_allclose(T @ raw.at(theta)[0] @ E, red.at(theta)[0], atol=1e-12)
+    for j in range(full_raw.n_modes):
+        np.testing.assert_allclose(full_red.projection @ full_raw.A[j] @ full_red.basis, full_red.A[j], atol=1e-12)
+        np.testing.assert_allclose(full_raw.C[j] @ full_red.basis, full_red.C[j], atol=1e-12)
