@@ -236,15 +236,15 @@ def marginal_unobservable(mf: IndependentLinksMJLS, tol: float = 1e-9) -> np.nda
     """
     import scipy.sparse as sps
     from . import _mjls_structure as _st
-    from .mjls_links import sub_links
+    from .mjls_links import block_links, sub_links
     n = mf.n_states
     blocks = _st.triangular_blocks([mf.structure().astype(float)])
     Abar = mf.mean()[0]          # Āx = λx with R_i x = 0 is A(θ)x = λx for every θ; Ā's held states are not marginal
     A = sps.csr_matrix(Abar)
     R = np.vstack([t.R[:, :n] for t in mf.links]) if mf.links else np.zeros((0, n))
     found = []
-    for k, b in enumerate(blocks):
-        if _st.operator_radius(sub_links(mf, b).equivalent()) < 1.0 - MARGINAL:
+    for k, (b, cand) in enumerate(zip(blocks, block_links(mf, blocks))):
+        if _st.operator_radius(sub_links(mf, b, cand).equivalent()) < 1.0 - MARGINAL:
             continue
         lam, vec = np.linalg.eig(Abar[np.ix_(b, b)])
         for j in np.flatnonzero(np.abs(lam) ** 2 >= 1.0 - MARGINAL):

@@ -176,7 +176,11 @@ class IndependentLinksMJLS:
         if on:      # one product M₀ + [L_i] diag(θ_i) [R_i] instead of k rank-r updates
             L = np.hstack([t.L for t, _ in on])
             R = np.vstack([th * t.R for t, th in on])
-            M += L @ R
+            if len(on) > 32 and np.count_nonzero(L) < 0.05 * L.size:   # a link touches a few states
+                import scipy.sparse as sps
+                M += (sps.csr_matrix(L) @ sps.csr_matrix(R)).toarray()
+            else:
+                M += L @ R
         return self._split(M)
 
     def mean(self) -> tuple[np.ndarray, ...]:
@@ -280,18 +284,36 @@ def as_modes(m):
     return m.equivalent() if isinstance(m, IndependentLinksMJLS) else m
 
 
-def sub_links(m: IndependentLinksMJLS, idx) -> IndependentLinksMJLS:
-    """The moment form restricted to the states ``idx`` (A only: B, C, D are zero, one input and output)."""
+def sub_links(m: IndependentLinksMJLS, idx, links=None) -> IndependentLinksMJLS:
+    """The moment form restricted to the states ``idx`` (A only: B, C, D are zero, one input and output).
+
+    ``links``: the candidates (default: every link); the others are known not to touch ``idx``.
+    """
     idx = np.asarray(idx, dtype=int)
     n, k = m.n_states, idx.size
-    links = []
-    for t in m.links:
+    links_out = []
+    for t in (m.links if links is None else links):
         Lx, Rx = t.L[:n][idx], t.R[:, :n][:, idx]
         if np.any(Lx) and np.any(Rx):
-            links.append(LinkTerm(t.name, t.p, np.vstack([Lx, np.zeros((1, Lx.shape[1]))]),
-                                  np.hstack([Rx, np.zeros((Rx.shape[0], 1))])))
+            links_out.append(LinkTerm(t.name, t.p, np.vstack([Lx, np.zeros((1, Lx.shape[1]))]),
+                                      np.hstack([Rx, np.zeros((Rx.shape[0], 1))])))
     return IndependentLinksMJLS(m.A0[np.ix_(idx, idx)], np.zeros((k, 1)), np.zeros((1, k)), np.zeros((1, 1)),
-                                links, m.dt)
+                                links_out, m.dt)
+
+
+def block_links(m: IndependentLinksMJLS, blocks) -> list[list]:
+    """For each block of states, the links that can touch it (one pass over the links, not blocks × links)."""
+    n = m.n_states
+    owner = np.empty(n, dtype=int)
+    for b, idx in enumerate(blocks):
+        owner[idx] = b
+    out: list[list] = [[] for _ in blocks]
+    for t in m.links:
+        rb = set(owner[np.flatnonzero(np.any(t.L[:n] != 0, axis=1))])
+        cb = set(owner[np.flatnonzero(np.any(t.R[:, :n] != 0, axis=0))])
+        for b in rb & cb:
+            out[b].append(t)
+    return out
 
 
 def second_moment_radius(m: IndependentLinksMJLS, use_structure: bool = True) -> float:
@@ -313,8 +335,8 @@ def second_moment_radius(m: IndependentLinksMJLS, use_structure: bool = True) ->
         return float(_st.operator_radius(m.equivalent()))
     seen: dict[bytes, float] = {}
     best = 0.0
-    for idx in blocks:
-        sub = sub_links(m, idx)
+    for idx, cand in zip(blocks, block_links(m, blocks)):
+        sub = sub_links(m, idx, cand)
         key = (sub.A0.tobytes() + b"|".join(t.L.tobytes() + t.R.tobytes() + repr(t.p).encode()
                                              for t in sub.links))
         if key not in seen:
