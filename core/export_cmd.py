@@ -66,6 +66,9 @@ def jacobi_note(d) -> dict:
     from meshflight.components.errors import MeshflightError
     from meshflight.solvers.master_stability import MARGIN, one_step_map
     import numpy as np
+    n = sum(b.n_cont + b.n_disc for b in d.blocks.values())
+    if n > 1500:        # a dense eigenvalue solve of that size takes minutes; check --master does it on request
+        return {"checked": False, "reason": f"{n} states: too large to check at export (use check --master)"}
     try:
         T = one_step_map(d, "jacobi", d.sample_time)
     except MeshflightError as e:
