@@ -98,15 +98,15 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
                 raise NotAffine(f"block {b.name!r} has continuous dynamics that depend on link {c.name!r}",
                                 block=b.name)
             us = lay.u[b.name]
-            if us.stop > us.start and np.any(injected[us]):
+            if us.stop > us.start and injected[us].count_nonzero():
                 raise NotAffine(f"the inputs of block {b.name!r} (reading link {c.name!r}) depend through direct "
                                 "feedthrough on a flag-dependent block", block=b.name)
             pick = np.zeros((b.n_cont + b.n_disc + (us.stop - us.start), n + nw))
             xc, xd = lay.xc[b.name], lay.xd[b.name]
             pick[:b.n_cont, xc] = np.eye(b.n_cont)
             pick[b.n_cont:b.n_cont + b.n_disc, lay.n_xc + xd.start:lay.n_xc + xd.stop] = np.eye(b.n_disc)
-            pick[b.n_cont + b.n_disc:, :n] = UX[us]
-            pick[b.n_cont + b.n_disc:, n:] = Uw[us, :nw]
+            pick[b.n_cont + b.n_disc:, :n] = UX[us].toarray()
+            pick[b.n_cont + b.n_disc:, n:] = Uw[us][:, :nw].toarray()
             out = np.hstack([delta["Cc"], delta["Cd"], delta["D"]])
             if np.any(out):
                 Rs.append(out @ pick)

@@ -134,8 +134,27 @@ def routing(diagram, lay: Layout, external: dict[str, int] | None = None):
     return M, outside
 
 
-def solve_outputs(D: sp.spmatrix, M: sp.spmatrix, rhs: np.ndarray | sp.spmatrix) -> np.ndarray:
-    """Solve y = rhs + D M y, i.e. y = (I − D M)⁻¹ rhs (I − DM is unipotent without algebraic loops)."""
+def solve_outputs(D: sp.spmatrix, M: sp.spmatrix, rhs: np.ndarray | sp.spmatrix, dense: bool = True):
+    """Solve y = rhs + D M y, i.e. y = (I − D M)⁻¹ rhs (I − DM is unipotent without algebraic loops).
+
+    ``dense=False`` returns a CSR matrix (large formations: the outputs as
+    functions of the states are sparse, their dense form is gigabytes).
+    """
+    if not dense:
+        n = D.shape[0]
+        if n == 0 or rhs.shape[1] == 0:
+            return sp.csr_matrix((n, rhs.shape[1]))
+        DM = (D @ M).tocsr()
+        y = term = sp.csr_matrix(rhs)
+        if DM.nnz:
+            for _ in range(n):
+                term = DM @ term
+                term.eliminate_zeros()
+                if term.nnz == 0:
+                    return y.tocsr()
+                y = y + term
+            return sp.csr_matrix(solve_outputs(D, M, rhs))     # an algebraic loop: the LU solve
+        return y
     n = D.shape[0]
     K = (sp.identity(n, format="csc") - (D @ M).tocsc())
     if n == 0:

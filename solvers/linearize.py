@@ -146,12 +146,11 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
     keep = sp.diags((~replaced).astype(float))
     Cc, Cd, D = keep @ S["Cc"], keep @ S["Cd"], keep @ S["D"]
     # y = (I - D M)^-1 (Cc xc + Cd xd + (D E + F) w)
-    Yx = solve_outputs(D, M, Cc)
-    Yd = solve_outputs(D, M, Cd)
-    Yw = solve_outputs(D, M, (D @ E + F))
-    Ux = (M @ sp.csr_matrix(Yx)).toarray() if lay.n_u else np.zeros((0, lay.n_xc))
-    Ud = (M @ sp.csr_matrix(Yd)).toarray() if lay.n_u else np.zeros((0, lay.n_xd))
-    Uw = (M @ sp.csr_matrix(Yw)).toarray() + E.toarray() if lay.n_u else np.zeros((0, nw))
+    # all of it sparse: the outputs and inputs as functions of (x, w) touch few blocks each
+    Yx = solve_outputs(D, M, Cc, dense=False)
+    Yd = solve_outputs(D, M, Cd, dense=False)
+    Yw = solve_outputs(D, M, (D @ E + F), dense=False)
+    Ux, Ud, Uw = (M @ Yx).tocsr(), (M @ Yd).tocsr(), (M @ Yw + E).tocsr()
     # performance outputs
     zrows, zw = [], []
     for ref, w in zip(sig.outputs, sig.weights):
@@ -159,21 +158,21 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
         zrows.extend(range(sl.start, sl.stop))
         zw.extend(w)
     Wz = np.diag(zw) if zw else np.zeros((0, 0))
-    Cz = np.hstack([Yx[zrows], Yd[zrows]]) if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
+    Cz = sp.hstack([Yx[zrows], Yd[zrows]]).toarray() if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
     Cz = Wz @ Cz if zrows else Cz
-    Dz = Wz @ Yw[zrows] if zrows else np.zeros((0, nw))
+    Dz = Wz @ Yw[zrows].toarray() if zrows else np.zeros((0, nw))
+    UX = sp.hstack([Ux, Ud]).tocsr()
     if extras is not None:
-        extras.update(mats=mats, lay=lay, UX=np.hstack([Ux, Ud]), Uw=Uw)
+        extras.update(mats=mats, lay=lay, UX=UX, Uw=Uw)
     if not discrete:
-        A = S["Acc"].toarray() + S["Bc"].toarray() @ Ux
-        B = S["Bc"].toarray() @ Uw
+        A = S["Acc"].toarray() + (S["Bc"] @ Ux).toarray()
+        B = (S["Bc"] @ Uw).toarray()
         return A, B, Cz[:, :lay.n_xc], Dz, lay, methods
     h = diagram.sample_time
     n = lay.n_xc + lay.n_xd
     A = np.zeros((n, n))
     B = np.zeros((n, nw))
-    YX = np.hstack([Yx, Yd])        # all outputs at t_k as functions of [xc; xd]
-    UX = np.hstack([Ux, Ud])
+    YX = sp.hstack([Yx, Yd]).tocsr()        # all outputs at t_k as functions of [xc; xd]
     lti_names = _exact_set(blocks, method)
     for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
         if any(b.n_cont for b in cset):
@@ -191,15 +190,19 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
             xdi = lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)
             if nb_d:
                 A[np.ix_(rows, xdi)] += G[:, :nb_d]
-            A[rows] += G[:, nb_d:] @ UX[us]
-            B[rows] = G[:, nb_d:] @ Uw[us]
+            A[rows] += _times_sparse(G[:, nb_d:], UX[us])
+            B[rows] = _times_sparse(G[:, nb_d:], Uw[us])
     if lay.n_xd:
         rows = lay.n_xc + np.arange(lay.n_xd)
-        Adc, Add, Bd = S["Adc"].toarray(), S["Add"].toarray(), S["Bd"].toarray()
-        A[rows] = np.hstack([Adc, Add]) + Bd @ UX
-        B[rows] = Bd @ Uw
+        A[rows] = sp.hstack([S["Adc"], S["Add"]]).toarray() + (S["Bd"] @ UX).toarray()
+        B[rows] = (S["Bd"] @ Uw).toarray()
     return A, B, Cz, Dz, lay, methods
 
+
+
+def _times_sparse(G: np.ndarray, S) -> np.ndarray:
+    """G @ S for a small dense G and a sparse S, as a dense array."""
+    return np.asarray((S.T @ G.T).T) if G.size else np.zeros((G.shape[0], S.shape[1]))
 
 
 def _exact_set(blocks, method: str) -> set[str]:
@@ -320,8 +323,8 @@ def _lti_rows(diagram, cset, lay, mats, full, h, A, B, cache):
     cidx = np.concatenate([np.arange(clay.xc[b.name].start, clay.xc[b.name].stop) for b in cset if b.n_cont])
     Phi_full = np.zeros((len(idx), n))
     Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
-    H_X = YX[held_rows] if nh else np.zeros((0, n))
-    H_W = Yw[held_rows] if nh else np.zeros((0, nw))
+    H_X = YX[held_rows].toarray() if nh else np.zeros((0, n))
+    H_W = Yw[held_rows].toarray() if nh else np.zeros((0, nw))
     A[idx] = Phi_full + Gh[cidx] @ H_X
     B[idx] = Gh[cidx] @ H_W + Gw[cidx]
 
