@@ -342,6 +342,18 @@ class FmuBlock(Block):
 
     # -- framework hooks --------------------------------------------------------------
     def signature(self) -> tuple:
+        """The master batches blocks of equal signature into one :class:`~.stepping.FmuGroup`.
+
+        FMI 2 co-simulation FMUs with only Real signals share one per port layout, whatever their
+        file: the compiled loop (:mod:`.fastgroup`) then steps all of them in one call (blocks of one
+        feedthrough level never feed each other).  Other FMUs batch by file.
+        """
+        ports = lambda ps: tuple(p["size"] for p in ps.values())  # noqa: E731
+        real = all(v.type == "Real" for ps in (self.input_ports, self.output_ports) for p in ps.values()
+                   for v, _ in p["vars"])
+        if self.info.version == 2 and self.interface == "cs" and real:
+            return (type(self), "fmi2-cs-real", self.params["coupling"], float(self.params.get("fmu_timeout") or 0),
+                    self.info.bounded, ports(self.input_ports), ports(self.output_ports), self.n_cont, self.n_disc)
         return (type(self), self.params["path"], self.interface, self.params["coupling"])
 
     def compiled(self) -> _FmuCompiled:

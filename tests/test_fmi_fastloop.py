@@ -65,3 +65,27 @@ def test_loop_is_used_only_for_fmi2_cs_groups_with_real_signals(fmus, tmp_path):
         assert g.loop is None and not fastgroup.eligible(g.instances)
     finally:
         g.close()
+
+
+def test_fmi2_cs_fmus_of_different_files_share_one_group(tmp_path, monkeypatch):
+    # two vehicles exported with different τ (two files) at the same feedthrough level batch into one
+    # FmuGroup, stepped by one compiled call; the result equals the Python loop's bit for bit
+    from meshflight.solvers._cosim_engine import _Engine
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    paths = [export_fmu(LagVehicle("v", tau=tau), str(tmp_path / f"v{k}.fmu"), fmi_version=2, interface="cs",
+                        sample_time=H) for k, tau in enumerate((0.1, 0.4))]
+    d = Diagram(sample_time=H, name="two")
+    d.add(Constant("u", value=1.0, unit="m/s2"))
+    for k, p in enumerate(paths):
+        d.add(FmuBlock(f"v{k}", path=p, x0=-5.0 * k))
+        d.connect("u.y", f"v{k}.accel")
+    built = d.build()
+    groups = [g for g in _Engine(built, record=[], method="blockwise").groups if g.stepper is not None]
+    assert len(groups) == 1 and groups[0].names == ["v0", "v1"] and groups[0].stepper.loop is not None
+    for g in groups:
+        g.stepper.close()
+    fast = simulate(built, 1.0, method="blockwise")
+    monkeypatch.setenv("MESHFLIGHT_FMU_LOOP", "python")
+    slow = simulate(built, 1.0, method="blockwise")
+    np.testing.assert_array_equal(fast["v1.position"], slow["v1.position"])
+    assert fast["v0.velocity"][-1] != fast["v1.velocity"][-1]        # the two τ act: not one FMU twice
