@@ -204,20 +204,29 @@ def reduce_links(mf: IndependentLinksMJLS) -> IndependentLinksMJLS:
     if not V.shape[1]:
         return mf
     keep, P, W = quotient_coordinates(V, mf.structure())
-    red = lambda X: X[keep] - W @ X[P]          # rows of an update: x⁺ in ξ coordinates
+    red = lambda X: X[keep] - W @ X[P]          # rows of an update: x⁺ in the structured coordinates
+    pv = mf.provenance
     links = [LinkTerm(t.name, t.p, np.vstack([red(t.L[:n]), t.L[n:]]), np.hstack([t.R[:, keep], t.R[:, n:]]))
              for t in mf.links]
-    pv = mf.provenance
-    basis = np.eye(n)[:, keep]
+    A0 = mf.A0[np.ix_(keep, keep)] - W @ mf.A0[np.ix_(P, keep)]
     proj = np.eye(n)[keep]
     proj[:, P] -= W
-    prov = Provenance(source=pv.source, state_names=tuple(pv.state_names[i] for i in keep) if pv.state_names else (),
+    names = tuple(pv.state_names[i] for i in keep) if pv.state_names else ()
+    structured = IndependentLinksMJLS(A0, red(mf.B0), mf.C0[:, keep], mf.D0, links, mf.dt, Provenance(
+        source=pv.source, state_names=names, full_state_names=pv.full_state_names, input_names=pv.input_names,
+        output_names=pv.output_names, basis=np.eye(n)[:, keep], jacobian_method=pv.jacobian_method,
+        projection=proj))
+    if n > STRUCTURED_REDUCTION_STATES:
+        return structured           # an orthonormal basis would cost n³ and fill every matrix
+    # the orthonormal complement keeps the H∞ certificates well conditioned (the structured
+    # coordinates amplified the lower witness' error ×400 on the lossy platoon); SMS uses the other
+    Q = sla.null_space(V.T)
+    links = [LinkTerm(t.name, t.p, np.vstack([Q.T @ t.L[:n], t.L[n:]]), np.hstack([t.R[:, :n] @ Q, t.R[:, n:]]))
+             for t in mf.links]
+    prov = Provenance(source=pv.source, state_names=tuple(f"xi[{i}]" for i in range(Q.shape[1])),
                       full_state_names=pv.full_state_names, input_names=pv.input_names,
-                      output_names=pv.output_names, basis=basis, jacobian_method=pv.jacobian_method,
-                      projection=proj)
-    A0 = mf.A0[np.ix_(keep, keep)] - W @ mf.A0[np.ix_(P, keep)]
-    return IndependentLinksMJLS(A0, red(mf.B0), mf.C0[:, keep], mf.D0, links, mf.dt, prov)
-
+                      output_names=pv.output_names, basis=Q, jacobian_method=pv.jacobian_method, projection=Q.T)
+    return IndependentLinksMJLS(Q.T @ mf.A0 @ Q, Q.T @ mf.B0, mf.C0 @ Q, mf.D0, links, mf.dt, prov, structured)
 
 def marginal_unobservable(mf: IndependentLinksMJLS, tol: float = 1e-9) -> np.ndarray:
     """Unobservable modes on or outside the unit circle, found block by block (large formations).
@@ -236,15 +245,15 @@ def marginal_unobservable(mf: IndependentLinksMJLS, tol: float = 1e-9) -> np.nda
     """
     import scipy.sparse as sps
     from . import _mjls_structure as _st
-    from .mjls_links import block_links, sub_links
+    from .mjls_links import block_radii
     n = mf.n_states
     blocks = _st.triangular_blocks([mf.structure().astype(float)])
     Abar = mf.mean()[0]          # Āx = λx with R_i x = 0 is A(θ)x = λx for every θ; Ā's held states are not marginal
     A = sps.csr_matrix(Abar)
     R = np.vstack([t.R[:, :n] for t in mf.links]) if mf.links else np.zeros((0, n))
     found = []
-    for k, (b, cand) in enumerate(zip(blocks, block_links(mf, blocks))):
-        if _st.operator_radius(sub_links(mf, b, cand).equivalent()) < 1.0 - MARGINAL:
+    for k, (b, radius) in enumerate(zip(blocks, block_radii(mf, blocks))):
+        if radius < 1.0 - MARGINAL:
             continue
         lam, vec = np.linalg.eig(Abar[np.ix_(b, b)])
         for j in np.flatnonzero(np.abs(lam) ** 2 >= 1.0 - MARGINAL):

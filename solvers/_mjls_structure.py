@@ -141,7 +141,13 @@ def operator_radius(m) -> float:
 
 
 def second_moment_radius(m, use_structure: bool = True) -> float:
-    """ρ of the second-moment operator: block-wise when ``use_structure`` finds blocks, else :func:`operator_radius`."""
+    """ρ of the second-moment operator: block-wise when ``use_structure`` finds blocks, else :func:`operator_radius`.
+
+    A reduced model's ``sms_model`` (the same quotient in structure-keeping coordinates, similar mode
+    matrices) is used for the structure.
+    """
+    if use_structure:
+        m = getattr(m, "sms_model", None) or m
     if use_structure and len(blocks := triangular_blocks(mode_matrices(m))) > 1:
         return blockwise_radius(m, operator_radius, blocks)
     return operator_radius(m)

@@ -30,6 +30,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from meshflight.components.errors import AnalysisError
@@ -491,15 +492,17 @@ def active_modes(m) -> list[int]:
 def reduce_unobservable(m):
     """Remove the subspace unobservable from z in every mode that can occur.
 
-    The returned MJLS has the same modes and w → z behaviour; its states are
-    the kept coordinates ξ = x[keep] of the unreduced state (a few pivot
-    coordinates are dropped, :func:`~._block_models.quotient_coordinates`,
-    which keeps the block-triangular structure), with
-    x = basis · ξ + (unobservable part) and ξ = projection · x (an oblique
-    projection along the unobservable subspace: ξ = x[keep] − W x[P], not
-    basisᵀ x); it keeps the
-    unreduced model as ``.unreduced`` so a sweep over loss probabilities can
-    reduce again for the modes active at each p.
+    The returned MJLS has the same modes and w → z behaviour.  Its states are
+    coordinates ξ = basisᵀ x in an orthonormal basis of the complement (x =
+    basis · ξ + an unobservable part; ``projection`` = basisᵀ), which keeps
+    the H∞ certificates well conditioned.  Because an orthonormal complement
+    fills the formation's block-triangular structure, the reduced model also
+    carries ``sms_model``: the same quotient in coordinates that keep the
+    structure (:func:`~._block_models.quotient_coordinates`; similar mode
+    matrices, so the same second-moment spectrum), from which the SMS radius
+    is computed block by block.  The unreduced model is kept as
+    ``.unreduced`` so a sweep over loss probabilities can reduce again for
+    the modes active at each p.
     """
     from .mjls import MJLS
     modes = active_modes(m)
@@ -508,23 +511,24 @@ def reduce_unobservable(m):
         m.unreduced = getattr(m, "unreduced", None) or m
         return m
     n = m.n_states
+    P = m.P[0] if m.is_iid else m.P
+    Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
+    r = MJLS(A=[Q.T @ A @ Q for A in m.A], B=[Q.T @ B for B in m.B], C=[C @ Q for C in m.C], D=list(m.D),
+             P=P, dt=m.dt)
+    for attr in ("input_names", "output_names", "channels", "mode_labels", "jacobian_method", "source",
+                 "full_state_names", "channel_blocks", "mode_tuples"):
+        setattr(r, attr, getattr(m, attr, None))
+    r.state_names = [f"xi[{i}]" for i in range(Q.shape[1])]
+    r.basis = Q
+    r.projection = Q.T
     pattern = np.zeros((n, n), dtype=bool)
     for i in modes:
         pattern |= m.A[i] != 0
     keep, piv, W = quotient_coordinates(V, pattern)
-    r = MJLS(A=[A[np.ix_(keep, keep)] - W @ A[np.ix_(piv, keep)] for A in m.A],
-             B=[B[keep] - W @ B[piv] for B in m.B], C=[C[:, keep] for C in m.C], D=list(m.D),
-             P=m.P[0] if m.is_iid else m.P, dt=m.dt)
-    for attr in ("input_names", "output_names", "channels", "mode_labels", "jacobian_method", "source",
-                 "full_state_names", "channel_blocks", "mode_tuples"):
-        setattr(r, attr, getattr(m, attr, None))
-    names = getattr(m, "state_names", None)
-    r.state_names = [names[i] for i in keep] if names else None
-    r.basis = np.eye(n)[:, keep]
-    # ξ = x[keep] − W x[P]: the oblique projection along the unobservable subspace (not basisᵀ x)
-    proj = np.eye(n)[keep]
-    proj[:, piv] -= W
-    r.projection = proj
+    k = keep.size
+    z = [np.zeros((k, 1))] * m.n_modes, [np.zeros((1, k))] * m.n_modes, [np.zeros((1, 1))] * m.n_modes
+    r.sms_model = MJLS([A[np.ix_(keep, keep)] - W @ A[np.ix_(piv, keep)] for A in m.A], *z, P, m.dt,
+                       initial=m.initial)
     r.unreduced = getattr(m, "unreduced", None) or m
     return r
 

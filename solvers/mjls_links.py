@@ -93,6 +93,9 @@ class IndependentLinksMJLS:
         Sample time in seconds.
     provenance : Provenance, optional
         Names and origin.
+    sms_model : IndependentLinksMJLS, optional
+        The same quotient in coordinates that keep the block-triangular
+        structure (a reduced model's), used for the SMS radius.
 
     Notes
     -----
@@ -101,9 +104,9 @@ class IndependentLinksMJLS:
     (n + q)(n + m)·2^k of an enumeration.
     """
 
-    __slots__ = ("_A0", "_B0", "_C0", "_D0", "_links", "_dt", "_prov")
+    __slots__ = ("_A0", "_B0", "_C0", "_D0", "_links", "_dt", "_prov", "_sms")
 
-    def __init__(self, A0, B0, C0, D0, links, dt, provenance: Provenance | None = None):
+    def __init__(self, A0, B0, C0, D0, links, dt, provenance: Provenance | None = None, sms_model=None):
         A0, B0, C0, D0 = (np.array(M, dtype=float, copy=True) for M in (A0, B0, C0, D0))
         n, m, q = A0.shape[0], B0.shape[1], C0.shape[0]
         if A0.shape != (n, n) or B0.shape != (n, m) or C0.shape != (q, n) or D0.shape != (q, m):
@@ -122,7 +125,7 @@ class IndependentLinksMJLS:
                 raise AnalysisError("IndependentLinksMJLS: matrices must be finite")
             M.setflags(write=False)
         for name, val in (("_A0", A0), ("_B0", B0), ("_C0", C0), ("_D0", D0), ("_links", links),
-                          ("_dt", float(dt)), ("_prov", provenance or Provenance())):
+                          ("_dt", float(dt)), ("_prov", provenance or Provenance()), ("_sms", sms_model)):
             object.__setattr__(self, name, val)
 
     def __setattr__(self, name, value):
@@ -206,7 +209,8 @@ class IndependentLinksMJLS:
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise AnalysisError(f"loss probability {v} outside [0, 1]", file=self.source)
         links = [LinkTerm(t.name, v, t.L, t.R) for t, v in zip(self._links, ps)]
-        return IndependentLinksMJLS(self._A0, self._B0, self._C0, self._D0, links, self._dt, self._prov)
+        sms = None if self._sms is None else self._sms.with_loss_probability(ps)
+        return IndependentLinksMJLS(self._A0, self._B0, self._C0, self._D0, links, self._dt, self._prov, sms)
 
     def equivalent(self):
         """The i.i.d. MJLS with 2k' modes M̄ ± √(k' v_i) M_i, probability 1/2k' each.
@@ -274,8 +278,9 @@ class IndependentLinksMJLS:
         n = self.n_states
         S = self._A0 != 0
         for t in self._links:
-            Lx, Rx = t.L[:n], t.R[:, :n]
-            S = S | (np.any(Lx != 0, axis=1)[:, None] & np.any(Rx != 0, axis=0)[None, :])
+            rows = np.flatnonzero(np.any(t.L[:n] != 0, axis=1))
+            cols = np.flatnonzero(np.any(t.R[:, :n] != 0, axis=0))
+            S[np.ix_(rows, cols)] = True        # the pattern of L R lies in rows(L) × cols(R)
         return S
 
 
@@ -330,19 +335,27 @@ def second_moment_radius(m: IndependentLinksMJLS, use_structure: bool = True) ->
     from . import _mjls_structure as _st
     if m.n_states == 0:
         return 0.0
+    if use_structure and m._sms is not None:
+        m = m._sms
     blocks = _st.triangular_blocks([m.structure().astype(float)]) if use_structure else [np.arange(m.n_states)]
     if len(blocks) <= 1:
         return float(_st.operator_radius(m.equivalent()))
+    return max(block_radii(m, blocks))
+
+
+def block_radii(m: IndependentLinksMJLS, blocks) -> list[float]:
+    """Second-moment radius of each diagonal block's sub-system (identical blocks computed once)."""
+    from . import _mjls_structure as _st
     seen: dict[bytes, float] = {}
-    best = 0.0
+    out = []
     for idx, cand in zip(blocks, block_links(m, blocks)):
         sub = sub_links(m, idx, cand)
         key = (sub.A0.tobytes() + b"|".join(t.L.tobytes() + t.R.tobytes() + repr(t.p).encode()
                                              for t in sub.links))
         if key not in seen:
             seen[key] = float(_st.operator_radius(sub.equivalent()))
-        best = max(best, seen[key])
-    return best
+        out.append(seen[key])
+    return out
 
 
 def sms(m: IndependentLinksMJLS) -> tuple[bool, float]:

@@ -78,8 +78,12 @@ class _Models:
         r0 = self.reduced[key]
         r = MJLS(A=list(r0.A), B=list(r0.B), C=list(r0.C), D=list(r0.D), P=P, dt=r0.dt)
         for attr in ("input_names", "output_names", "state_names", "channels", "mode_labels", "jacobian_method",
-                     "source", "full_state_names", "channel_blocks", "mode_tuples", "basis", "unreduced"):
+                     "source", "full_state_names", "channel_blocks", "mode_tuples", "basis", "unreduced",
+                     "projection"):
             setattr(r, attr, getattr(r0, attr, None))
+        s0 = getattr(r0, "sms_model", None)
+        if s0 is not None:          # the structured copy for the SMS radius, with this point's transition matrix
+            r.sms_model = MJLS(A=list(s0.A), B=list(s0.B), C=list(s0.C), D=list(s0.D), P=P, dt=s0.dt)
         return r
 
 

@@ -229,7 +229,7 @@ def test_analyze_keeps_per_link_probabilities(tmp_path):
     assert mj["hinf"][0]["bracket"][0] <= h.bracket[1] and h.bracket[0] <= mj["hinf"][0]["bracket"][1]
 
 
-def test_reduced_coordinates_are_the_oblique_projection():
+def test_reduced_coordinates_and_projection():
     # ξ = projection · x and x = basis · ξ + (unobservable part): reduced A = projection · A · basis in every mode
     d = _independent(PLATOON, **{"pattern.followers": 3})
     raw, red = mf.linearize(d, reduce=False), mf.linearize(d)
