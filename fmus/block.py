@@ -268,12 +268,16 @@ class FmuBlock(Block):
         # an FMU input has a start value, so it may stay unconnected, unless meshflight exported
         # the FMU from a block whose input was required
         required = set(info.meta.get("required_inputs", []))
+        # an unconnected input is fed its default every step, so the default is the start value the block
+        # was given (or the file's); a vector input whose elements start differently must be connected
+        self.start_values = self._resolve_starts(self._starts_given)
         for n, p in self.input_ports.items():
             try:
-                v0 = [start_value(v) for v, _ in p["vars"]]
+                v0 = [float(self.start_values[v.name]) if v.name in self.start_values else start_value(v)
+                      for v, k in p["vars"] for _ in range(k)]
             except ValueTypeError as e:
                 raise FMUError(str(e), file=path, block=self.name) from None
-            self.declare_input(n, p["size"], p["unit"], optional=n not in required,
+            self.declare_input(n, p["size"], p["unit"], optional=n not in required and len(set(v0)) == 1,
                                default=v0[0] if len(set(v0)) == 1 else 0.0)
         deps = {u.variable.name: u.dependencies for u in info.md.outputs}
         in_var = {v.name: n for n, p in self.input_ports.items() for v, _ in p["vars"]}
@@ -285,7 +289,6 @@ class FmuBlock(Block):
                 ft |= set(self.input_ports) if d is None else {in_var[x.name] for x in d if x.name in in_var}
             self._feedthrough[n] = tuple(i for i in self.input_ports if i in ft)
             self.declare_output(n, p["size"], p["unit"], feedthrough=self._feedthrough[n])
-        self.start_values = self._resolve_starts(self._starts_given)
         # states are declared when the FMU lists them (ME, or CS with Derivatives): the linearizer needs them,
         # and a CS FMU linearized without them would pass for a static gain
         x0 = []

@@ -133,9 +133,16 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
                                version="1.0", name=f"{name}_start_values")
             params = ET.SubElement(ps, f"{{{ssv}}}Parameters")
             for var, val in starts.items():
-                ET.SubElement(ET.SubElement(params, f"{{{ssv}}}Parameter", name=var), f"{{{ssv}}}Real",
-                              value=repr(float(val)))
-    connections = ET.SubElement(system, q("ssd", "Connections"))
+                vt = b.info.by_name[var].type
+                par = ET.SubElement(params, f"{{{ssv}}}Parameter", name=var)
+                if vt == "Boolean":
+                    ET.SubElement(par, f"{{{ssv}}}Boolean", value="true" if val else "false")
+                elif vt in ("Real", "Float64", "Float32"):
+                    ET.SubElement(par, f"{{{ssv}}}Real", value=repr(float(val)))
+                else:       # integers and enumerations (an enumeration's item value)
+                    ET.SubElement(par, f"{{{ssv}}}Integer", value=str(int(val)))
+    # the schema wants at least one Connection in a Connections element: none for a diagram without any
+    connections = ET.SubElement(system, q("ssd", "Connections")) if d.connections else None
     for (db, dp), (sb, sp) in d.connections.items():
         size = d.blocks[db].inputs[dp].size
         for i in range(size):
@@ -351,7 +358,7 @@ def _system_bindings(flat, base: str, path: str) -> dict[str, dict]:
 
 def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict:
     """Start values (or, for a native rebuild, block parameters) from a component's parameter bindings."""
-    from .values import FLOATS as _REAL
+    from .values import FLOATS as _REAL, INT_RANGE
     aliases = {v: k for k, v in info.meta.get("initial_parameters", {}).items()}
     params = info.meta.get("params", {})
     out, ignored = {}, []
@@ -360,9 +367,13 @@ def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict
         if var is None:
             ignored.append(name)
             continue
-        if var.type not in _REAL:
+        if isinstance(value, bool) != (var.type == "Boolean"):
+            given = "a Boolean value" if isinstance(value, bool) else "a number"
+            raise FMUError(f"component {comp!r}: parameter {name!r} is {given} but the variable is {var.type}; "
+                           "a binding must have the variable's type", file=path, block=comp)
+        if var.type not in _REAL and var.type not in INT_RANGE and var.type not in ("Boolean", "Enumeration"):
             raise FMUError(f"component {comp!r}: parameter binding {name!r} targets a {var.type} variable; only "
-                           "real variables can be bound", file=path, block=comp)
+                           "numeric variables can be bound", file=path, block=comp)
         var_unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
         if unit and var_unit and unit != var_unit:
             raise FMUError(f"component {comp!r}: parameter binding {name!r} is given in {unit!r} but the variable "

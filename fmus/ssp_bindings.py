@@ -8,9 +8,9 @@ binding's ``prefix`` is prepended to every name before mapping; later bindings
 of one element win over earlier ones; bindings on the system (hierarchical
 names ``component.variable``) win over bindings on a component.
 
-Supported: Real and Integer values (applied as real start values), units equal
+Supported: Real, Integer and Boolean values (start values of variables of those types), units equal
 to the variable's, mapping entries with or without a ``LinearTransformation``.
-Refused, naming the parameter: Boolean, String, Enumeration and Binary values,
+Refused, naming the parameter: String, Enumeration and Binary values,
 other transformations, parameter sets inside the FMU (``sourceBase="component"``),
 other MIME types, a source outside the archive, a unit other than the variable's.
 Names that match no variable are ignored, as the standard says, with a warning.
@@ -80,15 +80,20 @@ def _parameter_set(pset: ET.Element, what: str, ssp: str) -> dict[str, tuple[flo
     out = {}
     for p in pset.findall("ssv:Parameters/ssv:Parameter", NS):
         name = p.get("name")
-        real, integer = p.find("ssv:Real", NS), p.find("ssv:Integer", NS)
-        if real is not None:
-            out[name] = (float(real.get("value")), real.get("unit") or None)
-        elif integer is not None:
-            out[name] = (float(int(integer.get("value"))), None)
-        else:
-            kind = p[0].tag.split("}")[-1] if len(p) else "untyped"
-            raise FMUError(f"{what}: parameter {name!r} is a {kind} value; only Real and Integer parameters are "
-                           "supported (FMU start values are real)", file=ssp)
+        real, integer, boolean = (p.find(f"ssv:{t}", NS) for t in ("Real", "Integer", "Boolean"))
+        try:
+            if real is not None:
+                out[name] = (float(real.get("value")), real.get("unit") or None)
+            elif integer is not None:
+                out[name] = (float(int(integer.get("value"))), None)
+            elif boolean is not None and boolean.get("value") in ("true", "false", "1", "0"):
+                out[name] = (boolean.get("value") in ("true", "1"), None)    # a bool: Boolean variables only
+            else:
+                kind = p[0].tag.split("}")[-1] if len(p) else "untyped"
+                raise FMUError(f"{what}: parameter {name!r} is a {kind} value; only Real, Integer and Boolean "
+                               "parameters are supported (String, Enumeration and Binary are not)", file=ssp)
+        except (TypeError, ValueError):
+            raise FMUError(f"{what}: parameter {name!r} has no valid value", file=ssp) from None
     return out
 
 
@@ -162,6 +167,12 @@ def binding_values(owner: ET.Element, base: str, ssp: str, where: str) -> dict[s
             for n, (val, unit) in values.items():
                 if n in entries:
                     target, factor, offset = entries[n]
+                    if isinstance(val, bool):     # a Boolean is renamed, never transformed into a number
+                        if (factor, offset) != (1.0, 0.0):
+                            raise FMUError(f"{what}: parameter {n!r} is a Boolean value; a LinearTransformation "
+                                           "cannot apply to it", file=ssp)
+                        mapped[target] = (val, unit)
+                        continue
                     mapped[target] = (factor * val + offset, unit if factor == 1.0 and offset == 0.0 else None)
                 else:
                     mapped[n] = (val, unit)

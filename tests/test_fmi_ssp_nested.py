@@ -169,3 +169,21 @@ def test_vector_ports_get_per_element_units_and_derivatives_units(tmp_path, monk
     car = export_fmu(LagVehicle("v"), str(tmp_path / "v.fmu"), fmi_version=3, interface="me", sample_time=0.01)
     units = {v.name: v.unit for v in read_model_description(car).modelVariables}
     assert units["der(x.position)"] == "m/s" and validate_fmu(car) == []
+
+
+def test_typed_start_values_travel_as_typed_bindings(tmp_path, monkeypatch):
+    # an FmuBlock's Integer, Enumeration and Boolean start values are written as ssv:Integer / ssv:Boolean
+    # bindings and applied on import: cnt = 2 n + mode = 2·(−4) + 3 = −5 and flag = !b = 0 (typed2.c)
+    import zipfile
+    from fmi_fixtures import TYPED, build_fmu
+    from meshflight.fmus.block import FmuBlock
+    from meshflight.topologies.diagram import Diagram
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    d = Diagram(sample_time=0.01, name="typed")
+    d.add(FmuBlock("t", path=build_fmu("typed2", tmp_path, resources=TYPED), n=-4, mode=3, b=True))
+    ssp = export_ssp(d.build(), str(tmp_path / "typed.ssp"))
+    ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    assert '<ssv:Integer value="-4"' in ssd and '<ssv:Boolean value="true"' in ssd
+    r = simulate(load_ssp(ssp), 0.05)
+    np.testing.assert_array_equal(r["t.cnt"], -5.0)
+    np.testing.assert_array_equal(r["t.flag"], 0.0)
