@@ -178,6 +178,9 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
     for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
         if any(b.n_cont for b in cset):
             _lti_rows(diagram, cset, lay, mats, (YX, Yw, E, F, replaced), h, A, B, cache)
+    # blocks advanced alone with their inputs held: Φ_b on their own states, Γ_b on [xd_b; u_b], with
+    # u = U [x; w] — one sparse product for all of them (a 1000-car platoon has 3000 such blocks)
+    gi, gj, gv, own = [], [], [], []
     for b in blocks:
         if b.n_cont and b.name not in lti_names:
             m = mats[b.name]
@@ -186,13 +189,25 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
             Bin = np.hstack([m["Acd"], m["Bc"]])
             Phi, G = _foh_cached(cache, np.asarray(m["Acc"], float), np.asarray(Bin, float), h)
             rows = np.arange(xs.start, xs.stop)
+            own.append(rows)
             A[rows] = 0
             A[np.ix_(rows, rows)] = Phi
+            B[rows] = 0
             xdi = lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)
             if nb_d:
                 A[np.ix_(rows, xdi)] += G[:, :nb_d]
-            A[rows] += _times_sparse(G[:, nb_d:], UX[us])
-            B[rows] = _times_sparse(G[:, nb_d:], Uw[us])
+            Gu = G[:, nb_d:]
+            if Gu.size:
+                r, c = np.nonzero(Gu)
+                gi.append(rows[r])
+                gj.append(us.start + c)
+                gv.append(Gu[r, c])
+    if own:
+        rows = np.concatenate(own)
+        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
+        Gall = sp.csr_matrix((cat(gv, float), (cat(gi, np.intp), cat(gj, np.intp))), shape=(n, lay.n_u))[rows]
+        A[rows] += (Gall @ UX).toarray()
+        B[rows] += (Gall @ Uw).toarray()
     if lay.n_xd:
         rows = lay.n_xc + np.arange(lay.n_xd)
         A[rows] = sp.hstack([S["Adc"], S["Add"]]).toarray() + (S["Bd"] @ UX).toarray()
