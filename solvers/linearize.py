@@ -461,6 +461,13 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
                                     f"{MAX_ENUMERATED_MODES}", file=d.source) from None
         else:
             return reduce_links(mf) if reduce and sig.outputs and mf.n_states else mf
+    n_joint = int(np.prod([c.n_modes for c in chans])) if chans else 1
+    if n_joint > MAX_ENUMERATED_MODES:
+        kinds = sorted({type(c).__name__ for c in chans})
+        raise AnalysisError(f"{len(chans)} channels ({', '.join(kinds)}) have {n_joint} joint modes, more than "
+                            f"{MAX_ENUMERATED_MODES}: only independent Bernoulli links avoid the enumeration "
+                            "(the moment form); Markov (Gilbert–Elliott) links keep the product chain",
+                            file=d.source)
     chans, tuples, P = joint_modes(d)
     As, Bs, Cs, Ds = [], [], [], []
     methods: set[str] = set()

@@ -241,3 +241,11 @@ def test_reduced_coordinates_and_projection():
     for j in range(full_raw.n_modes):
         np.testing.assert_allclose(full_red.projection @ full_raw.A[j] @ full_red.basis, full_red.A[j], atol=1e-12)
         np.testing.assert_allclose(full_raw.C[j] @ full_red.basis, full_red.C[j], atol=1e-12)
+
+
+def test_too_many_markov_links_are_refused_before_enumerating():
+    # 7 Gilbert–Elliott links: 4^7 = 16384 joint modes > 4096 — one clear error, nothing linearized
+    d = _independent(PLATOON, **{"pattern.followers": 7,
+                                 "channel": {"type": "GilbertElliottChannel", "links": "independent"}})
+    with pytest.raises(AnalysisError, match="16384 joint modes"):
+        mf.linearize(d)
