@@ -267,9 +267,7 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     FMUError
         For a missing or invalid file, an unknown component or variable, or a unit mismatch.
     """
-    from meshflight.components import block_type
     from meshflight.topologies.diagram import Diagram, Formation
-    from .block import FmuBlock, FmuInfo
     overrides = dict(overrides or {})
     native = bool(overrides.pop("ssp.native", True if native is None else native))
     coupling = str(overrides.pop("ssp.coupling", coupling or "direct"))
@@ -300,33 +298,12 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         if b not in names or not var:
             raise FMUError(f"override {k!r}: no component {b!r} (components: {', '.join(sorted(names))})", file=path)
         per_block.setdefault(b, {})[var] = v
-    from .ssp_bindings import binding_values, resolve_inside
     from .ssp_connections import connect_elements
     # system-level bindings (hierarchical names "component.variable") win over component-level ones
     system_bound = _system_bindings(flat, base, path)
     for name, c in comps:
-        src = c.get("source")
-        if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
-            raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
-        fmu = resolve_inside(base, src, f"component {name!r}", path)
-        info = FmuInfo(fmu)
-        bound = binding_values(c, base, path, f"component {name!r}")
-        bound.update(system_bound.get(name, {}))
-        use_native = bool(native and info.meta.get("type"))
-        given = _bound_starts(bound, info, name, path, use_native)
-        given.update(per_block.get(name, {}))       # the user's overrides win over the archive's bindings
-        try:
-            if use_native:
-                params = dict(info.meta["params"])
-                params.update(given)
-                blk = block_type(info.meta["type"])(name, **params)
-            else:
-                blk = FmuBlock(name, path=fmu, coupling=coupling, **given)
-        except FMUError:
-            raise
-        except MeshflightError as e:
-            raise FMUError(f"component {name!r}: {e.detail}", file=path, block=name) from None
-        d.add(blk)
+        d.add(_component_block(name, c, base, path, native, coupling, system_bound.get(name, {}),
+                               per_block.get(name, {})))
     connect_elements(d, flat.connections, path)
     fm = meta.get("formation")
     if fm:
@@ -338,6 +315,34 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
         return d.build()
     except MeshflightError as e:
         raise e.with_file(path) from None
+
+
+def _component_block(name: str, c, base: str, path: str, native: bool, coupling: str, system_bound: dict,
+                     overrides: dict):
+    """The block of one SSD component: its native block (a meshflight FMU, ``native``) or an FmuBlock,
+    with the component's bindings, then the enclosing systems', then the user's overrides applied."""
+    from meshflight.components import block_type
+    from .block import FmuBlock, FmuInfo
+    from .ssp_bindings import binding_values, resolve_inside
+    if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
+        raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
+    fmu = resolve_inside(base, c.get("source"), f"component {name!r}", path)
+    info = FmuInfo(fmu)
+    bound = binding_values(c, base, path, f"component {name!r}")
+    bound.update(system_bound)
+    use_native = bool(native and info.meta.get("type"))
+    given = _bound_starts(bound, info, name, path, use_native)
+    given.update(overrides)       # the user's overrides win over the archive's bindings
+    try:
+        if use_native:
+            params = dict(info.meta["params"])
+            params.update(given)
+            return block_type(info.meta["type"])(name, **params)
+        return FmuBlock(name, path=fmu, coupling=coupling, **given)
+    except FMUError:
+        raise
+    except MeshflightError as e:
+        raise FMUError(f"component {name!r}: {e.detail}", file=path, block=name) from None
 
 
 def _system_bindings(flat, base: str, path: str) -> dict[str, dict]:
