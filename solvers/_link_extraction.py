@@ -173,7 +173,7 @@ def _check(mf: IndependentLinksMJLS, chans, keep_idx, nw, model, seed=0):
 #: above this many stacked rows the reduction uses the sufficient LTI test (see reduce_links)
 DENSE_REDUCTION_ROWS = 4000
 #: above this many states only the marginal unobservable modes are removed, block by block
-STRUCTURED_REDUCTION_STATES = 2000
+STRUCTURED_REDUCTION_STATES = 1000
 #: diagonal blocks whose sub-MJLS radius is above 1 − MARGINAL are searched for unobservable modes
 MARGINAL = 1e-6
 
