@@ -51,11 +51,20 @@ def load(name, links, **over):
     return mf.load(mf.topologies.path(name), overrides=over)
 
 
-def formation(label, name, hinf=False, **over):
+def formation(label, name, hinf=False, shared_reduce=True, **over):
+    """One formation, shared link then independent links.
+
+    ``shared_reduce=False``: the shared-link baseline is only extracted (its dense unobservable-subspace
+    reduction is O(n³) repeated SVDs, minutes at 6000 states; the moment form's is block by block).
+    """
     row = dict(formation=label)
     for links in ("shared", "independent"):
         d = load(name, links, **over)
         m_raw, t_x = timed(lambda: mf.linearize(d, reduce=False))
+        if links == "shared" and not shared_reduce:
+            row[links] = dict(states=m_raw.n_states, links=len(d.channels), extract_seconds=t_x,
+                              reduce="not run (dense O(n³) reduction)")
+            continue
         m, t_lin = timed(lambda: mf.linearize(d))
         (stable, radius), t_sms = timed(lambda: sms(m))
         r = dict(states=m.n_states, links=len(d.channels), extract_seconds=t_x, linearize_seconds=t_lin,
@@ -71,10 +80,12 @@ def formation(label, name, hinf=False, **over):
         row[links] = r
     s, i = row["shared"], row["independent"]
     row["ratio_extract"] = i["extract_seconds"] / s["extract_seconds"]
-    row["ratio_sms"] = i["sms_seconds"] / max(s["sms_seconds"], 1e-9)
+    if "sms_seconds" in s:
+        row["ratio_sms"] = i["sms_seconds"] / max(s["sms_seconds"], 1e-9)
+    shared_sms = f"{s['sms_seconds']:.2f} s" if "sms_seconds" in s else "not run"
     print(f"{label:>24}: n={i['states']:5d} k={i['links']:4d}  extract {i['extract_seconds']:7.2f} s "
           f"(shared {s['extract_seconds']:6.2f} s, ×{row['ratio_extract']:.1f})  reduce {i['reduce_seconds']:6.2f} s  "
-          f"SMS {i['sms_seconds']:6.2f} s (shared {s['sms_seconds']:.2f} s)  radius {i['radius']:.10f}"
+          f"SMS {i['sms_seconds']:6.2f} s (shared {shared_sms})  radius {i['radius']:.10f}"
           + (f"  H∞ {i['gamma']:.6g} {i['status']} in {i['hinf_seconds']:.1f} s" if hinf else ""))
     return row
 
@@ -102,7 +113,7 @@ def main():
             formation("platoon, 100 followers", PLATOON, **{"pattern.followers": 100})]
     if not args.quick:
         rows.append(formation("UAV mesh 10×10", UAV, **{"pattern.rows": 10, "pattern.cols": 10}))
-        rows.append(formation("platoon, 1000 followers", PLATOON, **{"pattern.followers": 1000}))
+        rows.append(formation("platoon, 1000 followers", PLATOON, shared_reduce=False, **{"pattern.followers": 1000}))
     out["formations"] = rows
     out["max_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     out["load_after"] = os.getloadavg()
