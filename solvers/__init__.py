@@ -16,6 +16,8 @@ _LAZY = {
     "critical_loss_rate": "estimation",
     "simulate": "cosim", "SimulationResult": "cosim",
     "linearize": "linearize",
+    "IndependentLinksMJLS": "mjls_links", "LinkTerm": "mjls_links",
+    "EnsembleResult": "ensemble", "output_moments": "mjls_moments", "monte_carlo_check": "ensemble_check",
 }
 
 

@@ -280,6 +280,21 @@ def monte_carlo_check(d, runs: int, *, seed: int = 0, t_final: float | None = No
                       progress: bool | None = None) -> dict:
     """Ensemble of ``runs`` co-simulations against the MJLS moment recursions of :func:`linearize`.
 
+    Parameters
+    ----------
+    d : Diagram
+        A diagram with at least one lossy channel and an ``[analysis]`` table.
+    runs : int
+        Number of loss realizations R of the ensemble.
+    seed : int
+        Seed of the ensemble (run r uses :func:`~meshflight.solvers.ensemble.run_seed`).
+    t_final : float, optional
+        Length of each run in seconds (default the topology's ``t_final``, else 10 s).
+    executor : optional
+        Where the ensemble's pieces run (as :func:`~meshflight.solvers.sweep.map_jobs`).
+    progress : bool, optional
+        Progress of the ensemble on stderr.
+
     Returns
     -------
     dict

@@ -33,6 +33,9 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
+__all__ = ["IndependentLinksMJLS", "LinkTerm", "Provenance", "as_modes", "second_moment_radius", "sms",
+           "MAX_ENUMERATED_MODES"]
+
 #: the largest enumeration :meth:`IndependentLinksMJLS.enumerate` builds
 MAX_ENUMERATED_MODES = 4096
 
@@ -41,8 +44,16 @@ MAX_ENUMERATED_MODES = 4096
 class LinkTerm:
     """One link's contribution M_i = L R to [A B; C D](θ), with its loss probability.
 
-    ``L`` has n + q rows (state update, then performance output), ``R`` has
-    n + m columns (state, then exogenous input).
+    Parameters
+    ----------
+    name : str
+        The link's channel block.
+    p : float
+        Loss probability (θ_i = 1, received, with probability 1 − p).
+    L : ndarray
+        (n + q) × r: rows of the state update, then of the performance output.
+    R : ndarray
+        r × (n + m): columns of the state, then of the exogenous input.
     """
 
     name: str
