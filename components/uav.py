@@ -85,6 +85,19 @@ POSE_ROWS = (12, 11, 13, 14)
 POSE_RATE_ROWS = (1, 0, 8, 9)
 
 
+
+def declare_r50_states(block, p) -> None:
+    """The R-50's continuous states, in one order for the hover and the rigid-body model (same layout)."""
+    block.declare_continuous_state("body_velocity", 2, 0.0, "ft/s")    # u v
+    block.declare_continuous_state("body_rate", 2, 0.0, "rad/s")       # p q
+    block.declare_continuous_state("attitude", 2, 0.0, "rad")          # φ θ
+    block.declare_continuous_state("flapping", 2, 0.0, "rad")          # a b
+    block.declare_continuous_state("heave_velocity", 1, 0.0, "ft/s")   # w
+    block.declare_continuous_state("yaw_rate", 1, 0.0, "rad/s")        # r
+    block.declare_continuous_state("yaw_feedback", 1, 0.0, "rad/s")    # r_fb
+    block.declare_continuous_state("position", 3, [p["x0"], p["y0"], p["z0"]], "ft")
+    block.declare_continuous_state("heading", 1, p["psi0"], "rad")
+
 @register
 class YamahaR50(Block):
     """Linear hover model of a Yamaha R-50 helicopter, Eqs 6.1–6.2 (Shim [87]).
@@ -117,15 +130,7 @@ class YamahaR50(Block):
         self.A, self.B = r50_augmented(p["g"])
         self.declare_input("delta", 4, DELTA_UNIT)
         self.declare_input("disturbance", 4, DELTA_UNIT, optional=True)
-        self.declare_continuous_state("body_velocity", 2, 0.0, "ft/s")    # u v
-        self.declare_continuous_state("body_rate", 2, 0.0, "rad/s")       # p q
-        self.declare_continuous_state("attitude", 2, 0.0, "rad")          # φ θ
-        self.declare_continuous_state("flapping", 2, 0.0, "rad")          # a b
-        self.declare_continuous_state("heave_velocity", 1, 0.0, "ft/s")   # w
-        self.declare_continuous_state("yaw_rate", 1, 0.0, "rad/s")        # r
-        self.declare_continuous_state("yaw_feedback", 1, 0.0, "rad/s")    # r_fb
-        self.declare_continuous_state("position", 3, [p["x0"], p["y0"], p["z0"]], "ft")
-        self.declare_continuous_state("heading", 1, p["psi0"], "rad")
+        declare_r50_states(self, p)
         for name, size, unit in (("position", 3, "ft"), ("velocity", 3, "ft/s"), ("attitude", 2, "rad"),
                                  ("heading", 1, "rad"), ("angular_rate", 3, "rad/s"), ("flapping", 2, "rad"),
                                  ("pose", 4, POSE_UNIT), ("measurement", 8, MEASUREMENT_UNIT)):

@@ -52,7 +52,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, dm, register
-from .uav import DELTA_UNIT, G_FT, MEASUREMENT_UNIT, POSE_UNIT, r50_matrices
+from .uav import DELTA_UNIT, G_FT, MEASUREMENT_UNIT, POSE_UNIT, declare_r50_states, r50_matrices
 
 #: state layout, the same as YamahaR50's x̄ = [u v p q φ θ a b w r r_fb x y z ψ]
 U, V, P, Q, PHI, THETA, A_FLAP, B_FLAP, W, R, R_FB, X, Y, Z, PSI = range(15)
@@ -130,15 +130,7 @@ class YamahaR50Nonlinear(Block):
         self.declare_input("delta", 4, DELTA_UNIT)
         self.declare_input("disturbance", 4, DELTA_UNIT, optional=True)
         self.declare_input("frame_rate", 1, "rad/s", optional=True)
-        self.declare_continuous_state("body_velocity", 2, 0.0, "ft/s")    # u v
-        self.declare_continuous_state("body_rate", 2, 0.0, "rad/s")       # p q
-        self.declare_continuous_state("attitude", 2, 0.0, "rad")          # φ θ
-        self.declare_continuous_state("flapping", 2, 0.0, "rad")          # a b
-        self.declare_continuous_state("heave_velocity", 1, 0.0, "ft/s")   # w
-        self.declare_continuous_state("yaw_rate", 1, 0.0, "rad/s")        # r
-        self.declare_continuous_state("yaw_feedback", 1, 0.0, "rad/s")    # r_fb
-        self.declare_continuous_state("position", 3, [p["x0"], p["y0"], p["z0"]], "ft")
-        self.declare_continuous_state("heading", 1, p["psi0"], "rad")
+        declare_r50_states(self, p)
         for name, size, unit in (("position", 3, "ft"), ("velocity", 3, "ft/s"), ("attitude", 2, "rad"),
                                  ("heading", 1, "rad"), ("angular_rate", 3, "rad/s"), ("flapping", 2, "rad"),
                                  ("pose", 4, POSE_UNIT)):
