@@ -39,7 +39,8 @@ from ._block_models import (_check_op, _operating_point, block_mode, block_model
                             block_models, quotient_coordinates, unobservable_subspace)
 from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
-from .interconnect import EXACT_STATE_LIMIT, foh_matrices, is_lti_continuous, layout, routing, solve_outputs, stacked
+from ._held_step import _alone_rows, _components, _exact_set, _lti_rows
+from .interconnect import layout, routing, solve_outputs, stacked
 
 
 @dataclass
@@ -178,171 +179,13 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
     for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
         if any(b.n_cont for b in cset):
             _lti_rows(diagram, cset, lay, mats, (YX, Yw, E, F, replaced), h, A, B, cache)
-    # blocks advanced alone with their inputs held: Φ_b on their own states, Γ_b on [xd_b; u_b], with
-    # u = U [x; w] — one sparse product for all of them (a 1000-car platoon has 3000 such blocks)
-    gi, gj, gv, own = [], [], [], []
-    for b in blocks:
-        if b.n_cont and b.name not in lti_names:
-            m = mats[b.name]
-            xs, us = lay.xc[b.name], lay.u[b.name]
-            nb_d = b.n_disc
-            Bin = np.hstack([m["Acd"], m["Bc"]])
-            Phi, G = _foh_cached(cache, np.asarray(m["Acc"], float), np.asarray(Bin, float), h)
-            rows = np.arange(xs.start, xs.stop)
-            own.append(rows)
-            A[rows] = 0
-            A[np.ix_(rows, rows)] = Phi
-            B[rows] = 0
-            xdi = lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)
-            if nb_d:
-                A[np.ix_(rows, xdi)] += G[:, :nb_d]
-            Gu = G[:, nb_d:]
-            if Gu.size:
-                r, c = np.nonzero(Gu)
-                gi.append(rows[r])
-                gj.append(us.start + c)
-                gv.append(Gu[r, c])
-    if own:
-        rows = np.concatenate(own)
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        Gall = sp.csr_matrix((cat(gv, float), (cat(gi, np.intp), cat(gj, np.intp))), shape=(n, lay.n_u))[rows]
-        A[rows] += (Gall @ UX).toarray()
-        B[rows] += (Gall @ Uw).toarray()
+    _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, A, B, cache)
     if lay.n_xd:
         rows = lay.n_xc + np.arange(lay.n_xd)
         A[rows] = sp.hstack([S["Adc"], S["Add"]]).toarray() + (S["Bd"] @ UX).toarray()
         B[rows] = (S["Bd"] @ Uw).toarray()
     return A, B, Cz, Dz, lay, methods
 
-
-
-def _times_sparse(G: np.ndarray, S) -> np.ndarray:
-    """G @ S for a small dense G and a sparse S, as a dense array."""
-    return np.asarray((S.T @ G.T).T) if G.size else np.zeros((G.shape[0], S.shape[1]))
-
-
-def _exact_set(blocks, method: str) -> set[str]:
-    """The blocks advanced as one exact LTI set: the co-simulation master's choice (cosim._Engine)."""
-    lti = [b for b in blocks if is_lti_continuous(b)]
-    n_lti = sum(b.n_cont for b in lti)
-    if n_lti and (method == "exact" or (method == "auto" and n_lti <= EXACT_STATE_LIMIT)):
-        return {b.name for b in lti}
-    return set()
-
-
-def _components(diagram, cset) -> list[list]:
-    """The exact LTI set split into groups that no connection joins (advanced exactly, each alone).
-
-    exp of a block-diagonal matrix is block-diagonal, so this changes no
-    number; identical groups (the vehicles of a formation) share one
-    exponential through the cache.
-    """
-    names = {b.name for b in cset}
-    # only blocks that feed a continuous state of the set couple it (a spacing error that feeds only
-    # sampled controllers does not): walk the set's connections backwards from its continuous blocks
-    into: dict[str, set] = {}
-    for (db, _), (sb, _) in diagram.connections.items():
-        if db in names and sb in names:
-            into.setdefault(db, set()).add(sb)
-    feeding = {b.name for b in cset if b.n_cont}
-    stack = list(feeding)
-    while stack:
-        for src in into.get(stack.pop(), ()):
-            if src not in feeding:
-                feeding.add(src)
-                stack.append(src)
-    names = feeding
-    cset = [b for b in cset if b.name in names]
-    parent = {n: n for n in names}
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-    for (db, _), (sb, _) in diagram.connections.items():
-        if db in names and sb in names:
-            parent[find(db)] = find(sb)
-    groups: dict[str, list] = {}
-    for b in cset:
-        groups.setdefault(find(b.name), []).append(b)
-    return list(groups.values())
-
-
-def _reach(A, Bin) -> np.ndarray:
-    """Structural pattern of exp([[A, Bin], [0, 0]]): which state or input can reach which state."""
-    n, m = Bin.shape
-    R = np.zeros((n + m, n + m), dtype=np.float32)
-    R[:n, :n] = A != 0
-    R[:n, n:] = Bin != 0
-    R[np.arange(n + m), np.arange(n + m)] = 1.0
-    while True:          # squaring: the transitive closure in log₂(n) products
-        R2 = ((R @ R) > 0).astype(np.float32)
-        if np.array_equal(R2, R):
-            return R[:n] > 0
-        R = R2
-
-
-def _foh_cached(cache, A, Bin, h):
-    """foh_matrices(A, Bin, 0, h)[:2], once per distinct (A, Bin) within one linearization.
-
-    Entries that are structurally zero (no path in the graph of A from that
-    state or input) are set to exactly zero: the Padé solve of ``expm``
-    leaves ~1e-17 there, which hid the block-triangular structure of a
-    platoon from the SMS solver.
-    """
-    key = (A.shape, Bin.shape, A.tobytes(), Bin.tobytes())
-    if cache is None or key not in cache:
-        Phi, G = foh_matrices(A, Bin, np.zeros((A.shape[0], 0)), h)[:2]
-        mask = _reach(A, Bin)
-        n = A.shape[0]
-        val = (np.where(mask[:, :n], Phi, 0.0), np.where(mask[:, n:n + G.shape[1]], G, 0.0))
-        if cache is None:
-            return val
-        cache[key] = val
-    return cache[key]
-
-
-def _lti_rows(diagram, cset, lay, mats, full, h, A, B, cache):
-    """Rows of A, B for one group of the exact LTI set: one system with the outside signals held (ZOH)."""
-    YX, Yw, E, F, replaced = full
-    n, nw = A.shape[0], B.shape[1]
-    clay = layout(diagram, cset)
-    CS = stacked(cset, {b.name: mats[b.name] for b in cset}, clay)
-    CM, coutside = routing(diagram, clay)
-    # held columns: (a) outside signals, read from the full output solve; (b) w added into C-set inputs
-    rows, cols, held_rows = [], [], []
-    for r, src, c in coutside:
-        rows.append(r)
-        cols.append(len(held_rows))
-        held_rows.append(lay.port_y[src].start + c)
-    nh = len(held_rows)
-    N = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(clay.n_u, nh))
-    # rows of E for C-set inputs; C-set outputs replaced by w (F), as in the full solve above
-    urows = np.concatenate([np.arange(lay.u[b.name].start, lay.u[b.name].stop) for b in cset]).astype(np.intp)
-    yrows = np.concatenate([np.arange(lay.y[b.name].start, lay.y[b.name].stop) for b in cset]).astype(np.intp)
-    Ec, Fc, rep_c = E[urows].toarray(), F[yrows].toarray(), replaced[yrows]
-    keep_c = sp.diags((~rep_c).astype(float))
-    Dc_, Cc_ = keep_c @ CS["D"], keep_c @ CS["Cc"]
-    HY = (Dc_ @ N).toarray()
-    CYx = solve_outputs(Dc_, CM, Cc_)
-    CYh = solve_outputs(Dc_, CM, HY)
-    CYw = solve_outputs(Dc_, CM, (Dc_ @ sp.csr_matrix(Ec)).toarray() + Fc)
-    BM = (CS["Bc"] @ CM).toarray()
-    Ac = CS["Acc"].toarray() + BM @ CYx
-    Bh = BM @ CYh + (CS["Bc"] @ N).toarray()
-    Bw = BM @ CYw + CS["Bc"].toarray() @ Ec
-    Phi, Gh = _foh_cached(cache, Ac, np.hstack([Bh, Bw]), h)
-    Gh, Gw = Gh[:, :nh], Gh[:, nh:]
-    # map C-set states into the full state vector
-    idx = np.concatenate([np.arange(lay.xc[b.name].start, lay.xc[b.name].stop) for b in cset if b.n_cont])
-    cidx = np.concatenate([np.arange(clay.xc[b.name].start, clay.xc[b.name].stop) for b in cset if b.n_cont])
-    Phi_full = np.zeros((len(idx), n))
-    Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
-    H_X = YX[held_rows].toarray() if nh else np.zeros((0, n))
-    H_W = Yw[held_rows].toarray() if nh else np.zeros((0, nw))
-    A[idx] = Phi_full + Gh[cidx] @ H_X
-    B[idx] = Gh[cidx] @ H_W + Gw[cidx]
 
 
 def joint_modes(diagram):
@@ -380,6 +223,30 @@ def _state_names(d, is_disc: bool) -> tuple[list[str], list[str]]:
                   for s, st in blk.discrete_states.items() for i in range(st.size)]
         owner += [b for b, blk in d.blocks.items() for st in blk.discrete_states.values() for _ in range(st.size)]
     return names, owner
+
+
+def _moment(d, sig, chans, op, names, idx, insist, method, cache):
+    """The moment form of a diagram with independent Bernoulli links, or None to enumerate instead."""
+    def model(modes, added, extras):
+        return _mode_model(d, sig, modes, True, op, added, extras, method, cache)
+    try:
+        return moment_form(d, sig, chans, True, op, names, idx, model)
+    except NotAffine as e:
+        if insist or 2 ** len(chans) > MAX_ENUMERATED_MODES:
+            raise AnalysisError(f"{e.detail}; {len(chans)} links would need 2^{len(chans)} modes, more than "
+                                f"{MAX_ENUMERATED_MODES}", file=d.source) from None
+        return None
+
+
+def _check_enumerable(d, chans) -> None:
+    """Refuse before enumerating more joint channel modes than MAX_ENUMERATED_MODES."""
+    n_joint = int(np.prod([c.n_modes for c in chans])) if chans else 1
+    if n_joint > MAX_ENUMERATED_MODES:
+        kinds = sorted({type(c).__name__ for c in chans})
+        raise AnalysisError(f"{len(chans)} channels ({', '.join(kinds)}) have {n_joint} joint modes, more than "
+                            f"{MAX_ENUMERATED_MODES}: only independent Bernoulli links avoid the enumeration "
+                            "(the moment form); Markov (Gilbert–Elliott) links keep the product chain",
+                            file=d.source)
 
 
 def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None,
@@ -451,23 +318,10 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     names = [names[i] for i in idx]
     chans = d.channels
     if is_disc and independent_bernoulli(chans) and moment is not False:
-        def model(modes, added, extras):
-            return _mode_model(d, sig, modes, True, op, added, extras, method, cache)
-        try:
-            mf = moment_form(d, sig, chans, True, op, names, idx, model)
-        except NotAffine as e:
-            if moment or 2 ** len(chans) > MAX_ENUMERATED_MODES:
-                raise AnalysisError(f"{e.detail}; {len(chans)} links would need 2^{len(chans)} modes, more than "
-                                    f"{MAX_ENUMERATED_MODES}", file=d.source) from None
-        else:
+        mf = _moment(d, sig, chans, op, names, idx, moment, method, cache)
+        if mf is not None:
             return reduce_links(mf) if reduce and sig.outputs and mf.n_states else mf
-    n_joint = int(np.prod([c.n_modes for c in chans])) if chans else 1
-    if n_joint > MAX_ENUMERATED_MODES:
-        kinds = sorted({type(c).__name__ for c in chans})
-        raise AnalysisError(f"{len(chans)} channels ({', '.join(kinds)}) have {n_joint} joint modes, more than "
-                            f"{MAX_ENUMERATED_MODES}: only independent Bernoulli links avoid the enumeration "
-                            "(the moment form); Markov (Gilbert–Elliott) links keep the product chain",
-                            file=d.source)
+    _check_enumerable(d, chans)
     chans, tuples, P = joint_modes(d)
     As, Bs, Cs, Ds = [], [], [], []
     methods: set[str] = set()
