@@ -84,9 +84,9 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
     lost = {c.name: 0 for c in chans}
     A, B, C, D, lay, methods = model(lost, added, extras)
     mats0, UX, Uw = extras["mats"], extras["UX"], extras["Uw"]
-    n, nw = A.shape[0], len(sig_columns(d, sig))
+    n, nw = A.shape[0], len(signal_names(d, sig.inputs))
     injected = Uw[:, nw:]
-    col = {ref: nw + j for j, ref in enumerate(_expand(d, added))}
+    col = {ref: nw + j for j, ref in enumerate(signal_names(d, added))}
     links = []
     for c in chans:
         Ls, Rs = [], []
@@ -110,7 +110,7 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
             out = np.hstack([delta["Cc"], delta["Cd"], delta["D"]])
             if np.any(out):
                 Rs.append(out @ pick)
-                cols = [col[r] for r in _expand(d, [f"{b.name}.{p}" for p in b.outputs])]
+                cols = [col[r] for r in signal_names(d, [f"{b.name}.{p}" for p in b.outputs])]
                 Ls.append(np.vstack([B[:, cols], D[:, cols]]))
             upd = np.hstack([delta["Adc"], delta["Add"], delta["Bd"]])
             if b.n_disc and np.any(upd):
@@ -127,19 +127,16 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
     A0, B0 = A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw]
     C0, D0 = C[:, keep_idx], D[:, :nw]
     prov = Provenance(source=d.source, state_names=tuple(names), full_state_names=tuple(names),
-                      input_names=tuple(_expand(d, sig.inputs)), output_names=tuple(_expand(d, sig.outputs)),
+                      input_names=tuple(signal_names(d, sig.inputs)),
+                      output_names=tuple(signal_names(d, sig.outputs)),
                       jacobian_method="+".join(methods) if methods else "exact")
     mf = IndependentLinksMJLS(A0, B0, C0, D0, links, d.sample_time, prov)
     _check(mf, chans, keep_idx, nw, model)
     return mf
 
 
-def sig_columns(d, sig) -> list[str]:
-    """One name per column of w."""
-    return _expand(d, sig.inputs)
-
-
-def _expand(d, refs):
+def signal_names(d, refs) -> list[str]:
+    """One name per scalar of the ports ``refs`` ("v1.y", or "m.y[0]", "m.y[1]", … for a vector port)."""
     out = []
     for r in refs:
         b, p = r.split(".")

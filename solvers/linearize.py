@@ -37,7 +37,7 @@ from meshflight.components.errors import AnalysisError
 
 from ._block_models import (_check_op, _operating_point, block_mode, block_model,  # noqa: F401
                             block_models, quotient_coordinates, unobservable_subspace)
-from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links
+from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links, signal_names
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
 from ._held_step import _alone_rows, _components, _exact_set, _lti_rows
 from .interconnect import layout, routing, solve_outputs, stacked
@@ -444,16 +444,9 @@ def with_loss_probability(m, p: float, channel: str | None = None):
 
 
 def _annotate(m, d, sig, names, chans, tuples, methods):
-    def expand(refs):
-        out = []
-        for r in refs:
-            b, p = r.split(".")
-            size = d.blocks[b].port(p).size
-            out.extend([r] if size == 1 else [f"{r}[{i}]" for i in range(size)])
-        return out
     m.state_names = names
-    m.input_names = expand(sig.inputs)
-    m.output_names = expand(sig.outputs)
+    m.input_names = signal_names(d, sig.inputs)
+    m.output_names = signal_names(d, sig.outputs)
     m.channels = [c.name for c in chans]
     m.mode_labels = [", ".join(f"{c.name}={c.mode_labels()[k]}" for c, k in zip(chans, t)) or "nominal"
                      for t in tuples]
