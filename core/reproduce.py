@@ -192,8 +192,10 @@ def _check_writable(out: str) -> None:
         raise MeshflightError(f"cannot write the reproduction table: {probe!r} is not a writable folder", file=out)
 
 
-def _write(out: str, outcomes: list[Outcome], figdir: str) -> None:
-    figures = sorted(f for f in os.listdir(figdir) if f.endswith(".png")) if os.path.isdir(figdir) else []
+def _write(out: str, outcomes: list[Outcome], figdir: str, started: float = 0.0) -> None:
+    # only the figures this run drew: docs/figures also holds other pages' figures (docs/nonlinear.md's)
+    figures = sorted(f for f in os.listdir(figdir) if f.endswith(".png")
+                     and os.path.getmtime(os.path.join(figdir, f)) >= started - 1.0) if os.path.isdir(figdir) else []
     os.makedirs(os.path.dirname(out), exist_ok=True)
     tmp = out + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
@@ -216,9 +218,10 @@ def reproduce_command(args) -> int:
     saved = os.environ.get("MESHFLIGHT_FIGURES")
     os.environ["MESHFLIGHT_FIGURES"] = figdir
     try:
+        started = time.time()
         outcomes = run_targets(args.only, progress=True)
         if out is not None:
-            _write(out, outcomes, figdir)
+            _write(out, outcomes, figdir, started)
     finally:
         if saved is None:
             os.environ.pop("MESHFLIGHT_FIGURES", None)

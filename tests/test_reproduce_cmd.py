@@ -71,3 +71,20 @@ def test_an_unwritable_out_is_refused_before_any_work(tmp_path):
     p = _cli(tmp_path, "--out", "afile/sub")                   # a folder under a file: refused at once
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "afile" in p.stderr
     assert "reproduce [1/" not in p.stderr and _tree(tmp_path) == ["afile"]
+
+
+def test_table_lists_only_the_figures_this_run_drew(tmp_path):
+    # docs/figures also holds docs/nonlinear.md's figures: the reproduction table must not link them
+    import os
+    import time
+    from meshflight.reproduce import _write
+    figs = tmp_path / "figures"
+    figs.mkdir()
+    (figs / "other_page.png").write_bytes(b"old")
+    old = time.time() - 3600
+    os.utime(figs / "other_page.png", (old, old))
+    started = time.time()
+    (figs / "fig_2_5.png").write_bytes(b"new")
+    _write(str(tmp_path / "reproduction.md"), [], str(figs), started)
+    text = (tmp_path / "reproduction.md").read_text()
+    assert "fig_2_5.png" in text and "other_page.png" not in text
