@@ -105,10 +105,12 @@ def _foh_cached(cache, A, Bin, h):
     return cache[key]
 
 
-def _lti_rows(diagram, cset, lay, mats, full, h, A, B, cache):
-    """Rows of A, B for one group of the exact LTI set: one system with the outside signals held (ZOH)."""
+def _lti_rows(diagram, cset, lay, mats, full, h, n, nw, cache):
+    """Rows of A, B for one group of the exact LTI set: one system with the outside signals held (ZOH).
+
+    Returns ``(rows, A_rows, B_rows)``, dense (an exponentiated group couples all its states).
+    """
     YX, Yw, E, F, replaced = full
-    n, nw = A.shape[0], B.shape[1]
     clay = layout(diagram, cset)
     CS = stacked(cset, {b.name: mats[b.name] for b in cset}, clay)
     CM, coutside = routing(diagram, clay)
@@ -143,18 +145,20 @@ def _lti_rows(diagram, cset, lay, mats, full, h, A, B, cache):
     Phi_full[:, idx] = Phi[np.ix_(cidx, cidx)] if len(cidx) else Phi
     H_X = YX[held_rows].toarray() if nh else np.zeros((0, n))
     H_W = Yw[held_rows].toarray() if nh else np.zeros((0, nw))
-    A[idx] = Phi_full + Gh[cidx] @ H_X
-    B[idx] = Gh[cidx] @ H_W + Gw[cidx]
+    return idx, Phi_full + Gh[cidx] @ H_X, Gh[cidx] @ H_W + Gw[cidx]
 
 
-def _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, A, B, cache):
+def _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, n, cache):
     """Rows of A, B for the continuous blocks advanced alone with their inputs held (blockwise master).
 
     Φ_b on their own states, Γ_b on [xd_b; u_b], with u = U [x; w] — one sparse
     product for all of them (a 1000-car platoon has 3000 such blocks).
+    Returns ``(rows, A_rows, B_rows)`` as sparse CSR rows (None when no block
+    is advanced alone): each block's rows touch only its own states and
+    what its inputs read.
     """
-    n = A.shape[0]
-    gi, gj, gv, own = [], [], [], []
+    ai, aj, av, gi, gj, gv, own = [], [], [], [], [], [], []
+    start = 0
     for b in blocks:
         if b.n_cont and b.name not in lti_names:
             m = mats[b.name]
@@ -162,23 +166,69 @@ def _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, A, B, cache):
             nb_d = b.n_disc
             Bin = np.hstack([m["Acd"], m["Bc"]])
             Phi, G = _foh_cached(cache, np.asarray(m["Acc"], float), np.asarray(Bin, float), h)
-            rows = np.arange(xs.start, xs.stop)
-            own.append(rows)
-            A[rows] = 0
-            A[np.ix_(rows, rows)] = Phi
-            B[rows] = 0
-            xdi = lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)
+            local = start + np.arange(xs.stop - xs.start)       # row numbers within the returned block
+            start += local.size
+            own.append(np.arange(xs.start, xs.stop))
+            cols = np.arange(xs.start, xs.stop)
             if nb_d:
-                A[np.ix_(rows, xdi)] += G[:, :nb_d]
+                cols = np.concatenate([cols, lay.n_xc + np.arange(lay.xd[b.name].start, lay.xd[b.name].stop)])
+            Ad = np.hstack([Phi, G[:, :nb_d]])
+            r, c = np.nonzero(Ad)
+            ai.append(local[r])
+            aj.append(cols[c])
+            av.append(Ad[r, c])
             Gu = G[:, nb_d:]
             if Gu.size:
                 r, c = np.nonzero(Gu)
-                gi.append(rows[r])
+                gi.append(local[r])
                 gj.append(us.start + c)
                 gv.append(Gu[r, c])
-    if own:
-        rows = np.concatenate(own)
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        Gall = sp.csr_matrix((cat(gv, float), (cat(gi, np.intp), cat(gj, np.intp))), shape=(n, lay.n_u))[rows]
-        A[rows] += (Gall @ UX).toarray()
-        B[rows] += (Gall @ Uw).toarray()
+    if not own:
+        return None
+    cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
+    Gall = sp.csr_matrix((cat(gv, float), (cat(gi, np.intp), cat(gj, np.intp))), shape=(start, lay.n_u))
+    Aown = sp.csr_matrix((cat(av, float), (cat(ai, np.intp), cat(aj, np.intp))), shape=(start, n))
+    return np.concatenate(own), (Aown + Gall @ UX).tocsr(), (Gall @ Uw).tocsr()
+
+
+def held_step(diagram, blocks, lay, mats, S, full, UX, Uw, method: str, cache, sparse: bool = False):
+    """(A, B) of one communication step: x⁺ = A x + B w for x = [xc; xd] (the master's hold semantics).
+
+    ``full`` = (YX, Yw, E, F, replaced) of the whole diagram's output solve;
+    ``S`` its stacked block matrices.  The rows come in pieces — each exact
+    LTI group (dense), the blocks advanced alone and the discrete updates
+    (sparse) — assembled into dense arrays, or with ``sparse`` into CSR
+    matrices (a 1000-car platoon: 6000 states, ~10 nonzeros a row, where the
+    dense A alone is 290 MB).
+    """
+    h = diagram.sample_time
+    n = lay.n_xc + lay.n_xd
+    nw = Uw.shape[1]
+    pieces = []
+    lti_names = _exact_set(blocks, method)
+    for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
+        if any(b.n_cont for b in cset):
+            pieces.append(_lti_rows(diagram, cset, lay, mats, full, h, n, nw, cache))
+    alone = _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, n, cache)
+    if alone is not None:
+        pieces.append(alone)
+    if lay.n_xd:
+        pieces.append((lay.n_xc + np.arange(lay.n_xd), (sp.hstack([S["Adc"], S["Add"]]) + S["Bd"] @ UX).tocsr(),
+                       (S["Bd"] @ Uw).tocsr()))
+    if not sparse:
+        A, B = np.zeros((n, n)), np.zeros((n, nw))
+        for rows, Ar, Br in pieces:
+            A[rows] = Ar.toarray() if sp.issparse(Ar) else Ar
+            B[rows] = Br.toarray() if sp.issparse(Br) else Br
+        return A, B
+    if not pieces:
+        return sp.csr_matrix((n, n)), sp.csr_matrix((n, nw))
+    missing = np.setdiff1d(np.arange(n), np.concatenate([p[0] for p in pieces]))
+    if missing.size:            # rows no piece writes are zero, as in the dense assembly
+        pieces.append((missing, sp.csr_matrix((missing.size, n)), sp.csr_matrix((missing.size, nw))))
+    rows = np.concatenate([p[0] for p in pieces])
+    order = np.empty(n, dtype=np.intp)
+    order[rows] = np.arange(rows.size)          # each state row is in exactly one piece
+    A = sp.vstack([sp.csr_matrix(p[1]) for p in pieces], format="csr")[order]
+    B = sp.vstack([sp.csr_matrix(p[2]) for p in pieces], format="csr")[order]
+    return A, B

@@ -82,8 +82,9 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
     added = [f"{b.name}.{port}" for c in chans for b in readers[c.name] for port in b.outputs]
     extras: dict = {}
     lost = {c.name: 0 for c in chans}
-    A, B, C, D, lay, methods = model(lost, added, extras)
+    A, B, C, D, lay, methods = model(lost, added, extras, sparse=True)     # all CSR
     mats0, UX, Uw = extras["mats"], extras["UX"], extras["Uw"]
+    Bcol, Dcol = B.tocsc(), D.tocsc()           # a link's injection columns, sliced 1000 times
     n, nw = A.shape[0], len(signal_names(d, sig.inputs))
     injected = Uw[:, nw:]
     col = {ref: nw + j for j, ref in enumerate(signal_names(d, added))}
@@ -111,7 +112,7 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
             if np.any(out):
                 Rs.append(out @ pick)
                 cols = [col[r] for r in signal_names(d, [f"{b.name}.{p}" for p in b.outputs])]
-                Ls.append(np.vstack([B[:, cols], D[:, cols]]))
+                Ls.append(np.vstack([Bcol[:, cols].toarray(), Dcol[:, cols].toarray()]))
             upd = np.hstack([delta["Adc"], delta["Add"], delta["Bd"]])
             if b.n_disc and np.any(upd):
                 Rs.append(upd @ pick)
@@ -124,14 +125,16 @@ def moment_form(d, sig, chans, discrete: bool, op, names, keep_idx, model):
         cols = np.concatenate([keep_idx, n + np.arange(nw)])
         L, R = _compress(L[rows], R[:, cols])
         links.append(LinkTerm(c.name, float(c.params["p"]), L, R))
-    A0, B0 = A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw]
-    C0, D0 = C[:, keep_idx], D[:, :nw]
+    sparse0 = (A[keep_idx][:, keep_idx], B[keep_idx][:, :nw], C[:, keep_idx], D[:, :nw])
+    A0, B0, C0, D0 = (X.toarray() for X in sparse0)
+    for X in (A0, B0, C0, D0):
+        X.setflags(write=False)         # fresh and read-only: the moment form keeps them without a copy
     prov = Provenance(source=d.source, state_names=tuple(names), full_state_names=tuple(names),
                       input_names=tuple(signal_names(d, sig.inputs)),
                       output_names=tuple(signal_names(d, sig.outputs)),
                       jacobian_method="+".join(methods) if methods else "exact")
     mf = IndependentLinksMJLS(A0, B0, C0, D0, links, d.sample_time, prov)
-    _check(mf, chans, keep_idx, nw, model)
+    _check(mf, sparse0, chans, keep_idx, nw, model)
     return mf
 
 
@@ -145,26 +148,49 @@ def signal_names(d, refs) -> list[str]:
     return out
 
 
-def _check(mf: IndependentLinksMJLS, chans, keep_idx, nw, model, seed=0):
-    """Compare the moment form with the full closed loop at three flag vectors (raises NotAffine)."""
-    k = len(chans)
+def _check(mf: IndependentLinksMJLS, sparse0, chans, keep_idx, nw, model, seed=0):
+    """Compare the moment form with the full closed loop at three flag vectors (raises NotAffine).
+
+    Entry by entry, in sparse arithmetic: the closed loop's A(θ), B(θ) come
+    sparse from ``model`` and M₀ + Σ θ_i L_i R_i is formed from the sparse
+    ``sparse0`` = (A₀, B₀, C₀, D₀) and the links' factors (a link touches a few
+    states), so a 1000-car platoon is checked without a dense 6000² matrix.
+    """
+    import scipy.sparse as sps
+    k, n = len(chans), mf.n_states
     rng = np.random.default_rng(seed)
     rand = rng.integers(0, 2, k)
     if k > 2 and rand.sum() < 2:
         rand[:2] = 1
     one = np.zeros(k, int)
     one[k // 2] = 1
+    A0s, B0s, C0s, D0s = sparse0
+    Ls = [sps.csr_matrix(t.L) for t in mf.links]
+    Rs = [sps.csr_matrix(t.R) for t in mf.links]
     # every flag vector costs one closed-loop evaluation: the single-link check only for few links
     for theta in ((np.ones(k, int), one, rand) if k <= 8 else (np.ones(k, int), rand)):
-        A, B, C, D, _, _ = model({c.name: int(t) for c, t in zip(chans, theta)}, (), None)
-        want = [A[np.ix_(keep_idx, keep_idx)], B[keep_idx, :nw], C[:, keep_idx], D[:, :nw]]
-        got = mf.at(theta)
+        A, B, C, D, _, _ = model({c.name: int(t) for c, t in zip(chans, theta)}, (), None, sparse=True)
+        on = np.flatnonzero(theta)
+        LR = (sps.hstack([Ls[i] for i in on]) @ sps.vstack([Rs[i] for i in on])).tocsr() if on.size else \
+            sps.csr_matrix((n + mf.n_outputs, n + mf.n_inputs))
+        want = [A[keep_idx][:, keep_idx], B[keep_idx][:, :nw], C[:, keep_idx], D[:, :nw]]
+        got = [A0s + LR[:n, :n], B0s + LR[:n, n:], C0s + LR[n:, :n], D0s + LR[n:, n:]]
         for W, G, name in zip(want, got, "ABCD"):
-            scale = max(1.0, float(np.abs(W).max()) if W.size else 1.0)
-            err = float(np.abs(W - G).max()) if W.size else 0.0
+            scale = max(1.0, _absmax(W))
+            err = _absmax(W - G)
             if err > CHECK_RTOL * scale:
                 raise NotAffine(f"the moment form differs from the closed loop in {name} by {err:.3g} "
                                 f"(flags {''.join(map(str, theta))}): the links interact")
+
+
+def _absmax(X) -> float:
+    """Largest |entry| of a dense or sparse matrix (0 when empty)."""
+    import scipy.sparse as sps
+    if sps.issparse(X):
+        X = X.tocsr()
+        return float(np.abs(X.data).max()) if X.nnz else 0.0
+    X = np.asarray(X)
+    return float(np.abs(X).max()) if X.size else 0.0
 
 
 #: above this many stacked rows the reduction uses the sufficient LTI test (see reduce_links)

@@ -39,7 +39,7 @@ from ._block_models import (_check_op, _operating_point, block_mode, block_model
                             block_models, quotient_coordinates, unobservable_subspace)
 from ._link_extraction import NotAffine, independent_bernoulli, moment_form, reduce_links, signal_names
 from .mjls_links import MAX_ENUMERATED_MODES, IndependentLinksMJLS
-from ._held_step import _alone_rows, _components, _exact_set, _lti_rows
+from ._held_step import held_step
 from .interconnect import layout, routing, solve_outputs, stacked
 
 
@@ -105,14 +105,15 @@ def _check_ref(diagram, ref: str, what: str) -> None:
 
 
 def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None,
-                method: str = "auto", cache: dict | None = None):
+                method: str = "auto", cache: dict | None = None, sparse: bool = False):
     """Closed-loop matrices at one joint mode.
 
     ``added`` output refs get extra input columns after w that *add* to
     those outputs (the injections of the moment form); ``extras``, a dict,
     receives the block models, the layout and the input map U = [UX, Uw].
     ``method`` is the co-simulation master's ("auto", "exact", "blockwise");
-    ``cache`` keeps matrix exponentials between calls of one linearization.
+    ``cache`` keeps matrix exponentials between calls of one linearization;
+    ``sparse``: a discrete model's A, B, C, D as CSR matrices (the moment form's extraction).
     """
     blocks = list(diagram.blocks.values())
     lay = layout(diagram, blocks)
@@ -159,10 +160,14 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
         sl = lay.port_y[ref]
         zrows.extend(range(sl.start, sl.stop))
         zw.extend(w)
-    Wz = np.diag(zw) if zw else np.zeros((0, 0))
-    Cz = sp.hstack([Yx[zrows], Yd[zrows]]).toarray() if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
-    Cz = Wz @ Cz if zrows else Cz
-    Dz = Wz @ Yw[zrows].toarray() if zrows else np.zeros((0, nw))
+    Wz = np.asarray(zw, float)[:, None]       # diag(w) z as a row scaling (a 2000×2000 product before)
+    if sparse and discrete:
+        Cz = sp.csr_matrix(sp.hstack([Yx[zrows], Yd[zrows]]).multiply(Wz)) if zrows else \
+            sp.csr_matrix((0, lay.n_xc + lay.n_xd))
+        Dz = sp.csr_matrix(Yw[zrows].multiply(Wz)) if zrows else sp.csr_matrix((0, nw))
+    else:
+        Cz = Wz * sp.hstack([Yx[zrows], Yd[zrows]]).toarray() if zrows else np.zeros((0, lay.n_xc + lay.n_xd))
+        Dz = Wz * Yw[zrows].toarray() if zrows else np.zeros((0, nw))
     UX = sp.hstack([Ux, Ud]).tocsr()
     if extras is not None:
         extras.update(mats=mats, lay=lay, UX=UX, Uw=Uw)
@@ -170,20 +175,8 @@ def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op
         A = S["Acc"].toarray() + (S["Bc"] @ Ux).toarray()
         B = (S["Bc"] @ Uw).toarray()
         return A, B, Cz[:, :lay.n_xc], Dz, lay, methods
-    h = diagram.sample_time
-    n = lay.n_xc + lay.n_xd
-    A = np.zeros((n, n))
-    B = np.zeros((n, nw))
     YX = sp.hstack([Yx, Yd]).tocsr()        # all outputs at t_k as functions of [xc; xd]
-    lti_names = _exact_set(blocks, method)
-    for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
-        if any(b.n_cont for b in cset):
-            _lti_rows(diagram, cset, lay, mats, (YX, Yw, E, F, replaced), h, A, B, cache)
-    _alone_rows(blocks, lti_names, lay, mats, UX, Uw, h, A, B, cache)
-    if lay.n_xd:
-        rows = lay.n_xc + np.arange(lay.n_xd)
-        A[rows] = sp.hstack([S["Adc"], S["Add"]]).toarray() + (S["Bd"] @ UX).toarray()
-        B[rows] = (S["Bd"] @ Uw).toarray()
+    A, B = held_step(diagram, blocks, lay, mats, S, (YX, Yw, E, F, replaced), UX, Uw, method, cache, sparse)
     return A, B, Cz, Dz, lay, methods
 
 
@@ -227,8 +220,8 @@ def _state_names(d, is_disc: bool) -> tuple[list[str], list[str]]:
 
 def _moment(d, sig, chans, op, names, idx, insist, method, cache):
     """The moment form of a diagram with independent Bernoulli links, or None to enumerate instead."""
-    def model(modes, added, extras):
-        return _mode_model(d, sig, modes, True, op, added, extras, method, cache)
+    def model(modes, added, extras, sparse=False):
+        return _mode_model(d, sig, modes, True, op, added, extras, method, cache, sparse)
     try:
         return moment_form(d, sig, chans, True, op, names, idx, model)
     except NotAffine as e:
@@ -338,12 +331,8 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         Pm = P[0].copy()
     else:
         Pm = P
-    m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0)
-    _annotate(m, d, sig, names, chans, tuples, methods)
-    m.full_state_names = list(names)
-    m.basis = None
-    m.channel_blocks = chans
-    m.mode_tuples = tuples
+    m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0,
+             provenance=_provenance(d, sig, names, chans, tuples, methods))
     if reduce and sig.outputs and m.n_states:
         m = reduce_unobservable(m)
     return m
@@ -384,29 +373,23 @@ def reduce_unobservable(m):
     modes = active_modes(m)
     V = unobservable_subspace([m.A[i] for i in modes], [m.C[i] for i in modes])
     if not V.shape[1]:
-        m.unreduced = getattr(m, "unreduced", None) or m
-        return m
+        return m                    # nothing to remove: m.unreduced is m (or the model it was reduced from)
     n = m.n_states
     P = m.P[0] if m.is_iid else m.P
     Q = sla.null_space(V.T) if V.shape[1] < n else np.zeros((n, 0))
-    r = MJLS(A=[Q.T @ A @ Q for A in m.A], B=[Q.T @ B for B in m.B], C=[C @ Q for C in m.C], D=list(m.D),
-             P=P, dt=m.dt)
-    for attr in ("input_names", "output_names", "channels", "mode_labels", "jacobian_method", "source",
-                 "full_state_names", "channel_blocks", "mode_tuples"):
-        setattr(r, attr, getattr(m, attr, None))
-    r.state_names = [f"xi[{i}]" for i in range(Q.shape[1])]
-    r.basis = Q
-    r.projection = Q.T
     pattern = np.zeros((n, n), dtype=bool)
     for i in modes:
         pattern |= m.A[i] != 0
     keep, piv, W = quotient_coordinates(V, pattern)
     k = keep.size
     z = [np.zeros((k, 1))] * m.n_modes, [np.zeros((1, k))] * m.n_modes, [np.zeros((1, 1))] * m.n_modes
-    r.sms_model = MJLS([A[np.ix_(keep, keep)] - W @ A[np.ix_(piv, keep)] for A in m.A], *z, P, m.dt,
-                       initial=m.initial)
-    r.unreduced = getattr(m, "unreduced", None) or m
-    return r
+    sms_model = MJLS([A[np.ix_(keep, keep)] - W @ A[np.ix_(piv, keep)] for A in m.A], *z, P, m.dt,
+                     initial=m.initial)
+    return m.replace(A=[Q.T @ A @ Q for A in m.A], B=[Q.T @ B for B in m.B], C=[C @ Q for C in m.C], P=P,
+                     initial=None, state_names=[f"xi[{i}]" for i in range(Q.shape[1])],
+                     basis=Q if m.basis is None else m.basis @ Q,       # a reduced model reduced again
+                     projection=Q.T if m.projection is None else Q.T @ m.projection,
+                     sms_model=sms_model, unreduced=m.unreduced)
 
 
 def with_loss_probability(m, p: float, channel: str | None = None):
@@ -416,39 +399,18 @@ def with_loss_probability(m, p: float, channel: str | None = None):
     sweep linearizes once.  ``channel`` restricts the change to one channel.
     Returns the model reduced for the modes active at this p.
     """
-    from meshflight.components.channels import BernoulliChannel
-    from .mjls import MJLS
     if isinstance(m, IndependentLinksMJLS):
         return m.with_loss_probability(p, channel)
-    base = getattr(m, "unreduced", None) or m
-    chans = getattr(base, "channel_blocks", None) or []
-    bern = [c for c in chans if isinstance(c, BernoulliChannel) and (channel is None or c.name == channel)]
-    if not bern:
-        what = f"no Bernoulli channel named {channel!r}" if channel else "no Bernoulli channel"
-        raise AnalysisError(f"a loss sweep needs a channel, but the diagram has {what}"
-                            + (f" (channels: {', '.join(c.name for c in chans)})" if chans else ""),
-                            file=getattr(base, "source", None))
-    if not 0.0 <= p <= 1.0:
-        raise AnalysisError(f"loss probability {p} outside [0, 1]")
-    P = np.ones((1, 1))
-    for c in chans:
-        Pc = np.array([[p, 1 - p], [p, 1 - p]]) if c in bern else c.mode_transition()
-        P = np.kron(P, Pc)
-    Pm = P[0].copy() if np.allclose(P, P[0:1, :]) else P
-    r = MJLS(A=list(base.A), B=list(base.B), C=list(base.C), D=list(base.D), P=Pm, dt=base.dt)
-    for attr in ("input_names", "output_names", "state_names", "channels", "mode_labels", "jacobian_method",
-                 "source", "full_state_names", "channel_blocks", "mode_tuples"):
-        setattr(r, attr, getattr(base, attr, None))
-    r.unreduced = None
-    return reduce_unobservable(r)
+    return reduce_unobservable(m.with_loss_probability(p, channel))
 
 
-def _annotate(m, d, sig, names, chans, tuples, methods):
-    m.state_names = names
-    m.input_names = signal_names(d, sig.inputs)
-    m.output_names = signal_names(d, sig.outputs)
-    m.channels = [c.name for c in chans]
-    m.mode_labels = [", ".join(f"{c.name}={c.mode_labels()[k]}" for c, k in zip(chans, t)) or "nominal"
-                     for t in tuples]
-    m.jacobian_method = "+".join(sorted(methods)) if methods else "exact"
-    m.source = d.source
+def _provenance(d, sig, names, chans, tuples, methods):
+    """The frozen description of a mode MJLS built from diagram ``d`` (no Block object is kept)."""
+    from .mjls_model import ChannelInfo, Provenance
+    return Provenance(
+        source=d.source, state_names=names, full_state_names=names,
+        input_names=signal_names(d, sig.inputs), output_names=signal_names(d, sig.outputs),
+        mode_labels=[", ".join(f"{c.name}={c.mode_labels()[k]}" for c, k in zip(chans, t)) or "nominal"
+                     for t in tuples],
+        channels=[ChannelInfo.of(c) for c in chans], mode_tuples=tuples,
+        jacobian_method="+".join(sorted(methods)) if methods else "exact")

@@ -118,7 +118,7 @@ class IndependentLinksMJLS:
     __slots__ = ("_A0", "_B0", "_C0", "_D0", "_links", "_dt", "_prov", "_sms")
 
     def __init__(self, A0, B0, C0, D0, links, dt, provenance: Provenance | None = None, sms_model=None):
-        A0, B0, C0, D0 = (np.array(M, dtype=float, copy=True) for M in (A0, B0, C0, D0))
+        A0, B0, C0, D0 = (_frozen(M) for M in (A0, B0, C0, D0))
         n, m, q = A0.shape[0], B0.shape[1], C0.shape[0]
         if A0.shape != (n, n) or B0.shape != (n, m) or C0.shape != (q, n) or D0.shape != (q, m):
             raise AnalysisError(f"IndependentLinksMJLS: shapes A0 {A0.shape}, B0 {B0.shape}, C0 {C0.shape}, "
@@ -293,6 +293,17 @@ class IndependentLinksMJLS:
             cols = np.flatnonzero(np.any(t.R[:, :n] != 0, axis=0))
             S[np.ix_(rows, cols)] = True        # the pattern of L R lies in rows(L) × cols(R)
         return S
+
+
+def _frozen(M) -> np.ndarray:
+    """A float array nobody else can write: ``M`` itself when it already is one, else a copy.
+
+    The extraction hands over fresh read-only arrays, which are kept
+    without copying (a 6000-state A₀ is 290 MB).
+    """
+    if isinstance(M, np.ndarray) and M.dtype == np.float64 and not M.flags.writeable:
+        return M
+    return np.array(M, dtype=float, copy=True)
 
 
 def as_modes(m):
