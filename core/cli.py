@@ -184,6 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
     from meshflight.trim_cmd import add_arguments as _trim_arguments
     _trim_arguments(s)
 
+    s = sub.add_parser("requirements", help="largest loss rate per sample time / bit rate that keeps an H∞ budget",
+                       description="For each sample time, the largest packet-loss probability p_max with "
+                                   "γ(p, T) ≤ K·γ(0, T), every step of the search a certified budget test "
+                                   "(docs/tutorial.md, 'How reliable must my network be?').")
+    topo_arg(s)
+    from meshflight.requirements_cmd import add_arguments as _req_arguments
+    _req_arguments(s)
+
     s = sub.add_parser("synthesize", help="mode-dependent H-infinity synthesis (Theorem 5.4)")
     topo_arg(s)
     s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT", help="loss probabilities")
@@ -231,7 +239,7 @@ def _load(args):
     from meshflight import load  # the face's load: SSP and FMU support registered
     from meshflight.topologies import parse_overrides
     d = load(args.topology, overrides=parse_overrides(args.set))
-    if args.command in ("run", "analyze", "synthesize"):   # long commands: the heartbeat names them from here on
+    if args.command in ("run", "analyze", "synthesize", "requirements"):   # long commands: the heartbeat names them from here on
         from meshflight.solvers.progress import active
         shown = active()
         if shown is not None:
@@ -374,6 +382,14 @@ COMMANDS = {"check": cmd_check, "run": cmd_run, "analyze": cmd_analyze, "synthes
             "export-ssp": cmd_export_ssp, "topologies": cmd_topologies, "init": cmd_init}
 
 COMMANDS["trim"] = cmd_trim
+
+
+def cmd_requirements(args) -> int:
+    from meshflight.requirements_cmd import requirements_command
+    return requirements_command(_load(args), args)
+
+
+COMMANDS["requirements"] = cmd_requirements
 
 
 def check_output_dir(path: str) -> str:

@@ -21,7 +21,7 @@ from meshflight.components.errors import TopologyError
 
 from .diagram import Diagram
 
-__all__ = ["rebuild", "pattern_table"]
+__all__ = ["rebuild", "pattern_table", "with_sample_time"]
 
 #: tables of the expanded document that the generator writes (dropped before re-expanding)
 GENERATED = ("blocks", "connections", "formation", "analysis")
@@ -114,3 +114,47 @@ def rebuild(diagram: Diagram, **changes: Any) -> Diagram:
         return build_explicit(expand(base, diagram.source), diagram.source)
     except TopologyError as e:
         raise e.with_file(diagram.source) if diagram.source else e
+
+
+def with_sample_time(diagram: Diagram, sample_time: float) -> Diagram:
+    """The same diagram sampled every ``sample_time`` seconds.
+
+    The expanded document the loader keeps (overrides of patterns and of
+    single blocks included) is built again with another ``sample_time``;
+    blocks discretize themselves at the diagram's sample time, so nothing
+    else changes.  No file is read.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A loaded diagram (``diagram.meta["document"]`` present).
+    sample_time : float
+        The new sample time in seconds (> 0, at least ``min_sample_time``).
+
+    Returns
+    -------
+    Diagram
+        Built and validated.
+
+    Raises
+    ------
+    TopologyError
+        The diagram keeps no document, or the sample time is invalid.
+    """
+    from .loader import build_explicit
+    doc = diagram.meta.get("document")
+    if not isinstance(doc, dict):
+        raise TopologyError("this diagram keeps no loaded document, so it cannot be re-sampled", file=diagram.source)
+    if isinstance(sample_time, bool) or not isinstance(sample_time, (int, float)) or not sample_time > 0:
+        raise TopologyError(f"sample time must be a positive number of seconds, got {sample_time!r}",
+                            file=diagram.source)
+    new = dict(doc)
+    new["sample_time"] = float(sample_time)
+    try:
+        d = build_explicit(new, diagram.source)
+    except TopologyError as e:
+        raise e.with_file(diagram.source) if diagram.source else e
+    for key in ("pattern",):
+        if key in diagram.meta:
+            d.meta[key] = diagram.meta[key]
+    return d

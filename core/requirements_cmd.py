@@ -1,0 +1,197 @@
+"""``meshflight requirements TOPO --budget K``: which loss rates, sample times and bit rates meet a budget.
+
+The numbers come from :func:`meshflight.solvers.requirements.requirements`
+(certified budget tests, a bracketing search on p per sample time); this
+module prints them, writes the JSON document and draws the feasible region.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+
+from meshflight.errors import MeshflightError
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = -1.0
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number")
+    return v
+
+
+def _times(text: str) -> list[float]:
+    """A comma list (0.05,0.1,0.2) or START:STOP:COUNT, log-spaced."""
+    import numpy as np
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            a, b, n = float(a), float(b), int(n)
+            if not (0 < a < b and n >= 2):
+                raise ValueError
+            vals = list(np.geomspace(a, b, n))
+        else:
+            vals = [float(t) for t in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sample-times {text!r}: expected T1,T2,... or START:STOP:COUNT "
+                                         "(log-spaced), e.g. 0.05:0.4:4") from None
+    if not vals or any(not (v > 0 and math.isfinite(v)) for v in vals):
+        raise argparse.ArgumentTypeError(f"--sample-times {text!r}: sample times must be positive seconds")
+    return [float(v) for v in vals]
+
+
+def _budget(text: str):
+    if text == "fallback":
+        return "fallback"
+    return _positive(text)
+
+
+def add_arguments(s) -> None:
+    """The options of ``meshflight requirements`` (TOPO and --set come from the CLI's common helper)."""
+    s.add_argument("--budget", type=_budget, required=True, metavar="K",
+                   help="γ(p, T) may grow to K × γ(0, T) (K ≥ 1); 'fallback': no worse than never receiving the "
+                        "lossy links, γ(p, T) ≤ γ(1, T) (the crossover of Fig 6.9)")
+    s.add_argument("--sample-times", type=_times, metavar="T1,T2,...",
+                   help="sample times to search (or START:STOP:COUNT, log-spaced); default the topology's T × "
+                        "(1/4, 1/2, 1, 2, 4)")
+    s.add_argument("--packet-bits", type=_positive, metavar="B",
+                   help="bits per packet: the frontier is also given over the bit rate R = B / T")
+    s.add_argument("--channel", help="vary only this channel's loss probability")
+    s.add_argument("--p-tol", type=_positive, default=5e-4, metavar="DP",
+                   help="width of the bracket on p_max (default 5e-4)")
+    s.add_argument("--grid", type=int, default=6, metavar="N",
+                   help="points of the first upward scan of p (default 6: 0, 0.2, ..., 1)")
+    s.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="search the sample times in N local processes (0: one per core; default 1)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="search the sample times on this Dask scheduler")
+    s.add_argument("--report", metavar="DIR", help="write requirements.json and the feasible-region figures")
+    s.add_argument("--json", action="store_true", help="print the frontier as one JSON document")
+
+
+def _row_text(r: dict) -> str:
+    T = f"T = {r['T']:.4g} s"
+    if "rate" in r:
+        T += f" (R = {r['rate']:.4g} bit/s)"
+    st = r["status"]
+    if st == "all_p":
+        return f"  {T}: budget met at every p tested, p = 1 included (the loss-free fallback is good enough)"
+    if st == "none":
+        return f"  {T}: budget not met even at p = 0 (fails at p = {r['bracket'][1]:.4g})"
+    if st == "reference_uncertified":
+        return f"  {T}: refused: {r.get('reason', '')}"
+    lo, hi = r["bracket"]
+    rng = f"[{lo:.4g}, {hi:.4g}]" if hi is not None else f"[{lo:.4g}, ?]"
+    if r["p_max"] is None:
+        return f"  {T}: undecided: no p certified to meet the budget (first failure {hi})"
+    g = r.get("gamma_at_p_max")
+    gtxt = f", γ(p_max) = {g:.5g} (certified [{r['gamma_bracket'][0]:.5g}, {r['gamma_bracket'][1]:.5g}])" \
+        if g is not None else ""
+    tag = "" if st == "certified" else f"  [{st}: undecided points {', '.join(f'{u:.4g}' for u in r['undecided'])}]"
+    return f"  {T}: p_max = {r['p_max']:.4g}, crossing in {rng}{gtxt}{tag}"
+
+
+def text(res: dict, name: str) -> str:
+    """The frontier as lines of text."""
+    ref = "γ(0, T) (the ideal network)" if res["reference"] == "ideal" else "γ(1, T) (never receiving)"
+    k = "" if res["reference"] == "fallback" and res["budget"] == 1 else f"{res['budget']:g} × "
+    lines = [f"{name}: largest loss probability with γ(p, T) ≤ {k}{ref}, every test certified"]
+    lines += [_row_text(r) for r in res["frontier"]]
+    if res["all_p"]:
+        lines.append("the budget is met at every loss probability for every sample time searched")
+    return "\n".join(lines)
+
+
+def _json_doc(res: dict, name: str) -> dict:
+    keep = ("T", "rate", "p_max", "bracket", "status", "gamma_at_p_max", "gamma_bracket", "gamma_ref",
+            "gamma_ref_bracket", "level", "fail_level", "undecided", "tests", "reason")
+    rows = [{k: r[k] for k in keep if k in r} for r in res["frontier"]]
+    return {"topology": name, "budget": res["budget"], "reference": res["reference"],
+            "packet_bits": res["packet_bits"], "all_p": res["all_p"], "frontier": rows}
+
+
+def figure(res: dict, path: str, over: str = "T") -> str:
+    """The feasible region: p_max (with its bracket) against T or against the bit rate R."""
+    import numpy as np
+    from meshflight._pyplot import pyplot
+    plt = pyplot()
+    rows = sorted((r for r in res["frontier"] if r["p_max"] is not None),
+                  key=lambda r: r["T"] if over == "T" else r["rate"])
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    if rows:
+        x = np.array([r["T"] if over == "T" else r["rate"] for r in rows])
+        y = np.array([r["p_max"] for r in rows])
+        hi = np.array([r["bracket"][1] if r["bracket"][1] is not None else 1.0 for r in rows])
+        ax.fill_between(x, 0, y, alpha=0.25, label="budget met (certified)")
+        ax.fill_between(x, y, hi, color="orange", alpha=0.4, label="crossing (bracket)")
+        ax.plot(x, y, marker="o")
+    if over == "R" and res.get("estimation") is not None:
+        e = res["estimation"]
+        ax.plot(e["rates"], e["p_max"], "k--", label="§4.5 estimation bound")
+    ax.set_xscale("log")
+    ax.set_xlabel("sample time T [s]" if over == "T" else "bit rate R [bit/s]")
+    ax.set_ylabel("loss probability p")
+    ax.set_ylim(0, 1.02)
+    ax.grid(True, alpha=0.3)
+    kind = "ideal" if res["reference"] == "ideal" else "fallback"
+    ax.set_title(f"γ(p) ≤ {res['budget']:g} × γ({'0' if kind == 'ideal' else '1'})")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def requirements_command(diagram, args) -> int:
+    """Search the frontier, print it (or its JSON), write the report folder when asked."""
+    from meshflight.monte_carlo import executor_from
+    from meshflight.report import StagedDir
+    from meshflight.solvers.requirements import requirements
+    if args.report:
+        from meshflight.cli import check_output_dir
+        check_output_dir(args.report)
+    if args.grid < 2:
+        raise MeshflightError(f"--grid {args.grid}: at least 2 points")
+    if args.workers < 0:
+        raise MeshflightError(f"--workers {args.workers}: expected a whole number ≥ 0")
+    budget, reference = (1.0, "fallback") if args.budget == "fallback" else (args.budget, "ideal")
+    with executor_from(args.scheduler) as client:
+        ex = client if client is not None else (None if args.workers == 1 else
+                                                 (args.workers or os.cpu_count() or 1))
+        res = requirements(diagram, budget, args.sample_times, reference=reference, channel=args.channel,
+                           p_tol=args.p_tol, grid=args.grid, packet_bits=args.packet_bits, executor=ex,
+                           progress=_progress())
+    doc = _json_doc(res, diagram.name)
+    if args.report:
+        with StagedDir(args.report) as tmp:
+            figure(res, os.path.join(tmp, "frontier_T.png"), "T")
+            if args.packet_bits:
+                figure(res, os.path.join(tmp, "frontier_R.png"), "R")
+            with open(os.path.join(tmp, "requirements.json"), "w") as f:
+                json.dump(doc, f, indent=1)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(text(res, diagram.name))
+        if args.report:
+            print(f"report: {args.report}")
+    return 0
+
+
+def _progress():
+    from meshflight.solvers.progress import Progress
+
+    class _Bar:
+        bar = None
+
+        def __call__(self, done, total, row):
+            if self.bar is None:
+                self.bar = Progress("requirements", total)
+            p = row.get("p_max")
+            self.bar.update(done, f"T={row['T']:.3g} p_max={'?' if p is None else f'{p:.4g}'}")
+            if done >= total:
+                self.bar.close()
+    return _Bar()

@@ -1,0 +1,432 @@
+"""Communication requirements: the largest loss probability that keeps a performance budget.
+
+The thesis answers "how reliable must the network be?" by reading curves
+(Figs 4.4, 5.5, 6.9).  This module answers it directly: with γ(p, T) the
+certified H∞ norm of the formation at loss probability p and sample time T,
+and a budget K on its growth over the ideal network, find
+
+    p_max(T) = the first p at which γ(p, T) rises above K · γ(0, T).
+
+Why a test at the budget is enough
+----------------------------------
+Deciding "γ(p) < ℓ" at one level ℓ does not need γ(p):
+
+* **meets** — a matrix G ≻ 0 satisfying the *strict* Theorem 5.3 inequality at
+  γ = ℓ (the perturbed Riccati solution, checked in long double against a
+  rounding bound: :func:`~meshflight.solvers._hinf_certificate.upper_certificate`)
+  proves ‖S‖∞ < ℓ; with one mode the symplectic pencil does;
+* **fails** — a disturbance whose certified gain exceeds ℓ (the policy at
+  which the Newton test at ℓ broke down, then value iteration from it:
+  :func:`~meshflight.solvers._hinf_certificate.lower_witness`), or a loop that
+  is not second-moment stable (γ = ∞), proves ‖S‖∞ > ℓ;
+* **undecided** — neither: γ(p) is within the certificates' resolution of ℓ.
+  The full certified norm (:func:`~meshflight.solvers.mjls.hinf_norm`) is then
+  tried; if its bracket still straddles ℓ the point stays undecided and the
+  search reports a bracket on p instead of a number.
+
+The reference γ(0) is itself only known within its certified bracket
+[γ₀⁻, γ₀⁺], so "meets" is tested at K·γ₀⁻ and "fails" at K·γ₀⁺: both
+verdicts hold for the true γ(0).
+
+The search on p
+---------------
+γ(p) need not be monotone (Fig 6.9: the UAV mesh with leader information
+is worse at p = 0.8 than at p = 1), so :func:`max_loss` first scans a grid
+of p upwards and stops at the first certified failure, then bisects between
+the last point that meets and that failure.  ``p_max`` is the last p
+certified to meet (a safe answer); ``bracket`` = [p_max, first failure].
+Grid points below p_max are certified too; between them γ is not proven to
+stay below the budget (a dip-and-rise finer than the grid is not excluded).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from meshflight.components.errors import AnalysisError
+
+__all__ = ["budget_test", "max_loss", "frontier", "requirements", "bit_rate_frontier"]
+
+#: verdicts of :func:`budget_test`
+MEETS, FAILS, UNDECIDED = "meets", "fails", "undecided"
+
+
+def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -> dict | None:
+    """The verdict from certificates at the level alone, or None when they decide nothing."""
+    from . import _hinf_certificate as cert
+    from . import _mjls_riccati as ric
+    from .hinf import _game
+    from ._sms import fast_sms
+    from .mjls import sms
+    game = _game(m)
+    if not fast_sms(m, game):
+        stable, radius = sms(m)
+        if not stable and radius > 1.0:
+            return dict(verdict=FAILS, how=f"not second-moment stable (radius {radius:.6g}): γ = ∞",
+                        gamma_bracket=[math.inf, math.inf])
+        return None
+    one = game.N == 1 and game.iid
+    with ric.blas_threads(ric.threads_for(m.n_states)):
+        up = cert.check_upper_pencil(m, level) if one else cert.upper_certificate(game, m, level)
+        if up is not None and up.passed:
+            return dict(verdict=MEETS, how=f"{up.kind} certificate at γ = {level:.6g}", gamma_bracket=[0.0, level])
+        low = cert.frequency_witness(m) if one else None
+        if low is None or not low.passed or low.gamma <= fail_level:
+            r = ric.newton_test(game, fail_level)
+            if r["feasible"] is False and r.get("policy") is not None:
+                low = cert.check_lower(m, r["policy"], (), game)
+                if not (low.passed and low.gamma > fail_level):
+                    steps = cert.witness_steps(game) if witness_steps is None else int(witness_steps)
+                    low = cert.lower_witness(game, m, fail_level, r["policy"], steps)
+    if low is not None and low.passed and low.gamma > fail_level:
+        return dict(verdict=FAILS, how=f"disturbance with certified gain {low.gamma:.6g} > {fail_level:.6g}",
+                    gamma_bracket=[float(low.gamma), math.inf])
+    return None
+
+
+def budget_test(m, level: float, *, fail_level: float | None = None, tol: float = 1e-4,
+                full: bool = True, witness_steps: int | None = None) -> dict:
+    """Certified verdict on ‖S‖∞ < ``level`` for one MJLS, without computing the norm.
+
+    Parameters
+    ----------
+    m : MJLS or IndependentLinksMJLS
+    level : float
+        The budget: "meets" means ‖S‖∞ < ``level`` is proven.
+    fail_level : float, optional
+        "fails" means ‖S‖∞ > ``fail_level`` is proven (default ``level``;
+        :func:`max_loss` passes the budget computed from the reference's upper bound).
+    tol : float
+        Relative tolerance of the full norm computed when the certificates at
+        the level decide nothing.
+    full : bool
+        Fall back to the certified norm (:func:`~meshflight.solvers.mjls.hinf_norm`)
+        when the level test is undecided (default True).
+    witness_steps : int, optional
+        Value-iteration steps allowed for the failure witness (see ``hinf_norm``).
+
+    Returns
+    -------
+    dict
+        ``verdict`` ("meets", "fails" or "undecided"), ``how`` (the certificate
+        that decided), ``gamma_bracket`` (what the test proved about γ).
+    """
+    from .hinf import _d_bound, hinf_norm
+    from .mjls_links import as_modes
+    level = float(level)
+    fail_level = level if fail_level is None else float(fail_level)
+    if not (level > 0 and fail_level >= level and math.isfinite(fail_level)):
+        raise AnalysisError(f"budget_test: levels must satisfy 0 < level <= fail_level < inf, got {level}, {fail_level}")
+    m = as_modes(m)
+    if m.n_states == 0:
+        g = _d_bound(m)
+        v = MEETS if g < level else FAILS if g > fail_level else UNDECIDED
+        return dict(verdict=v, how=f"static system, γ = {g:.6g} exactly", gamma_bracket=[g, g])
+    out = _cheap_test(m, level, fail_level, witness_steps)
+    if out is not None:
+        return out
+    if not full:
+        return dict(verdict=UNDECIDED, how="no certificate at the level", gamma_bracket=[0.0, math.inf])
+    import warnings
+    from .hinf import HinfWarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HinfWarning)
+        h = hinf_norm(m, tol=tol, witness_steps=witness_steps)
+    lo, hi = (float(v) for v in h.bracket)
+    if hi < level:
+        return dict(verdict=MEETS, how=f"certified norm {float(h):.6g} ≤ {hi:.6g}", gamma_bracket=[lo, hi])
+    if lo > fail_level:
+        return dict(verdict=FAILS, how=f"certified norm {float(h):.6g} ≥ {lo:.6g}", gamma_bracket=[lo, hi])
+    return dict(verdict=UNDECIDED, how=f"certified bracket [{lo:.6g}, {hi:.6g}] contains the budget "
+                f"{level:.6g}" + ("" if h.status == "success" else f" ({h.status})"), gamma_bracket=[lo, hi])
+
+
+class _Search:
+    """The state of :func:`max_loss`: last p that meets, first p that fails, undecided points between."""
+
+    def __init__(self, test, p_tol, max_tests):
+        self.test, self.p_tol, self.max_tests = test, p_tol, max_tests
+        self.lo, self.hi, self.und = None, None, []
+        self.log: list[dict] = []
+
+    def at(self, p: float) -> str:
+        r = self.test(p)
+        self.log.append(dict(p=float(p), **r))
+        return r["verdict"]
+
+    def scan(self, grid) -> None:
+        for p in grid:
+            v = self.at(p)
+            if v == MEETS and not self.und:
+                self.lo = p
+            elif v == FAILS:
+                self.hi = p
+                return
+            elif v == UNDECIDED or (v == MEETS and self.und):
+                # an undecided point with a pass above it: the crossing is not below it
+                if v == MEETS:
+                    self.lo, self.und = p, []
+                else:
+                    self.und.append(p)
+
+    def _next(self) -> float | None:
+        gaps = []
+        lo, hi = self.lo, self.hi
+        pts = [lo] + sorted(u for u in self.und if lo < u < hi) + [hi]
+        lower, upper = (pts[0], pts[1]), (pts[-2], pts[-1])
+        for a, b in (lower, upper) if len(pts) > 2 else (lower,):
+            if b - a > self.p_tol:
+                gaps.append((b - a, a, b))
+        if not gaps or len(self.log) >= self.max_tests:
+            return None
+        _, a, b = max(gaps)
+        return 0.5 * (a + b)
+
+    def bisect(self) -> None:
+        while (p := self._next()) is not None:
+            v = self.at(p)
+            if v == MEETS:
+                self.lo = p
+                self.und = [u for u in self.und if u > p]
+            elif v == FAILS:
+                self.hi = p
+                self.und = [u for u in self.und if u < p]
+            else:
+                self.und.append(p)
+
+
+def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: float | None = None,
+             p_tol: float = 5e-4, grid: int | Sequence[float] = 6, p_range: tuple[float, float] = (0.0, 1.0),
+             tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None) -> dict:
+    """The largest loss probability whose H∞ norm is certified below ``level``.
+
+    Parameters
+    ----------
+    model_at : callable
+        ``model_at(p)`` returns the MJLS (or moment form) at loss probability p.
+    level : float
+        The γ budget (e.g. K · γ(ideal)).
+    fail_level : float, optional
+        Level a failure must exceed (default ``level``; see :func:`budget_test`).
+    p_tol : float
+        Width of the final bracket on p.
+    grid : int or sequence of float
+        The upward scan: that many equally spaced points of ``p_range`` (ends
+        included), or the points themselves.
+    p_range : (float, float)
+        The loss probabilities searched (e.g. (0, 1 − 1e-3) to leave out p = 1).
+    tol : float
+        Relative tolerance of the fallback norm computations.
+    max_tests : int
+        Most budget tests (the bracket is reported as it stands when reached).
+    witness_steps : int, optional
+        Passed to :func:`budget_test`.
+
+    Returns
+    -------
+    dict
+        ``p_max`` (the last p certified to meet the budget, None when even the
+        first grid point does not), ``bracket`` ([p_max, first failure], the
+        failure None when no grid point failed), ``status`` — ``"certified"``
+        (bracket narrower than p_tol), ``"all_p"`` (every grid point, the end
+        of ``p_range`` included, meets: then ``p_max`` is that end),
+        ``"none"`` (the first grid point fails), ``"undecided"`` (undecided
+        points keep the bracket wider than p_tol) — ``undecided`` (those
+        points), ``tests`` (the log of every budget test).
+    """
+    a, b = (float(v) for v in p_range)
+    if not (0.0 <= a < b <= 1.0):
+        raise AnalysisError(f"max_loss: p_range must satisfy 0 <= a < b <= 1, got {p_range}")
+    pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
+    if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
+        raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
+    s = _Search(lambda p: budget_test(model_at(p), level, fail_level=fail_level, tol=tol,
+                                      witness_steps=witness_steps), float(p_tol), int(max_tests))
+    s.scan(pts)
+    out = dict(level=float(level), fail_level=float(fail_level if fail_level is not None else level))
+    if s.hi is None:
+        status = "all_p" if s.lo == pts[-1] else "undecided"
+        return dict(out, p_max=s.lo, bracket=[s.lo, None], status=status, undecided=s.und, tests=s.log)
+    if s.lo is None:
+        if not s.und:
+            return dict(out, p_max=None, bracket=[None, s.hi], status="none", undecided=[], tests=s.log)
+        s.lo = pts[0]        # an undecided first point: search below the failure from there
+        s.und = [u for u in s.und if u > pts[0]]
+        lo_certified = False
+    else:
+        lo_certified = True
+    s.bisect()
+    width_ok = s.hi - s.lo <= p_tol * (1 + 1e-9)
+    certified = lo_certified or any(t["verdict"] == MEETS for t in s.log)
+    status = "certified" if (width_ok and certified) else "undecided"
+    p_max = s.lo if certified else None
+    return dict(out, p_max=p_max, bracket=[s.lo if certified else None, s.hi], status=status,
+                undecided=sorted(s.und), tests=s.log)
+
+
+def _model_fn(m, channel: str | None):
+    """p ↦ the model at loss probability p (the sweep's reduction reused for the mode MJLS)."""
+    from .mjls_links import IndependentLinksMJLS
+    if isinstance(m, IndependentLinksMJLS):
+        return lambda p: m.with_loss_probability(p, channel)
+    from .sweep import _Models
+    return _Models(m, channel).at
+
+
+def _certified_norm(m, tol):
+    import warnings
+    from .hinf import HinfWarning, hinf_norm
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HinfWarning)
+        return hinf_norm(m, tol=tol)
+
+
+def _frontier_row(T: float, m, opts: dict) -> dict:
+    """p_max at one sample time: the reference norm, the search, the certified γ at p_max."""
+    at = _model_fn(m, opts["channel"])
+    p_ref = 0.0 if opts["reference"] == "ideal" else 1.0
+    ref = _certified_norm(at(p_ref), opts["tol"])
+    lo0, hi0 = (float(v) for v in ref.bracket)
+    K = opts["budget"]
+    row: dict[str, Any] = dict(T=float(T), reference=opts["reference"], gamma_ref=float(ref),
+                               gamma_ref_bracket=[lo0, hi0], level=K * lo0, fail_level=K * hi0)
+    if not (lo0 > 0 and math.isfinite(hi0)):
+        row.update(p_max=None, bracket=[None, None], status="reference_uncertified",
+                   reason=f"the reference norm at p = {p_ref:g} is not certified ({ref.status})",
+                   gamma_at_p_max=None, gamma_bracket=None, tests=0)
+        return row
+    top = 1.0 if opts["reference"] == "ideal" else 1.0 - opts["p_tol"]
+    res = max_loss(at, K * lo0, fail_level=K * hi0, p_tol=opts["p_tol"], grid=opts["grid"],
+                   p_range=(0.0, top), tol=opts["tol"], witness_steps=opts.get("witness_steps"))
+    row.update(p_max=res["p_max"], bracket=res["bracket"], status=res["status"], undecided=res["undecided"],
+               tests=len(res["tests"]), log=res["tests"])
+    if res["p_max"] is not None and opts["gamma_at_p_max"]:
+        g = _certified_norm(at(res["p_max"]), opts["tol"])
+        row.update(gamma_at_p_max=float(g), gamma_bracket=[float(v) for v in g.bracket], gamma_status=g.status)
+    else:
+        row.update(gamma_at_p_max=None, gamma_bracket=None)
+    return row
+
+
+def _frontier_chunk(piece, opts, on_row) -> list[dict]:
+    rows = []
+    for T, m in piece:
+        rows.append(_frontier_row(T, m, opts))
+        on_row(rows[-1])
+    return rows
+
+
+def frontier(models: Sequence[tuple[float, Any]], budget: float, *, reference: str = "ideal",
+             channel: str | None = None, p_tol: float = 5e-4, grid: int = 6, tol: float = 1e-4,
+             gamma_at_p_max: bool = True, executor: Any = None,
+             progress: Callable[[int, int, dict], None] | None = None) -> list[dict]:
+    """p_max at each sample time, from models already linearized there.
+
+    Parameters
+    ----------
+    models : sequence of (float, MJLS)
+        (T, the formation's MJLS sampled at T) pairs.
+    budget : float
+        K: γ(p, T) may grow to K times the reference γ(p_ref, T).
+    reference : {"ideal", "fallback"}
+        ``"ideal"``: the reference is p = 0 (the loss-free network; K ≥ 1
+        expected); ``"fallback"``: p = 1 (the formation that never receives
+        the lossy links), searched on [0, 1 − p_tol] — with K = 1 the answer
+        is the p at which losing packets becomes worse than having no link
+        (the crossover of the thesis' Fig 6.9).
+    channel : str, optional
+        Vary only this channel's loss probability.
+    p_tol, grid, tol
+        See :func:`max_loss`.
+    gamma_at_p_max : bool
+        Also compute the certified γ at p_max (one full norm a sample time).
+    executor : optional
+        Where the sample times run (:func:`meshflight.solvers.executors.run`,
+        one sample time per job; the rows do not depend on it).
+    progress : callable, optional
+        ``progress(done, total, row)``.
+
+    Returns
+    -------
+    list of dict
+        One row per sample time: ``T``, ``p_max``, ``bracket`` (on p),
+        ``status`` (see :func:`max_loss`, or ``"reference_uncertified"``),
+        ``gamma_at_p_max`` and ``gamma_bracket`` (its certified bracket),
+        ``gamma_ref`` / ``gamma_ref_bracket``, ``level`` / ``fail_level``
+        (the γ thresholds tested), ``tests`` and ``log``.
+    """
+    from .executors import run
+    if reference not in ("ideal", "fallback"):
+        raise AnalysisError(f"reference must be 'ideal' or 'fallback', got {reference!r}")
+    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+        raise AnalysisError(f"budget must be a positive number, got {budget!r}")
+    if reference == "ideal" and budget < 1:
+        raise AnalysisError(f"budget {budget:g} < 1: no loss rate can beat the ideal network's own norm")
+    if not (0 < p_tol < 0.5):
+        raise AnalysisError(f"p_tol must lie in (0, 0.5), got {p_tol!r}")
+    opts = dict(budget=float(budget), reference=reference, channel=channel, p_tol=float(p_tol), grid=int(grid),
+                tol=float(tol), gamma_at_p_max=bool(gamma_at_p_max))
+    return run(_frontier_chunk, list(models), opts, executor=executor, progress=progress, piece=1)
+
+
+def default_sample_times(T0: float) -> list[float]:
+    """Five sample times around the topology's own: T0 × (1/4, 1/2, 1, 2, 4)."""
+    return [float(T0) * f for f in (0.25, 0.5, 1.0, 2.0, 4.0)]
+
+
+def requirements(diagram, budget: float, sample_times: Sequence[float] | None = None, *,
+                 reference: str = "ideal", channel: str | None = None, p_tol: float = 5e-4, grid: int = 6,
+                 tol: float = 1e-4, packet_bits: float | None = None, executor: Any = None,
+                 progress: Callable[[int, int, dict], None] | None = None) -> dict:
+    """The (T, p_max) frontier of a formation: which loss rates and sample times meet a budget.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        A loaded topology with lossy channels and an ``[analysis]`` table.
+    budget : float
+        K in γ(p, T) ≤ K · γ(reference, T).
+    sample_times : sequence of float, optional
+        Default :func:`default_sample_times` of the topology's sample time.
+    reference, channel, p_tol, grid, tol, executor, progress
+        See :func:`frontier`.
+    packet_bits : float, optional
+        Bits per packet b: each row also gets the bit rate R = b / T.
+
+    Returns
+    -------
+    dict
+        ``budget``, ``reference``, ``sample_times``, ``frontier`` (the rows of
+        :func:`frontier`, each with ``rate`` when ``packet_bits`` is given),
+        ``all_p`` (True when the budget is met at every p for every T).
+    """
+    from meshflight.topologies.rebuild import with_sample_time
+    from .linearize import linearize
+    Ts = default_sample_times(diagram.sample_time) if sample_times is None else [float(t) for t in sample_times]
+    if not Ts or any(not (math.isfinite(t) and t > 0) for t in Ts):
+        raise AnalysisError(f"sample times must be positive numbers, got {sample_times!r}", file=diagram.source)
+    if packet_bits is not None and not (math.isfinite(packet_bits) and packet_bits > 0):
+        raise AnalysisError(f"packet bits must be a positive number, got {packet_bits!r}", file=diagram.source)
+    Ts = sorted(set(Ts))
+    models = []
+    for T in Ts:
+        d = diagram if math.isclose(T, diagram.sample_time, rel_tol=1e-12) else with_sample_time(diagram, T)
+        models.append((T, linearize(d)))
+    rows = frontier(models, budget, reference=reference, channel=channel, p_tol=p_tol, grid=grid, tol=tol,
+                    executor=executor, progress=progress)
+    for r in rows:
+        if packet_bits is not None:
+            r["rate"] = float(packet_bits) / r["T"]
+    return dict(budget=float(budget), reference=reference, sample_times=Ts, packet_bits=packet_bits,
+                frontier=rows, all_p=all(r["status"] == "all_p" for r in rows), source=diagram.source)
+
+
+def bit_rate_frontier(result: dict) -> list[dict]:
+    """The frontier of :func:`requirements` over bit rate: ``{rate, T, p_max, bracket}`` by increasing R."""
+    if result.get("packet_bits") is None:
+        raise AnalysisError("the bit-rate view needs packet_bits (--packet-bits)")
+    rows = [dict(rate=r["rate"], T=r["T"], p_max=r["p_max"], bracket=r["bracket"], status=r["status"])
+            for r in result["frontier"]]
+    return sorted(rows, key=lambda r: r["rate"])
