@@ -386,6 +386,8 @@ COMMANDS["trim"] = cmd_trim
 
 def cmd_requirements(args) -> int:
     from meshflight.requirements_cmd import requirements_command
+    if args.report:
+        check_output_dir(args.report)
     return requirements_command(_load(args), args)
 
 

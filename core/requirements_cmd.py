@@ -146,13 +146,13 @@ def figure(res: dict, path: str, over: str = "T") -> str:
 
 
 def requirements_command(diagram, args) -> int:
-    """Search the frontier, print it (or its JSON), write the report folder when asked."""
+    """Search the frontier, print it (or its JSON), write the report folder when asked.
+
+    The CLI has checked ``--report`` (an existing file or an unwritable place is refused before any work).
+    """
     from meshflight.monte_carlo import executor_from
     from meshflight.report import StagedDir
     from meshflight.solvers.requirements import requirements
-    if args.report:
-        from meshflight.cli import check_output_dir
-        check_output_dir(args.report)
     if args.grid < 2:
         raise MeshflightError(f"--grid {args.grid}: at least 2 points")
     if args.workers < 0:
