@@ -28,6 +28,7 @@ import numpy as np
 
 from meshflight.components.errors import ParameterError, MeshflightError
 from meshflight.components.limits import limits
+from meshflight.components.signal_types import port_type_label
 
 REGISTRY: dict[str, type["Block"]] = {}
 
@@ -84,6 +85,12 @@ class Port:
         For inputs: may stay unconnected, then it reads ``default``.
     default : float
         Value of an unconnected optional input.
+    signal_type : str or tuple of str
+        FMI type of the values (``"Real"`` for every native block; an FMU's ``Integer``,
+        ``Boolean``, ``Enumeration``, ``Float32``, ``Int8`` …), one per element when they differ;
+        checked at ``connect`` (:mod:`meshflight.components.signal_types`).
+    declared_type : str or tuple of str
+        An enumeration's declared type, ``"Mode(slow=1, mid=2)"`` (empty otherwise).
     """
 
     name: str
@@ -93,6 +100,8 @@ class Port:
     feedthrough: tuple[str, ...] | None = None
     optional: bool = False
     default: float = 0.0
+    signal_type: str | tuple[str, ...] = "Real"
+    declared_type: str | tuple[str, ...] = ""
 
 
 @dataclass(frozen=True)
@@ -160,7 +169,8 @@ def describe_port(block: "Block", port: Port) -> str:
     str
     """
     kind = "input" if port.direction == "in" else "output"
-    return f"{kind} {port.name!r} ({port.size}, {port.unit}) of block {block.name!r} ({block.type_name})"
+    typed = "" if port.signal_type == "Real" else f", {port_type_label(port)}"
+    return f"{kind} {port.name!r} ({port.size}, {port.unit}{typed}) of block {block.name!r} ({block.type_name})"
 
 
 def _digits(v: int) -> int:
@@ -330,19 +340,21 @@ class Block:
         """Declare ports and states; called once from the constructor."""
 
     def declare_input(self, name: str, size: int = 1, unit: str = "1", *, optional: bool = False,
-                      default: float = 0.0) -> Port:
+                      default: float = 0.0, signal_type="Real", declared_type="") -> Port:
         """Declare an input port (see :class:`Port`)."""
         self._check_new(name, self.inputs, "input")
-        port = Port(name, self._bounded(size, f"input {name!r}"), unit, "in", None, optional, float(default))
+        port = Port(name, self._bounded(size, f"input {name!r}"), unit, "in", None, optional, float(default),
+                    signal_type, declared_type)
         self.inputs[name] = port
         return port
 
     def declare_output(self, name: str, size: int = 1, unit: str = "1", *,
-                       feedthrough: Iterable[str] | None = None) -> Port:
+                       feedthrough: Iterable[str] | None = None, signal_type="Real", declared_type="") -> Port:
         """Declare an output port; ``feedthrough`` lists the inputs it reads directly."""
         self._check_new(name, self.outputs, "output")
         ft = None if feedthrough is None else tuple(feedthrough)
-        port = Port(name, self._bounded(size, f"output {name!r}"), unit, "out", ft)
+        port = Port(name, self._bounded(size, f"output {name!r}"), unit, "out", ft, signal_type=signal_type,
+                    declared_type=declared_type)
         self.outputs[name] = port
         return port
 

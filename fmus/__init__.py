@@ -1,7 +1,7 @@
 """FMI and SSP interop: FMU export, FmuBlock, SSP read/write.
 
 Importing this package registers its file formats (``.ssp``, ``.ssd``) and the
-``FMU`` block type with the topology loader, which imports no layer above it;
+``FMU`` and ``TypeCast`` block types with the topology loader, which imports no layer above it;
 ``meshflight.load`` and the CLI import this package first.  fmpy and lxml are
 imported only when an FMU or an SSP file is actually used.
 """
@@ -22,3 +22,11 @@ def _fmu_block_type():
 
 register_file_loader((".ssp", ".ssd"), _load_ssp)
 register_block_type("FMU", _fmu_block_type)
+
+
+def _typecast_type():
+    from .typecast import TypeCast
+    return TypeCast
+
+
+register_block_type("TypeCast", _typecast_type)

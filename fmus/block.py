@@ -148,10 +148,24 @@ def _ports(info: FmuInfo, causality: str) -> "OrderedDict[str, dict]":
         p["vars"] = [p["vars"][i] for i in order]
         units = [p["units"][i] for i in order]
         p["size"] = sum(n for _, n in p["vars"])
+        # the port's signal types, checked at connect (one per element when they differ)
+        types = [(v.type, _declared(v)) for v, n in p["vars"] for _ in range(n)]
+        uniform = len(set(types)) == 1
+        p["signal_type"] = types[0][0] if uniform else tuple(t for t, _ in types)
+        p["declared_type"] = types[0][1] if uniform else tuple(d for _, d in types)
         # per-element units of a vector port in meshflight's convention ("ft,ft,ft,rad") when they differ
         p["unit"] = units[0] if len(set(units)) == 1 else ",".join(u for u, (_, n) in zip(units, p["vars"])
                                                                    for _ in range(n))
     return ports
+
+
+def _declared(v) -> str:
+    """An enumeration variable's declared type with its items, ``Mode(slow=1, mid=2)`` (empty otherwise)."""
+    dt = getattr(v, "declaredType", None)
+    if v.type != "Enumeration" or dt is None:
+        return ""
+    items = ", ".join(f"{i.name}={int(i.value)}" for i in (getattr(dt, "items", None) or []))
+    return f"{dt.name}({items})" if items else str(dt.name)
 
 
 class _FmuCompiled:
@@ -278,7 +292,8 @@ class FmuBlock(Block):
             except ValueTypeError as e:
                 raise FMUError(str(e), file=path, block=self.name) from None
             self.declare_input(n, p["size"], p["unit"], optional=n not in required and len(set(v0)) == 1,
-                               default=v0[0] if len(set(v0)) == 1 else 0.0)
+                               default=v0[0] if len(set(v0)) == 1 else 0.0, signal_type=p["signal_type"],
+                               declared_type=p["declared_type"])
         deps = {u.variable.name: u.dependencies for u in info.md.outputs}
         in_var = {v.name: n for n, p in self.input_ports.items() for v, _ in p["vars"]}
         self._feedthrough = {}
@@ -288,7 +303,8 @@ class FmuBlock(Block):
                 d = deps.get(v.name)
                 ft |= set(self.input_ports) if d is None else {in_var[x.name] for x in d if x.name in in_var}
             self._feedthrough[n] = tuple(i for i in self.input_ports if i in ft)
-            self.declare_output(n, p["size"], p["unit"], feedthrough=self._feedthrough[n])
+            self.declare_output(n, p["size"], p["unit"], feedthrough=self._feedthrough[n],
+                                signal_type=p["signal_type"], declared_type=p["declared_type"])
         # states are declared when the FMU lists them (ME, or CS with Derivatives): the linearizer needs them,
         # and a CS FMU linearized without them would pass for a static gain
         x0 = []

@@ -200,6 +200,12 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
                                "co-simulation FMUs (export the model as a co-simulation FMU, or wrap it in one)",
                                file=b.params["path"], block=name)
             fmus[name] = b.params["path"]
+        elif b.type_name == "TypeCast":
+            # its FMU would declare Real variables: the archive would join a Real connector to an
+            # Integer/Boolean/Enumeration one, which SSP 1.0 connects without any conversion
+            raise FMUError(f"block {name!r} is a TypeCast; exporting a type conversion to SSP is not supported "
+                           "(feed the typed input from an FMU output of its type, or leave it at its start value)",
+                           block=name)
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
         names[name] = f"{name}.fmu"
@@ -273,7 +279,9 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     coupling = str(overrides.pop("ssp.coupling", coupling or "direct"))
     base, text = _unpack(path)
     _schema_validate(text, path)
-    root = archive.parse_xml(text, path, None if path.lower().endswith(".ssd") else "SystemStructure.ssd")
+    archive.parse_xml(text, path, None if path.lower().endswith(".ssd") else "SystemStructure.ssd")
+    from .ssp_types import parse_with_lines
+    root = parse_with_lines(text)          # the same document (checked just above), with each element's line
     system = root.find("ssd:System", NS)
     meta = {}
     for a in root.findall("ssd:Annotations/ssc:Annotation", NS):
@@ -326,8 +334,10 @@ def _component_block(name: str, c, base: str, path: str, native: bool, coupling:
     from .ssp_bindings import binding_values, resolve_inside
     if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
         raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
+    from .ssp_types import check_connectors
     fmu = resolve_inside(base, c.get("source"), f"component {name!r}", path)
     info = FmuInfo(fmu)
+    check_connectors(name, c, info, path)      # kinds, types and units of its connectors against the FMU
     bound = binding_values(c, base, path, f"component {name!r}")
     bound.update(system_bound)
     use_native = bool(native and info.meta.get("type"))

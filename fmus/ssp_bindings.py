@@ -56,7 +56,8 @@ def _validate(el: ET.Element, xsd: str, what: str, ssp: str) -> None:
     from lxml import etree
     import fmpy.ssp
     schema = etree.XMLSchema(file=os.path.join(os.path.dirname(fmpy.ssp.__file__), "schema", xsd))
-    doc = etree.fromstring(ET.tostring(el))
+    from .ssp_types import without_lines
+    doc = etree.fromstring(ET.tostring(without_lines(el)))
     if not schema.validate(doc):
         errs = "; ".join(f"line {e.line}: {e.message}" for e in list(schema.error_log)[:3])
         raise FMUError(f"{what} does not validate against the SSP 1.0 schema ({xsd}): {errs}", file=ssp)

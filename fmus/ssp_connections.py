@@ -9,9 +9,15 @@ through a static selection: a native ``Gain`` whose matrix K has one 1 per row
 (``accel = K y``), fed by a ``Mux`` when the elements come from several ports.
 Both are exact, have no state and linearize exactly.
 
-Refused, naming the connector: an input element connected twice, a vector input
-of which only some elements are connected, a whole vector output connected to
-one element, and connections carrying a transformation.
+A connection may name its input first (SSP 1.0: the connectors' kinds give the
+direction).  Element types are checked before any routing
+(:mod:`meshflight.components.signal_types`), and the selection blocks carry the
+types of the elements they route.
+
+Refused, naming the SSD line and connector: an input element connected twice, a
+vector input of which only some elements are connected, a whole vector output
+connected to one element, an output joined to an output (or input to input),
+elements of types that do not connect, and connections carrying a transformation.
 """
 from __future__ import annotations
 
@@ -19,7 +25,10 @@ import re
 
 import numpy as np
 
-from meshflight.components.errors import FMUError, MeshflightError
+from meshflight.components.errors import MeshflightError
+from meshflight.components.signal_types import element_problem, element_types
+
+from .ssp_types import ssp_error
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
@@ -42,93 +51,139 @@ def connect_elements(d, connections: list, ssp: str) -> None:
     from meshflight.components import block_type
     from meshflight.topologies.diagram import _units_compatible
     by_port: dict[tuple[str, str], dict[int | None, tuple[str, str, int | None, str]]] = {}
+    where: dict[tuple[str, str], object] = {}       # (block, input port) -> a connection element, for its line
     for c in connections:
         sb, sc, db, dc = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
         label = f"{sb}.{sc} -> {db}.{dc}"
         if sb is None or db is None:
-            raise FMUError(f"connection {label} uses a system connector; not supported", file=ssp)
+            raise ssp_error(f"connection {label} uses a system connector; not supported", ssp, c)
         extra = [e.tag.split("}")[-1] for e in c if e.tag.split("}")[-1] not in ("Annotations", "ConnectionGeometry")]
         if extra:
-            raise FMUError(f"connection {label} carries a {extra[0]}; transformations on connections are not "
-                           "supported", file=ssp, block=db, port=dc)
+            raise ssp_error(f"connection {label} carries a {extra[0]}; transformations on connections are not "
+                            "supported", ssp, c, block=db, port=dc)
         sp, si = _split(sc)
         dp, di = _split(dc)
+        (sb, sp, si, sc), (db, dp, di, dc) = _directed(d, (sb, sp, si, sc), (db, dp, di, dc), label, ssp, c)
         slot = by_port.setdefault((db, dp), {})
         if di in slot:
-            raise FMUError(f"connector {db}.{dc} is connected twice (from {slot[di][3]} and from {sb}.{sc})",
-                           file=ssp, block=db, port=dp)
+            raise ssp_error(f"connector {db}.{dc} is connected twice (from {slot[di][3]} and from {sb}.{sc})",
+                            ssp, c, block=db, port=dp)
         slot[di] = (sb, sp, si, f"{sb}.{sc}")
+        where.setdefault((db, dp), c)
     for (db, dp), slot in by_port.items():
-        sources = {(sb, sp) for sb, sp, _, _ in slot.values()}
-        identity = len(sources) == 1 and all(si == di for di, (_, _, si, _) in slot.items())
+        _route(d, db, dp, slot, where[(db, dp)], ssp, block_type, _units_compatible)
+
+
+def _directed(d, start, end, label: str, ssp: str, c):
+    """``(source, target)`` of a connection: SSP 1.0 lets ``start`` be the input (the kinds give the
+    direction); both ends outputs, or both inputs, are refused."""
+    def role(b, p):
+        blk = d.blocks.get(b)
+        if blk is None:
+            return None
+        return "output" if p in blk.outputs else "input" if p in blk.inputs else None
+    rs, re_ = role(start[0], start[1]), role(end[0], end[1])
+    if rs == "input" and re_ == "output":
+        return end, start
+    if rs is not None and rs == re_:
+        raise ssp_error(f"connection {label}: both ends are {rs}s ({start[0]}.{start[3]} and {end[0]}.{end[3]}); "
+                        "a connection joins an output to an input", ssp, c, block=end[0], port=end[1])
+    return start, end
+
+
+def _route(d, db, dp, slot, c, ssp, block_type, _units_compatible):
+    """Connect one input port from its element sources (directly, or through an exact selection)."""
+    sources = {(sb, sp) for sb, sp, _, _ in slot.values()}
+    identity = len(sources) == 1 and all(si == di for di, (_, _, si, _) in slot.items())
+    try:
+        inp = d.blocks[db].port(dp, "in") if db in d.blocks else None
+    except MeshflightError:
+        inp = None
+    if inp is not None and inp.size == 1 and set(slot) == {None} and slot[None][2] is not None:
+        slot = {1: slot[None]}          # a scalar input fed by one element of a vector output
+        identity = False
+    whole = inp is None or (identity and (set(slot) == {None} or set(slot) == set(range(1, inp.size + 1))))
+    if whole:
+        # the ordinary case (or an unknown block or port, which connect() reports)
+        sb, sp, _, _ = next(iter(slot.values()))
         try:
-            inp = d.blocks[db].port(dp, "in") if db in d.blocks else None
-        except MeshflightError:
-            inp = None
-        if inp is not None and inp.size == 1 and set(slot) == {None} and slot[None][2] is not None:
-            slot = {1: slot[None]}          # a scalar input fed by one element of a vector output
-            identity = False
-        whole = inp is None or (identity and (set(slot) == {None} or set(slot) == set(range(1, inp.size + 1))))
-        if whole:
-            # the ordinary case (or an unknown block or port, which connect() reports)
-            sb, sp, _, _ = next(iter(slot.values()))
-            try:
-                d.connect(f"{sb}.{sp}", f"{db}.{dp}")
-            except MeshflightError as e:
-                raise FMUError(e.detail, file=ssp, block=e.block, port=e.port) from None
-            continue
-        n = inp.size
-        missing = sorted(set(range(1, n + 1)) - set(k for k in slot if k is not None))
-        if missing or None in slot:
-            which = f"{dp}[{missing[0]}]" if missing else dp
-            raise FMUError(f"connector {db}.{which} is not connected while other elements of input {db}.{dp} are; "
-                           "a vector input is connected whole or not at all", file=ssp, block=db, port=dp)
-        # sources in order of first use, each an output port of some size
-        order: list[tuple[str, str]] = []
-        for k in range(1, n + 1):
-            key = slot[k][:2]
-            if key not in order:
-                order.append(key)
-        offsets, total, unit = {}, 0, ""
-        for sb, sp in order:
-            try:
-                out = d.blocks[sb].port(sp, "out")
-            except (KeyError, MeshflightError):
-                raise FMUError(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", file=ssp,
-                               block=sb, port=sp) from None
-            if not _units_compatible(out.unit, inp.unit):
-                raise FMUError(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})",
-                               file=ssp, block=db, port=dp)
-            if unit and out.unit and not _units_compatible(out.unit, unit):
-                raise FMUError(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})",
-                               file=ssp, block=db, port=dp)
-            unit = unit or out.unit
-            offsets[(sb, sp)] = (total, out.size)
-            total += out.size
-        K = np.zeros((n, total))
-        for k in range(1, n + 1):
-            sb, sp, si, label = slot[k]
-            off, size = offsets[(sb, sp)]
-            if si is None and size > 1:
-                raise FMUError(f"connection {label} -> {db}.{dp}[{k}]: a vector output of size {size} cannot feed "
-                               "one element", file=ssp, block=db, port=dp)
-            j = 1 if si is None else si
-            if not 1 <= j <= size:
-                raise FMUError(f"connection {label} -> {db}.{dp}[{k}]: output {sb}.{sp} has {size} elements",
-                               file=ssp, block=sb, port=sp)
-            K[k - 1, off + j - 1] = 1.0
-        stem = f"{db}_{dp}_ssp"
-        gain = f"{stem}_select"
-        if gain in d.blocks or f"{stem}_mux" in d.blocks:
-            raise FMUError(f"cannot route the elements of {db}.{dp}: a component is named {gain!r}", file=ssp)
-        d.add(block_type("Gain")(gain, k=K, input_unit=unit or inp.unit, output_unit=inp.unit))
-        if len(order) == 1:
-            sb, sp = order[0]
-            d.connect(f"{sb}.{sp}", f"{gain}.u")
-        else:
-            mux = f"{stem}_mux"
-            d.add(block_type("Mux")(mux, sizes=[offsets[o][1] for o in order], unit=unit))
-            for i, (sb, sp) in enumerate(order):
-                d.connect(f"{sb}.{sp}", f"{mux}.u{i + 1}")
-            d.connect(f"{mux}.y", f"{gain}.u")
-        d.connect(f"{gain}.y", f"{db}.{dp}")
+            d.connect(f"{sb}.{sp}", f"{db}.{dp}")
+        except MeshflightError as e:
+            raise ssp_error(e.detail, ssp, c, block=e.block, port=e.port) from None
+        return
+    n = inp.size
+    missing = sorted(set(range(1, n + 1)) - set(k for k in slot if k is not None))
+    if missing or None in slot:
+        which = f"{dp}[{missing[0]}]" if missing else dp
+        raise ssp_error(f"connector {db}.{which} is not connected while other elements of input {db}.{dp} are; "
+                       "a vector input is connected whole or not at all", ssp, c, block=db, port=dp)
+    # sources in order of first use, each an output port of some size
+    order: list[tuple[str, str]] = []
+    for k in range(1, n + 1):
+        key = slot[k][:2]
+        if key not in order:
+            order.append(key)
+    offsets, total, unit = {}, 0, ""
+    for sb, sp in order:
+        try:
+            out = d.blocks[sb].port(sp, "out")
+        except (KeyError, MeshflightError):
+            raise ssp_error(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", ssp, c, block=sb, port=sp) from None
+        if not _units_compatible(out.unit, inp.unit):
+            raise ssp_error(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})", ssp, c, block=db, port=dp)
+        if unit and out.unit and not _units_compatible(out.unit, unit):
+            raise ssp_error(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})", ssp, c, block=db, port=dp)
+        unit = unit or out.unit
+        offsets[(sb, sp)] = (total, out.size)
+        total += out.size
+    K = np.zeros((n, total))
+    dst_types = element_types(inp)
+    for k in range(1, n + 1):
+        sb, sp, si, label = slot[k]
+        off, size = offsets[(sb, sp)]
+        if si is None and size > 1:
+            raise ssp_error(f"connection {label} -> {db}.{dp}[{k}]: a vector output of size {size} cannot feed "
+                           "one element", ssp, c, block=db, port=dp)
+        j = 1 if si is None else si
+        if not 1 <= j <= size:
+            raise ssp_error(f"connection {label} -> {db}.{dp}[{k}]: output {sb}.{sp} has {size} elements", ssp, c, block=sb, port=sp)
+        src_type = element_types(d.blocks[sb].outputs[sp])[j - 1]
+        why = element_problem(src_type, dst_types[k - 1])
+        if why is not None:
+            raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp, c,
+                            block=db, port=dp)
+        K[k - 1, off + j - 1] = 1.0
+    stem = f"{db}_{dp}_ssp"
+    gain = f"{stem}_select"
+    if gain in d.blocks or f"{stem}_mux" in d.blocks:
+        raise ssp_error(f"cannot route the elements of {db}.{dp}: a component is named {gain!r}", ssp, c)
+    src_types = [t for sb, sp in order for t in element_types(d.blocks[sb].outputs[sp])]
+    _typed(d.add(block_type("Gain")(gain, k=K, input_unit=unit or inp.unit, output_unit=inp.unit)),
+           src_types, [src_types[int(np.argmax(K[k]))] for k in range(n)])
+    if len(order) == 1:
+        sb, sp = order[0]
+        d.connect(f"{sb}.{sp}", f"{gain}.u")
+    else:
+        mux = f"{stem}_mux"
+        m = d.add(block_type("Mux")(mux, sizes=[offsets[o][1] for o in order], unit=unit))
+        for i, (sb, sp) in enumerate(order):
+            _retag(m.inputs, f"u{i + 1}", element_types(d.blocks[sb].outputs[sp]))
+        _retag(m.outputs, "y", src_types)
+        for i, (sb, sp) in enumerate(order):
+            d.connect(f"{sb}.{sp}", f"{mux}.u{i + 1}")
+        d.connect(f"{mux}.y", f"{gain}.u")
+    d.connect(f"{gain}.y", f"{db}.{dp}")
+
+
+def _retag(ports: dict, name: str, types: list[tuple[str, str]]) -> None:
+    """Give a routing port the types of the elements it carries (a 0/1 selection is exact for every type)."""
+    import dataclasses
+    if all(t == ("Real", "") for t in types):
+        return
+    ports[name] = dataclasses.replace(ports[name], signal_type=tuple(t for t, _ in types),
+                                      declared_type=tuple(x for _, x in types))
+
+
+def _typed(gain, sources: list, selected: list) -> None:
+    _retag(gain.inputs, "u", sources)
+    _retag(gain.outputs, "y", selected)

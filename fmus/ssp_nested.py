@@ -40,6 +40,9 @@ class Flat:
 
 def _connection(like: ET.Element, sb: str, sc: str, db: str, dc: str) -> ET.Element:
     c = ET.Element(f"{{{_SSD}}}Connection", startElement=sb, startConnector=sc, endElement=db, endConnector=dc)
+    from .ssp_types import LINE
+    if like.get(LINE):
+        c.set(LINE, like.get(LINE))   # errors about the resolved connection point at the SSD line it came from
     c.extend(list(like))              # transformations stay attached, so connect_elements can refuse them
     return c
 

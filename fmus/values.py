@@ -19,14 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-FLOATS = ("Real", "Float64", "Float32")
-INT_RANGE = {
-    "Integer": (-2 ** 31, 2 ** 31 - 1),
-    "Int8": (-2 ** 7, 2 ** 7 - 1), "UInt8": (0, 2 ** 8 - 1),
-    "Int16": (-2 ** 15, 2 ** 15 - 1), "UInt16": (0, 2 ** 16 - 1),
-    "Int32": (-2 ** 31, 2 ** 31 - 1), "UInt32": (0, 2 ** 32 - 1),
-    "Int64": (-2 ** 63, 2 ** 63 - 1), "UInt64": (0, 2 ** 64 - 1),
-}
+from meshflight.components.signal_types import FLOAT_TYPES, INT_RANGE
+
+FLOATS = FLOAT_TYPES
 NOT_SIGNALS = ("String", "Binary", "Clock")
 _F32_MAX = float(np.finfo(np.float32).max)
 

@@ -171,7 +171,9 @@ def test_ssp_unit_mismatch_is_an_fmu_error(tmp_path, ssp_file):
                         zf.writestr(it, d)
                 data = fixed.read_bytes()
             zo.writestr(item, data)
-    with pytest.raises(FMUError, match="mismatched units"):
+    # the SSD still declares e1's connectors in m: that connector no longer matches its FMU variable
+    with pytest.raises(FMUError, match=r"SystemStructure.ssd line \d+: connector 'ahead' of component 'e1': unit "
+                       r"'m', but the FMU variable is in 'km'"):
         load_ssp(str(dst))
 
 

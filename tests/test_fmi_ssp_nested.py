@@ -124,29 +124,39 @@ def test_undriven_output_connector_and_top_level_connector_are_refused(pair_ssp,
 
 
 def test_typed_fmu_ports_export_with_their_ssp_connector_types(tmp_path, monkeypatch):
-    # the typed FMI 2 CS fixture in an archive: Integer, Enumeration (type "Mode") and Boolean connectors
-    # keep their types in the SSD (SSP 1.0's ssc:Integer / ssc:Enumeration / ssc:Boolean), Reals keep units
+    # typed FMUs in an archive: Integer, Enumeration and Boolean connectors keep their types in the SSD
+    # (SSP 1.0's ssc:Integer / ssc:Enumeration / ssc:Boolean), Reals keep units.  Typed inputs are fed by
+    # typed outputs of the same class (connect refuses a native Real there); the archive loads back
     import re
     import zipfile
     from fmi_fixtures import TYPED, build_fmu
     from meshflight.components import block_type
     from meshflight.fmus.block import FmuBlock
+    from meshflight.fmus.ssp import load_ssp
     from meshflight.topologies.diagram import Diagram
     monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
     d = Diagram(sample_time=0.01, name="typed")
-    for name, v in (("cu", 1.0), ("cn", 3.0), ("cm", 2.0), ("cb", 1.0)):
-        d.add(block_type("Constant")(name, value=v))
-    d.add(FmuBlock("t", path=build_fmu("typed2", tmp_path, resources=TYPED)))
-    for src, port in (("cu", "u"), ("cn", "n"), ("cm", "mode"), ("cb", "b")):
-        d.connect(f"{src}.y", f"t.{port}")
+    d.add(block_type("Constant")("cu", value=1.0))
+    t2, t3 = build_fmu("typed2", tmp_path, resources=TYPED), build_fmu("typed3", tmp_path, resources=TYPED)
+    for name, path in (("t", t2), ("src", t2), ("g", t3), ("gsrc", t3)):
+        d.add(FmuBlock(name, path=path))
+    for src, dst in (("cu.y", "t.u"), ("src.cnt", "t.n"), ("src.flag", "t.b"), ("gsrc.oe", "g.e")):
+        d.connect(src, dst)
     ssp = export_ssp(d.build(), str(tmp_path / "typed.ssp"))
     ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
-    comp = ssd[ssd.index('<ssd:Component name="t"'):]
-    comp = comp[:comp.index("</ssd:Component>")]
-    types = dict(re.findall(r'<ssd:Connector name="(\w+)" kind="\w+">\s*<ssc:(\w+)', comp))
-    assert types == {"u": "Real", "n": "Integer", "mode": "Enumeration", "b": "Boolean", "y": "Real",
+
+    def component(name):
+        comp = ssd[ssd.index(f'<ssd:Component name="{name}"'):]
+        comp = comp[:comp.index("</ssd:Component>")]
+        return comp, dict(re.findall(r'<ssd:Connector name="(\w+)" kind="\w+">\s*<ssc:(\w+)', comp))
+    comp, types = component("t")
+    assert types == {"u": "Real", "n": "Integer", "b": "Boolean", "y": "Real",
                      "xo": "Real", "cnt": "Integer", "flag": "Boolean"}
-    assert '<ssc:Enumeration name="Mode"' in comp and '<ssc:Real unit="m"' in comp
+    assert '<ssc:Real unit="m"' in comp
+    comp, types = component("g")
+    assert types["e"] == "Enumeration" and '<ssc:Enumeration name="Gear"' in comp
+    back = load_ssp(ssp)
+    assert back.blocks["t"].inputs["n"].signal_type == "Integer" and ("t", "n") in back.connections
 
 
 def test_vector_ports_get_per_element_units_and_derivatives_units(tmp_path, monkeypatch):

@@ -20,6 +20,7 @@ from meshflight.components import block_type  # noqa: E402
 from meshflight.components.errors import FMUError  # noqa: E402
 from meshflight.fmus.block import FmuBlock  # noqa: E402
 from meshflight.fmus.stepping import FmuInstance  # noqa: E402
+from meshflight.fmus.typecast import TypeCast  # noqa: E402
 from meshflight.solvers.cosim import simulate  # noqa: E402
 from meshflight.topologies.diagram import Diagram  # noqa: E402
 
@@ -84,8 +85,12 @@ def test_fmi2_integer_boolean_enumeration_ports_in_a_diagram(fmus):
     for name, v in (("cu", 1.0), ("cn", 3.0), ("cm", 2.0), ("cb", 1.0)):
         d.add(Const(name, value=v))
     d.add(FmuBlock("t", path=fmus["typed2"]))
-    for src, port in (("cu", "u"), ("cn", "n"), ("cm", "mode"), ("cb", "b")):
-        d.connect(f"{src}.y", f"t.{port}")
+    d.connect("cu.y", "t.u")
+    # a native (Real) output reaches a typed input only through an explicit TypeCast
+    for src, port, typ in (("cn", "n", "Integer"), ("cm", "mode", "Enumeration"), ("cb", "b", "Boolean")):
+        d.add(TypeCast(f"to_{port}", output_type=typ, declared_type="Mode" if port == "mode" else ""))
+        d.connect(f"{src}.y", f"to_{port}.u")
+        d.connect(f"to_{port}.y", f"t.{port}")
     r = simulate(d.build(), 1.0)
     x = 1.0 + (X0 - 1.0) * np.exp(-r.time / TAU)
     np.testing.assert_allclose(r["t.xo"], x, atol=1e-12)
@@ -98,7 +103,9 @@ def test_fmi2_integer_input_fed_a_fractional_signal_is_refused(fmus):
     d = Diagram(sample_time=0.01, name="typed")
     d.add(block_type("Constant")("cn", value=2.5))
     d.add(FmuBlock("t", path=fmus["typed2"]))
-    d.connect("cn.y", "t.n")
+    d.add(TypeCast("c", output_type="Integer"))         # rounding "none": the value is checked where it lands
+    d.connect("cn.y", "c.u")
+    d.connect("c.y", "t.n")
     with pytest.raises(FMUError, match=r"variable 'n' \(Integer\) needs an integral value, got 2.5"):
         simulate(d.build(), 0.1)
 
@@ -269,8 +276,10 @@ def test_me_fmu_discrete_integer_input_is_set_in_event_mode(tmp_path):
     d.add(block_type("Constant")("cu", value=1.0))
     d.add(block_type("Constant")("ck", value=3.0))
     d.add(FmuBlock("g", path=path))
+    d.add(TypeCast("c", output_type="Integer"))
     d.connect("cu.y", "g.u")
-    d.connect("ck.y", "g.k")
+    d.connect("ck.y", "c.u")
+    d.connect("c.y", "g.k")
     r = simulate(d.build(), 1.0)
     np.testing.assert_allclose(r["g.y"], 3.0 + (0.5 - 3.0) * np.exp(-r.time), atol=1e-8)
     np.testing.assert_array_equal(r["g.m"], 6.0)

@@ -14,6 +14,7 @@ import numpy as np
 
 from meshflight.components import Block, describe_port
 from meshflight.components.errors import AlgebraicLoopError, ConnectionError_, MeshflightError, TopologyError
+from meshflight.components.signal_types import connection_problem
 
 
 def _units_compatible(a: str, b: str) -> bool:
@@ -99,7 +100,8 @@ class Diagram:
         return b, p
 
     def connect(self, src: str, dst: str, line: int | None = None) -> None:
-        """Connect output ``src`` ("block.port") to input ``dst``; sizes and units must match."""
+        """Connect output ``src`` ("block.port") to input ``dst``; sizes, units and signal types must match
+        (:mod:`meshflight.components.signal_types` says which types connect)."""
         sb, sp = self._split(src, line)
         db, dp = self._split(dst, line)
         try:
@@ -113,6 +115,10 @@ class Diagram:
         if not _units_compatible(out.unit, inp.unit):
             raise self._err(ConnectionError_, f"mismatched units connecting {describe_port(self.blocks[sb], out)} "
                             f"to {describe_port(self.blocks[db], inp)}", line=line, block=db, port=dp)
+        why = connection_problem(out, inp)
+        if why is not None:
+            raise self._err(ConnectionError_, f"mismatched types connecting {describe_port(self.blocks[sb], out)} "
+                            f"to {describe_port(self.blocks[db], inp)}: {why}", line=line, block=db, port=dp)
         if (db, dp) in self.connections:
             prev = ".".join(self.connections[(db, dp)])
             raise self._err(ConnectionError_, f"{describe_port(self.blocks[db], inp)} is connected twice "
