@@ -7,18 +7,18 @@ refuses it at ``connect`` (:mod:`meshflight.components.signal_types`).  Put a
     [[blocks]]
     name = "to_mode"
     type = "TypeCast"
-    params = { output_type = "Enumeration", declared_type = "Mode", rounding = "nearest" }
+    params = { output_type = "Enumeration", declared_type = "Mode" }
 
-The cast is y = u (``rounding = "none"``, the default: a value reaching an FMU must
-already be integral, in range, 0/1 or an item, and is refused there otherwise),
-y = ⌊u + ½⌋ (``"nearest"``, Modelica's RealToInteger) or y = ⌊u⌋ (``"floor"``).
-The other way (``input_type = "Boolean"``, ``output_type = "Real"``) it passes the
-0/1 or the item value on as a number.  It has no state; its linearization is the
-identity (zero for a rounding cast: a rounded signal is piecewise constant).
+The cast is y = u: it rounds nothing.  A value reaching an FMU must already be
+integral and in range, 0/1 for a Boolean, or an item of the enumeration, and is
+refused there otherwise (naming the variable and the time).  The other way
+(``input_type = "Boolean"``, ``output_type = "Real"``) it passes the 0/1 or the
+item value on as a number.  It has no state; its linearization is the identity.
+(No rounding option: the master treats a block whose Jacobian is constant as
+affine, and ⌊u⌋ has the constant Jacobian 0, so a rounding cast would be
+stepped as the constant ⌊0⌋.)
 """
 from __future__ import annotations
-
-import casadi as ca
 
 from meshflight.components.base import Block, Parameter
 from meshflight.components.errors import ParameterError
@@ -26,14 +26,14 @@ from meshflight.components.signal_types import SIGNAL_TYPES
 
 
 class TypeCast(Block):
-    """Explicit signal-type conversion y = u (or rounded); see the module docstring.
+    """Explicit signal-type conversion y = u; see the module docstring.
 
     Parameters
     ----------
     name : str
     **params
         ``input_type``, ``output_type`` (FMI type names), ``declared_type`` (an
-        enumeration's type name, on its enumeration side), ``rounding``, ``size``, ``unit``.
+        enumeration's type name, on its enumeration side), ``size``, ``unit``.
     """
 
     type_name = "TypeCast"
@@ -42,8 +42,6 @@ class TypeCast(Block):
                   "UInt64, Boolean or Enumeration"),
         Parameter("output_type", "Real", kind="str", doc="type of the output (same names)"),
         Parameter("declared_type", "", kind="str", doc="declared type name of the enumeration side (e.g. Mode)"),
-        Parameter("rounding", "none", kind="str", doc="none (y = u, checked where it lands), nearest "
-                  "(floor(u + 1/2)) or floor"),
         Parameter("size", 1, kind="int", doc="number of elements"),
         Parameter("unit", "", kind="str", doc="unit of the signal (empty: any)"),
     )
@@ -54,9 +52,6 @@ class TypeCast(Block):
             if p[key] not in SIGNAL_TYPES:
                 raise ParameterError(f"parameter {key!r} of block {self.name!r} (TypeCast) must be one of "
                                      f"{', '.join(SIGNAL_TYPES)}, got {p[key]!r}", block=self.name)
-        if p["rounding"] not in ("none", "nearest", "floor"):
-            raise ParameterError(f"parameter 'rounding' of block {self.name!r} (TypeCast) must be none, nearest "
-                                 f"or floor, got {p['rounding']!r}", block=self.name)
         enum = "Enumeration" in (p["input_type"], p["output_type"])
         if enum and not p["declared_type"]:
             raise ParameterError(f"block {self.name!r} (TypeCast): an Enumeration side needs 'declared_type' (the "
@@ -68,9 +63,4 @@ class TypeCast(Block):
                             declared_type=dt(p["output_type"]))
 
     def output(self, t, xc, xd, u, theta):
-        x = u["u"]
-        if self.params["rounding"] == "nearest":
-            return {"y": ca.floor(x + 0.5)}
-        if self.params["rounding"] == "floor":
-            return {"y": ca.floor(x)}
-        return {"y": x}
+        return {"y": u["u"]}
