@@ -67,7 +67,7 @@ def mjls_analysis(diagram, ps=None, *, channel=None, method="auto", progress=Non
         labels = [f"moment form of {k} independent links ({', '.join(m.channels)}): {k + 1} terms"]
         extremes = [("every link received", m.at(np.ones(k))), ("every link lost", m.at(np.zeros(k)))]
     else:
-        base = getattr(m, "unreduced", None) or m
+        base = m.unreduced
         n_modes, labels = base.n_modes, list(base.mode_labels)
         extremes = [(base.mode_labels[j], (base.A[j], base.B[j], base.C[j], base.D[j])) for j in range(n_modes)]
     for label, (A, B, C, D) in extremes:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import weakref
 
 import numpy as np
 
@@ -23,13 +24,14 @@ from meshflight._pyplot import plt
 from meshflight.report import Section
 
 NS = (1, 2, 5, 10)
-_CACHE_ATTR = "_meshflight_propagation"
+#: the numbers of one analysis per diagram, for its report (a diagram is never annotated with them)
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def _compute(diagram):
     """Propagation and (strings) disturbance gains, cached on the diagram for the report."""
     from meshflight.solvers.stability import disturbance_to_error, propagation, uniform_bound
-    cached = getattr(diagram, _CACHE_ATTR, None)
+    cached = _CACHE.get(diagram)
     if cached is not None:
         return cached
     prop = propagation(diagram)
@@ -41,7 +43,7 @@ def _compute(diagram):
                                    tde["N"][1]["peak"])
             bound = {"curve": b, "uniform": uni}
     out = (prop, tde, bound)
-    setattr(diagram, _CACHE_ATTR, out)
+    _CACHE[diagram] = out
     return out
 
 

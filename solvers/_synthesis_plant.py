@@ -70,10 +70,16 @@ class GeneralizedPlant:
         depend on u directly.
     mode_names : sequence of str, optional
         Labels of the modes, e.g. ``("lost", "received")``.
+    signals : dict, optional
+        Signal names of the slots, ``{"w": [...], "u": [...], "z": [...], "y": [...]}``
+        (a linearized topology's; empty lists when not given).
+    channels : sequence of str, optional
+        The channels whose joint modes are the plant's modes.
     """
 
     def __init__(self, A, B1, B2, C1, D11, D12, C2, D21, P, dt, *, D22=None,
-                 mode_names: Sequence[str] | None = None):
+                 mode_names: Sequence[str] | None = None, signals: dict | None = None,
+                 channels: Sequence[str] = ()):
         self.P = _probabilities(P)
         N = self.P.size
         self.A = _as_modes("A", A, N)
@@ -112,6 +118,8 @@ class GeneralizedPlant:
             f"mode{i}" for i in range(N))
         if len(self.mode_names) != N:
             raise AnalysisError("GeneralizedPlant: one mode name per mode, please")
+        self.signals = {k: list((signals or {}).get(k) or []) for k in ("w", "u", "z", "y")}
+        self.channels = list(channels)
 
     # -- constructors ---------------------------------------------------
     @classmethod

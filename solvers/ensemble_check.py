@@ -163,7 +163,7 @@ def _probe(d, m, steps: int):
         k = len(chans)
         cols = [np.zeros(k, np.intp)] + [np.eye(k, dtype=np.intp)[i] for i in range(k)] + [np.ones(k, np.intp)]
     else:
-        chans = [c.name for c in m.channel_blocks]
+        chans = list(m.channels)
         cols = [np.asarray(t, np.intp) for t in m.mode_tuples]
     eng = _Engine(d, None, "exact")
     for g in eng.groups:
@@ -190,8 +190,8 @@ def _probe(d, m, steps: int):
         pi0 = np.ones(1)
     else:
         pi0 = np.ones(1)
-        for c in m.channel_blocks:
-            pi0 = np.kron(pi0, np.asarray(c.initial_mode_distribution(), float))
+        for c in m.channel_info:
+            pi0 = np.kron(pi0, c.initial)
     fo = foh @ Lam.T                                     # (steps, n), the same in every mode
     e = np.repeat(dx[None], steps, axis=0)
     if links:

@@ -72,9 +72,7 @@ def generalized_plant(diagram, p: float | None = None, *, channel: str | None = 
         D21.append(D[nz:, :nw])
     if not m.is_iid:
         raise AnalysisError("Theorem 5.4 needs i.i.d. modes (p_ij = p_j): use Bernoulli channels", file=d.source)
-    plant = GeneralizedPlant(A, B1, B2, C1, D11, D12, C2, D21, m.P[0], m.dt,
-                             mode_names=[lab for lab in m.mode_labels])
-    plant.signals = {"w": m.input_names[:nw], "u": m.input_names[nw:], "z": m.output_names[:nz],
-                     "y": m.output_names[nz:]}
-    plant.channels = m.channels
-    return plant
+    return GeneralizedPlant(A, B1, B2, C1, D11, D12, C2, D21, m.P[0], m.dt,
+                            mode_names=[lab for lab in m.mode_labels],
+                            signals={"w": m.input_names[:nw], "u": m.input_names[nw:], "z": m.output_names[:nz],
+                                     "y": m.output_names[nz:]}, channels=m.channels)

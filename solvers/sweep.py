@@ -47,26 +47,15 @@ class _Models:
     """
 
     def __init__(self, m, channel):
-        from meshflight.components.channels import BernoulliChannel
         self.m, self.channel = m, channel
-        base = getattr(m, "unreduced", None) or m
-        chans = getattr(base, "channel_blocks", None) or []
-        self.chans = chans
-        self.bern = [c for c in chans if isinstance(c, BernoulliChannel) and (channel is None or c.name == channel)]
+        chans = getattr(m, "channel_info", ())          # the moment form has its own with_loss_probability
         self.reduced: dict = {}
-        self.reuse = bool(self.bern)
-
-    def _transition(self, p):
-        P = np.ones((1, 1))
-        for c in self.chans:
-            P = np.kron(P, np.array([[p, 1 - p], [p, 1 - p]]) if c in self.bern else c.mode_transition())
-        return P[0].copy() if np.allclose(P, P[0:1, :]) else P
+        self.reuse = any(c.bernoulli and channel in (None, c.name) for c in chans)
 
     def at(self, p):
-        from .mjls import MJLS
         if not (self.reuse and 0.0 <= p <= 1.0):
             return with_loss_probability(self.m, p, self.channel)
-        P = self._transition(p)
+        P, chans = self.m.unreduced.loss_transition(p, self.channel)
         key = (P.ndim, tuple(np.flatnonzero(np.asarray(P).reshape(-1) > 0)))
         if key not in self.reduced:
             r = with_loss_probability(self.m, p, self.channel)
@@ -75,16 +64,11 @@ class _Models:
                 self.reuse = False
             self.reduced[key] = r
             return r
-        r0 = self.reduced[key]
-        r = MJLS(A=list(r0.A), B=list(r0.B), C=list(r0.C), D=list(r0.D), P=P, dt=r0.dt)
-        for attr in ("input_names", "output_names", "state_names", "channels", "mode_labels", "jacobian_method",
-                     "source", "full_state_names", "channel_blocks", "mode_tuples", "basis", "unreduced",
-                     "projection"):
-            setattr(r, attr, getattr(r0, attr, None))
-        s0 = getattr(r0, "sms_model", None)
-        if s0 is not None:          # the structured copy for the SMS radius, with this point's transition matrix
-            r.sms_model = MJLS(A=list(s0.A), B=list(s0.B), C=list(s0.C), D=list(s0.D), P=P, dt=s0.dt)
-        return r
+        r0 = self.reduced[key]      # the same reduction; this point's transition matrix (and the structured
+        s0 = r0.sms_model           # copy for the SMS radius, and the unreduced model, with it)
+        unreduced = r0.unreduced.replace(P=P, channels=chans) if r0.unreduced is not r0 else None
+        return r0.replace(P=P, channels=chans, unreduced=unreduced,
+                          sms_model=None if s0 is None else s0.replace(P=P))
 
 
 def _guess(rows: list[dict], p: float) -> float | None:
