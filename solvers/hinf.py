@@ -26,7 +26,8 @@ from . import _mjls_riccati as _ric
 from . import _sms
 from . import progress as _progress
 from ._hinf_search import GammaSearch
-from .mjls_links import as_modes
+from . import _links_hinf
+from .mjls_links import IndependentLinksMJLS, as_modes
 
 __all__ = ["HinfResult", "hinf_norm", "verify_certificate"]
 
@@ -115,6 +116,9 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
         re-evaluated on ``m`` gives a disturbance with gain ≥ the stored γ_lo
         (to 1e-7 relative: the re-check's own rounding).
     """
+    if certificate.upper is not None and certificate.upper.kind == "moment":
+        from . import _links_hinf          # a moment-route certificate: checked on the moment form itself
+        return _links_hinf.verify(m, certificate)
     m = as_modes(m)
     up = certificate.upper
     lo = certificate.lower
@@ -231,7 +235,7 @@ def _approach(game, lo, hi, K, G, tol, max_tests=16):
     return K
 
 
-def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None):
+def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None, hints=None):
     """Certified bracket from the search's bracket (lo infeasible, hi feasible).
 
     Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
@@ -240,17 +244,21 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None):
     frequency response at its peak; the stationary worst-case gain of a
     stabilizing solution close to the norm; value iteration at targets
     between lo and hi (then lower), skipped when the worst disturbance needs
-    far more steps than the budget allows.
+    far more steps than the budget allows (the stationary witness' closed
+    loop needs more than HOPELESS × the budget to build up).  ``hints``
+    (:func:`_hints_of` at a neighbouring sweep point) only reorder the ε
+    ladder of the upper certificate.
     Returns (HinfCertificate, reason or None).
     """
     up = low = None
+    eps_first = None if not hints else hints.get("eps")
     with _ric.blas_threads(_ric.threads_for(m.n_states)):
         for k in (0.1, 0.25, 0.45):
             if game.N == 1 and game.iid:
                 up = _cert.check_upper_pencil(m, hi * (1 + k * tol))
                 if up.passed:
                     break
-            up = _cert.upper_certificate(game, m, hi * (1 + k * tol), G_hint)
+            up = _cert.upper_certificate(game, m, hi * (1 + k * tol), G_hint, K_hint=K_hi, eps_first=eps_first)
             if up is not None and up.passed:
                 break
         top = up.gamma if up is not None and up.passed else hi
@@ -273,6 +281,8 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None):
             c = _cert.check_lower(m, K_near, (), game)
             if c.passed and (low is None or c.gamma > low.gamma):
                 low = c
+            if not small and c.passed and c.amplification > HOPELESS * steps:
+                targets = ()             # the 9-UAV mesh: ~1e7 steps needed, 256 allowed
         for target in targets:
             if target <= 0 or (low is not None and low.passed and low.gamma >= need):
                 break
@@ -293,6 +303,19 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None):
     return _verdict(up, low, tol)
 
 
+# Value iteration is skipped when the near-optimal closed loop needs more than
+# HOPELESS × the step budget to build up its energy ((I − L_K)⁻¹(I) of the
+# stationary witness): on the 9-UAV mesh 5e6–1e8 against 256 steps, and no
+# value iteration there ever broke down within the budget (11-point sweep).
+HOPELESS = 1000.0
+
+
+def _hints_of(cert) -> dict:
+    """What a neighbouring sweep point can reuse: the ε that passed the upper check."""
+    up = None if cert is None else cert.upper
+    return {"eps": up.eps} if up is not None and up.passed and up.kind == "lmi" else {}
+
+
 def _verdict(up, low, tol):
     cert = _cert.HinfCertificate(up, low)
     if up is None or not up.passed:
@@ -304,8 +327,8 @@ def _verdict(up, low, tol):
     return cert, None
 
 
-def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
-              bracket=None, gamma0=None, witness_steps=None, progress=None) -> HinfResult:
+def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, hints=None,
+              bracket=None, gamma0=None, witness_steps=None, progress=None, route: str = "auto") -> HinfResult:
     """H∞ norm of an MJLS, with a certificate both ways.
 
     ‖S‖∞ = sup ‖z‖_2E / ‖w‖_2 with x(0) = 0 (thesis eq. 5.3): for i.i.d. modes
@@ -338,10 +361,21 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         disturbance builds up slowly need more: a random 150-state
         packet-loss loop was certified with 2 383 steps (6 s), and the
         9-UAV mesh would need ~1e6.
+    hints : dict, optional
+        ``result.detail["hints"]`` of a neighbouring sweep point (the ε of
+        the perturbed Riccati solve whose solution passed the upper check):
+        tried first, never trusted; the certificate is checked as always.
     progress : callable or bool, optional
         ``progress(stage, i, n, note)`` (:mod:`meshflight.solvers.progress`) after
         each test of the γ search and at the LMI solve and the certificate;
         default: the active callback of a command, if any.  It does not change the result.
+    route : {"auto", "moment", "equivalent"}
+        For an :class:`~meshflight.solvers.mjls_links.IndependentLinksMJLS`:
+        ``"moment"`` runs the Riccati search and both certificates on the
+        moment form itself (k + 1 terms, :mod:`._links_hinf`; the upper
+        certificate has ``kind == "moment"``), ``"equivalent"`` on its exact
+        2k-mode equivalent; ``"auto"`` takes the moment route when it is the
+        cheaper one (:func:`~._links_hinf.moment_route`).  Ignored for an MJLS.
 
     Returns
     -------
@@ -354,6 +388,11 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
     gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps)
+    if route not in ("auto", "moment", "equivalent"):
+        raise MeshflightError(f"hinf_norm: route must be 'auto', 'moment' or 'equivalent', got {route!r}"[:200])
+    if isinstance(m, IndependentLinksMJLS) and m.n_states and method != "lmi" and (
+            route == "moment" or (route == "auto" and _links_hinf.moment_route(m))):
+        return _links_hinf.hinf_norm(m, tol, bracket, gamma0, witness_steps, _progress.resolve(progress))
     m = as_modes(m)     # independent links: the exact 2k-mode equivalent of the moment form
     progress = _progress.resolve(progress)
     t0 = time.perf_counter()
@@ -371,8 +410,9 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *,
     t1 = time.perf_counter()
     if progress is not None:
         progress("H∞ norm", 0, 0, f"certifying the bracket [{out['lo']:.6g}, {out['hi']:.6g}] both ways")
-    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
+    cert, reason = _certify(m, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps, hints)
     detail["certificate_seconds"] = time.perf_counter() - t1
+    detail["hints"] = _hints_of(cert)
     if progress is not None:
         progress("H∞ norm", 1, 1, "done")
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0

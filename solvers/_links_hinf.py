@@ -1,0 +1,295 @@
+"""Certified H∞ norm of a moment form (independent Bernoulli links) without the 2k-mode equivalent.
+
+The route of :func:`meshflight.solvers.hinf.hinf_norm` — SMS test, γ search
+by Newton tests of the Riccati equation C.16, then a certificate both ways —
+with every expectation over the flags taken in moment form
+(:mod:`._links_game`): k + 1 terms, k of them low rank, instead of 2k dense
+modes.
+
+Upper certificate (Theorem 5.3, i.i.d.): G ≻ 0 with
+
+    Λ = diag(G, γ²I) − M̄ᵀ diag(G, I) M̄ − Σ v_i R_iᵀ (L_iᵀ diag(G, I) L_i) R_i ≻ 0,
+
+which is exactly Σ_θ Pr(θ) M(θ)ᵀ diag(G, I) M(θ) over the 2^k flag vectors,
+i.e. the enumerated MJLS's inequality.  The check (:func:`check_upper`)
+reads only M₀, the factors L_i, R_i and p_i: it forms M̄ itself, assembles Λ
+in long double (double above LONG_DOUBLE_SIZE), and bounds the rounding of
+every entry by c·ε·T with T the same expression in absolute values
+(|M₀| + Σ q_i |L_i||R_i| for M̄) and c counting the longest chain of
+operations (Higham, Accuracy and Stability, §3.5: |fl(AB) − AB| ≤ γ_k |A||B|
+for any summation order).  Positive definiteness is then decided as in
+:func:`._hinf_certificate._scaled_margin`.
+
+Lower certificate: the disturbance w(0) = w₀, then the recorded gains, then
+w = Kx forever, with its energies from exact Stein solutions and the
+residual bound of :func:`._hinf_certificate.check_lower`, all in moment form.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from . import _hinf_certificate as _cert
+from . import _mjls_riccati as _ric
+from ._links_game import MomentGame, MomentStein, Moments, d_bound, mean_lower_bound
+
+#: Λ up to this size is assembled in long double (non-BLAS products: ~0.5 s at 400)
+LONG_DOUBLE_SIZE = 400
+#: the moment route is taken when the 2k-mode equivalent stores more than this many numbers
+EQUIVALENT_NUMBERS = 2_000_000
+
+
+def moment_route(mf) -> bool:
+    """Whether :func:`hinf_norm` should take the moment route for ``mf`` (the faster one).
+
+    The equivalent MJLS stores and multiplies 2k' dense (n + q) × (n + m)
+    matrices per Hamiltonian; the moment form one, plus Σ r_i (2n + q + m)
+    numbers.  Measured on the 9-UAV mesh (k = 8, n = 139): moment route
+    faster; below EQUIVALENT_NUMBERS the equivalent's tuned low-rank kernels
+    are kept.
+    """
+    k = sum(1 for t in mf.links if t.variance > 0)
+    return k >= 2 and 2 * k * (mf.n_states + mf.n_outputs) * (mf.n_states + mf.n_inputs) > EQUIVALENT_NUMBERS
+
+
+# ---------------------------------------------------------------------------
+# upper certificate
+def _exact_parts(mf, dtype):
+    """M̄ (formed from M₀ and the factors in ``dtype``), its absolute bound, and the varying links."""
+    n = mf.n_states
+    M0 = np.block([[mf.A0, mf.B0], [mf.C0, mf.D0]]).astype(dtype)
+    Mbar, Nbar = M0.copy(), np.abs(M0).astype(float)
+    var = []
+    for t in mf.links:
+        q = dtype(1) - dtype(t.p)
+        L, R = t.L.astype(dtype), t.R.astype(dtype)
+        Mbar += q * (L @ R)
+        Nbar += float(q) * (np.abs(t.L) @ np.abs(t.R))
+        v = q * (dtype(1) - q)
+        if v > 0:
+            var.append((v, L, R))
+    return Mbar, Nbar, var, n
+
+
+def _lambda(mf, G, gamma, dtype):
+    """Λ in ``dtype`` and its entrywise absolute bound T (double)."""
+    Mbar, Nbar, var, n = _exact_parts(mf, dtype)
+    m, q = mf.n_inputs, mf.n_outputs
+    Gd = np.asarray(G, dtype=dtype)
+    aG = np.abs(np.asarray(G, float))
+
+    def wquad(X, M, lo, Iz):      # Mᵀ diag(X, I) M
+        top = M[:n]
+        return top.T @ (X @ top) + Iz * (M[n:].T @ M[n:])
+    g2 = dtype(gamma) ** 2
+    Lam = -wquad(Gd, Mbar, 0, dtype(1))
+    Lam[:n, :n] += Gd
+    Lam[n:, n:] += g2 * np.eye(m, dtype=dtype)
+    T = wquad(aG, Nbar, 0, 1.0)
+    T[:n, :n] += aG
+    T[n:, n:] += float(gamma) ** 2 * np.eye(m)
+    for v, L, R in var:
+        S = L[:n].T @ Gd @ L[:n] + L[n:].T @ L[n:]
+        Lam -= v * (R.T @ (S @ R))
+        aL, aR = np.abs(L.astype(float)), np.abs(R.astype(float))
+        T += float(v) * (aR.T @ ((aL[:n].T @ aG @ aL[:n] + aL[n:].T @ aL[n:]) @ aR))
+    Lam = 0.5 * (Lam + Lam.T)
+    r = max([L.shape[1] for _, L, _ in var], default=0)
+    c = 1.01 * (2 * (n + q) + 2 * (sum(L.shape[1] for _, L, _ in var) + 2) + 4 * r + 2 * len(var) + 16)
+    return Lam, T, c
+
+
+def check_upper(mf, G, gamma, eps=0.0) -> _cert.UpperCertificate:
+    """Verify ‖S‖∞ < γ from G alone for the moment form (module docstring); kind ``"moment"``."""
+    n = mf.n_states
+    G = _ric.sym(np.asarray(G, dtype=float))
+    if G.shape != (n, n) or not np.all(np.isfinite(G)):
+        return _cert.UpperCertificate(float(gamma), (G,), eps, -math.inf, 0.0, False, "moment")
+    dtype = np.longdouble if n + mf.n_inputs + mf.n_outputs <= LONG_DOUBLE_SIZE else np.float64
+    Lam, T, c = _lambda(mf, G, gamma, dtype)
+    e = float(np.finfo(dtype).eps)
+    worst, thr, ok = math.inf, 0.0, True
+    for L, A in ((Lam, c * e * T), (G.astype(dtype), c * e * np.abs(G))):
+        lam, b = _cert._scaled_margin(L, A)
+        ok = ok and lam > b
+        if lam - b < worst - thr:
+            worst, thr = lam, b
+    return _cert.UpperCertificate(float(gamma), (G,), float(eps), float(worst), float(thr), bool(ok), "moment")
+
+
+def upper_certificate(game: MomentGame, mf, gamma):
+    """A strict solution at γ (ε ladder of :func:`._hinf_certificate.upper_certificate`), checked; or None."""
+    r0 = _ric.newton_test(game, gamma, rtol=1e-14)
+    if not r0["feasible"]:
+        return None
+    last = check_upper(mf, r0["G"][0], gamma, 0.0)
+    if last.passed:
+        return last
+    H = game.hamiltonian(r0["G"])[0]
+    s = float(np.diag(r0["G"][0] - H[:game.n, :game.n]).max()) if game.n else 1.0
+    s = s if s > 0 else max(1.0, float(np.abs(r0["G"][0]).max()))
+    for eps in _cert.EPS_LADDER:
+        r = _ric.newton_test(game.perturbed(eps * s * np.eye(game.n)), gamma, rtol=1e-14)
+        if not r["feasible"]:
+            continue
+        c = check_upper(mf, r["G"][0], gamma, eps)
+        if c.passed:
+            return c
+        last = c if c.min_eig - c.threshold > last.min_eig - last.threshold else last
+    return last
+
+
+# ---------------------------------------------------------------------------
+# lower certificate
+def _policy(mom: Moments, K):
+    """(L_K, Qz, Qw) of the policy w = Kx: the value recursion's operator and weights."""
+    st = MomentStein(mom, K)
+    IK = np.vstack([np.eye(mom.n), K])
+    return st, mom.quad(np.zeros((mom.n, mom.n)), IK), K.T @ K
+
+
+def check_lower(mf, K, schedule=(), mom: Moments | None = None) -> _cert.LowerCertificate:
+    """The certified gain of w(0) = w₀, the gains of ``schedule`` (last first), then ``K`` forever."""
+    mom = Moments(mf) if mom is None else mom
+    n, m = mom.n, mom.m
+    K = np.asarray(K[0] if isinstance(K, (list, tuple)) else K, dtype=float)
+    fail = _cert.LowerCertificate(0.0, (K,), np.zeros(m), None, math.nan, math.nan, math.inf, False)
+    st, Qz, Qw = _policy(mom, K)
+    try:
+        sols = [st.solve([Q], rtol=1e-11)[0] for Q in (Qz, Qw, np.eye(n))]
+    except (np.linalg.LinAlgError, ValueError):
+        return fail
+    res = [float(np.linalg.norm(_ric.sym(X - st.apply(X) - Q), 2)) for X, Q in zip(sols, (Qz, Qw, np.eye(n)))]
+    Z, W, X = sols
+    rz, rw, rI = res
+    if not (np.all(np.isfinite(X)) and _ric.is_pd(X)) or rI >= 0.5:
+        return fail
+    X = X / (1.0 - rI)
+    amp = float(np.linalg.eigvalsh(X)[-1])
+    for Kj in schedule:
+        Kj = np.asarray(Kj[0] if isinstance(Kj, (list, tuple)) else Kj, dtype=float)
+        pst, pz, pw = _policy(mom, Kj)
+        Z, W, X = pst.apply(Z) + pz, pst.apply(W) + pw, pst.apply(X)
+    T0 = np.vstack([np.zeros((n, m)), np.eye(m)])
+    Az = mom.quad(Z, T0, 1.0)
+    Bw = _ric.sym(np.eye(m) + mom.quad(W, T0, 0.0))
+    Bx = mom.quad(X, T0, 0.0)
+    import scipy.linalg as sla
+    lam, vec = sla.eigh(Az, Bw)
+    w0 = vec[:, -1] / np.linalg.norm(vec[:, -1])
+    ez, ew = float(w0 @ Az @ w0), float(w0 @ Bw @ w0)
+    steps = len(schedule) + 1
+    err = float(max(rz, rw) * (w0 @ Bx @ w0)) + 64 * steps * n * _cert.EPS * (abs(ez) + abs(ew))
+    g2 = (ez - err) / (ew + err)
+    if not g2 > 0:
+        return fail
+    return _cert.LowerCertificate(math.sqrt(g2), (K,), w0, None, ez, ew, err, True,
+                                  tuple(tuple(k) for k in schedule), amp)
+
+
+def lower_witness(game: MomentGame, mf, gamma, K_start, max_steps):
+    """Value iteration from the value of ``K_start`` until V = γ²I − Hww breaks (:func:`._hinf_certificate.lower_witness`)."""
+    st, Qz, Qw = _policy(game.mom, K_start[0])
+    try:
+        G = st.solve([Qz - gamma * gamma * Qw], rtol=1e-11)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    schedule = []
+    for _ in range(max_steps + 1):
+        F, K, ok = game.step(G, gamma)
+        if not ok:
+            return check_lower(mf, K_start, schedule, game.mom)
+        if not all(np.all(np.isfinite(f)) for f in F):
+            return None
+        schedule.append(K)
+        G = F
+    return None
+
+
+def verify(mf, certificate) -> tuple[bool, bool]:
+    """Re-run both checks of a moment-route certificate on ``mf`` (see :func:`hinf.verify_certificate`)."""
+    up, lo = certificate.upper, certificate.lower
+    up_ok = bool(up is not None and check_upper(mf, up.G[0], up.gamma, up.eps).passed)
+    lo_ok = False
+    if lo is not None:
+        again = check_lower(mf, lo.K, lo.schedule)
+        lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-7))
+    return up_ok, lo_ok
+
+
+# ---------------------------------------------------------------------------
+def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps):
+    """Certified bracket around the search's (lo, hi), as :func:`hinf._certify` (moment form)."""
+    from .hinf import _approach, _verdict
+    up = low = None
+    for k in (0.1, 0.25, 0.45):
+        up = upper_certificate(game, mf, hi * (1 + k * tol))
+        if up is not None and up.passed:
+            break
+    top = up.gamma if up is not None and up.passed else hi
+    need, floor = top / (1 + tol), top / (1 + 0.98 * tol)
+    K_near = _approach(game, lo, hi, K_hi, G_hi, tol, max_tests=16 if game.n <= 100 else 6)
+    if K_near is not None:
+        c = check_lower(mf, K_near, (), game.mom)
+        if c.passed:
+            low = c
+    small = game.n <= 100 or witness_steps is not None
+    steps = _cert.witness_steps(game) if witness_steps is None else int(witness_steps)
+    targets = (0.5 * (lo + hi), lo, 0.5 * (lo + floor), floor) if small else (lo,)
+    for target in targets:
+        if target <= 0 or (low is not None and low.passed and low.gamma >= need):
+            break
+        r = _ric.newton_test(game, target)
+        if r["feasible"]:
+            continue
+        for start in (K_hi, r.get("policy")) if small else (r.get("policy"),):
+            if start is None:
+                continue
+            c = lower_witness(game, mf, target, start, steps)
+            if c is not None and c.passed and (low is None or c.gamma > low.gamma):
+                low = c
+            if low is not None and low.gamma >= need:
+                break
+    return _verdict(up, low, tol)
+
+
+def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=None):
+    """:func:`meshflight.solvers.hinf.hinf_norm` by the moment route (arguments already checked)."""
+    from . import mjls_links
+    from .hinf import HinfResult, _refuse
+    from ._hinf_search import GammaSearch
+    t0 = time.perf_counter()
+    stable, radius = mjls_links.sms(mf)
+    if not stable:
+        return HinfResult(math.inf, "not_sms", "riccati", (math.inf, math.inf), None, 0,
+                          time.perf_counter() - t0, dict(reason="not second-moment stable", route="moment"))
+    game = MomentGame(mf)
+    detail = dict(route="moment", links=game.mom.k)
+    try:
+        with _ric.blas_threads(_ric.threads_for(mf.n_states)):
+            lo = d_bound(game.mom)
+            if bracket is None and gamma0 is None:
+                lo = max(lo, mean_lower_bound(game.mom) * (1 - 1e-9))
+            hints = [] if bracket is None else [float(bracket[1]), float(bracket[0])]
+            out = GammaSearch(game, lo, tol, progress=progress).run(hints=hints, guess=gamma0)
+            detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")},
+                          riccati_tests=out["tests"])
+            t1 = time.perf_counter()
+            cert, reason = _certify(mf, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
+            detail["certificate_seconds"] = time.perf_counter() - t1
+    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        return _refuse(HinfResult(math.inf, "numerical_trouble", "riccati", (0.0, math.inf), None, 0,
+                                  time.perf_counter() - t0, dict(detail, reason=str(e))))
+    gamma = float(out["hi"])
+    lo_c = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
+    hi_c = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
+    seconds = time.perf_counter() - t0
+    if reason is None:
+        gamma = gamma if lo_c <= gamma <= hi_c else math.sqrt(lo_c * hi_c)
+        return HinfResult(gamma, "success", "riccati", (lo_c, hi_c), cert, out["tests"], seconds, detail)
+    detail["reason"] = reason
+    best = gamma if lo_c <= gamma <= hi_c else hi_c
+    return _refuse(HinfResult(best, "numerical_trouble", "riccati", (lo_c, hi_c), cert, out["tests"], seconds,
+                              detail))
