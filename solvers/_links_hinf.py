@@ -220,9 +220,23 @@ def verify(mf, certificate) -> tuple[bool, bool]:
 
 
 # ---------------------------------------------------------------------------
-def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps):
-    """Certified bracket around the search's (lo, hi), as :func:`hinf._certify` (moment form)."""
-    from .hinf import _approach, _verdict
+def _verdict(up, low, tol):
+    """(HinfCertificate, reason or None), the rule of :func:`hinf._verdict`."""
+    cert = _cert.HinfCertificate(up, low)
+    if up is None or not up.passed:
+        return cert, "no strict Theorem 5.3 certificate found for the upper bound"
+    if low is None or not low.passed:
+        return cert, "no disturbance found that certifies the lower bound"
+    if up.gamma / low.gamma - 1 > tol:
+        return cert, f"certified bracket [{low.gamma:.6g}, {up.gamma:.6g}] wider than tol={tol:g}"
+    return cert, None
+
+
+def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps, approach):
+    """Certified bracket around the search's (lo, hi), as :func:`hinf._certify` (moment form).
+
+    ``approach``: :func:`hinf._approach` (passed in: this module is imported by :mod:`.hinf`).
+    """
     up = low = None
     for k in (0.1, 0.25, 0.45):
         up = upper_certificate(game, mf, hi * (1 + k * tol))
@@ -230,7 +244,7 @@ def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps):
             break
     top = up.gamma if up is not None and up.passed else hi
     need, floor = top / (1 + tol), top / (1 + 0.98 * tol)
-    K_near = _approach(game, lo, hi, K_hi, G_hi, tol, max_tests=16 if game.n <= 100 else 6)
+    K_near = approach(game, lo, hi, K_hi, G_hi, tol, max_tests=16 if game.n <= 100 else 6)
     if K_near is not None:
         c = check_lower(mf, K_near, (), game.mom)
         if c.passed:
@@ -255,18 +269,25 @@ def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps):
     return _verdict(up, low, tol)
 
 
-def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=None):
-    """:func:`meshflight.solvers.hinf.hinf_norm` by the moment route (arguments already checked)."""
+def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=None, approach=None) -> dict:
+    """:func:`meshflight.solvers.hinf.hinf_norm` by the moment route (arguments already checked).
+
+    Returns the arguments of :class:`~meshflight.solvers.hinf.HinfResult` as a
+    dict (gamma, status, method, bracket, certificate, iterations, seconds,
+    detail); :mod:`.hinf` builds the result and warns when it is not ``success``.
+    """
     from . import mjls_links
-    from .hinf import HinfResult, _refuse
     from ._hinf_search import GammaSearch
     t0 = time.perf_counter()
+
+    def result(gamma, status, bracket, cert=None, iterations=0, **detail):
+        return dict(gamma=gamma, status=status, method="riccati", bracket=bracket, certificate=cert,
+                    iterations=iterations, seconds=time.perf_counter() - t0, detail=dict(detail, route="moment"))
     stable, radius = mjls_links.sms(mf)
     if not stable:
-        return HinfResult(math.inf, "not_sms", "riccati", (math.inf, math.inf), None, 0,
-                          time.perf_counter() - t0, dict(reason="not second-moment stable", route="moment"))
+        return result(math.inf, "not_sms", (math.inf, math.inf), reason="not second-moment stable")
     game = MomentGame(mf)
-    detail = dict(route="moment", links=game.mom.k)
+    detail = dict(links=game.mom.k)
     try:
         with _ric.blas_threads(_ric.threads_for(mf.n_states)):
             lo = d_bound(game.mom)
@@ -277,19 +298,16 @@ def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=N
             detail.update({k: out[k] for k in ("newton", "inner", "undecided", "conflicts")},
                           riccati_tests=out["tests"])
             t1 = time.perf_counter()
-            cert, reason = _certify(mf, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps)
+            cert, reason = _certify(mf, game, out["lo"], out["hi"], tol, out["G"], out["K"], witness_steps,
+                                    approach)
             detail["certificate_seconds"] = time.perf_counter() - t1
     except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
-        return _refuse(HinfResult(math.inf, "numerical_trouble", "riccati", (0.0, math.inf), None, 0,
-                                  time.perf_counter() - t0, dict(detail, reason=str(e))))
+        return result(math.inf, "numerical_trouble", (0.0, math.inf), reason=str(e), **detail)
     gamma = float(out["hi"])
     lo_c = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi_c = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
-    seconds = time.perf_counter() - t0
     if reason is None:
         gamma = gamma if lo_c <= gamma <= hi_c else math.sqrt(lo_c * hi_c)
-        return HinfResult(gamma, "success", "riccati", (lo_c, hi_c), cert, out["tests"], seconds, detail)
-    detail["reason"] = reason
+        return result(gamma, "success", (lo_c, hi_c), cert, out["tests"], **detail)
     best = gamma if lo_c <= gamma <= hi_c else hi_c
-    return _refuse(HinfResult(best, "numerical_trouble", "riccati", (lo_c, hi_c), cert, out["tests"], seconds,
-                              detail))
+    return result(best, "numerical_trouble", (lo_c, hi_c), cert, out["tests"], reason=reason, **detail)

@@ -392,7 +392,9 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, h
         raise MeshflightError(f"hinf_norm: route must be 'auto', 'moment' or 'equivalent', got {route!r}"[:200])
     if isinstance(m, IndependentLinksMJLS) and m.n_states and method != "lmi" and (
             route == "moment" or (route == "auto" and _links_hinf.moment_route(m))):
-        return _links_hinf.hinf_norm(m, tol, bracket, gamma0, witness_steps, _progress.resolve(progress))
+        res = HinfResult(**_links_hinf.hinf_norm(m, tol, bracket, gamma0, witness_steps,
+                                                 _progress.resolve(progress), _approach))
+        return res if res.status in ("success", "not_sms") else _refuse(res)
     m = as_modes(m)     # independent links: the exact 2k-mode equivalent of the moment form
     progress = _progress.resolve(progress)
     t0 = time.perf_counter()
