@@ -51,6 +51,45 @@ __all__ = ["budget_test", "max_loss", "frontier", "requirements", "bit_rate_fron
 
 #: verdicts of :func:`budget_test`
 MEETS, FAILS, UNDECIDED = "meets", "fails", "undecided"
+#: largest state dimension at which an undecided level test falls back to the full certified norm
+FULL_STATES = 60
+#: value-iteration steps allowed to a failure witness at least (hinf_norm's budget is ~250 at n = 139;
+#: on the 9-UAV mesh at p = 0.00625, 13 % above a level, 1000 steps decided what 250 did not, in ~6 s)
+BUDGET_WITNESS_STEPS = 2000
+
+
+def _witness_from_above(game, m, fail_level: float, steps: int, max_tests: int = 8):
+    """A disturbance whose certified gain exceeds ``fail_level``, built from stabilizing solutions; or None.
+
+    The Newton test broke down at ``fail_level``, so the norm is (very
+    likely) above it.  γ is doubled until the Riccati equation has a
+    stabilizing solution, then bisected towards the norm; the worst-case
+    gain K of each stabilizing solution is a disturbance w = Kx whose
+    certified stationary gain (:func:`~meshflight.solvers._hinf_certificate.check_lower`)
+    approaches the norm from below as γ does.  Failing that, value iteration
+    at ``fail_level`` from the stabilizing gain closest to the norm (its tail
+    is well damped, so the residual bound is tight).  These are the
+    witnesses of the norm's own certificate, at a few Newton tests instead
+    of a whole search; only the checks decide.
+    """
+    from . import _hinf_certificate as cert
+    from . import _mjls_riccati as ric
+    lo, hi, G, K = float(fail_level), None, None, None
+    for _ in range(max_tests):
+        g = 2.0 * lo if hi is None else math.sqrt(lo * hi)
+        r = ric.newton_test(game, g, G0=G, K0=K)
+        if r["feasible"]:
+            hi, G, K = g, r["G"], r["K"]
+            c = cert.check_lower(m, K, (), game)
+            if c.passed and c.gamma > fail_level:
+                return c
+            if hi / lo - 1.0 < 1e-3:
+                break
+        elif r["feasible"] is False:
+            lo = g
+        else:
+            break
+    return None if K is None else cert.lower_witness(game, m, fail_level, K, steps)
 
 
 def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -> dict | None:
@@ -77,8 +116,11 @@ def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -
             r = ric.newton_test(game, fail_level)
             if r["feasible"] is False and r.get("policy") is not None:
                 low = cert.check_lower(m, r["policy"], (), game)
+                steps = max(cert.witness_steps(game), BUDGET_WITNESS_STEPS) if witness_steps is None \
+                    else int(witness_steps)
                 if not (low.passed and low.gamma > fail_level):
-                    steps = cert.witness_steps(game) if witness_steps is None else int(witness_steps)
+                    low = _witness_from_above(game, m, fail_level, steps)
+                if low is None or not (low.passed and low.gamma > fail_level):
                     low = cert.lower_witness(game, m, fail_level, r["policy"], steps)
     if low is not None and low.passed and low.gamma > fail_level:
         return dict(verdict=FAILS, how=f"disturbance with certified gain {low.gamma:.6g} > {fail_level:.6g}",
@@ -87,7 +129,7 @@ def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -
 
 
 def budget_test(m, level: float, *, fail_level: float | None = None, tol: float = 1e-4,
-                full: bool = True, witness_steps: int | None = None) -> dict:
+                full: bool | None = None, witness_steps: int | None = None) -> dict:
     """Certified verdict on ‖S‖∞ < ``level`` for one MJLS, without computing the norm.
 
     Parameters
@@ -101,9 +143,12 @@ def budget_test(m, level: float, *, fail_level: float | None = None, tol: float 
     tol : float
         Relative tolerance of the full norm computed when the certificates at
         the level decide nothing.
-    full : bool
+    full : bool, optional
         Fall back to the certified norm (:func:`~meshflight.solvers.mjls.hinf_norm`)
-        when the level test is undecided (default True).
+        when the level test is undecided.  Default: only up to FULL_STATES
+        states — on the 139-state UAV mesh the norm costs ~10 s a point and
+        decided none of the points the level test left undecided (its lower
+        certificate is the same kind of witness, from a whole search).
     witness_steps : int, optional
         Value-iteration steps allowed for the failure witness (see ``hinf_norm``).
 
@@ -127,7 +172,7 @@ def budget_test(m, level: float, *, fail_level: float | None = None, tol: float 
     out = _cheap_test(m, level, fail_level, witness_steps)
     if out is not None:
         return out
-    if not full:
+    if not (m.n_states <= FULL_STATES if full is None else full):
         return dict(verdict=UNDECIDED, how="no certificate at the level", gamma_bracket=[0.0, math.inf])
     import warnings
     from .hinf import HinfWarning
@@ -174,14 +219,22 @@ class _Search:
     def _next(self) -> float | None:
         gaps = []
         lo, hi = self.lo, self.hi
-        pts = [lo] + sorted(u for u in self.und if lo < u < hi) + [hi]
+        if hi is None:          # no failure found: only the undecided points above p_max bound the search
+            if not self.und:
+                return None
+            pts = [lo, min(self.und), math.inf]
+        else:
+            pts = [lo] + sorted(u for u in self.und if lo < u < hi) + [hi]
         lower, upper = (pts[0], pts[1]), (pts[-2], pts[-1])
+        # with undecided points between, each end gap gets half the tolerance: the bracket stays within p_tol
+        # when the undecided region is narrower than that
+        room = self.p_tol if len(pts) == 2 else 0.5 * self.p_tol
         for a, b in (lower, upper) if len(pts) > 2 else (lower,):
-            if b - a > self.p_tol:
+            if b - a > room and math.isfinite(b):
                 gaps.append((b - a, a, b))
         if not gaps or len(self.log) >= self.max_tests:
             return None
-        _, a, b = max(gaps)
+        _, a, b = gaps[0]          # the gap above p_max first: it is the answer's side
         return 0.5 * (a + b)
 
     def bisect(self) -> None:
@@ -195,11 +248,13 @@ class _Search:
                 self.und = [u for u in self.und if u < p]
             else:
                 self.und.append(p)
+        self.und = sorted(u for u in self.und if u > self.lo)
 
 
 def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: float | None = None,
              p_tol: float = 5e-4, grid: int | Sequence[float] = 6, p_range: tuple[float, float] = (0.0, 1.0),
-             tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None) -> dict:
+             tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None,
+             full: bool | None = None) -> dict:
     """The largest loss probability whose H∞ norm is certified below ``level``.
 
     Parameters
@@ -221,7 +276,7 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
         Relative tolerance of the fallback norm computations.
     max_tests : int
         Most budget tests (the bracket is reported as it stands when reached).
-    witness_steps : int, optional
+    witness_steps, full : optional
         Passed to :func:`budget_test`.
 
     Returns
@@ -242,11 +297,13 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
     pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
     if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
         raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
-    s = _Search(lambda p: budget_test(model_at(p), level, fail_level=fail_level, tol=tol,
+    s = _Search(lambda p: budget_test(model_at(p), level, fail_level=fail_level, tol=tol, full=full,
                                       witness_steps=witness_steps), float(p_tol), int(max_tests))
     s.scan(pts)
     out = dict(level=float(level), fail_level=float(fail_level if fail_level is not None else level))
     if s.hi is None:
+        if s.lo is not None and s.und:
+            s.bisect()          # narrow the certified end below the first undecided point
         status = "all_p" if s.lo == pts[-1] else "undecided"
         return dict(out, p_max=s.lo, bracket=[s.lo, None], status=status, undecided=s.und, tests=s.log)
     if s.lo is None:
