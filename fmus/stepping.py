@@ -52,13 +52,28 @@ class FmuGroup:
         self.cached: list[np.ndarray | None] = [None] * len(blocks)
         self.any_after = any(self.after)
         self.loop = fastgroup.CompiledLoop.build(self.instances, in_idx, out_idx, self.after)
+        # every FMU after_step (a Jacobi master): the outputs of t_k are those read after the previous
+        # step, scattered in one numpy call from one matrix instead of per FMU (issue 13, item 9)
+        self._jacobi = self.loop is not None and all(self.after) and len({i.n_y for i in self.instances}) == 1
+        self._held, self._ny, self._flat_sig = None, self.instances[0].n_y, None
         limits = [float(b.params.get("fmu_timeout") or 0.0) for b in blocks]
         self.timeout = min((x for x in limits if x > 0), default=None)
         self.bounded = self.timeout is None and all(b.info.bounded for b in blocks)
         self._current = 0
 
+    def _flat(self, sig: np.ndarray) -> bool:
+        if sig is self._flat_sig:          # the master passes the same signal vector every step
+            return True
+        if _flat(sig):
+            self._flat_sig = sig
+            return True
+        return False
+
     def outputs(self, t: float, sig: np.ndarray, theta) -> None:
-        if self.loop is not None and _flat(sig):
+        if self.loop is not None and self._flat(sig):
+            if self._jacobi and self._held is not None:
+                sig[self.out_idx] = self._held
+                return
             if not self.any_after:
                 self._check(self.loop.outputs(sig), t)
                 return
@@ -101,8 +116,12 @@ class FmuGroup:
             raise
 
     def _advance(self, t: float, sig: np.ndarray) -> None:
-        if self.loop is not None and _flat(sig):
+        if self.loop is not None and self._flat(sig):
             self._check(self.loop.advance(sig, t, self.h), t)
+            if self._jacobi:
+                self._held = self.loop.cache[:, :self._ny].copy()
+                self.cached = self._held          # row i: instance i's outputs (the Python path reads it)
+                return
             for i, a in enumerate(self.after):
                 if a:
                     self.cached[i] = self.loop.cache[i, :self.instances[i].n_y].copy()
