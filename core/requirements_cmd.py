@@ -98,7 +98,7 @@ def text(res: dict, name: str) -> str:
     """The frontier as lines of text."""
     ref = "γ(0, T) (the ideal network)" if res["reference"] == "ideal" else "γ(1, T) (never receiving)"
     k = "" if res["reference"] == "fallback" and res["budget"] == 1 else f"{res['budget']:g} × "
-    lines = [f"{name}: largest loss probability with γ(p, T) ≤ {k}{ref}, every test certified"]
+    lines = [f"{name}: largest loss probability with γ(p, T) ≤ {k}{ref} (certified budget tests)"]
     lines += [_row_text(r) for r in res["frontier"]]
     if res["all_p"]:
         lines.append("the budget is met at every loss probability for every sample time searched")
