@@ -71,12 +71,13 @@ def _certificate_cost(m, ps, tol):
     mats = [models.at(float(p)) for p in ps]
     res = {}
     for label, fn in (("certified", None), ("uncertified", old)):
-        rows, cert_s = [], 0.0
+        rows, cert_s, hints = [], 0.0, {}
         t0 = time.perf_counter()
         for p, mp in zip(ps, mats):
             g0 = sw._guess(rows, float(p))
-            if fn is None:
-                r = hinf_norm(mp, tol=tol, gamma0=g0)
+            if fn is None:                      # as loss_sweep: γ guess and certificate hints from the last point
+                r = hinf_norm(mp, tol=tol, gamma0=g0, hints=hints)
+                hints = r.detail.get("hints", {})
                 cert_s += r.detail.get("certificate_seconds", 0.0)
                 rows.append({"p": float(p), "gamma": float(r), "status": r.status, "bracket": list(r.bracket)})
             else:

@@ -244,40 +244,111 @@ def check_upper(m, G, gamma, eps=0.0) -> UpperCertificate:
 EPS_LADDER = (1e-8, 1e-6, 1e-5, 1e-10, 1e-7, 1e-9, 1e-12)
 
 
-def upper_certificate(game, m, gamma, G_hint=None) -> UpperCertificate | None:
+def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=None) -> UpperCertificate | None:
     """Solve a perturbed Riccati equation at γ and check its solution.
 
     The state weight is raised by E = ε·s·I with s the largest diagonal entry
-    of G − Hxx(G) at the unperturbed solution, so that G − F(G) = E ≻ 0.
+    of G − Hxx(G) at the unperturbed solution (at ``G_hint`` when the
+    unperturbed solve is skipped), so that G − F(G) = E ≻ 0.
     Near the norm the solution is very sensitive to E (on the lossy platoon
     the closed loop has ρ ≈ 0.999 there, and ε = 1e-6 already has no
     solution 1e-5 above the norm), while a small ε leaves a margin below
     rounding: ε runs through EPS_LADDER (the order in which measured cases
-    succeeded: 1e-8 and 1e-6 on the lossy platoon, 1e-5 on the 9-UAV mesh).
-    None when no strict
-    solution was found (the caller tries a larger γ).
+    succeeded: 1e-8 and 1e-6 on the lossy platoon, 1e-5 on the 9-UAV mesh),
+    ``eps_first`` first (the ε that passed at a neighbouring sweep point;
+    0 means the unperturbed solution).  The certificate is whatever
+    :func:`check_upper` accepts, so the hints change the cost, never the
+    verdict's validity.
+
+    Parameters
+    ----------
+    game : Game
+    m : MJLS
+    gamma : float
+    G_hint : list of ndarray, optional
+        The search's stabilizing solution at a γ just below (gives s when
+        the unperturbed solve is skipped).
+    K_hint : list of ndarray, optional
+        Its gain: each Riccati solve starts from this policy's value at γ
+        (a few Newton steps instead of ~10 from G = 0), cold if that fails.
+    eps_first : float, optional
+        The ε tried first.
+
+    Returns
+    -------
+    UpperCertificate or None
+        None when no strict solution was found (the caller tries a larger γ).
     """
-    md = _Modes(m)
-    r0 = _ric.newton_test(game, gamma, rtol=1e-14)
-    if not r0["feasible"]:
-        return None
-    last = check_upper(m, r0["G"], gamma, 0.0)
-    if last.passed:
-        return last
-    L = lmi_matrices(md, r0["G"], gamma)
-    s = max(float(np.diag(Li)[:md.n].max()) for Li in L) if md.n else 1.0
-    s = s if s > 0 else 1.0
-    for eps in EPS_LADDER:
-        # Cold start: warm starts from the unperturbed solution (below the
-        # perturbed one in theory) lost the 9-UAV certificates at p = 0.02, 0.5.
-        r = _ric.newton_test(game.perturbed(eps * s * np.eye(md.n)), gamma, rtol=1e-14)
+    order = list(EPS_LADDER)
+    if eps_first in order:
+        order.remove(eps_first)
+        order.insert(0, eps_first)
+    plain_first = eps_first is None or eps_first == 0.0 or G_hint is None
+    last, s = None, None
+    if plain_first:
+        r0 = _stabilizing(game, gamma, K_hint)
+        if not r0["feasible"]:
+            return None
+        last = check_upper(m, r0["G"], gamma, 0.0)
+        if last.passed:
+            return last
+        G_hint = r0["G"]
+    s = _weight_scale(game, G_hint)
+    for eps in order:
+        r = _stabilizing(game.perturbed(eps * s * np.eye(game.n)), gamma, K_hint)
         if not r["feasible"]:
             continue
         c = check_upper(m, r["G"], gamma, eps)
         if c.passed:
             return c
-        last = c if c.min_eig - c.threshold > last.min_eig - last.threshold else last
+        last = c if last is None or c.min_eig - c.threshold > last.min_eig - last.threshold else last
+    if not plain_first:                  # the unperturbed solution, last
+        r0 = _stabilizing(game, gamma, K_hint)
+        if not r0["feasible"]:
+            return last
+        c = check_upper(m, r0["G"], gamma, 0.0)
+        if c.passed or last is None or c.min_eig - c.threshold > last.min_eig - last.threshold:
+            last = c
     return last
+
+
+def _weight_scale(game, G) -> float:
+    """s = the largest diagonal entry of G − Hxx(G) (the x-block of Λ), 1 when not positive."""
+    if not game.n:
+        return 1.0
+    n = game.n
+    s = max(float(np.diag(g - h[:n, :n]).max()) for g, h in zip(G, game.hamiltonian(G)))
+    return s if s > 0 else 1.0
+
+
+def _game_policy_value(game, K, gamma):
+    """Value of w = K x at γ in ``game`` (its own state weight, perturbation included)."""
+    n = game.n
+    Qs = []
+    for h, k in zip(game.H0, K):
+        T = np.vstack([np.eye(n), k])
+        Qs.append(_ric.sym(T.T @ h @ T - gamma * gamma * (k.T @ k)))
+    return game.stein(list(K)).solve(Qs, rtol=1e-11)
+
+
+def _stabilizing(game, gamma, K_hint=None):
+    """Newton test at γ to rtol 1e-14: from the value of ``K_hint`` when it succeeds, else from G = 0.
+
+    Newton from a policy's value is monotone like the cold start (the value
+    is below the stabilizing solution), so a warm start from the search's
+    gain just below γ needs 3–5 steps instead of ~10 on the 9-UAV mesh.  A
+    warm start from the unperturbed *solution* (not a policy's value of the
+    perturbed game) is not: its first increment is indefinite there.
+    """
+    if K_hint is not None:
+        try:
+            V = _game_policy_value(game, K_hint, gamma)
+            r = _ric.newton_test(game, gamma, G0=V, K0=K_hint, rtol=1e-14)
+            if r["feasible"]:
+                return r
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+    return _ric.newton_test(game, gamma, rtol=1e-14)
 
 
 def check_upper_pencil(m, gamma) -> UpperCertificate:
