@@ -208,12 +208,77 @@ def lower_witness(game: MomentGame, mf, gamma, K_start, max_steps):
     return None
 
 
+def _mean_gain(mom: Moments, w: float) -> float:
+    """σ̄ of the mean system's frequency response at ω (one complex solve)."""
+    n = mom.n
+    M = mom.Mbar
+    X = np.linalg.solve(np.exp(1j * w) * np.eye(n) - M[:n, :n], M[:n, n:])
+    return float(np.linalg.norm(M[n:, :n] @ X + M[n:, n:], 2))
+
+
+def mean_witness(mf, mom: Moments | None = None) -> _cert.LowerCertificate:
+    """‖S‖∞ ≥ the mean system's gain at its grid peak: E‖z‖² ≥ ‖E z‖², and E z obeys (Ā, B̄, C̄, D̄).
+
+    For a deterministic w, θ(k) is independent of x(k), so E x follows the
+    mean system; a sinusoid at ω along the top singular vector has a gain
+    tending to σ̄(Ḡ(e^{iω})).  Stored as ``w0 = [ω]`` with no gain K (the form
+    of :func:`._hinf_certificate.frequency_witness`); 1e-9 relative is left
+    for the re-check's rounding.
+    """
+    mom = Moments(mf) if mom is None else mom
+    n = mom.n
+    lam = np.linalg.eigvals(mom.Mbar[:n, :n])
+    ws = np.unique(np.concatenate([np.linspace(0.0, np.pi, 33), np.abs(np.angle(lam[np.abs(lam) > 0.5]))[:64]]))
+    vals = [_mean_gain(mom, w) for w in ws]
+    k = int(np.argmax(vals))
+    g = vals[k] * (1 - 1e-9)
+    return _cert.LowerCertificate(g, (), np.array([ws[k]]), None, vals[k] ** 2, 1.0, 1e-9, g > 0, (), math.nan)
+
+
+def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
+    """A certified bracket from two Stein solves of the open loop (no γ search), for systems too large for it.
+
+    Upper: G = P₀ + εX with P₀ − L(P₀) = E[CᵀC] and X − L(X) = I (L the
+    open loop's second-moment operator), so G − Hxx(G) = εI; Λ ≻ 0 then holds
+    for γ² > λmax(Hww + Hwx (εI)⁻¹ Hxw), minimized over ε on a grid, and the
+    γ found (times 1 + tol) is checked by :func:`check_upper`.  Lower:
+    :func:`mean_witness`.  Returns a :class:`~._hinf_certificate.HinfCertificate`;
+    the bracket is loose (an open-loop G), never claimed as the norm.
+    """
+    game = MomentGame(mf) if game is None else game
+    mom, n, m = game.mom, game.n, game.m
+    st = game.stein([np.zeros((m, n))])
+    IX = np.vstack([np.eye(n), np.zeros((m, n))])
+    P0 = st.solve([mom.quad(np.zeros((n, n)), IX)], rtol=1e-11)[0]
+    X = st.solve([np.eye(n)], rtol=1e-11)[0]
+    H0, H1 = mom.quad(P0), mom.quad(X, Iz=0.0)          # H(P₀ + εX) = H0 + εH1
+    best = (math.inf, None)
+    scale = max(1.0, float(np.abs(np.diag(P0)).max()))
+    for eps in scale * np.logspace(-6, 1, 22):
+        Lxx = _ric.sym(P0 + eps * X - H0[:n, :n] - eps * H1[:n, :n])
+        try:
+            c = np.linalg.cholesky(Lxx)
+        except np.linalg.LinAlgError:
+            continue
+        Hxw = H0[:n, n:] + eps * H1[:n, n:]
+        Y = np.linalg.solve(c, Hxw)
+        g2 = float(np.linalg.eigvalsh(_ric.sym(H0[n:, n:] + eps * H1[n:, n:] + Y.T @ Y))[-1])
+        if g2 < best[0]:
+            best = (g2, eps)
+    up = None
+    if best[1] is not None:
+        up = check_upper(mf, P0 + best[1] * X, math.sqrt(best[0]) * (1 + tol), best[1])
+    return _cert.HinfCertificate(up, mean_witness(mf, mom))
+
+
 def verify(mf, certificate) -> tuple[bool, bool]:
     """Re-run both checks of a moment-route certificate on ``mf`` (see :func:`hinf.verify_certificate`)."""
     up, lo = certificate.upper, certificate.lower
     up_ok = bool(up is not None and check_upper(mf, up.G[0], up.gamma, up.eps).passed)
     lo_ok = False
-    if lo is not None:
+    if lo is not None and not lo.K and lo.w0.size == 1:          # the mean system's frequency witness
+        lo_ok = bool(_mean_gain(Moments(mf), float(lo.w0[0])) >= lo.gamma)
+    elif lo is not None:
         again = check_lower(mf, lo.K, lo.schedule)
         lo_ok = bool(again.passed and again.gamma >= lo.gamma * (1 - 1e-7))
     return up_ok, lo_ok

@@ -103,3 +103,17 @@ def test_affinity_check_catches_interacting_links():
         return tuple(out)
     with pytest.raises(lx.NotAffine, match="differs from the closed loop in A by 0.001"):
         lx.moment_form(d, sig, chans, True, None, names, idx, model)
+
+
+def test_lyapunov_bracket_holds_the_norm_and_is_rechecked():
+    import dataclasses
+    mm = random_links(6, 4)
+    ref = hinf_norm(mm.enumerate(), method="lmi").gamma
+    cert = lh.lyapunov_bracket(mm)
+    assert cert.upper.kind == "moment" and cert.upper.passed and cert.lower.passed
+    assert cert.lower.gamma <= ref * (1 + 1e-6) and ref <= cert.upper.gamma
+    assert mf.solvers.verify_certificate(mm, cert) == (True, True)
+    # inflated claims are refused by the re-check: a lower bound above the norm, an upper one below it
+    bad = dataclasses.replace(cert, lower=dataclasses.replace(cert.lower, gamma=1.01 * ref),
+                              upper=dataclasses.replace(cert.upper, gamma=0.99 * ref))
+    assert mf.solvers.verify_certificate(mm, bad) == (False, False)
