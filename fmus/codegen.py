@@ -108,6 +108,11 @@ class BlockModel:
             b.params.clear()
             b.params.update(saved)
         dx, y, xn = exprs
+        # an output of discrete states alone (no time, continuous state or input: a DiscreteStateSpace with
+        # D = 0) changes only when they update, once per step: declared variability="discrete"
+        cont = ca.vertcat(t, xc, uvec)
+        self.discrete_outputs = {j for j in range(self.ny)
+                                 if self.nxd and ca.depends_on(y[j], xd) and not ca.depends_on(y[j], cont)}
         allx = ca.vertcat(dx, y, xn)
         self.params = [p for p in candidates if ca.depends_on(allx, syms[p.name])]
         plist = [syms[p.name] for p in self.params] + ([theta] if self.n_modes > 1 else [])

@@ -29,6 +29,11 @@ _FMI3_VAR = {
 
 
 
+def _discrete_output(model: BlockModel, v) -> bool:
+    """An output that only discrete states drive (see ``BlockModel.discrete_outputs``)."""
+    return v.kind == "output" and (v.vr - model.vr_y) in getattr(model, "discrete_outputs", ())
+
+
 def _units_and_experiment(root, model, stop_time) -> None:
     """UnitDefinitions and DefaultExperiment, the same in FMI 2 and FMI 3 model descriptions."""
     units = _units(model)
@@ -73,6 +78,8 @@ def fmi3_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
     for v in model.variables:
         attrs = dict(name=v.name, valueReference=str(v.vr))
         attrs.update(_FMI3_VAR[v.kind])
+        if _discrete_output(model, v):
+            attrs["variability"] = "discrete"
         if v.description:
             attrs["description"] = v.description
         if v.unit:
@@ -126,6 +133,8 @@ def fmi2_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
         attrs = dict(name=v.name, valueReference=str(v.vr))
         spec = _FMI2_VAR[v.kind]
         attrs.update({k: spec[k] for k in ("causality", "variability")})
+        if _discrete_output(model, v):
+            attrs["variability"] = "discrete"
         if "initial" in spec and v.kind not in ("input",):
             attrs["initial"] = spec["initial"]
         if v.description:

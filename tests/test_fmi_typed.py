@@ -303,3 +303,37 @@ def test_start_value_of_an_output_with_initial_exact_is_settable(tmp_path):
         inst.free()
     with pytest.raises(FMUError, match=r"variable 'der\(x\)' \(local, initial calculated\) has no settable start"):
         FmuBlock("lag", path=path, **{"der(x)": 1.0})
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_discrete_state_space_outputs_are_declared_discrete(tmp_path, monkeypatch, version):
+    # issue 13 item 6: y = C xd (D = 0) changes only when xd updates, once per step: variability "discrete";
+    # with D != 0 it follows the (continuous) input and stays "continuous"; fmpy's validator finds nothing,
+    # and the exported FMU still steps as the native block: y(k) = C xd(k), xd(k+1) = A xd(k) + B u
+    # (computed here from the matrices)
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    A, B, C = np.array([[0.5, 0.1], [0.0, 0.8]]), np.array([[1.0], [0.5]]), np.array([[-0.3, -0.2]])
+    variability = {}
+    for D in (None, [[-0.4]]):
+        k = block_type("DiscreteStateSpace")("k", A=A.tolist(), B=B.tolist(), C=C.tolist(), x0=[0.2, -0.1],
+                                             **({} if D is None else {"D": D}))
+        path = export_fmu(k, str(tmp_path / f"k{D is None}.fmu"), fmi_version=version, interface="cs",
+                          sample_time=0.1)
+        assert validate_fmu(path) == []
+        variability[D is None] = {v.name: v.variability for v in read_model_description(path).modelVariables
+                                  if v.causality == "output"}
+        if D is None:
+            d = Diagram(sample_time=0.1, name="ds")
+            d.add(block_type("Constant")("c", value=1.0))
+            d.add(FmuBlock("k", path=path))
+            d.connect("c.y", "k.u")
+            r = simulate(d.build(), 0.5)
+            x, want = np.array([0.2, -0.1]), []
+            for _ in r.time:
+                want.append(float((C @ x)[0]))
+                x = A @ x + B[:, 0]
+            np.testing.assert_allclose(r["k.y"], want, atol=1e-12)
+    assert variability == {True: {"y": "discrete"}, False: {"y": "continuous"}}
