@@ -229,3 +229,26 @@ def test_mesh_ranks_the_first_rank_first():
     assert {rows[0]["link"], rows[1]["link"]} == {"ch_v_1_2", "ch_v_2_1"}
     assert {r["link"] for r in rows if r["derivative_rank"] <= 2} == {"ch_v_1_2", "ch_v_2_1"}
     assert rows[-1]["link"] == "ch_v_3_3"
+
+
+def test_figure_colours_the_most_important_link_widest(tmp_path):
+    import re
+    from meshflight.link_figure import link_importance_figure
+    d = mf.load(PLATOON)
+    # rows as link_ranking returns them (ranges given here: the drawing is under test, not the numbers)
+    ranges = {"ch_v1": 0.3, "ch_v2": 0.1, "ch_v3": 0.2, "ch_v4": 0.05, "ch_v5": 0.01}
+    rows = [dict(link=k, rank=n, range=v, dgamma_dp=v) for n, (k, v) in
+            enumerate(sorted(ranges.items(), key=lambda kv: -kv[1]), 1)]
+    out = link_importance_figure(d, rows, str(tmp_path / "links.svg"))
+    svg = open(out, encoding="utf-8").read()
+    widths = {}
+    for name in ranges:
+        g = re.search(rf'<g id="link:{name}">(.*?)</g>', svg, re.S)
+        assert g, name
+        w = re.search(r"stroke-width:\s*([0-9.]+)", g.group(1))
+        widths[name] = float(w.group(1)) if w else 1.0          # matplotlib omits the SVG default width 1
+    # width 1 + 3·(range − min)/(max − min) points: the widest is ch_v1 (range 0.3), the thinnest ch_v5
+    assert max(widths, key=widths.get) == "ch_v1" and min(widths, key=widths.get) == "ch_v5"
+    assert widths["ch_v1"] / widths["ch_v5"] == pytest.approx(4.0, rel=1e-6)
+    with pytest.raises(mf.MeshflightError, match="not a block"):
+        link_importance_figure(d, [dict(rows[0], link="nope")], str(tmp_path / "x.svg"))
