@@ -64,9 +64,13 @@ def _model_id(name: str) -> str:
 
 
 def _sources_digest() -> str:
+    # the C core and the Python that writes the model description and the model's C: a cached FMU
+    # built by other code (e.g. before outputs could be declared discrete) is not reused
     h = hashlib.sha256()
-    for f in sorted(os.listdir(C_DIR)):
-        with open(os.path.join(C_DIR, f), "rb") as fh:
+    here = os.path.dirname(os.path.abspath(__file__))
+    files = [os.path.join(C_DIR, f) for f in sorted(os.listdir(C_DIR))]
+    for f in files + [os.path.join(here, "codegen.py"), os.path.join(here, "modeldesc.py")]:
+        with open(f, "rb") as fh:
             h.update(fh.read())
     return h.hexdigest()[:16]
 
