@@ -60,6 +60,9 @@ def add_arguments(s) -> None:
                         "(1/4, 1/2, 1, 2, 4)")
     s.add_argument("--packet-bits", type=_positive, metavar="B",
                    help="bits per packet: the frontier is also given over the bit rate R = B / T")
+    s.add_argument("--sender", metavar="BLOCK",
+                   help="with --packet-bits: overlay the §4.5 estimation bound p·ρ(e^{A_c B/R})² < 1 of this "
+                        "block's own dynamics (the state the packets carry)")
     s.add_argument("--channel", help="vary only this channel's loss probability")
     s.add_argument("--p-tol", type=_positive, default=5e-4, metavar="DP",
                    help="width of the bracket on p_max (default 5e-4)")
@@ -102,6 +105,16 @@ def text(res: dict, name: str) -> str:
     lines += [_row_text(r) for r in res["frontier"]]
     if res["all_p"]:
         lines.append("the budget is met at every loss probability for every sample time searched")
+    e = res.get("estimation")
+    if e is not None:
+        lam = max(v.real for v in e["eigenvalues"])
+        if lam <= 0:
+            lines.append(f"§4.5 estimation bound of {e['sender']}: no limit (largest Re λ = {lam:.3g}: "
+                         "no exponential growth)")
+        else:
+            i = min(range(len(e["rates"])), key=lambda k: abs(e["rates"][k] - res["frontier"][0].get("rate", 0)))
+            lines.append(f"§4.5 estimation bound of {e['sender']} (Re λ = {lam:.3g} 1/s): p < {e['p_max'][i]:.4g} "
+                         f"at R = {e['rates'][i]:.4g} bit/s (figure frontier_R.png)")
     return "\n".join(lines)
 
 
@@ -109,8 +122,12 @@ def _json_doc(res: dict, name: str) -> dict:
     keep = ("T", "rate", "p_max", "bracket", "status", "gamma_at_p_max", "gamma_bracket", "gamma_ref",
             "gamma_ref_bracket", "level", "fail_level", "undecided", "tests", "reason")
     rows = [{k: r[k] for k in keep if k in r} for r in res["frontier"]]
-    return {"topology": name, "budget": res["budget"], "reference": res["reference"],
-            "packet_bits": res["packet_bits"], "all_p": res["all_p"], "frontier": rows}
+    doc = {"topology": name, "budget": res["budget"], "reference": res["reference"],
+           "packet_bits": res["packet_bits"], "all_p": res["all_p"], "frontier": rows}
+    if res.get("estimation") is not None:
+        e = res["estimation"]
+        doc["estimation"] = {"sender": e["sender"], "rates": e["rates"], "p_max": e["p_max"]}
+    return doc
 
 
 def figure(res: dict, path: str, over: str = "T") -> str:
@@ -162,7 +179,8 @@ def requirements_command(diagram, args) -> int:
         ex = client if client is not None else (None if args.workers == 1 else
                                                  (args.workers or os.cpu_count() or 1))
         res = requirements(diagram, budget, args.sample_times, reference=reference, channel=args.channel,
-                           p_tol=args.p_tol, grid=args.grid, packet_bits=args.packet_bits, executor=ex,
+                           p_tol=args.p_tol, grid=args.grid, packet_bits=args.packet_bits,
+                           sender=args.sender, executor=ex,
                            progress=_progress())
     doc = _json_doc(res, diagram.name)
     if args.report:

@@ -47,7 +47,7 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
-__all__ = ["budget_test", "max_loss", "frontier", "requirements", "bit_rate_frontier"]
+__all__ = ["budget_test", "max_loss", "frontier", "requirements", "bit_rate_frontier", "estimation_bound"]
 
 #: verdicts of :func:`budget_test`
 MEETS, FAILS, UNDECIDED = "meets", "fails", "undecided"
@@ -254,7 +254,7 @@ class _Search:
 def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: float | None = None,
              p_tol: float = 5e-4, grid: int | Sequence[float] = 6, p_range: tuple[float, float] = (0.0, 1.0),
              tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None,
-             full: bool | None = None) -> dict:
+             full: bool | None = None, test: Callable[[float], dict] | None = None) -> dict:
     """The largest loss probability whose H∞ norm is certified below ``level``.
 
     Parameters
@@ -278,6 +278,10 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
         Most budget tests (the bracket is reported as it stands when reached).
     witness_steps, full : optional
         Passed to :func:`budget_test`.
+    test : callable, optional
+        ``test(p) -> {"verdict", "how", "gamma_bracket"}`` instead of
+        :func:`budget_test` of ``model_at(p)`` (e.g. a baseline that decides
+        by the full certified norm; benchmarks/bench_requirements.py).
 
     Returns
     -------
@@ -297,8 +301,11 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
     pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
     if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
         raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
-    s = _Search(lambda p: budget_test(model_at(p), level, fail_level=fail_level, tol=tol, full=full,
-                                      witness_steps=witness_steps), float(p_tol), int(max_tests))
+    if test is None:
+        def test(p):
+            return budget_test(model_at(p), level, fail_level=fail_level, tol=tol, full=full,
+                               witness_steps=witness_steps)
+    s = _Search(test, float(p_tol), int(max_tests))
     s.scan(pts)
     out = dict(level=float(level), fail_level=float(fail_level if fail_level is not None else level))
     if s.hi is None:
@@ -435,8 +442,8 @@ def default_sample_times(T0: float) -> list[float]:
 
 def requirements(diagram, budget: float, sample_times: Sequence[float] | None = None, *,
                  reference: str = "ideal", channel: str | None = None, p_tol: float = 5e-4, grid: int = 6,
-                 tol: float = 1e-4, packet_bits: float | None = None, executor: Any = None,
-                 progress: Callable[[int, int, dict], None] | None = None) -> dict:
+                 tol: float = 1e-4, packet_bits: float | None = None, sender: str | None = None,
+                 executor: Any = None, progress: Callable[[int, int, dict], None] | None = None) -> dict:
     """The (T, p_max) frontier of a formation: which loss rates and sample times meet a budget.
 
     Parameters
@@ -451,6 +458,9 @@ def requirements(diagram, budget: float, sample_times: Sequence[float] | None = 
         See :func:`frontier`.
     packet_bits : float, optional
         Bits per packet b: each row also gets the bit rate R = b / T.
+    sender : str, optional
+        With ``packet_bits``: the block whose state the packets carry; the
+        result gets ``estimation`` (:func:`estimation_bound`) over the rates.
 
     Returns
     -------
@@ -466,7 +476,13 @@ def requirements(diagram, budget: float, sample_times: Sequence[float] | None = 
         raise AnalysisError(f"sample times must be positive numbers, got {sample_times!r}", file=diagram.source)
     if packet_bits is not None and not (math.isfinite(packet_bits) and packet_bits > 0):
         raise AnalysisError(f"packet bits must be a positive number, got {packet_bits!r}", file=diagram.source)
+    if sender is not None and packet_bits is None:
+        raise AnalysisError("the estimation bound of a sender needs packet_bits (--packet-bits)", file=diagram.source)
     Ts = sorted(set(Ts))
+    est = None
+    if sender is not None:       # checked before the long part
+        R = np.geomspace(0.5 * packet_bits / Ts[-1], 2.0 * packet_bits / Ts[0], 200)
+        est = estimation_bound(diagram, sender, packet_bits, R)
     models = []
     for T in Ts:
         d = diagram if math.isclose(T, diagram.sample_time, rel_tol=1e-12) else with_sample_time(diagram, T)
@@ -477,7 +493,51 @@ def requirements(diagram, budget: float, sample_times: Sequence[float] | None = 
         if packet_bits is not None:
             r["rate"] = float(packet_bits) / r["T"]
     return dict(budget=float(budget), reference=reference, sample_times=Ts, packet_bits=packet_bits,
-                frontier=rows, all_p=all(r["status"] == "all_p" for r in rows), source=diagram.source)
+                frontier=rows, all_p=all(r["status"] == "all_p" for r in rows), source=diagram.source,
+                estimation=est)
+
+
+def estimation_bound(diagram, sender: str, packet_bits: float, rates) -> dict:
+    """The §4.5 limit of estimating ``sender``'s state from packets of ``packet_bits`` bits (Fig 4.4).
+
+    A receiver that gets the sender's full state every T = B / R seconds,
+    each packet lost with probability p, can keep a bounded estimation error
+    (and so can a controller that needs it) only if p ρ(e^{A_c T})² < 1
+    (Theorem 4.3 with full-state measurement), A_c the sender's own
+    continuous-time dynamics (its Jacobian at its initial state, inputs held).
+    A stable or marginally stable sender gives p_max = 1 at every rate: the
+    limit only binds for unstable senders.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    sender : str
+        The block whose state the packets carry.
+    packet_bits : float
+        Bits per packet B.
+    rates : array_like
+        Bit rates R [bit/s].
+
+    Returns
+    -------
+    dict
+        ``sender``, ``rates``, ``p_max`` (lists), ``eigenvalues`` of A_c.
+    """
+    from meshflight.components.errors import TopologyError
+    from ._block_models import block_model
+    from .estimation import feasible_region
+    b = diagram.blocks.get(sender)
+    if b is None:
+        raise TopologyError(f"no block {sender!r} to take the estimation bound from", file=diagram.source,
+                            block=sender)
+    if b.n_cont == 0:
+        raise TopologyError(f"block {sender!r} has no continuous states: the §4.5 bound needs its "
+                            "continuous-time dynamics", file=diagram.source, block=sender)
+    A_c = np.asarray(block_model(diagram, b, 0)[0]["Acc"], dtype=float)
+    reg = feasible_region(A_c, bits=1, n=1, rates=np.asarray(rates, dtype=float) / float(packet_bits))
+    return dict(sender=sender, rates=[float(r) for r in np.asarray(rates, dtype=float)],
+                p_max=[float(v) for v in reg.p_max],
+                eigenvalues=[complex(v) for v in np.linalg.eigvals(A_c)])
 
 
 def bit_rate_frontier(result: dict) -> list[dict]:

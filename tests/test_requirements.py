@@ -175,3 +175,33 @@ def test_cli_requirements_json_report_and_errors(tmp_path, capsys):
         assert main(["requirements", LOSSY, *argv, "-q"]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "error" in err
+
+
+def test_estimation_bound_matches_fig_4_4():
+    """§4.5: a block with the thesis' A_c (as a transfer function) gives Fig 4.4's p_max at 48 bits per packet."""
+    from meshflight.solvers.estimation import A_C_SECTION_45, feasible_region
+    from meshflight.solvers.requirements import estimation_bound
+    den = ", ".join(f"{c:.17g}" for c in np.poly(A_C_SECTION_45))
+    text = f"""
+sample_time = 0.1
+[[blocks]]
+name = "src"
+type = "Constant"
+params = {{ value = 0.0 }}
+[[blocks]]
+name = "plant"
+type = "TransferFunction"
+params = {{ num = [1.0], den = [{den}] }}
+[[connections]]
+from = "src.y"
+to = "plant.u"
+"""
+    d = mf.load(text=text)
+    rates = [30.0, 100.0, 300.0, 3000.0]
+    e = estimation_bound(d, "plant", 48, rates)
+    assert e["p_max"] == pytest.approx(list(feasible_region(rates=rates).p_max), rel=1e-9)
+    assert max(v.real for v in e["eigenvalues"]) == pytest.approx(1.04, abs=0.01)
+    with pytest.raises(TopologyError, match="no block 'nope'"):
+        estimation_bound(d, "nope", 48, rates)
+    with pytest.raises(TopologyError, match="no continuous states"):
+        estimation_bound(d, "src", 48, rates)
