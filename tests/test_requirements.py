@@ -205,3 +205,18 @@ to = "plant.u"
         estimation_bound(d, "nope", 48, rates)
     with pytest.raises(TopologyError, match="no continuous states"):
         estimation_bound(d, "src", 48, rates)
+
+
+@pytest.mark.slow
+def test_uav_fallback_crossover_matches_fig_6_9():
+    """Issue 15 item 4: γ(p) ≤ γ(1) on the 3×3 mesh up to the Fig 6.9 crossover.
+
+    thesis-targets.md: an independent model found the crossover between
+    0.4625 and 0.4813 (the thesis: "above about 0.50"); the loss sweep of
+    target 6.4 reads 0.466.  The certified p_max must not exceed the upper
+    end, and must reach past the lower end.
+    """
+    d = mf.load("topologies/thesis/ch6_uav_mesh_leader.toml", overrides={"channel.policy": "zero"})
+    (row,) = frontier([(0.1, mf.linearize(d))], 1.0, reference="fallback", p_tol=2e-3, gamma_at_p_max=False)
+    assert 0.4625 - 2e-3 <= row["p_max"] <= 0.4813
+    assert row["gamma_ref"] == pytest.approx(109.7, rel=1e-3)
