@@ -64,35 +64,40 @@ def _uncertified_module():
 
 
 def _certificate_cost(m, ps, tol):
-    """Serial sweep, certified (current) against uncertified (UNCERTIFIED_REV), same models and guesses."""
+    """Serial sweep, certified (current) against uncertified (UNCERTIFIED_REV), same models and guesses.
+
+    The two sweeps are interleaved point by point (each keeps its own chain of
+    γ guesses and, for the certified one, certificate hints, as ``loss_sweep``
+    does), so a change of the machine's load during the run hits both alike.
+    """
     from meshflight.solvers import sweep as sw
     old = _uncertified_module()
     models = sw._Models(m, None)
     mats = [models.at(float(p)) for p in ps]
-    res = {}
-    for label, fn in (("certified", None), ("uncertified", old)):
-        rows, cert_s, hints = [], 0.0, {}
+    c = dict(seconds=0.0, rows=[], certificate_seconds=0.0, hints={})
+    u = dict(seconds=0.0, rows=[])
+    for p, mp in zip(ps, mats):
+        g0 = sw._guess(c["rows"], float(p))
         t0 = time.perf_counter()
-        for p, mp in zip(ps, mats):
-            g0 = sw._guess(rows, float(p))
-            if fn is None:                      # as loss_sweep: γ guess and certificate hints from the last point
-                r = hinf_norm(mp, tol=tol, gamma0=g0, hints=hints)
-                hints = r.detail.get("hints", {})
-                cert_s += r.detail.get("certificate_seconds", 0.0)
-                rows.append({"p": float(p), "gamma": float(r), "status": r.status, "bracket": list(r.bracket)})
-            else:
-                om = old.MJLS(list(mp.A), list(mp.B), list(mp.C), list(mp.D), mp.P[0] if mp.is_iid else mp.P, mp.dt)
-                try:
-                    g = float(old.hinf_norm(om, tol=tol, gamma0=g0))
-                except Exception:                  # noqa: BLE001 - the old code raised SolverError
-                    g = float("nan")
-                rows.append({"p": float(p), "gamma": g})
-        res[label] = dict(seconds=time.perf_counter() - t0, rows=rows, certificate_seconds=cert_s)
-    c, u = res["certified"], res["uncertified"]
+        r = hinf_norm(mp, tol=tol, gamma0=g0, hints=c["hints"])
+        c["seconds"] += time.perf_counter() - t0
+        c["hints"] = r.detail.get("hints", {})
+        c["certificate_seconds"] += r.detail.get("certificate_seconds", 0.0)
+        c["rows"].append({"p": float(p), "gamma": float(r), "status": r.status, "bracket": list(r.bracket)})
+        g0 = sw._guess(u["rows"], float(p))
+        t0 = time.perf_counter()
+        om = old.MJLS(list(mp.A), list(mp.B), list(mp.C), list(mp.D), mp.P[0] if mp.is_iid else mp.P, mp.dt)
+        try:
+            g = float(old.hinf_norm(om, tol=tol, gamma0=g0))
+        except Exception:                  # noqa: BLE001 - the old code raised SolverError
+            g = float("nan")
+        u["seconds"] += time.perf_counter() - t0
+        u["rows"].append({"p": float(p), "gamma": g})
     return dict(certified_s=c["seconds"], uncertified_s=u["seconds"], ratio=c["seconds"] / u["seconds"],
                 certificate_seconds=c["certificate_seconds"],
                 certificate_share=c["certificate_seconds"] / c["seconds"],
                 all_success=all(r["status"] in ("success", "not_sms") for r in c["rows"]),
+                statuses={s: sum(r["status"] == s for r in c["rows"]) for s in {r["status"] for r in c["rows"]}},
                 max_rel_diff=max((abs(a["gamma"] - b["gamma"]) / a["gamma"] for a, b in zip(c["rows"], u["rows"])
                                   if np.isfinite(a["gamma"]) and np.isfinite(b["gamma"])), default=0.0),
                 rows=c["rows"], uncertified_rows=u["rows"])

@@ -112,7 +112,7 @@ def _bracket_hint(rows: list[dict], p: float, tol: float) -> dict:
 
 
 def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: float | None,
-           models: _Models | None = None) -> dict:
+           models: _Models | None = None, hints: dict | None = None) -> dict:
     from .mjls import hinf_norm, sms
     mp = (models or _Models(m, channel)).at(p)
     stable, radius = sms(mp)
@@ -123,7 +123,10 @@ def _point(m, p: float, channel: str | None, method: str, tol: float, gamma0: fl
     g0 = float(gamma0) if (gamma0 is not None and math.isfinite(gamma0)) else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HinfWarning)        # the row's status carries it
-        info = hinf_norm(mp, method=method, tol=tol, gamma0=g0)
+        info = hinf_norm(mp, method=method, tol=tol, gamma0=g0, hints=hints)
+    if hints is not None:        # the certificate's hints for the next point of this piece
+        hints.clear()
+        hints.update(info.detail.get("hints", {}))
     row.update(gamma=float(info), method=info.method, status=info.status, bracket=list(info.bracket))
     if info.status != "success":
         row["reason"] = info.detail.get("reason", "")
@@ -135,8 +138,9 @@ def _chunk(ps, context, on_row) -> list[dict]:
     m, channel, method, tol = context
     models = _Models(m, channel)
     rows: list[dict] = []
+    hints: dict = {}
     for p in ps:
-        rows.append(_point(m, p, channel, method, tol, _guess(rows, p), models))
+        rows.append(_point(m, p, channel, method, tol, _guess(rows, p), models, hints))
         on_row(rows[-1])
     return rows
 

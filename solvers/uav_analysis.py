@@ -200,13 +200,15 @@ def _curve_chunk(ps, context, on_row) -> list[dict]:
     mats, tol, method = context
     A, B, C, D, dt = mats
     rows: list[dict] = []
+    hints: dict = {}             # the certificate's hints from the previous point of this piece
     for p in ps:
         mp = MJLS(A, B, C, D, [p, 1.0 - p], dt)
         kw = _bracket_hint(rows, p, tol)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", HinfWarning)     # the row's status and bracket carry it
-            info = hinf_norm(mp, method=method, tol=tol, **kw)
+            info = hinf_norm(mp, method=method, tol=tol, hints=hints, **kw)
+        hints = info.detail.get("hints", {})
         row = {"p": float(p), "gamma": float(info.gamma), "tests": int(info.iterations), "status": info.status,
                "bracket": list(info.bracket), "method": info.method, "seconds": time.perf_counter() - t0,
                "states": mp.n_states}
