@@ -36,6 +36,11 @@ from . import _mjls_riccati as _ric
 DENSE_STATES = 24
 #: GMRES iterations per Stein solve before it is reported unconverged (IterativeSolveError)
 MAX_GMRES = 120
+#: above this many states a Schur-form preconditioner is kept across gains (a Schur form at
+#: n = 1504 takes ~40 s on the two-core machine, a GMRES iteration ~1.6 s)
+REUSE_STATES = 300
+#: iterations with an old preconditioner above which it is rebuilt at the current gain (≈ its cost)
+REBUILD_ITERATIONS = 25
 
 
 class Moments:
@@ -93,15 +98,22 @@ class Moments:
 
 
 class MomentStein:
-    """X − L_K(X) = R for the closed loop w = Kx of a moment form (module docstring)."""
+    """X − L_K(X) = R for the closed loop w = Kx of a moment form (module docstring).
 
-    def __init__(self, mom: Moments, K):
+    ``ref``: a one-element list shared by the Stein solvers of one game, holding
+    the Schur-form preconditioner of an earlier gain; GMRES is run with it
+    while that costs fewer iterations than a new Schur form (REBUILD_ITERATIONS),
+    then the preconditioner is rebuilt at the current gain.
+    """
+
+    def __init__(self, mom: Moments, K, ref=None):
         n = mom.n
         self.mom, self.n, self.iterations = mom, n, 0
         IK = np.vstack([np.eye(n), K])
         self.Fbar = mom.Mbar[:n] @ IK
         self.T = mom.R @ IK                      # Σr × n
         self.lu = self.pre = None                # factored on the first solve (apply alone needs neither)
+        self.ref = [None] if ref is None else ref
 
     def _factor(self):
         n, mom = self.n, self.mom
@@ -111,8 +123,10 @@ class MomentStein:
                 Fi = mom.Lx[:, a:b] @ self.T[a:b]
                 M -= mom.v[i] * np.kron(Fi.T, Fi.T)
             self.lu = sla.lu_factor(M)
+        elif self.ref[0] is not None and n > REUSE_STATES:
+            self.pre = self.ref[0]                               # (SchurStein, the F̄ it was built for)
         else:
-            self.pre = _lr.SchurStein(self.Fbar)
+            self.pre = self.ref[0] = (_lr.SchurStein(self.Fbar), self.Fbar)
 
     def apply(self, X):
         """L_K(X)."""
@@ -130,9 +144,13 @@ class MomentStein:
             self._factor()
         if self.lu is not None:
             return [_ric.sym(sla.lu_solve(self.lu, R0.reshape(-1)).reshape(n, n))]
-        X, its, ok = _lr._gmres(lambda Z: Z - self.apply(Z), self.pre.solve, R0, min(rtol, 1e-9),
-                                maxiter or MAX_GMRES)
+        op = lambda Z: Z - self.apply(Z)
+        X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, 1e-9), maxiter or MAX_GMRES)
         self.iterations += its
+        if (not ok or its > REBUILD_ITERATIONS) and self.pre[1] is not self.Fbar:
+            self.pre = self.ref[0] = (_lr.SchurStein(self.Fbar), self.Fbar)     # a new reference at this gain
+            X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, 1e-9), maxiter or MAX_GMRES)
+            self.iterations += its
         if not ok:
             raise _lr.IterativeSolveError(f"moment-form Stein solve: GMRES did not converge in {its} iterations")
         return [X]
@@ -152,6 +170,7 @@ class MomentGame(_ric.Game):
         self.iid, self.nu = True, 1
         self.N = max(2 * self.mom.k, 1)          # modes of the exact equivalent (for the flop models)
         self.E = None                            # added state weight (perturbed game)
+        self.ref = [None]                        # the shared Schur preconditioner (MomentStein)
         self.options = _ric.DEFAULT_OPTIONS
         self.lowrank = None
 
@@ -171,7 +190,7 @@ class MomentGame(_ric.Game):
         raise NotImplementedError("a moment form has no mode list; use stein(K)")
 
     def stein(self, K):
-        return MomentStein(self.mom, K[0])
+        return MomentStein(self.mom, K[0], self.ref)
 
 
 def d_bound(mom: Moments) -> float:

@@ -117,3 +117,23 @@ def test_lyapunov_bracket_holds_the_norm_and_is_rechecked():
     bad = dataclasses.replace(cert, lower=dataclasses.replace(cert.lower, gamma=1.01 * ref),
                               upper=dataclasses.replace(cert.upper, gamma=0.99 * ref))
     assert mf.solvers.verify_certificate(mm, bad) == (False, False)
+
+
+def test_stein_solves_reuse_one_schur_preconditioner_across_gains(monkeypatch):
+    from meshflight.solvers import _links_game as lg
+    monkeypatch.setattr(lg, "REUSE_STATES", 10)
+    mm = random_links(12, 5, n=30)
+    game = MomentGame(mm)
+    rng = np.random.default_rng(1)
+    first = game.stein([np.zeros((mm.n_inputs, 30))])
+    first.solve([np.eye(30)])
+    ref = game.ref[0]
+    second = game.stein([0.01 * rng.normal(size=(mm.n_inputs, 30))])    # a nearby gain: the old Schur form
+    Y = second.solve([np.eye(30)], rtol=1e-11)[0]
+    assert game.ref[0] is ref and second.iterations <= lg.REBUILD_ITERATIONS
+    assert np.abs(Y - second.apply(Y) - np.eye(30)).max() < 1e-8 * np.abs(Y).max()
+    monkeypatch.setattr(lg, "REBUILD_ITERATIONS", 0)                    # any iteration: rebuilt at the new gain
+    third = game.stein([0.05 * rng.normal(size=(mm.n_inputs, 30))])
+    Y = third.solve([np.eye(30)], rtol=1e-11)[0]
+    assert game.ref[0] is not ref and game.ref[0][1] is third.Fbar
+    assert np.abs(Y - third.apply(Y) - np.eye(30)).max() < 1e-8 * np.abs(Y).max()
