@@ -103,24 +103,19 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(EXIT_USAGE)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="meshflight", description="Co-simulation and MJLS analysis of vehicle formations.")
-    from meshflight import __version__
-    p.add_argument("--version", action="version", version=f"meshflight {__version__}")
-    p.add_argument("-q", "--quiet", action="store_true",
-                   help="no progress on stderr (also MESHFLIGHT_PROGRESS=0); errors are still printed")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    sub.required = True
+def _topo_arg(sp) -> None:
+    """TOPO, --set and --max-blocks: the arguments of every command that reads a topology."""
+    sp.add_argument("topology", metavar="TOPO",
+                    help="topology file (.toml, .ssp or .ssd) or a shipped name such as thesis/ch2_predecessor "
+                         "(`meshflight topologies` lists them)")
+    sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a topology value, e.g. vehicle.tau=0.2 or controller.num=[3,1]")
+    sp.add_argument("--max-blocks", type=_count, metavar="N",
+                    help="allow diagrams of up to N blocks (default 20000; see docs/topology.md, Limits)")
 
-    def topo_arg(sp):
-        sp.add_argument("topology", metavar="TOPO",
-                        help="topology file (.toml, .ssp or .ssd) or a shipped name such as thesis/ch2_predecessor "
-                             "(`meshflight topologies` lists them)")
-        sp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a topology value, e.g. vehicle.tau=0.2 or controller.num=[3,1]")
-        sp.add_argument("--max-blocks", type=_count, metavar="N",
-                        help="allow diagrams of up to N blocks (default 20000; see docs/topology.md, Limits)")
 
+def _add_setup_commands(sub) -> None:
+    """demo, check, topologies, init."""
     s = sub.add_parser(
         "demo", help="the thesis' Chapter 6 study: nine helicopters, mesh stability, packet losses, H∞ curve",
         description="Formation flight of nine Yamaha R-50 helicopters in a 3×3 mesh (thesis Chapter 6): mesh "
@@ -134,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="11 loss probabilities instead of 21 (a smoke run)")
 
     s = sub.add_parser("check", help="validate a topology and print its graph")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("--json", action="store_true", help="print the graph as JSON")
     s.add_argument("--draw", metavar="GRAPH.svg", help="draw the blocks and connections to an .svg or .png file")
     from meshflight.master_cmd import add_arguments as _master_arguments
@@ -148,8 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--from", dest="source", required=True, metavar="TOPO",
                    help="shipped name (e.g. thesis/ch2_predecessor) or path of the topology to copy")
 
+
+def _add_analysis_commands(sub) -> None:
+    """run, analyze, trim, requirements."""
     s = sub.add_parser("run", help="co-simulate a topology")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("--t-final", type=_positive, help="final time in seconds (default: the topology's)")
     s.add_argument("--seed", type=_seed, default=0, help="seed of the packet-loss generator (default 0)")
     s.add_argument("--max-steps", type=_count, metavar="N",
@@ -164,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scheduler", metavar="ADDRESS", help="with --runs: step the runs on this Dask scheduler")
 
     s = sub.add_parser("analyze", help="string/mesh stability and packet-loss (MJLS) analysis")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT",
                    help="sweep the loss probability of the Bernoulli channels")
     s.add_argument("--channel", help="sweep only this channel")
@@ -180,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the loss sweep and the --monte-carlo ensemble on this Dask scheduler")
 
     s = sub.add_parser("trim", help="operating point of a diagram: hover, straight flight or a coordinated turn")
-    topo_arg(s)
+    _topo_arg(s)
     from meshflight.trim_cmd import add_arguments as _trim_arguments
     _trim_arguments(s)
 
@@ -188,12 +186,15 @@ def build_parser() -> argparse.ArgumentParser:
                        description="For each sample time, the largest packet-loss probability p_max with "
                                    "γ(p, T) ≤ K·γ(0, T), every step of the search a certified budget test "
                                    "(docs/tutorial.md, 'How reliable must my network be?').")
-    topo_arg(s)
+    _topo_arg(s)
     from meshflight.requirements_cmd import add_arguments as _req_arguments
     _req_arguments(s)
 
+
+def _add_output_commands(sub) -> None:
+    """synthesize, export-fmu, export-ssp, reproduce."""
     s = sub.add_parser("synthesize", help="mode-dependent H-infinity synthesis (Theorem 5.4)")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("--loss", type=_loss_spec, metavar="START:STOP:COUNT", help="loss probabilities")
     s.add_argument("--report", metavar="DIR",
                    help="write an HTML/Markdown report: γ(p)/γ(0), every point, the controller as matrices "
@@ -207,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
     s = sub.add_parser("export-fmu", help="export a block as an FMU")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("block", help="name of the block to export")
     s.add_argument("-o", "--output", required=True, metavar="F.fmu", help="the FMU file to write")
     s.add_argument("--fmi-version", type=int, choices=[2, 3], default=3, help="FMI standard version (default 3)")
@@ -216,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "itself at the topology's sample_time); default me")
 
     s = sub.add_parser("export-ssp", help="export a topology and its FMUs as an SSP archive")
-    topo_arg(s)
+    _topo_arg(s)
     s.add_argument("-o", "--output", required=True, metavar="F.ssp", help="the SSP archive to write")
 
     s = sub.add_parser("reproduce", help="compute the thesis targets (table and figures into --out DIR)")
@@ -229,6 +230,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="regenerate docs/reproduction.md and docs/figures of the development checkout")
     s.add_argument("--output", default=None, metavar="FILE.md",
                    help="Markdown file to write instead (figures/ beside it)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="meshflight", description="Co-simulation and MJLS analysis of vehicle formations.")
+    from meshflight import __version__
+    p.add_argument("--version", action="version", version=f"meshflight {__version__}")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress on stderr (also MESHFLIGHT_PROGRESS=0); errors are still printed")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    for add in (_add_setup_commands, _add_analysis_commands, _add_output_commands):
+        add(sub)
     for sp in sub.choices.values():     # --quiet after the command name too (meshflight analyze T --quiet)
         sp.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
                         help="no progress on stderr (also MESHFLIGHT_PROGRESS=0)")
