@@ -33,7 +33,7 @@ __all__ = ["GeneralizedPlant", "MJLSControllerMatrices", "SynthesisResult", "Los
 from ._synthesis_plant import GeneralizedPlant, MJLSControllerMatrices  # noqa: E402,F401  (re-exported)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SynthesisResult:
     """Outcome of :func:`hinf_synthesis`.
 
@@ -153,13 +153,15 @@ def _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, h
                 warm_start, margin_tol, deadline) -> SynthesisResult:
     idx, modes, probs = _active(plant)
     margins = _lmi.stabilizability_margin(modes, probs, solver, deadline=deadline)
-    res = SynthesisResult(np.inf, None, np.inf, False, "infeasible", solver=solver,
-                          stabilizability_margins=margins, solves=2)
+    res = dict(gamma=np.inf, controller=None, closed_loop_gamma=np.inf, verified=False, status="infeasible",
+               solver=solver, stabilizability_margins=margins, solves=2)
+
+    def done(**fields) -> SynthesisResult:      # the result is built once, never patched afterwards
+        return SynthesisResult(**{**res, **fields, "wall_time": time.perf_counter() - t0})
+
     if _infeasible(margins, margin_tol):
-        res.message = ("no mode-dependent controller of the form Eq 5.10 stabilizes the plant: "
-                       f"observer margin {margins[0]:.3g}, state-feedback margin {margins[1]:.3g}")
-        res.wall_time = time.perf_counter() - t0
-        return res
+        return done(message=("no mode-dependent controller of the form Eq 5.10 stabilizes the plant: "
+                             f"observer margin {margins[0]:.3g}, state-feedback margin {margins[1]:.3g}"))
     solvers = [solver] + ([fallback_solver] if fallback_solver and fallback_solver != solver
                           else [])
     if method == "auto" and warm_start is not None and warm_start.method == "bisection":
@@ -169,49 +171,44 @@ def _synthesize(plant, t0, gamma_tol, solver, fallback_solver, method, verify, h
         found = _lmi.optimize_gamma(modes, probs, solver=slv, gamma_tol=gamma_tol, method=method,
                                     start=None if warm_start is None else
                                     (warm_start.scaling, warm_start.gamma_lmi), deadline=deadline)
-        res.solves += found.solves
+        res["solves"] += found.solves
         if found.status == "optimal":
             break
-    res.solver, res.solver_status, res.method = found.solver, found.solver_status, found.method
+    res.update(solver=found.solver, solver_status=found.solver_status, method=found.method)
     if found.status != "optimal":
-        res.status = "infeasible" if found.status == "infeasible" and min(margins) < 0 \
-            else "numerical_trouble"
-        res.message = found.message
-        res.wall_time = time.perf_counter() - t0
-        return res
-    res.gamma_lmi, res.scaling = found.gamma, found.T
+        return done(status="infeasible" if found.status == "infeasible" and min(margins) < 0
+                    else "numerical_trouble", message=found.message)
+    res.update(gamma_lmi=found.gamma, scaling=found.T)
     # Rebuild at a slightly larger γ from a well-centred point; widen the
     # back-off if the independent check disagrees.
     for backoff in (2 * gamma_tol, 4 * gamma_tol, 8 * gamma_tol):
         gam_c = found.gamma * (1 + backoff)
         Ac, Bc, Cc, ok, nsol = _lmi.central_controller(modes, probs, found.T, gam_c, solver,
                                                        found.sigma_max, deadline=deadline)
-        res.solves += nsol
+        res["solves"] += nsol
         if not ok:
             continue
         ctrl = _full_controller(plant, idx, Ac, Bc, Cc)
-        res.gamma, res.controller = gam_c, ctrl
+        res.update(gamma=gam_c, controller=ctrl)
         if not verify:
-            res.status, res.closed_loop_gamma = "success", float("nan")
+            res.update(status="success", closed_loop_gamma=float("nan"))
             break
         cl, note = _closed_loop_norm(plant, ctrl, hinf_method,
                                      (found.gamma * (1 - 2e-3), gam_c * (1 + 2e-3)))
-        res.closed_loop_gamma = cl
-        res.message = note
-        res.verified = bool(np.isfinite(cl) and abs(cl - gam_c) <= 1e-3 * gam_c)
-        if res.verified:
-            res.status = "success"
+        res.update(closed_loop_gamma=cl, message=note,
+                   verified=bool(np.isfinite(cl) and abs(cl - gam_c) <= 1e-3 * gam_c))
+        if res["verified"]:
+            res["status"] = "success"
             break
     else:
-        res.status = "numerical_trouble"
-    if res.controller is None:
-        res.message = "the LMI optimum was found but no well-conditioned controller rebuilt"
-    elif verify and not res.verified:
-        res.status = "numerical_trouble"
-        res.message = (f"closed-loop check failed: hinf_norm = {res.closed_loop_gamma:.6g}, "
-                       f"LMI γ = {res.gamma:.6g}")
-    res.wall_time = time.perf_counter() - t0
-    return res
+        res["status"] = "numerical_trouble"
+    if res["controller"] is None:
+        res["message"] = "the LMI optimum was found but no well-conditioned controller rebuilt"
+    elif verify and not res["verified"]:
+        res.update(status="numerical_trouble",
+                   message=(f"closed-loop check failed: hinf_norm = {res['closed_loop_gamma']:.6g}, "
+                            f"LMI γ = {res['gamma']:.6g}"))
+    return done()
 
 
 def _closed_loop_norm(plant, ctrl, hinf_method, bracket):
