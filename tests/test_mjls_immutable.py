@@ -192,3 +192,13 @@ def test_no_result_is_patched_in_solvers_core_topologies():
         for f in sorted((ROOT / folder).glob("*.py")):
             found += [f"{folder}/{f.name} {hit}" for hit in patches(f.read_text())]
     assert not found, "results patched after construction:\n" + "\n".join(found)
+
+
+def test_a_synthesis_result_is_frozen_too():
+    import dataclasses
+
+    from meshflight.solvers.synthesis import SynthesisResult
+    res = SynthesisResult(2.0, None, 2.0, True, "success")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.status = "infeasible"
+    assert dataclasses.replace(res, status="infeasible").status == "infeasible" and res.status == "success"
