@@ -93,8 +93,13 @@ def _connector_types(b, kind: str, port: str, size: int) -> list[tuple[str, dict
     return out
 
 
-def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = None) -> bytes:
-    """The ``SystemStructure.ssd`` text of a built diagram whose blocks are ``resources/<name>.fmu``."""
+def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = None,
+                     parameters: dict[str, dict[str, float]] | None = None) -> bytes:
+    """The ``SystemStructure.ssd`` text of a built diagram whose blocks are ``resources/<name>.fmu``.
+
+    ``parameters`` gives, per native block, the FMU parameters to bind (their values): the SSD
+    then holds the block's parameters, so an SSP tool can change them where the archive says.
+    """
     d = diagram
     q = lambda ns, tag: f"{{{NS[ns]}}}{tag}"
     root = ET.Element(q("ssd", "SystemStructureDescription"), version="1.0", name=d.name)
@@ -119,10 +124,13 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
                         attrs["unit"] = eu
                         units.add(eu)
                     ET.SubElement(c, q("ssc", ctype), attrs)
-        starts = getattr(b, "start_values", None) if getattr(b, "is_fmu", False) else None
+        is_fmu = getattr(b, "is_fmu", False)
+        starts = getattr(b, "start_values", None) if is_fmu else (parameters or {}).get(name)
         if starts:
-            # an FmuBlock's start values are not in its FMU file: bind them, or the archive would lose them
-            local = sorted(v for v in starts if b.info.by_name[v].causality not in ("parameter", "input"))
+            # an FmuBlock's start values are not in its FMU file: bind them, or the archive would lose them;
+            # a native block's FMU parameters are bound with their values (issue 13: parameters in the SSD)
+            local = sorted(v for v in starts if b.info.by_name[v].causality not in ("parameter", "input")) \
+                if is_fmu else []
             if local:
                 warnings.warn(f"block {name!r}: start values of {', '.join(local)} (not parameters) are written as "
                               "a ParameterBinding; meshflight applies it, but libcosim and fmpy.ssp were measured "
@@ -130,10 +138,10 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
             ssv = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
             pb = ET.SubElement(ET.SubElement(comp, q("ssd", "ParameterBindings")), q("ssd", "ParameterBinding"))
             ps = ET.SubElement(ET.SubElement(pb, q("ssd", "ParameterValues")), f"{{{ssv}}}ParameterSet",
-                               version="1.0", name=f"{name}_start_values")
+                               version="1.0", name=f"{name}_start_values" if is_fmu else f"{name}_parameters")
             params = ET.SubElement(ps, f"{{{ssv}}}Parameters")
             for var, val in starts.items():
-                vt = b.info.by_name[var].type
+                vt = b.info.by_name[var].type if is_fmu else "Real"
                 par = ET.SubElement(params, f"{{{ssv}}}Parameter", name=var)
                 if vt == "Boolean":
                     ET.SubElement(par, f"{{{ssv}}}Boolean", value="true" if val else "false")
@@ -190,7 +198,7 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
     """
     from .export import cached_fmu
     d = diagram.build()
-    fmus, names = {}, {}
+    fmus, names, params = {}, {}, {}
     for name, b in d.blocks.items():
         if getattr(b, "is_fmu", False):
             if "cs" not in b.info.interfaces():
@@ -208,8 +216,9 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
                            block=name)
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
+            params[name] = _native_parameters(fmus[name])
         names[name] = f"{name}.fmu"
-    ssd = system_structure(d, names, notes)
+    ssd = system_structure(d, names, notes, params)
     _schema_validate(ssd, path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".part"
@@ -219,6 +228,17 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
             zf.write(f, f"resources/{names[name]}")
     os.replace(tmp, path)
     return path
+
+
+def _native_parameters(fmu: str) -> dict[str, float]:
+    """The parameters of a meshflight FMU that are block parameters too (``tau``; not a channel's ``seed``,
+    which the native block does not have), with their exported values."""
+    from .block import FmuInfo
+    from .values import start_value
+    info = FmuInfo(fmu)
+    native = info.meta.get("params", {})
+    return {v.name: start_value(v) for v in info.md.modelVariables
+            if v.causality == "parameter" and v.name in native and v.type in ("Real", "Float64")}
 
 
 def _unpack(path: str) -> tuple[str, bytes]:

@@ -18,6 +18,7 @@ Names that match no variable are ignored, as the standard says, with a warning.
 from __future__ import annotations
 
 import os
+import warnings
 import xml.etree.ElementTree as ET
 
 from meshflight.components.errors import FMUError
@@ -178,5 +179,12 @@ def binding_values(owner: ET.Element, base: str, ssp: str, where: str) -> dict[s
                 else:
                     mapped[n] = (val, unit)
             values = mapped
+        clash = sorted(n for n, (v, _) in values.items() if n in out and out[n][0] != v)
+        if clash:
+            # SSP tools disagree here: meshflight applies the later binding, libcosim was measured to keep the
+            # first one (docs/fmi.md), so the archive means different things in different tools
+            warnings.warn(f"{ssp}: {what} sets {', '.join(clash)} again, to another value than an earlier binding "
+                          "of the same element; meshflight applies the later value, but libcosim keeps the first: "
+                          "edit the earlier binding instead so that every tool agrees", stacklevel=3)
         out.update(values)
     return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 import zipfile
 
 import numpy as np
@@ -75,7 +76,20 @@ def _bind(component: str, body: str):
         head = f'<ssd:Component name="{component}"'
         i = ssd.index(head)
         j = ssd.index("</ssd:Component>", i)
+        k = ssd.find("</ssd:ParameterBindings>", i, j)
+        if k >= 0:      # the export binds the block's parameters already: add this binding after them (it wins)
+            return ssd[:k] + body + ssd[k:]
         return ssd[:j] + f"<ssd:ParameterBindings>{body}</ssd:ParameterBindings>" + ssd[j:]
+    return edit
+
+
+def _rebind(component: str, name: str, value: float):
+    """Change the value of an existing (exported) inline binding of ``name`` on ``component``."""
+    def edit(ssd):
+        i = ssd.index(f'<ssd:Component name="{component}"')
+        j = ssd.index(f'<ssv:Parameter name="{name}">', i)
+        k = ssd.index('value="', j) + len('value="')
+        return ssd[:k] + repr(value) + ssd[ssd.index('"', k):]
     return edit
 
 
@@ -106,9 +120,10 @@ def test_inline_parameter_binding_changes_the_result(pair_ssp, work):
     assert abs(plain["a.position"][-1] - x(T_FINAL, TAU)) < 1e-9
     assert abs((plain["a.position"][-1] - r["a.position"][-1]) - 0.3201) < 1e-4
     np.testing.assert_allclose(r["b.position"], plain["b.position"], atol=1e-12)
-    # as a black-box FMU the binding becomes the FMU's start value of tau
+    # as a black-box FMU the binding becomes the FMU's start value of tau (the exported binding of the
+    # block's parameters, tau = 0.1 and leak = 0 of LagVehicle, comes first and is overridden for tau)
     fr = load_ssp(bound, native=False)
-    assert isinstance(fr.blocks["a"], FmuBlock) and fr.blocks["a"].start_values == {"tau": 0.3}
+    assert isinstance(fr.blocks["a"], FmuBlock) and fr.blocks["a"].start_values == {"tau": 0.3, "leak": 0.0}
 
 
 def test_ssv_file_and_mapping_and_overrides(pair_ssp, work):
@@ -140,7 +155,8 @@ def test_bindings_that_cannot_be_applied_are_refused(pair_ssp, work):
     with pytest.raises(FMUError, match=r"component 'a': parameter binding 'tau' is given in 'ms'"):
         load_ssp(edit_ssd(pair_ssp, work / "b2.ssp", _bind("a", bad_unit)))
     outside = '<ssd:ParameterBinding source="../secret.ssv"/>'
-    with pytest.raises(FMUError, match=r"binding 1 of component 'a' refers to '../secret.ssv', outside the archive"):
+    # binding 2: the export's own binding of a's parameters is binding 1
+    with pytest.raises(FMUError, match=r"binding 2 of component 'a' refers to '../secret.ssv', outside the archive"):
         load_ssp(edit_ssd(pair_ssp, work / "b3.ssp", _bind("a", outside)))
     unknown = _inline_set('<ssv:Parameter name="mass"><ssv:Real value="3"/></ssv:Parameter>')
     with pytest.warns(UserWarning, match=r"component 'a' match no variable of its FMU and are ignored.*mass"):
@@ -188,7 +204,9 @@ def test_libcosim_agrees_on_binding_and_swap(pair_ssp, work):
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     log_output_level(CosimLogLevel.ERROR)
-    both = edit_ssd(pair_ssp, work / "both.ssp", lambda s: _bind("a", _inline_set(TAU_03))(_swap(s)))
+    # the export binds a's parameters already (tau = 0.1): the archive is edited there, as a user would;
+    # a second, appended binding is kept by meshflight and ignored by libcosim (test below)
+    both = edit_ssd(pair_ssp, work / "both.ssp", lambda s: _rebind("a", "tau", 0.3)(_swap(s)))
     steps = int(round(T_FINAL / H))
     ex = cosim.CosimExecution.from_ssp_file(both, step_size=10_000_000)     # 0.01 s in nanoseconds
     obs = CosimObserver.create_last_value()
@@ -320,3 +338,16 @@ def test_swapped_archive_exports_again(pair_ssp, work):
     again = export_ssp(d, str(work / "again.ssp"))
     ref = simulate(pair(direction=(-2.0, 1.0)))
     np.testing.assert_allclose(_positions(simulate(load_ssp(again))), _positions(ref), atol=1e-12)
+
+
+def test_a_binding_set_again_to_another_value_warns(pair_ssp, work):
+    # meshflight applies the later of two bindings of tau; libcosim was measured to keep the first
+    # (a's position at 2 s: 1.81 m for tau = 0.1 against 1.49 m for tau = 0.3 with the binding put before)
+    f = edit_ssd(pair_ssp, work / "twice.ssp", _bind("a", _inline_set(TAU_03)))
+    with pytest.warns(UserWarning, match="binding 2 of component 'a' sets tau again, .* but libcosim keeps the first"):
+        d = load_ssp(f)
+    assert d.blocks["a"].params["tau"] == 0.3
+    same = edit_ssd(pair_ssp, work / "same.ssp", _rebind("a", "tau", 0.3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_ssp(same).blocks["a"].params["tau"] == 0.3
