@@ -75,6 +75,17 @@ class Trim(dict):
         IPOPT's return status.
     """
 
+    _FIELDS = ("motion", "velocity", "yaw_rate", "time", "residual", "steady_residual", "residuals", "rates",
+               "signals", "fixed", "free", "solver")
+
+    def __init__(self, points=(), **fields):
+        super().__init__(points)
+        if set(fields) != set(self._FIELDS):
+            raise TypeError(f"Trim needs every field at once: missing {sorted(set(self._FIELDS) - set(fields))}, "
+                            f"unknown {sorted(set(fields) - set(self._FIELDS))}")
+        for name, value in fields.items():      # given at construction, never patched afterwards
+            setattr(self, name, value)
+
     def summary(self) -> dict:
         """A JSON-able account: motion, residuals, and per block the states that are not zero."""
         blocks = {}
@@ -392,7 +403,7 @@ def _result(d, sym, z, r, steady, status, motion, vel, omega, time, fix, free) -
     outs = ca.Function("num", [sym.z], [ca.vertcat(*(ca.vertcat(sym.xc[n], sym.xd[n], sym.u[n])
                                                      for n in d.blocks))])
     flat = np.asarray(outs(z), float).reshape(-1)
-    t = Trim()
+    points = {}
     k = 0
     rates = {}
     for n, b in d.blocks.items():
@@ -400,7 +411,7 @@ def _result(d, sym, z, r, steady, status, motion, vel, omega, time, fix, free) -
         xc, xd, u = flat[k:k + b.n_cont], flat[k + b.n_cont:k + b.n_cont + b.n_disc], \
             flat[k + b.n_cont + b.n_disc:k + b.n_cont + b.n_disc + nu]
         k += b.n_cont + b.n_disc + nu
-        t[n] = (xc, xd, u)
+        points[n] = (xc, xd, u)
         if b.n_cont:
             th = sym.theta(b)
             rates[n] = np.asarray(b.compiled().deriv_fn(float(time), xc, xd, u, th), float).reshape(-1)
@@ -413,9 +424,8 @@ def _result(d, sym, z, r, steady, status, motion, vel, omega, time, fix, free) -
     per_block: dict[str, float] = {}
     for (n, _s), v in zip(sym.eq_names, r):
         per_block[n] = max(per_block.get(n, 0.0), float(v))
-    t.motion, t.velocity, t.yaw_rate, t.time = motion, vel, omega, float(time)
-    t.residual = float(r.max()) if r.size else 0.0
-    t.steady_residual = float(steady.max()) if steady.size else 0.0
-    t.residuals, t.rates, t.signals = per_block, rates, sig
-    t.fixed, t.free, t.solver = sorted(fix or {}), list(free), status
-    return t
+    return Trim(points, motion=motion, velocity=vel, yaw_rate=omega, time=float(time),
+                residual=float(r.max()) if r.size else 0.0,
+                steady_residual=float(steady.max()) if steady.size else 0.0,
+                residuals=per_block, rates=rates, signals=sig, fixed=sorted(fix or {}), free=list(free),
+                solver=status)
