@@ -161,7 +161,10 @@ def test_pickled_model_stays_immutable_and_equal(model):
 #: attributes of a linearization result; assigning one to anything but ``self`` patches a result
 RESULT_FIELDS = {"unreduced", "basis", "projection", "sms_model", "channels", "channel_blocks", "mode_tuples",
                  "mode_labels", "state_names", "full_state_names", "input_names", "output_names",
-                 "jacobian_method", "source"}
+                 "jacobian_method", "source",
+                 # SynthesisResult's and Trim's own fields (both built at once, never filled in afterwards)
+                 "closed_loop_gamma", "gamma_lmi", "stabilizability_margins", "wall_time", "verified",
+                 "steady_residual", "yaw_rate", "residuals"}
 
 
 def patches(source: str) -> list[str]:
