@@ -71,6 +71,10 @@ def add_arguments(s) -> None:
     s.add_argument("--workers", type=int, default=1, metavar="N",
                    help="search the sample times in N local processes (0: one per core; default 1)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="search the sample times on this Dask scheduler")
+    s.add_argument("--links", action="store_true",
+                   help="instead of the frontier: rank the independent links at the topology's own sample time "
+                        "and loss probabilities (γ with each link ideal / always lost, ∂γ/∂p_i), and the largest "
+                        "common p that meets the budget when the k most important links get an ideal radio")
     s.add_argument("--report", metavar="DIR", help="write requirements.json and the feasible-region figures")
     s.add_argument("--json", action="store_true", help="print the frontier as one JSON document")
 
@@ -175,9 +179,10 @@ def requirements_command(diagram, args) -> int:
     if args.workers < 0:
         raise MeshflightError(f"--workers {args.workers}: expected a whole number ≥ 0")
     budget, reference = (1.0, "fallback") if args.budget == "fallback" else (args.budget, "ideal")
+    if args.links:
+        return links_command(diagram, args, budget, reference)
     with executor_from(args.scheduler) as client:
-        ex = client if client is not None else (None if args.workers == 1 else
-                                                 (args.workers or os.cpu_count() or 1))
+        ex = _executor(args, client)
         res = requirements(diagram, budget, args.sample_times, reference=reference, channel=args.channel,
                            p_tol=args.p_tol, grid=args.grid, packet_bits=args.packet_bits,
                            sender=args.sender, executor=ex,
@@ -213,3 +218,67 @@ def _progress():
             if done >= total:
                 self.bar.close()
     return _Bar()
+
+
+def _executor(args, client):
+    return client if client is not None else (None if args.workers == 1 else (args.workers or os.cpu_count() or 1))
+
+
+def _upgrade_text(rows: list[dict]) -> str:
+    out = ["upgrade these links first (the k most important ideal, every other link at a common p):"]
+    for r in rows:
+        lo, hi = r["bracket"]
+        who = ", ".join(r["upgraded"]) or "none"
+        if r["status"] == "all_p":
+            res = "the budget is met at every common p"
+        elif r["p_max"] is None:
+            res = f"not met (status {r['status']})"
+        else:
+            res = f"p_max = {r['p_max']:.4g} (crossing in [{lo:.4g}, {'?' if hi is None else f'{hi:.4g}'}])" + \
+                ("" if r["status"] == "certified" else f" [{r['status']}]")
+        out.append(f"  k = {r['k']} ({who}): {res}")
+    return "\n".join(out)
+
+
+def links_command(diagram, args, budget: float, reference: str) -> int:
+    """``--links``: the link ranking and the upgrade frontier of a topology with independent links."""
+    from meshflight.link_figure import link_importance_figure
+    from meshflight.monte_carlo import executor_from
+    from meshflight.report import StagedDir
+    from meshflight.solvers.link_importance import link_ranking, ranking_text, upgrade_frontier
+    from meshflight.solvers.linearize import linearize
+    from meshflight.solvers.mjls_links import IndependentLinksMJLS
+    if reference != "ideal":
+        raise MeshflightError("--links ranks the links against the ideal network: give a number --budget K")
+    m = linearize(diagram)
+    if not isinstance(m, IndependentLinksMJLS):
+        raise MeshflightError(f"--links needs independent links ([channel] links = \"independent\"); "
+                              f"{diagram.name} linearizes to {m.n_modes} joint modes", file=diagram.source)
+    with executor_from(args.scheduler) as client:
+        ex = _executor(args, client)
+        rows = link_ranking(m, budget=budget, executor=ex)
+        up = upgrade_frontier(m, rows, budget, p_tol=max(args.p_tol, 1e-3), executor=ex)
+    doc = {"topology": diagram.name, "budget": budget, "T": m.dt, "ranking": rows.to_dict(), "upgrade": up}
+    if args.report:
+        with StagedDir(args.report) as tmp:
+            link_importance_figure(diagram, rows, os.path.join(tmp, "links.png"))
+            with open(os.path.join(tmp, "requirements.json"), "w") as f:
+                json.dump(doc, f, indent=1, default=_jsonable)
+    if args.json:
+        print(json.dumps(doc, default=_jsonable))
+    else:
+        print(f"{diagram.name}: which links matter (T = {m.dt:g} s, budget {budget:g} × γ(every link ideal))")
+        print(ranking_text(rows))
+        print(_upgrade_text(up))
+        if args.report:
+            print(f"report: {args.report}")
+    return 0
+
+
+def _jsonable(v):
+    import numpy as np
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    raise TypeError(f"not JSON: {type(v).__name__}")

@@ -220,3 +220,30 @@ def test_uav_fallback_crossover_matches_fig_6_9():
     (row,) = frontier([(0.1, mf.linearize(d))], 1.0, reference="fallback", p_tol=2e-3, gamma_at_p_max=False)
     assert 0.4625 - 2e-3 <= row["p_max"] <= 0.4813
     assert row["gamma_ref"] == pytest.approx(109.7, rel=1e-3)
+
+
+def test_cli_links_needs_independent_links_and_a_number(capsys):
+    from meshflight.cli import main
+    assert main(["requirements", LOSSY, "--budget", "2", "--links", "-q"]) == 2
+    assert "needs independent links" in capsys.readouterr().err
+    assert main(["requirements", "topologies/examples/platoon_independent_links.toml", "--budget", "fallback",
+                 "--links", "-q"]) == 2
+    assert "give a number --budget" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_links_ranking_and_upgrade(tmp_path, capsys):
+    from meshflight.cli import main
+    out = tmp_path / "links"
+    assert main(["requirements", "topologies/examples/platoon_independent_links.toml", "--budget", "2", "--links",
+                 "--json", "--report", str(out), "-q"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    links = doc["ranking"]["links"]
+    assert len(links) == 5 and len(doc["upgrade"]) == 6
+    # with every link upgraded nothing is lost: the budget (K = 2 ≥ 1) holds at every common p
+    assert doc["upgrade"][-1]["status"] == "all_p"
+    # k = 0 is the plain frontier of the moment form at the topology's T
+    d = mf.load("topologies/examples/platoon_independent_links.toml")
+    (row,) = frontier([(d.sample_time, mf.linearize(d))], 2.0, p_tol=1e-3, gamma_at_p_max=False)
+    assert abs(doc["upgrade"][0]["p_max"] - row["p_max"]) <= 1e-3 + 1e-9
+    assert (out / "links.png").exists() and (out / "requirements.json").exists()
