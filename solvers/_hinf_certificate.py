@@ -256,9 +256,13 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
     rounding: ε runs through EPS_LADDER (the order in which measured cases
     succeeded: 1e-8 and 1e-6 on the lossy platoon, 1e-5 on the 9-UAV mesh),
     ``eps_first`` first (the ε that passed at a neighbouring sweep point;
-    0 means the unperturbed solution).  The certificate is whatever
-    :func:`check_upper` accepts, so the hints change the cost, never the
-    verdict's validity.
+    0 means the unperturbed solution).  A larger E raises the perturbed
+    norm and the margin alike, so an ε without a stabilizing solution rules
+    out the larger ones and an ε whose solution fails the check the smaller
+    ones: only rungs between the two are tried (on the 9-UAV mesh 2 solves
+    instead of 8 where an offset has no certificate).  The certificate is
+    whatever :func:`check_upper` accepts, so the hints and the pruning change
+    the cost, never the verdict's validity.
 
     Parameters
     ----------
@@ -294,15 +298,20 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
             return last
         G_hint = r0["G"]
     s = _weight_scale(game, G_hint)
+    below, above = 0.0, math.inf        # ε whose solution failed the check; ε without a solution
     for eps in order:
+        if not below < eps < above:
+            continue
         r = _stabilizing(game.perturbed(eps * s * np.eye(game.n)), gamma, K_hint)
         if not r["feasible"]:
+            above = eps if r["feasible"] is False else above
             continue
         c = check_upper(m, r["G"], gamma, eps)
         if c.passed:
             return c
+        below = eps
         last = c if last is None or c.min_eig - c.threshold > last.min_eig - last.threshold else last
-    if not plain_first:                  # the unperturbed solution, last
+    if not plain_first and below == 0.0:  # the unperturbed solution, last (smaller than any failed ε)
         r0 = _stabilizing(game, gamma, K_hint)
         if not r0["feasible"]:
             return last
@@ -339,12 +348,14 @@ def _stabilizing(game, gamma, K_hint=None):
     gain just below γ needs 3–5 steps instead of ~10 on the 9-UAV mesh.  A
     warm start from the unperturbed *solution* (not a policy's value of the
     perturbed game) is not: its first increment is indefinite there.
+    When V = γ²I − Hww fails at a policy's value, γ is below the norm (a
+    proof, not a numerical accident), and the cold start is not tried.
     """
     if K_hint is not None:
         try:
             V = _game_policy_value(game, K_hint, gamma)
             r = _ric.newton_test(game, gamma, G0=V, K0=K_hint, rtol=1e-14)
-            if r["feasible"]:
+            if r["feasible"] or r["reason"].startswith("V not positive definite"):
                 return r
         except (np.linalg.LinAlgError, ValueError):
             pass
