@@ -318,6 +318,10 @@ class FmuBlock(Block):
         if want == "cs" and info.meta:
             self.discrete_vars = [v for v in info.md.modelVariables if v.name.startswith("xd.")
                                   and v.causality == "local" and v.variability == "discrete" and v.initial == "exact"]
+        # a meshflight FMI 3 ME export of a sampled block samples itself (time events every h): it simulates
+        # right, but a continuous linearization would freeze its discrete states into a static gain
+        self.self_sampled = want == "me" and bool(info.meta) and any(
+            v.name.startswith("xd.") and v.variability == "discrete" for v in info.md.modelVariables)
         if self.discrete_vars:
             self.declare_discrete_state("xd", len(self.discrete_vars), np.array(
                 [float(self.start_values[v.name]) if v.name in self.start_values else start_value(v)
@@ -431,6 +435,11 @@ class FmuBlock(Block):
                            "cannot be linearized as a black box (load the SSP archive with ssp.native=true, "
                            "which rebuilds the channel natively, to analyze it)", file=self.info.path,
                            block=self.name)
+        if self.self_sampled:
+            raise FMUError(f"block {self.name!r}: the model-exchange FMU samples its discrete states itself (time "
+                           "events every step); linearized as a continuous block its discrete states would be "
+                           "frozen into a static gain: use its co-simulation export (or the native block) to "
+                           "linearize", file=self.info.path, block=self.name)
         if self.n_disc:
             return linearize_discrete_fmu(self, np.asarray(xc, float).reshape(-1), np.asarray(xd, float).reshape(-1),
                                           np.asarray(u, float).reshape(-1) if not isinstance(u, dict)

@@ -129,9 +129,11 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     if interface == "me" and model.n_modes > 1:
         raise FMUError(f"block {block.name!r} ({block.type_name}) is a channel: its mode process steps once per "
                        "communication step, so it exports as co-simulation only (--interface cs)", block=block.name)
-    if interface == "me" and model.nxd:
+    if interface == "me" and model.nxd and fmi_version == 2:
+        # FMI 3 model exchange keeps the sampling with time events (fmi3.c); FMI 2's event loop is not written
         raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
-                       "co-simulation (--interface cs)", block=block.name)
+                       "co-simulation (--interface cs) or as FMI 3 model exchange (--fmi-version 3)",
+                       block=block.name)
     me, cs = interface == "me", interface == "cs"
     model_id = model_identifier or _model_id(block.name)
     key = export_key(block, sample_time, fmi_version, interface)

@@ -74,12 +74,15 @@ class FmuInstance(MeIntegration):
         self.nx = len(info.states)
         self.events: list[tuple[float, str]] = []   # (time, "state" | "time" | "step") of every event handled
         self._next_time_event: float | None = None
+        self._initial_inputs_event = False
+        self._self_sampled = bool(getattr(block, "self_sampled", False))
         if self.interface == "me":
             self.nz = int(md.numberOfEventIndicators or 0)
             self._z = np.zeros(self.nz)
             self._pz = self._z.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
             self._event_iteration()
             self._call("EnterContinuousTimeMode", self.fmu.enterContinuousTimeMode)
+            self._initial_inputs_event = bool(self.n_u) and getattr(block, "self_sampled", False)
             self._x = np.zeros(self.nx)
             self._dx = np.zeros(self.nx)
             self._px = self._x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
@@ -180,7 +183,21 @@ class FmuInstance(MeIntegration):
         of a discrete input is an event (the input is set in event mode)."""
         if not self.n_u:
             return
-        u = np.asarray(u, float)
+        # a self-sampled FMU's sample at t_k must see the inputs of t_k: its time event there was handled
+        # with the inputs held from t_{k-1} (or, at t0, with the start values), so after setting the new
+        # inputs iterate once more at t_k (the FMU takes the sample again from the latest values)
+        last = self.events[-1] if self.events else (None, None)
+        resample = self._initial_inputs_event or (
+            self._self_sampled and last[1] == "time" and abs(last[0] - self.t) <= 1e-9 * max(1.0, abs(self.t)))
+        self._initial_inputs_event = False
+        self._set_inputs(np.asarray(u, float))
+        if resample:
+            self._call("EnterEventMode", self.fmu.enterEventMode)
+            self._event_iteration()
+            self._call("EnterContinuousTimeMode", self.fmu.enterContinuousTimeMode)
+            self.events.append((float(self.t), "input"))
+
+    def _set_inputs(self, u: np.ndarray) -> None:
         if not self._u_disc.any():
             self._run(self._typed(lambda: self._in_cont.set(u)))
             return

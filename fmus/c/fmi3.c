@@ -3,6 +3,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <stdarg.h>
+#include <math.h>
 #include "fmi3Functions.h"
 #include "mf_core.h"
 
@@ -13,6 +14,8 @@ typedef struct {
     int logging;
     int cs;
     int init_mode;
+    long sample_k;     /* model exchange with discrete states: samples taken so far (next at t0 + k h) */
+    double t0;
 } mf3;
 
 static void mf3_log(mf3 *s, fmi3Status st, const char *fmt, ...) {
@@ -73,6 +76,8 @@ FMI3_Export fmi3Status fmi3EnterInitializationMode(fmi3Instance i, fmi3Boolean t
     (void)tolDef; (void)tol; (void)stopDef; (void)stop;
     ((mf3 *)i)->core.v[0] = start;
     ((mf3 *)i)->init_mode = 1;
+    ((mf3 *)i)->t0 = start;
+    ((mf3 *)i)->sample_k = 0;
     return fmi3OK;
 }
 
@@ -124,9 +129,29 @@ FMI3_Export fmi3Status fmi3SetFloat64(fmi3Instance i, const fmi3ValueReference v
 
 FMI3_Export fmi3Status fmi3UpdateDiscreteStates(fmi3Instance i, fmi3Boolean *need, fmi3Boolean *term,
         fmi3Boolean *nominalsChanged, fmi3Boolean *valuesChanged, fmi3Boolean *nextDef, fmi3Float64 *next) {
-    (void)i;
+    mf3 *s = (mf3 *)i;
     *need = fmi3False; *term = fmi3False; *nominalsChanged = fmi3False; *valuesChanged = fmi3False;
     *nextDef = fmi3False; *next = 0.0;
+    if (MF_NXD > 0 && !s->cs) {
+        /* a sampled block keeps its sampling: a time event at every t0 + k h.  At t_k the discrete state
+         * takes the value computed at t_{k-1}, and the next one is computed from the values at t_k
+         * (x_d(k+1) = f(x_d(k), u(t_k))), exactly the co-simulation step's order */
+        double t = s->core.v[0], tk = s->t0 + (double)s->sample_k * MF_H;
+        double tl = s->t0 + (double)(s->sample_k - 1) * MF_H;
+        if (s->sample_k > 0 && fabs(t - tl) <= 1e-9 * (fabs(tl) > 1.0 ? fabs(tl) : 1.0)) {
+            /* event mode again at the sample time (inputs set anew there): the sample takes the latest values */
+            if (mf_core_sample(&s->core)) return fmi3Error;
+        } else if (t >= tk - 1e-9 * (fabs(tk) > 1.0 ? fabs(tk) : 1.0)) {
+            if (s->sample_k > 0) {
+                memcpy(&s->core.v[MF_VR_XD], s->core.xd_next, sizeof(double) * MF_NXD);
+                *valuesChanged = fmi3True;
+            }
+            if (mf_core_sample(&s->core)) return fmi3Error;
+            s->sample_k++;
+        }
+        *nextDef = fmi3True;
+        *next = s->t0 + (double)s->sample_k * MF_H;
+    }
     return fmi3OK;
 }
 
@@ -199,16 +224,20 @@ FMI3_Export fmi3Status fmi3DoStep(fmi3Instance i, fmi3Float64 t, fmi3Float64 h, 
 }
 
 /* FMU state, as in fmi2.c: the variable array, the generator of a channel and the flags */
-typedef struct { double v[MF_NV]; unsigned long long rng; int exact_steps, initialized; } mf3_state;
+typedef struct { double v[MF_NV]; double xd_next[MF_NXD_ALLOC]; unsigned long long rng; int exact_steps, initialized;
+                 long sample_k; double t0; } mf3_state;
 
 FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance i, fmi3FMUState *st) {
     mf3 *s = (mf3 *)i;
     mf3_state *p = *st ? (mf3_state *)*st : (mf3_state *)malloc(sizeof(mf3_state));
     if (!p) return fmi3Error;
     memcpy(p->v, s->core.v, sizeof(p->v));
+    memcpy(p->xd_next, s->core.xd_next, sizeof(p->xd_next));
     p->rng = s->core.rng;
     p->exact_steps = s->core.exact_steps;
     p->initialized = s->core.initialized;
+    p->sample_k = s->sample_k;
+    p->t0 = s->t0;
     *st = p;
     return fmi3OK;
 }
@@ -217,9 +246,12 @@ FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance i, fmi3FMUState st) {
     const mf3_state *p = (const mf3_state *)st;
     if (!p) return fmi3Error;
     memcpy(s->core.v, p->v, sizeof(p->v));
+    memcpy(s->core.xd_next, p->xd_next, sizeof(p->xd_next));
     s->core.rng = p->rng;
     s->core.exact_steps = p->exact_steps;
     s->core.initialized = p->initialized;
+    s->sample_k = p->sample_k;
+    s->t0 = p->t0;
     return fmi3OK;
 }
 FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance i, fmi3FMUState *st) {

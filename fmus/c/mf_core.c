@@ -94,6 +94,15 @@ int mf_core_outputs(mf_core *m) {
     return mf_out(m->arg, m->res, m->iw, m->w, 0);
 }
 
+/* the discrete update xd+ = update(t, xc, xd, u) from the current values, into xd_next (model exchange:
+ * computed at the sample event t_k, applied at t_{k+1}, as the co-simulation step does) */
+int mf_core_sample(mf_core *m) {
+    if (MF_NXD == 0) return 0;
+    mf_args(m, &m->v[MF_VR_X]);
+    m->res[0] = m->xd_next;
+    return mf_update(m->arg, m->res, m->iw, m->w, 0);
+}
+
 int mf_core_derivatives(mf_core *m) {
     mf_args(m, &m->v[MF_VR_X]);
     m->res[0] = &m->v[MF_VR_DX];

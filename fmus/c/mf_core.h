@@ -32,6 +32,7 @@ void mf_core_exit_init(mf_core *m);
 int  mf_core_outputs(mf_core *m);
 int  mf_core_derivatives(mf_core *m);
 int  mf_core_step(mf_core *m, double t, double H);
+int  mf_core_sample(mf_core *m);
 /* sensitivity = d unknowns / d knowns · seed; returns 0, or -1 for an unsupported pair */
 int  mf_core_directional(mf_core *m, const unsigned int *unknowns, size_t n_unknowns,
                          const unsigned int *knowns, size_t n_knowns, const double *seed, double *sensitivity);
