@@ -70,7 +70,7 @@ def second_moment_radius(m: MJLS, use_structure: bool = True) -> float:
     return _st.second_moment_radius(m, use_structure)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SMSCertificate:
     """LMI certificate of second-moment stability (Theorems 5.1/5.2).
 

@@ -247,7 +247,7 @@ def _full_controller(plant, idx, Ac, Bc, Cc) -> MJLSControllerMatrices:
     return MJLSControllerMatrices(A_, B_, C_, plant.dt)
 
 
-@dataclass
+@dataclass(frozen=True)
 class LossSweep:
     """Normalized H∞ curve γ(p)/γ(0) of §5.7 (Fig 5.3, Fig 5.5).
 
