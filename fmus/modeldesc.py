@@ -29,6 +29,16 @@ _FMI3_VAR = {
 
 
 
+def _variability(model: BlockModel, v, spec: dict) -> str:
+    """A variable's variability: outputs of discrete states alone are discrete; the dynamics' parameters are
+    tunable (the C core re-checks its exact step every step), a channel's seed is fixed (read at init)."""
+    if _discrete_output(model, v):
+        return "discrete"
+    if v.kind == "parameter" and not (model.n_modes > 1 and v.vr == model.vr_seed):
+        return "tunable"
+    return spec["variability"]
+
+
 def _discrete_output(model: BlockModel, v) -> bool:
     """An output that only discrete states drive (see ``BlockModel.discrete_outputs``)."""
     return v.kind == "output" and (v.vr - model.vr_y) in getattr(model, "discrete_outputs", ())
@@ -78,8 +88,7 @@ def fmi3_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
     for v in model.variables:
         attrs = dict(name=v.name, valueReference=str(v.vr))
         attrs.update(_FMI3_VAR[v.kind])
-        if _discrete_output(model, v):
-            attrs["variability"] = "discrete"
+        attrs["variability"] = _variability(model, v, _FMI3_VAR[v.kind])
         if v.description:
             attrs["description"] = v.description
         if v.unit:
@@ -133,8 +142,7 @@ def fmi2_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
         attrs = dict(name=v.name, valueReference=str(v.vr))
         spec = _FMI2_VAR[v.kind]
         attrs.update({k: spec[k] for k in ("causality", "variability")})
-        if _discrete_output(model, v):
-            attrs["variability"] = "discrete"
+        attrs["variability"] = _variability(model, v, spec)
         if "initial" in spec and v.kind not in ("input",):
             attrs["initial"] = spec["initial"]
         if v.description:

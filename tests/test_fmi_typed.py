@@ -337,3 +337,53 @@ def test_discrete_state_space_outputs_are_declared_discrete(tmp_path, monkeypatc
                 x = A @ x + B[:, 0]
             np.testing.assert_allclose(r["k.y"], want, atol=1e-12)
     assert variability == {True: {"y": "discrete"}, False: {"y": "continuous"}}
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_exported_parameters_are_tunable_between_steps(tmp_path, monkeypatch, version):
+    # issue 13 item 6: the dynamics' parameters are variability="tunable" (a channel's seed stays fixed).
+    # A LagVehicle CS FMU (x' = v, v' = a, a' = (u - a)/tau) stepped at h = 0.01 with u = 1: 20 steps at the
+    # export tau = 0.1 (exact ZOH), 20 at tau = 0.3 set between steps (RK4 sub-steps), 20 back at 0.1 (exact
+    # again).  Reference: the exact ZOH step expm([[A, B], [0, 0]] h) of each tau, computed here with scipy.
+    import fmpy
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+    from scipy.linalg import expm
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    car = block_type("LagVehicle")("car", tau=0.1)
+    path = export_fmu(car, str(tmp_path / "car.fmu"), fmi_version=version, interface="cs", sample_time=0.01)
+    assert validate_fmu(path) == []
+    md = read_model_description(path)
+    var = {v.name: v for v in md.modelVariables}
+    assert var["tau"].variability == "tunable"
+    ch = export_fmu(block_type("BernoulliChannel")("ch", p=0.2), str(tmp_path / "ch.fmu"), fmi_version=version,
+                    interface="cs", sample_time=0.01)
+    assert {v.name: v.variability for v in read_model_description(ch).modelVariables}["seed"] == "fixed"
+    fmu = fmpy.instantiate_fmu(fmpy.extract(path), md, fmi_type="CoSimulation")
+    setr = fmu.setReal if version == 2 else fmu.setFloat64
+    getr = fmu.getReal if version == 2 else fmu.getFloat64
+    if version == 2:
+        fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode() if version == 2 else fmu.enterInitializationMode(startTime=0.0)
+    fmu.exitInitializationMode()
+    states = [var[n].valueReference for n in ("x.position", "x.velocity", "x.acceleration")]
+    setr([var["accel"].valueReference], [1.0])
+    x, t, h = np.zeros(len(states)), 0.0, 0.01
+    for tau in (0.1, 0.3, 0.1):
+        setr([var["tau"].valueReference], [tau])
+        n = len(states)
+        A = np.zeros((n, n))
+        A[0, 1] = A[1, 2] = 1.0
+        A[2, 2] = -1.0 / tau
+        M = expm(np.block([[A, np.eye(n)[:, [2]] / tau], [np.zeros((1, n + 1))]]) * h)
+        for _ in range(20):
+            fmu.doStep(t, h)
+            t += h
+            x = M[:n, :n] @ x + M[:n, n]
+        got = np.array(getr(states))
+        # exact at the export tau; RK4 (10 sub-steps of 1 ms) at tau = 0.3: its error is below 1e-12 here
+        np.testing.assert_allclose(got, x, atol=1e-11, err_msg=f"tau = {tau}")
+        x = got
+    fmu.terminate()
+    fmu.freeInstance()

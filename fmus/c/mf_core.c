@@ -181,6 +181,12 @@ int mf_core_step(mf_core *m, double t, double H) {
         if (n < 1) n = 1;
     }
     double dt = H / (double)n;
+    /* parameters are tunable: Φ, Γ hold only while they equal their export values (checked every step) */
+    if (MF_LTI) {
+        m->exact_steps = 1;
+        for (int i = 0; i < MF_NP; i++)
+            if (m->v[MF_VR_P + i] != MF_START[MF_VR_P + i]) m->exact_steps = 0;
+    }
     int exact = on_grid && m->exact_steps;
     for (long k = 0; k < n; k++)
         if (mf_substep(m, t + k * dt, dt, exact)) return -1;
@@ -192,6 +198,7 @@ int mf_core_valid_vr(unsigned int vr) { return vr < MF_NV; }
 
 int mf_core_settable(unsigned int vr, int initializing) {
     if (vr >= MF_VR_U && vr < MF_VR_U + MF_NU) return 1;                 /* inputs */
+    if (vr >= MF_VR_P && vr < MF_VR_P + MF_NP) return 1;                 /* parameters: tunable */
     if (!initializing) return 0;
     if (MF_NMODES > 1 && vr == MF_VR_THETA) return 0;                     /* drawn, not set */
     if (vr >= MF_VR_P && vr < MF_VR_P + MF_NP) return 1;                 /* parameters */
