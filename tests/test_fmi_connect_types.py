@@ -353,3 +353,48 @@ def test_connect_error_is_a_connection_error_in_python(fmus):
     with pytest.raises(ConnectionError_) as e:
         d.connect("c.y", "t.b", line=7)
     assert (e.value.block, e.value.port, e.value.line) == ("t", "b", 7)
+
+
+# -- vector ports whose elements have different types, routed element by element in an archive --------------
+def _vector_typed3(s: str) -> str:
+    # typed3 with its Int8 and Int64 inputs as one vector port v = (i8, i64) and the outputs w = (o8, o64)
+    for old, new in (('name="i8"', 'name="v[1]"'), ('name="i64"', 'name="v[2]"'),
+                     ('name="o8"', 'name="w[1]"'), ('name="o64"', 'name="w[2]"')):
+        s = s.replace(old, new)
+    return s
+
+
+def test_swapped_elements_of_typed_vectors_are_routed_with_their_types(tmp_path, fmus):
+    # typed3.c: o8 = -i8, o64 = 3 i64.  src starts i8 = i64 = 7 (a vector input left open starts alike), so
+    # src.w = (-7, 21).  Straight, t.v = (-7, 21) and t.w = (7, 63); swapped in the SSD (w[1] -> v[2],
+    # w[2] -> v[1]) t.v = (21, -7) and t.w = (-21, -21).  Int8 -> Int64 widens; Int64 -> Int8 is the same
+    # class (checked in range when set: 21 fits)
+    import os
+    os.environ["MESHFLIGHT_CACHE"] = str(tmp_path / "cache")
+    path = build_fmu("typed3", tmp_path, resources=TYPED, fmu_name="vec3", xml_edit=_vector_typed3)
+    d = Diagram(sample_time=0.01, t_final=0.03, name="vec")
+    src = d.add(FmuBlock("src", path=path, **{"v[1]": 7, "v[2]": 7}))
+    t = d.add(FmuBlock("t", path=path))
+    assert src.outputs["w"].signal_type == ("Int8", "Int64") and t.inputs["v"].size == 2
+    d.connect("src.w", "t.v")
+    ssp = export_ssp(d.build(), str(tmp_path / "vec.ssp"))
+    np.testing.assert_array_equal(simulate(load_ssp(ssp), 0.02)["t.w"][-1], [7, 63])
+
+    def swap(text):
+        a = 'startElement="src" startConnector="w[1]" endElement="t" endConnector="v[1]"'
+        b = 'startElement="src" startConnector="w[2]" endElement="t" endConnector="v[2]"'
+        return text.replace(a, "@A").replace(b, a.replace('"v[1]"', '"v[2]"')).replace(
+            "@A", b.replace('"v[2]"', '"v[1]"'))
+    path2, _ = _edit(ssp, tmp_path / "swapped.ssp", swap)
+    dd = load_ssp(path2)
+    assert dd.blocks["t_v_ssp_select"].outputs["y"].signal_type == ("Int64", "Int8")   # types carried
+    np.testing.assert_array_equal(simulate(dd, 0.02)["t.w"][-1], [-21, -21])
+
+    # one element of the Int8/Int64 vector into t's Boolean input: refused at that connection's line
+    extra = '<ssd:Connection startElement="src" startConnector="w[1]" endElement="t" endConnector="b" />'
+    path3, text = _edit(ssp, tmp_path / "bad.ssp", lambda s: s.replace("</ssd:Connections>",
+                                                                       extra + "\n</ssd:Connections>"))
+    with pytest.raises(FMUError, match=r"an Int8 value cannot feed a Boolean input") as e:
+        load_ssp(path3)
+    line = _line_of(text, 'endConnector="b"')
+    assert f"SystemStructure.ssd line {line}:" in str(e.value)
