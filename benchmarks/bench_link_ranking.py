@@ -44,14 +44,20 @@ def _timed(fn, *a, **k):
     return out, time.perf_counter() - t0
 
 
-def _fd_one_link(m, gamma, i, h=1e-3):
-    """Central difference of the Riccati fold in p_i: two bisections of Newton tests to 1e-10."""
+def _fd_one_link(m, gamma, slope, i, h=1e-2):
+    """Central difference of the Riccati fold in p_i: two bisections of Newton tests to 1e-9.
+
+    h = 0.01, not 1e-3: on this mesh the fold found by Newton verdicts is reproducible only to
+    ~4e-5 relative (γ ≈ 109: ±0.004), which a step of 1e-3 turns into ±2 % (measured:
+    34.4 at h = 1e-3, 39.8 at 3e-4, 34.9966 at 0.02, 34.9994 at 0.01).
+    """
     vals = []
     for s in (1, -1):
         ps = m.loss_probabilities.copy()
         ps[i] += s * h
         mp = m.with_loss_probability(ps)
-        g, _, _, _ = env._fold(env._game(mp), gamma * (1 - 2e-3), gamma * (1 + 2e-3), 1e-10)
+        g1 = gamma + s * h * slope
+        g, _, _, _ = env._fold(env._game(mp), g1 * (1 - 3e-3), g1 * (1 + 3e-3), 1e-9)
         vals.append(g)
     return (vals[0] - vals[1]) / (2 * h)
 
@@ -84,7 +90,7 @@ def main(argv=None):
     g = pooled.operating["fold"]["gamma"] if pooled.operating.get("fold") else pooled.operating["gamma"]
     (d_env, t_env) = _timed(li.dgamma_dp, m, tol=TOL)
     i = int(np.argmax(d_env["dgamma_dp"]))
-    fd, t_fd = _timed(_fd_one_link, m, g, i)
+    fd, t_fd = _timed(_fd_one_link, m, g, float(d_env["dgamma_dp"][i]), i)
     rel = abs(d_env["dgamma_dp"][i] / fd - 1)
     print(f"envelope derivative (all 8 links, norm + fold + eigenvector): {t_env:.1f} s; finite differences of "
           f"the fold for one link: {t_fd:.1f} s (x8 = {8 * t_fd:.1f} s for all); link {m.channels[i]}: "

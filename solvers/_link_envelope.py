@@ -23,6 +23,8 @@ of the worst stationary disturbance.  Two independent routes to (G, Z):
   the closed loop's second-moment operator X ↦ E[(A + BK) X (A + BK)ᵀ],
   whose spectral radius tends to 1 at the norm: Z = [I; K] X [I; K]ᵀ.
   Scales like the Riccati search (ARPACK, matrix-free, above 30 states).
+  :func:`riccati_derivative` evaluates it at two γ just above the fold and
+  extrapolates in √(γ − γ*) (the dual moves like that near the fold).
 * :func:`lmi_dual` — the LMI above solved with cvxpy + Clarabel and its dual
   variable (``constraint.dual_value``): small systems only, the cross-check.
 
@@ -186,6 +188,65 @@ def riccati_dual(m, gamma, lower=0.0, gap=FOLD_GAP) -> dict:
     ev = np.linalg.eigvalsh(X)
     return dict(gamma=g, gap=reached, G=G, K=K, X=X, Z=J @ X @ J.T, rho=rho,
                 psd_error=float(max(0.0, -ev[0]) / max(ev[-1], 1e-300)))
+
+
+#: relative offsets above the bisection's fold at which the derivative is evaluated and extrapolated
+OFFSETS = (1e-6, 2.5e-5)
+
+
+def _point_above(m, game, g, start):
+    """Newton test at g (warm from a point above, else cold) → (result, X, ρ, D) or None when not feasible."""
+    G0, K0 = start if start is not None else (None, None)
+    t = _ric.newton_test(game, g, G0=G0, K0=K0, want_slope=True)
+    if not t["feasible"] or t.get("slope") is None or not t["slope"] < 0:
+        return None
+    K = t["K"][0]
+    X, rho = dominant_moment(m, K)
+    J = np.vstack([np.eye(m.n_states), K])
+    return t, X, rho, envelope_derivative(m, t["G"][0], J @ X @ J.T, g)
+
+
+def riccati_derivative(m, gamma, lower=0.0) -> dict:
+    """dγ/dp_i from the Riccati dual, extrapolated to the fold.
+
+    Near the fold G, K and hence Z move like √(γ − γ*) (the fold model of
+    :mod:`._hinf_search`), so a dual taken a little above the norm errs by
+    c·√(γ − γ*) — measured 1 % on the 3×3 helicopter mesh at 2e-5 above it,
+    where the Newton verdicts of the bisection stop being reliable (its last
+    iterates are not converged fixed points).  So the derivative is
+    evaluated at two γ above the bisection's fold (:data:`OFFSETS`, each a
+    Newton test started above it), γ* is located where 1/(d tr G/dγ)² —
+    linear in γ near the fold — vanishes, and D = D* + c√(γ − γ*) is solved
+    for D*.
+
+    Returns
+    -------
+    dict
+        ``dgamma_dp`` (D*), ``near`` (D at the lower point), ``gamma`` (γ*
+        extrapolated), ``fold`` (the bisection's feasible end), ``gap``, ``rho``
+        and ``psd_error`` at the lower point, ``offsets`` used.
+    """
+    with _ric.blas_threads(_ric.threads_for(m.n_states)):
+        game = _game(m)
+        g1, _, _, reached = _fold(game, float(lower), float(gamma), FOLD_GAP)
+        for scale in (1.0, 4.0, 16.0):            # the fold's verdicts may be noisy: move up if need be
+            da, db = (scale * d for d in OFFSETS)
+            top = _point_above(m, game, g1 * (1 + db), None)
+            low = None if top is None else _point_above(m, game, g1 * (1 + da), (top[0]["G"], top[0]["K"]))
+            if low is not None:
+                break
+        else:
+            raise AnalysisError(f"envelope derivative: no stabilizing Riccati solution just above γ = {g1:.8g}")
+    ga, gb = g1 * (1 + da), g1 * (1 + db)
+    ua, ub = 1.0 / low[0]["slope"] ** 2, 1.0 / top[0]["slope"] ** 2
+    gstar = ga - ua * (gb - ga) / (ub - ua) if ub > ua else ga
+    ea, eb = max(ga - gstar, 0.0), gb - gstar
+    Da, Db = low[3], top[3]
+    Dstar = (Da * math.sqrt(eb) - Db * math.sqrt(ea)) / (math.sqrt(eb) - math.sqrt(ea))
+    ev = np.linalg.eigvalsh(low[1])
+    return dict(dgamma_dp=Dstar, near=Da, gamma=gstar, fold=g1, gap=reached, rho=low[2],
+                psd_error=float(max(0.0, -ev[0]) / max(ev[-1], 1e-300)), offsets=(da, db),
+                extrapolation=float(np.max(np.abs(Dstar - Da)) / max(np.max(np.abs(Dstar)), 1e-300)))
 
 
 def lmi_dual(m) -> dict:

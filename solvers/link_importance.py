@@ -44,8 +44,9 @@ from .mjls_links import IndependentLinksMJLS, LinkTerm
 __all__ = ["LinkRanking", "link_ranking", "dgamma_dp", "upgrade_frontier", "ranking_text"]
 
 #: the fold diagnostics a derivative must meet to be called an ``estimate`` (else ``unreliable``)
-FOLD_RHO = 1e-4          # 1 − ρ of the closed-loop second-moment operator
+FOLD_RHO = 1e-2          # 1 − ρ of the closed-loop second-moment operator at the lower point (~√offset)
 FOLD_PSD = 1e-6          # negative part of X relative to its largest eigenvalue
+FOLD_EXTRAPOLATION = 0.05   # |D* − D(γ just above)| / |D*|: a larger correction means the fold model is not met
 _DECIDED = ("success", "not_sms")
 
 
@@ -100,16 +101,19 @@ def _derivative(mp, r) -> dict:
     if not math.isfinite(float(r)):
         return dict(dgamma_dp=[math.nan] * mp.n_links, derivative_status="not_sms", fold=None)
     try:
-        d = _env.riccati_dual(mp, float(r), r.bracket[0])
-        der = _env.envelope_derivative(mp, d["G"], d["Z"], d["gamma"])
+        d = _env.riccati_derivative(mp, float(r), r.bracket[0])
     except (AnalysisError, np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         return dict(dgamma_dp=[math.nan] * mp.n_links, derivative_status="failed", fold=dict(reason=str(e)))
-    fold = dict(gamma=d["gamma"], gap=d["gap"], rho=d["rho"], psd_error=d["psd_error"])
-    ok = 1 - d["rho"] <= FOLD_RHO and d["psd_error"] <= FOLD_PSD and d["gap"] <= 1e-6
+    fold = dict(gamma=d["gamma"], bisection=d["fold"], gap=d["gap"], rho=d["rho"], psd_error=d["psd_error"],
+                offsets=list(d["offsets"]), extrapolation=d["extrapolation"])
+    ok = (1 - d["rho"] <= FOLD_RHO and d["psd_error"] <= FOLD_PSD and d["gap"] <= 1e-6
+          and d["extrapolation"] <= FOLD_EXTRAPOLATION)
     if not ok:
-        fold["reason"] = ("the worst disturbance is not a stationary second moment at the fold "
-                          f"(1 − ρ = {1 - d['rho']:.2e}, PSD error {d['psd_error']:.1e}, gap {d['gap']:.1e})")
-    return dict(dgamma_dp=[float(v) for v in der], derivative_status="estimate" if ok else "unreliable", fold=fold)
+        fold["reason"] = ("the worst disturbance is not a stationary second moment near the fold "
+                          f"(1 − ρ = {1 - d['rho']:.2e}, PSD error {d['psd_error']:.1e}, gap {d['gap']:.1e}, "
+                          f"extrapolation {d['extrapolation']:.1e})")
+    return dict(dgamma_dp=[float(v) for v in d["dgamma_dp"]], derivative_status="estimate" if ok else "unreliable",
+                fold=fold)
 
 
 def _pack(m):

@@ -229,6 +229,17 @@ def test_mesh_ranks_the_first_rank_first():
     assert {rows[0]["link"], rows[1]["link"]} == {"ch_v_1_2", "ch_v_2_1"}
     assert {r["link"] for r in rows if r["derivative_rank"] <= 2} == {"ch_v_1_2", "ch_v_2_1"}
     assert rows[-1]["link"] == "ch_v_3_3"
+    # the derivative of v_2_1 against central differences of the Riccati fold with h = 0.01 (at h = 1e-3 the
+    # fold's ~4e-5 reproducibility on this mesh gives ±2 %; benchmarks/bench_link_ranking.py)
+    i = m.channels.index("ch_v_2_1")
+    d = rows.operating["dgamma_dp"][i]
+    vals = []
+    for s in (1, -1):
+        ps = m.loss_probabilities.copy()
+        ps[i] += s * 0.01
+        g1 = rows.operating["fold"]["gamma"] + s * 0.01 * d
+        vals.append(env._fold(env._game(m.with_loss_probability(ps)), g1 * (1 - 3e-3), g1 * (1 + 3e-3), 1e-9)[0])
+    assert d == pytest.approx((vals[0] - vals[1]) / 0.02, rel=1e-3)
 
 
 def test_figure_colours_the_most_important_link_widest(tmp_path):
