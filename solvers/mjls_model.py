@@ -223,7 +223,9 @@ class MJLS:
             the fields of :class:`Provenance` (``state_names``, ``basis``,
             ``unreduced``, ``sms_model``, ``channels``, …).  A new ``P``
             without ``initial`` gets the default θ(0) distribution of the new
-            chain.
+            chain.  The models in the provenance (``unreduced``,
+            ``sms_model``) are kept as they are unless replaced too (a sweep
+            point replaces them with its own chain, :class:`~.sweep._Models`).
 
         Returns
         -------
