@@ -18,7 +18,8 @@ class MeIntegration:
     def _integrate(self, t0: float, t1: float) -> None:
         """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
 
-        DOP853 (rtol 1e-10, atol 1e-12), step by step.  After each accepted step: a sign change of an
+        DOP853 (rtol 1e-10, atol 1e-12), step by step; an FMU without event indicators is integrated
+        by the compiled Dormand–Prince 5(4) of :mod:`.fastme` at the same tolerances instead.  After each accepted step: a sign change of an
         event indicator is a *state event*, located by bisection on the step's dense output to
         ``EVENT_TOL``; the FMU then sees the first time at which the indicator has changed sign.  A
         ``nextEventTime`` ends the integration there (*time event*).  ``completedIntegratorStep``
@@ -60,6 +61,8 @@ class MeIntegration:
                 else:
                     sign = np.where(sign == 0, np.sign(zn), sign)
                     t, event = t_end, None
+            elif self._compiled_me() is not None:
+                t, x, event = self._integrate_compiled(t, x, t_end)
             else:
                 solver = DOP853(f, t, x, t_end, rtol=1e-10, atol=1e-12)
                 event = None
@@ -104,6 +107,29 @@ class MeIntegration:
                            f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
         self.set_states(x, t1)
         self._sign_end = np.where(sign == 0, np.sign(self.get_indicators(t1, x)), sign)
+
+    def _compiled_me(self):
+        """The compiled integrator of this instance (:mod:`.fastme`), or None; built once."""
+        fast = getattr(self, "_fast_me", False)
+        if fast is False:
+            from .fastme import CompiledMe
+            fast = self._fast_me = CompiledMe.build(self)
+        return fast
+
+    def _integrate_compiled(self, t: float, x: np.ndarray, t_end: float):
+        """One segment in C (no event indicators): ``(t, x, event)`` with event ``"step"`` or None."""
+        rc, tn, xn, enter, terminate, call = self._fast_me.integrate(t, x, t_end)
+        if rc == -1:
+            raise FMUError(f"block {self.block.name!r}: {self.fmi}{call} failed at t = {tn:.12g} s (compiled "
+                           "integrator)", file=self.path, block=self.block.name)
+        if rc:
+            raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at "
+                           f"t = {tn:.12g} s (step size underflow)", file=self.path, block=self.block.name)
+        if terminate:
+            self.t = tn
+            raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
+                           f"t = {tn:.12g} s (completedIntegratorStep)", file=self.path, block=self.block.name)
+        return tn, xn, ("step" if enter else None)
 
     def _locate(self, dense, ta: float, tb: float, crossed: np.ndarray, sign: np.ndarray) -> tuple[float, float]:
         """Bracket [ta, tb] of the first sign change among ``crossed`` indicators, narrowed to EVENT_TOL."""

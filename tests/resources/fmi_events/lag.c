@@ -2,7 +2,8 @@
  *   der(x) = (k u - x) / a,   y = x,   k a discrete input (settable only outside continuous-time mode,
  *   as FMI 2.0 requires: fmi2SetReal of k in continuous-time mode returns fmi2Error).
  * Compiled with -DWRONG_DERIVATIVE it reports d y / d x = 0 (the true value is 1): the
- * linearization cross-check fixture of tests/test_fmi_events.py.
+ * linearization cross-check fixture of tests/test_fmi_events.py.  With -DSTEP_EVENT it asks for event
+ * mode once from fmi2CompletedIntegratorStep (tests/test_fmi_fastme.py).
  * Value references: 0 x, 1 der(x), 2 u, 3 y, 4 a, 5 k.
  */
 #include <stdlib.h>
@@ -84,7 +85,12 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *ev) {
 }
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { ((Lag *)c)->continuous = 1; return fmi2OK; }
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean p, fmi2Boolean *enter, fmi2Boolean *term) {
-    *enter = fmi2False; *term = fmi2False; return fmi2OK;
+    *enter = fmi2False; *term = fmi2False;
+#ifdef STEP_EVENT
+    /* -DSTEP_EVENT: ask for event mode once, after the first accepted step that ends with x > 0.8 */
+    { static int fired = 0; Lag *m = (Lag *)c; if (!fired && m->r[0] > 0.8) { fired = 1; *enter = fmi2True; } }
+#endif
+    return fmi2OK;
 }
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { return fmi2OK; }
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
