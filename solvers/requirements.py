@@ -41,6 +41,8 @@ stay below the budget (a dip-and-rise finer than the grid is not excluded).
 from __future__ import annotations
 
 import math
+import sys
+import types
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -270,3 +272,14 @@ def bit_rate_frontier(result: dict) -> list[dict]:
     rows = [dict(rate=r["rate"], T=r["T"], p_max=r["p_max"], bracket=r["bracket"], status=r["status"])
             for r in result["frontier"]]
     return sorted(rows, key=lambda r: r["rate"])
+
+
+class _CallableModule(types.ModuleType):
+    """``mf.solvers.requirements(diagram, budget, ...)`` calls :func:`requirements` (the issue's spelling),
+    while ``from meshflight.solvers.requirements import frontier`` keeps working."""
+
+    def __call__(self, *args, **kwargs):
+        return requirements(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -146,6 +146,9 @@ def test_requirements_over_sample_times_and_bit_rates(lossy):
         assert g_hi <= r["level"] * (1 + 1e-9) and g_lo > 0     # γ at p_max is certified within the budget
     # a slower link tolerates fewer losses (Fig 5.5: the knee moves left as T grows)
     assert rows[0]["p_max"] > rows[1]["p_max"]
+    # mf.solvers.requirements is callable as the issue spells it, and gives the same rows
+    again = mf.solvers.requirements(d, 2.0, [0.2])["frontier"][0]
+    assert again["p_max"] == rows[1]["p_max"] and again["bracket"] == rows[1]["bracket"]
 
 
 def test_with_sample_time_keeps_overrides_and_refuses_bad_times(lossy):
