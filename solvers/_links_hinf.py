@@ -23,6 +23,9 @@ for any summation order).  Positive definiteness is then decided as in
 Lower certificate: the disturbance w(0) = w₀, then the recorded gains, then
 w = Kx forever, with its energies from exact Stein solutions and the
 residual bound of :func:`._hinf_certificate.check_lower`, all in moment form.
+
+:func:`lyapunov_bracket` certifies a loose bracket without the γ search
+(two Stein solves), for systems where the search does not fit a budget.
 """
 from __future__ import annotations
 
@@ -46,9 +49,13 @@ def moment_route(mf) -> bool:
 
     The equivalent MJLS stores and multiplies 2k' dense (n + q) × (n + m)
     matrices per Hamiltonian; the moment form one, plus Σ r_i (2n + q + m)
-    numbers.  Measured on the 9-UAV mesh (k = 8, n = 139): moment route
-    faster; below EQUIVALENT_NUMBERS the equivalent's tuned low-rank kernels
-    are kept.
+    numbers.  Measured (benchmarks/bench_links.py, same run): the moment
+    route ×1.1 on the 5-link platoon and ×2.4 on the 9-UAV mesh (k = 8,
+    n = 139), the same γ.  Below EQUIVALENT_NUMBERS (which both shipped
+    examples are) the equivalent is kept anyway: its certificates are the
+    ones the documented brackets and the link-importance derivatives were
+    computed with.  Above, the equivalent's 2k' dense modes grow out of
+    memory (198 modes × 1504² at the 10×10 mesh: 3.6 GB).
     """
     k = sum(1 for t in mf.links if t.variance > 0)
     return k >= 2 and 2 * k * (mf.n_states + mf.n_outputs) * (mf.n_states + mf.n_inputs) > EQUIVALENT_NUMBERS
@@ -96,8 +103,10 @@ def _lambda(mf, G, gamma, dtype):
         aL, aR = np.abs(L.astype(float)), np.abs(R.astype(float))
         T += float(v) * (aR.T @ ((aL[:n].T @ aG @ aL[:n] + aL[n:].T @ aL[n:]) @ aR))
     Lam = 0.5 * (Lam + Lam.T)
-    r = max([L.shape[1] for _, L, _ in var], default=0)
-    c = 1.01 * (2 * (n + q) + 2 * (sum(L.shape[1] for _, L, _ in var) + 2) + 4 * r + 2 * len(var) + 16)
+    # the longest chains: M̄ (every link's r-term product, k sums) then two products of inner size n or q,
+    # a link term's five factors, k + 3 final sums
+    r = max([t.L.shape[1] for t in mf.links], default=0)
+    c = 1.01 * (2 * (n + q) + 2 * (sum(t.L.shape[1] for t in mf.links) + 2) + 4 * r + 2 * len(mf.links) + 16)
     return Lam, T, c
 
 
