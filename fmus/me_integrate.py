@@ -27,6 +27,9 @@ class MeIntegration:
         iteration and by re-reading the states, and the integration restarts from there.
         """
         from scipy.integrate import DOP853
+        if not self.nz and self.nx and self._compiled_me() is not None:
+            self._integrate_without_indicators(t0, t1)
+            return
 
         def f(tt, x):
             self.set_states(x, tt)
@@ -107,6 +110,38 @@ class MeIntegration:
                            f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
         self.set_states(x, t1)
         self._sign_end = np.where(sign == 0, np.sign(self.get_indicators(t1, x)), sign)
+
+    def _integrate_without_indicators(self, t0: float, t1: float) -> None:
+        """:meth:`_integrate` for an FMU without event indicators, segments in C (:mod:`.fastme`).
+
+        The same time and step events; no state event can occur.  After a C segment the FMU already holds
+        the time and states it ended at (its last right-hand side was there), so they are not set again.
+        """
+        t, x = t0, self.get_states()
+        tol_end = 1e-13 * max(1.0, abs(t1))
+        for _ in range(100000):
+            te = self._next_time_event
+            if te is not None and te <= t + tol_end:          # due now (announced for the present time)
+                self.set_states(x, t)
+                x = self._handle_event(t, "time")
+                continue
+            if t >= t1 - tol_end:
+                break
+            t_end = t1 if te is None or te >= t1 - tol_end else te
+            t, x, event = self._integrate_compiled(t, x, t_end)
+            self.t = t
+            if event is None:
+                if te is not None and abs(t - te) <= tol_end + 1e-13 * abs(t):
+                    x = self._handle_event(t, "time")
+                continue
+            x = self._handle_event(t, event)
+        else:
+            raise FMUError(f"block {self.block.name!r}: more than 100000 events in one communication step at "
+                           f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
+        if t != t1:
+            self.set_states(x, t1)
+        self.t = t1
+        self._sign_end = np.zeros(0)
 
     def _compiled_me(self):
         """The compiled integrator of this instance (:mod:`.fastme`), or None; built once."""
