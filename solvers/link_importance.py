@@ -161,10 +161,11 @@ def _prepare(m, p):
     return m if p is None else m.with_loss_probability(p)
 
 
-def _progress(progress):
-    if callable(progress):
-        return progress
-    return None
+def _progress(progress, offset=0, total=None):
+    """The engine's progress(done, n, row) shifted into one count over both phases of the ranking."""
+    if not callable(progress):
+        return None
+    return lambda done, n, row: progress(offset + done, total or n, row)
 
 
 def _verdict(br, level):
@@ -190,7 +191,8 @@ def link_ranking(m, p=None, *, budget: float | None = None, tol: float = 1e-4, e
     Ties are broken by ∂γ/∂p_i.  The derivative is reported beside it
     (``derivative_rank``): a first-order, local measure at p from the
     near-fold Riccati dual (:mod:`._link_envelope`), not certified; both
-    orders agree on the shipped examples.
+    orders agree on the shipped examples up to the order within pairs of
+    mirror-image links of the mesh, whose numbers are equal to rounding.
 
     Parameters
     ----------
@@ -220,7 +222,7 @@ def link_ranking(m, p=None, *, budget: float | None = None, tol: float = 1e-4, e
         (p_i = 0), ``gamma_lost``/``bracket_lost``/``status_lost`` (p_i = 1),
         ``range`` (Δ_i), ``range_bracket``, ``dgamma_dp``, ``derivative_status``
         (``estimate``, ``unreliable``, ``failed``, ``not_sms``),
-        ``derivative_rank``, ``certified`` (both norms ``success``),
+        ``derivative_rank``, ``certified`` (both norms ``success`` or ``not_sms``),
         ``order_certified`` (this row's certified range interval lies above the
         next row's), and with a budget ``meets_budget_ideal``/``meets_budget_lost``;
         ``.operating`` holds the operating point's γ and the derivatives.
@@ -228,7 +230,8 @@ def link_ranking(m, p=None, *, budget: float | None = None, tol: float = 1e-4, e
     m = _prepare(m, p)
     context = (_pack(m), float(tol), witness_steps)
     first = [("operating", None, None, None)] + ([("ideal", None, 0.0, None)] if budget is not None else [])
-    head = run(_point_chunk, first, context, executor=executor, progress=_progress(progress), piece=1)
+    total = len(first) + 2 * m.n_links
+    head = run(_point_chunk, first, context, executor=executor, progress=_progress(progress, 0, total), piece=1)
     op = head[0]
     g = op["gamma"]
     der = op["dgamma_dp"]
@@ -239,7 +242,8 @@ def link_ranking(m, p=None, *, budget: float | None = None, tol: float = 1e-4, e
         ok = math.isfinite(g)
         pts.append(("link", i, 0.0, max(g - ps[i] * d, 1e-12) if ok else None))
         pts.append(("link", i, 1.0, g + (1 - ps[i]) * d if ok else None))
-    rest = run(_point_chunk, pts, context, executor=executor, progress=_progress(progress), piece=1)
+    rest = run(_point_chunk, pts, context, executor=executor, progress=_progress(progress, len(first), total),
+               piece=1)
     ideal = head[1] if budget is not None else None
     level = None if ideal is None else (float(budget) * ideal["bracket"][0], float(budget) * ideal["bracket"][1])
     rows = [_link_row(m, i, rest[2 * i], rest[2 * i + 1], der[i], op["derivative_status"], level)

@@ -158,8 +158,10 @@ def test_ranking_on_the_platoon(platoon):
 
 def test_rows_do_not_depend_on_the_executor():
     m = random_links(seed=7)
-    serial = li.link_ranking(m, tol=1e-4)
+    calls = []
+    serial = li.link_ranking(m, tol=1e-4, progress=lambda done, total, row: calls.append((done, total)))
     pooled = li.link_ranking(m, tol=1e-4, executor=2)
+    assert calls == [(k, 7) for k in range(1, 8)]          # 1 operating point + 2 × 3 links, one count
     assert [dict(r) for r in serial] == [dict(r) for r in pooled]
     assert serial.operating == pooled.operating
 
