@@ -124,7 +124,7 @@ def link_importance_figure(diagram, rows, path: str, title: str | None = None) -
             ax.text(x + 0.35, y + 0.35, f"#{r['rank']}", fontsize=8, color=cmap(0.15 + 0.8 * u), weight="bold")
         leader = f.leader.get("name")
         for v, (x, y) in pos.items():
-            ax.plot([x], [y], "o", ms=18, mfc="#fde3c8" if v == leader else "#e3ecf7", mec="#357", zorder=3)
+            ax.plot([x], [y], "o", ms=24, mfc="#fde3c8" if v == leader else "#e3ecf7", mec="#357", zorder=3)
             ax.text(x, y, v, ha="center", va="center", fontsize=6, zorder=4)
         sm = matplotlib.cm.ScalarMappable(cmap=cmap, norm=matplotlib.colors.Normalize(lo, hi if hi > lo else lo + 1))
         cb = fig.colorbar(sm, ax=ax, shrink=0.6, fraction=0.04)
