@@ -96,8 +96,9 @@ def main(argv=None):
           f"the fold for one link: {t_fd:.1f} s (x8 = {8 * t_fd:.1f} s for all); link {m.channels[i]}: "
           f"envelope {d_env['dgamma_dp'][i]:.6g}, FD {fd:.6g} (rel {rel:.1e})")
     res.update(envelope_s=t_env, fd_one_link_s=t_fd, fd_all_links_projected_s=8 * t_fd,
-               fd_over_envelope=8 * t_fd / t_env, fd_check=dict(link=m.channels[i], envelope=float(d_env["dgamma_dp"][i]),
-                                                            finite_difference=fd, relative=rel))
+               fd_over_envelope=8 * t_fd / t_env,
+               fd_check=dict(link=m.channels[i], envelope=float(d_env["dgamma_dp"][i]), finite_difference=fd,
+                             relative=rel))
     res["load_average"] = dict(before=load0, after=os.getloadavg())
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     out = os.path.join(HERE, "results", "link_ranking.json")

@@ -323,7 +323,8 @@ def ranking_text(rows) -> str:
     for r in rows:
         star = lambda s: " " if s in _DECIDED else "*"  # noqa: E731
         dq = " " if r["derivative_status"] == "estimate" else "?"
-        lines.append(f"{r['rank']:>4}  {r['link']:<14} {r['p']:>6.3g}  {_fmt(r['gamma_ideal']):>12}{star(r['status_ideal'])}"
+        lines.append(f"{r['rank']:>4}  {r['link']:<14} {r['p']:>6.3g}  "
+                     f"{_fmt(r['gamma_ideal']):>12}{star(r['status_ideal'])}"
                      f"  {_fmt(r['gamma_lost']):>12}{star(r['status_lost'])}  {_fmt(r['range']):>10}"
                      f"  {_fmt(r['dgamma_dp']):>10}{dq}  {r['derivative_rank']:>6}")
     op = getattr(rows, "operating", None)
