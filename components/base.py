@@ -85,12 +85,9 @@ class Port:
         For inputs: may stay unconnected, then it reads ``default``.
     default : float
         Value of an unconnected optional input.
-    signal_type : str or tuple of str
-        FMI type of the values (``"Real"`` for every native block; an FMU's ``Integer``,
-        ``Boolean``, ``Enumeration``, ``Float32``, ``Int8`` …), one per element when they differ;
-        checked at ``connect`` (:mod:`meshflight.components.signal_types`).
-    declared_type : str or tuple of str
-        An enumeration's declared type, ``"Mode(slow=1, mid=2)"`` (empty otherwise).
+    signal_type, declared_type : str or tuple of str
+        FMI type (``"Real"`` for native blocks; an FMU's ``Integer``, ``Float32`` …) and an enumeration's
+        declared type (``"Mode(slow=1, mid=2)"``), per element when they differ (see signal_types).
     """
 
     name: str

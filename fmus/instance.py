@@ -252,7 +252,7 @@ class FmuInstance(MeIntegration):
         if self.interface == "cs":
             self._call("DoStep", lambda: self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h))
             return
-        self._integrate(t, t + h)
+        self._advance_me(t, t + h)
 
     # model exchange ------------------------------------------------------------------------
     def directional(self, unknowns: list[int], knowns: list[int], seed: np.ndarray) -> np.ndarray:

@@ -15,6 +15,13 @@ class MeIntegration:
 
     EVENT_TOL = 1e-12   # state events are located to this width in time (relative to max(1, |t|))
 
+    def _advance_me(self, t0: float, t1: float) -> None:
+        """Integrate over one communication step: in C without event indicators, else :meth:`_integrate`."""
+        if not self.nz and self.nx and self._compiled_me() is not None:
+            self._integrate_without_indicators(t0, t1)
+        else:
+            self._integrate(t0, t1)
+
     def _integrate(self, t0: float, t1: float) -> None:
         """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
 
@@ -27,9 +34,6 @@ class MeIntegration:
         iteration and by re-reading the states, and the integration restarts from there.
         """
         from scipy.integrate import DOP853
-        if not self.nz and self.nx and self._compiled_me() is not None:
-            self._integrate_without_indicators(t0, t1)
-            return
 
         def f(tt, x):
             self.set_states(x, tt)
