@@ -143,6 +143,11 @@ class IndependentLinksMJLS:
         raise AttributeError(f"IndependentLinksMJLS is immutable (tried to set {name!r}); "
                              "use with_loss_probability or build a new one")
 
+    def __reduce__(self):
+        # pickling (process pools, Dask) rebuilds through __init__: the default slot restore would assign
+        return (IndependentLinksMJLS, (self._A0, self._B0, self._C0, self._D0, self._links, self._dt, self._prov,
+                                       self._sms))
+
     # --- description -------------------------------------------------------
     A0 = property(lambda self: self._A0, doc="A with every link lost.")
     B0 = property(lambda self: self._B0, doc="B with every link lost.")

@@ -250,3 +250,17 @@ def test_cli_links_ranking_and_upgrade(tmp_path, capsys):
     (row,) = frontier([(d.sample_time, mf.linearize(d))], 2.0, p_tol=1e-3, gamma_at_p_max=False)
     assert abs(doc["upgrade"][0]["p_max"] - row["p_max"]) <= 1e-3 + 1e-9
     assert (out / "links.png").exists() and (out / "requirements.json").exists()
+
+
+def test_moment_form_frontier_in_processes_equals_serial():
+    """Independent links: the moment form crosses to worker processes (it pickles) with the same rows."""
+    import pickle
+    d = mf.load("topologies/examples/platoon_independent_links.toml")
+    m = mf.linearize(d)
+    m2 = pickle.loads(pickle.dumps(m))
+    assert np.array_equal(m2.A0, m.A0) and m2.provenance == m.provenance and m2.channels == m.channels
+    serial = frontier([(0.1, m)], 2.0, p_tol=2e-3, gamma_at_p_max=False)
+    procs = frontier([(0.1, m)], 2.0, p_tol=2e-3, gamma_at_p_max=False, executor=2)
+    keep = ("p_max", "bracket", "status", "tests")
+    assert [{k: r[k] for k in keep} for r in procs] == [{k: r[k] for k in keep} for r in serial]
+    assert serial[0]["status"] == "certified"
