@@ -85,6 +85,8 @@ def _row_text(r: dict) -> str:
         T += f" (R = {r['rate']:.4g} bit/s)"
     st = r["status"]
     if st == "all_p":
+        if r.get("reference") == "fallback":
+            return f"  {T}: the lossy link beats no link at every p tested (up to {r['bracket'][0]:.4g})"
         return f"  {T}: budget met at every p tested, p = 1 included (the loss-free fallback is good enough)"
     if st == "none":
         return f"  {T}: budget not met even at p = 0 (fails at p = {r['bracket'][1]:.4g})"
