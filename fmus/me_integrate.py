@@ -25,8 +25,8 @@ class MeIntegration:
     def _integrate(self, t0: float, t1: float) -> None:
         """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
 
-        DOP853 (rtol 1e-10, atol 1e-12), step by step; an FMU without event indicators is integrated
-        by the compiled Dormand–Prince 5(4) of :mod:`.fastme` at the same tolerances instead.  After each accepted step: a sign change of an
+        DOP853 (rtol 1e-10, atol 1e-12), step by step (an FMU without event indicators goes through
+        :meth:`_integrate_without_indicators` instead).  After each accepted step: a sign change of an
         event indicator is a *state event*, located by bisection on the step's dense output to
         ``EVENT_TOL``; the FMU then sees the first time at which the indicator has changed sign.  A
         ``nextEventTime`` ends the integration there (*time event*).  ``completedIntegratorStep``

@@ -51,7 +51,7 @@ def connect_elements(d, connections: list, ssp: str) -> None:
     from meshflight.components import block_type
     from meshflight.topologies.diagram import _units_compatible
     by_port: dict[tuple[str, str], dict[int | None, tuple[str, str, int | None, str]]] = {}
-    where: dict[tuple[str, str], object] = {}       # (block, input port) -> a connection element, for its line
+    where: dict[tuple[str, str], dict] = {}         # (block, input port) -> {element: connection}, for lines
     for c in connections:
         sb, sc, db, dc = c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector")
         label = f"{sb}.{sc} -> {db}.{dc}"
@@ -69,7 +69,7 @@ def connect_elements(d, connections: list, ssp: str) -> None:
             raise ssp_error(f"connector {db}.{dc} is connected twice (from {slot[di][3]} and from {sb}.{sc})",
                             ssp, c, block=db, port=dp)
         slot[di] = (sb, sp, si, f"{sb}.{sc}")
-        where.setdefault((db, dp), c)
+        where.setdefault((db, dp), {})[di] = c
     for (db, dp), slot in by_port.items():
         _route(d, db, dp, slot, where[(db, dp)], ssp, block_type, _units_compatible)
 
@@ -91,8 +91,10 @@ def _directed(d, start, end, label: str, ssp: str, c):
     return start, end
 
 
-def _route(d, db, dp, slot, c, ssp, block_type, _units_compatible):
-    """Connect one input port from its element sources (directly, or through an exact selection)."""
+def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
+    """Connect one input port from its element sources (directly, or through an exact selection);
+    ``conns`` maps each element (None: the whole port) to its ssd:Connection, for the line in errors."""
+    c = next(iter(conns.values()))
     sources = {(sb, sp) for sb, sp, _, _ in slot.values()}
     identity = len(sources) == 1 and all(si == di for di, (_, _, si, _) in slot.items())
     try:
@@ -128,11 +130,14 @@ def _route(d, db, dp, slot, c, ssp, block_type, _units_compatible):
         try:
             out = d.blocks[sb].port(sp, "out")
         except (KeyError, MeshflightError):
-            raise ssp_error(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", ssp, c, block=sb, port=sp) from None
+            raise ssp_error(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", ssp, c,
+                            block=sb, port=sp) from None
         if not _units_compatible(out.unit, inp.unit):
-            raise ssp_error(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})", ssp, c, block=db, port=dp)
+            raise ssp_error(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})", ssp,
+                            c, block=db, port=dp)
         if unit and out.unit and not _units_compatible(out.unit, unit):
-            raise ssp_error(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})", ssp, c, block=db, port=dp)
+            raise ssp_error(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})", ssp,
+                            c, block=db, port=dp)
         unit = unit or out.unit
         offsets[(sb, sp)] = (total, out.size)
         total += out.size
@@ -143,15 +148,16 @@ def _route(d, db, dp, slot, c, ssp, block_type, _units_compatible):
         off, size = offsets[(sb, sp)]
         if si is None and size > 1:
             raise ssp_error(f"connection {label} -> {db}.{dp}[{k}]: a vector output of size {size} cannot feed "
-                           "one element", ssp, c, block=db, port=dp)
+                            "one element", ssp, conns.get(k, c), block=db, port=dp)
         j = 1 if si is None else si
         if not 1 <= j <= size:
-            raise ssp_error(f"connection {label} -> {db}.{dp}[{k}]: output {sb}.{sp} has {size} elements", ssp, c, block=sb, port=sp)
+            raise ssp_error(f"connection {label} -> {db}.{dp}[{k}]: output {sb}.{sp} has {size} elements", ssp,
+                            conns.get(k, c), block=sb, port=sp)
         src_type = element_types(d.blocks[sb].outputs[sp])[j - 1]
         why = element_problem(src_type, dst_types[k - 1])
         if why is not None:
-            raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp, c,
-                            block=db, port=dp)
+            raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp,
+                            conns.get(k, c), block=db, port=dp)
         K[k - 1, off + j - 1] = 1.0
     stem = f"{db}_{dp}_ssp"
     gain = f"{stem}_select"
