@@ -398,3 +398,43 @@ def test_swapped_elements_of_typed_vectors_are_routed_with_their_types(tmp_path,
         load_ssp(path3)
     line = _line_of(text, 'endConnector="b"')
     assert f"SystemStructure.ssd line {line}:" in str(e.value)
+
+
+_T2_TYPES = {"y": "Real", "xo": "Real", "cnt": "Integer", "flag": "Boolean",
+             "u": "Real", "n": "Integer", "mode": "Enumeration", "b": "Boolean"}      # typed2.xml
+
+
+@pytest.mark.parametrize("out, inp", list(itertools.product(["y", "xo", "cnt", "flag"], ["u", "n", "mode", "b"])))
+def test_every_rewiring_of_the_archive_loads_exactly_when_the_types_connect(tmp_path, typed_ssp, out, inp):
+    # the archive's two connections replaced by one src.out -> t.inp: it loads iff the rule table allows it
+    # (units: y, xo and u are in m, the others have none, which matches anything); otherwise one FMUError
+    flag = 'startElement="src" startConnector="flag" endElement="t" endConnector="b"'
+
+    def rewire(text):
+        text = re.sub(r"<ssd:Connection " + re.escape(flag) + r" */>\s*", "", text)
+        return text.replace(CONN_N, f'startElement="src" startConnector="{out}" endElement="t" endConnector="{inp}"')
+    path, _ = _edit(typed_ssp, tmp_path / "rewired.ssp", rewire)
+    expect = _klass(_T2_TYPES[out]) == _klass(_T2_TYPES[inp]) and _T2_TYPES[inp] != "Enumeration" or (
+        (_klass(_T2_TYPES[out]), _klass(_T2_TYPES[inp])) == ("int", "float"))
+    if expect:
+        d = load_ssp(path)
+        assert d.connections[("t", inp)] == ("src", out)
+    else:
+        with pytest.raises(FMUError, match="mismatched types connecting") as e:
+            load_ssp(path)
+        assert "SystemStructure.ssd line" in str(e.value) and e.value.block == "t" and e.value.port == inp
+
+
+def test_export_ssp_cli_refuses_a_typecast_in_one_line_and_writes_nothing(tmp_path, fmus, capsys):
+    blocks = BASE + '''
+[[blocks]]
+name = "cast"
+type = "TypeCast"
+params = {{ output_type = "Integer" }}
+'''
+    path, _ = _topology(tmp_path, fmus, blocks, [("c.y", "cast.u"), ("cast.y", "t.n")])
+    out = tmp_path / "x.ssp"
+    assert main(["export-ssp", path, "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "block 'cast' is a TypeCast" in err[0]
+    assert not out.exists() and not (tmp_path / "x.ssp.part").exists()
