@@ -39,7 +39,7 @@ from meshflight.components.errors import AnalysisError
 from . import _link_envelope as _env
 from .executors import run
 from .hinf import HinfWarning, hinf_norm
-from .mjls_links import IndependentLinksMJLS, LinkTerm
+from .mjls_links import IndependentLinksMJLS
 
 __all__ = ["LinkRanking", "link_ranking", "dgamma_dp", "upgrade_frontier", "ranking_text"]
 
@@ -116,25 +116,9 @@ def _derivative(mp, r) -> dict:
                 fold=fold)
 
 
-def _pack(m):
-    """The moment form as plain data: IndependentLinksMJLS cannot be unpickled (its __setattr__ refuses)."""
-    if m is None:
-        return None
-    return (m.A0, m.B0, m.C0, m.D0, [(t.name, t.p, t.L, t.R) for t in m.links], m.dt, m.provenance,
-            _pack(m._sms))
-
-
-def _unpack(data):
-    if data is None:
-        return None
-    A0, B0, C0, D0, links, dt, prov, sms = data
-    return IndependentLinksMJLS(A0, B0, C0, D0, [LinkTerm(*t) for t in links], dt, prov, _unpack(sms))
-
-
 def _point_chunk(piece, context, on_row) -> list[dict]:
     """Sweep-engine chunk: each point is (kind, link index, p_i, γ hint)."""
-    packed, tol, witness_steps = context
-    m = _unpack(packed)        # serial runs rebuild it too: every executor computes on the same object
+    m, tol, witness_steps = context
     rows = []
     for kind, i, value, hint in piece:
         ps = m.loss_probabilities.copy()
@@ -228,7 +212,7 @@ def link_ranking(m, p=None, *, budget: float | None = None, tol: float = 1e-4, e
         ``.operating`` holds the operating point's γ and the derivatives.
     """
     m = _prepare(m, p)
-    context = (_pack(m), float(tol), witness_steps)
+    context = (m, float(tol), witness_steps)
     first = [("operating", None, None, None)] + ([("ideal", None, 0.0, None)] if budget is not None else [])
     total = len(first) + 2 * m.n_links
     head = run(_point_chunk, first, context, executor=executor, progress=_progress(progress, 0, total), piece=1)
@@ -387,8 +371,7 @@ class _CommonLoss:
 
 def _upgrade_chunk(piece, context, on_row) -> list[dict]:
     from .requirements import max_loss
-    packed, (level, fail_level), p_tol, tol, names = context
-    m = _unpack(packed)
+    m, (level, fail_level), p_tol, tol, names = context
     rows = []
     for k, upgraded in piece:
         r = max_loss(_CommonLoss(m, upgraded), level, fail_level=fail_level, p_tol=p_tol, tol=tol)
@@ -443,7 +426,7 @@ def upgrade_frontier(m, rows, budget: float, *, p_tol: float = 1e-3, tol: float 
     level, fail_level = (float(budget) * b for b in ideal["bracket"])
     order = [r["index"] for r in rows]
     pts = [(k, tuple(order[:k])) for k in range(m.n_links + 1)]
-    out = run(_upgrade_chunk, pts, (_pack(m), (level, fail_level), float(p_tol), float(tol), m.channels),
+    out = run(_upgrade_chunk, pts, (m, (level, fail_level), float(p_tol), float(tol), m.channels),
               executor=executor, progress=_progress(progress), piece=1)
     for r in out:
         r.update(level=level, fail_level=fail_level, gamma_ideal=ideal["gamma"],
