@@ -314,3 +314,35 @@ def test_witness_steps_certify_a_large_loop_the_default_budget_cannot():
 def test_witness_steps_must_be_a_count(platoon, bad):
     with pytest.raises(mf.MeshflightError, match="witness_steps"):
         hinf_norm(with_loss_probability(platoon["hold"], 0.3), witness_steps=bad)
+
+
+@pytest.mark.parametrize("eps", [0.0, 1e-12, 1e-8, 1e-5])
+def test_certificate_hints_change_the_cost_not_the_answer(platoon, eps):
+    """A sweep's ε hint (right or wrong) is tried first, never trusted: the same γ and upper end, certified.
+
+    Sources: the certificate's independent check (verify_certificate) and the
+    LMI value 0.7106 at p = 0.2 (test_readme_example_value_at_p02).
+    """
+    mp = with_loss_probability(platoon["hold"], 0.2)
+    cold = hinf_norm(mp)
+    assert cold.detail["hints"]["eps"] in (0.0,) + H._cert.EPS_LADDER
+    r = hinf_norm(mp, hints={"eps": eps})
+    _assert_certified(mp, r)
+    assert float(r) == float(cold) and r.bracket[1] == cold.bracket[1]
+    assert 0.70 < r.bracket[0] and r.bracket[1] < 0.72
+
+
+def test_warm_started_upper_certificate_passes_the_independent_check(platoon):
+    """The Riccati solves started from the search's gain give a G that check_upper accepts, at the γ of the cold ladder."""
+    mp = with_loss_probability(platoon["hold"], 0.5)
+    game = H._game(mp)
+    out = H._search(mp, game, 1e-4, None, None)
+    g = out["hi"] * (1 + 1e-5)
+    cold = H._cert.upper_certificate(game, mp, g)
+    warm = H._cert.upper_certificate(game, mp, g, out["G"], K_hint=out["K"], eps_first=cold.eps)
+    assert cold.passed and warm.passed and warm.gamma == cold.gamma
+    assert H._cert.check_upper(mp, warm.G, warm.gamma, warm.eps).passed
+    bad = tuple(0.99 * G for G in warm.G)                  # tampered: 1 % smaller G fails
+    assert not H._cert.check_upper(mp, bad, warm.gamma, warm.eps).passed
+    lmi = H._lmi(mp)[0]                                     # independent: Theorem 5.3 LMI (Clarabel)
+    assert warm.gamma == pytest.approx(lmi, rel=1e-3) and warm.gamma >= lmi * (1 - 1e-3)
