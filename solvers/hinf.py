@@ -64,7 +64,8 @@ class HinfResult(float):
         Wall time, certificates included.
     detail : dict
         Counts (Newton steps, Stein iterations, undecided tests), solver
-        status strings, ``certificate_seconds``, and ``reason`` when not
+        status strings, ``certificate_seconds``, ``hints`` (what the next
+        point of a sweep can pass as ``hints=``), and ``reason`` when not
         ``success``.
     """
 
