@@ -196,9 +196,9 @@ def requirements_command(diagram, args) -> int:
             if args.packet_bits:
                 figure(res, os.path.join(tmp, "frontier_R.png"), "R")
             with open(os.path.join(tmp, "requirements.json"), "w") as f:
-                json.dump(doc, f, indent=1)
+                json.dump(_clean(doc), f, indent=1, allow_nan=False)
     if args.json:
-        print(json.dumps(doc))
+        print(json.dumps(_clean(doc), allow_nan=False))
     else:
         print(text(res, diagram.name))
         if args.report:
@@ -265,9 +265,9 @@ def links_command(diagram, args, budget: float, reference: str) -> int:
         with StagedDir(args.report) as tmp:
             link_importance_figure(diagram, rows, os.path.join(tmp, "links.png"))
             with open(os.path.join(tmp, "requirements.json"), "w") as f:
-                json.dump(doc, f, indent=1, default=_jsonable)
+                json.dump(_clean(doc), f, indent=1, allow_nan=False)
     if args.json:
-        print(json.dumps(doc, default=_jsonable))
+        print(json.dumps(_clean(doc), allow_nan=False))
     else:
         print(f"{diagram.name}: which links matter (T = {m.dt:g} s, budget {budget:g} × γ(every link ideal))")
         print(ranking_text(rows))
@@ -277,10 +277,19 @@ def links_command(diagram, args, budget: float, reference: str) -> int:
     return 0
 
 
-def _jsonable(v):
+def _clean(v):
+    """JSON has no infinity or NaN: they become null (the row's status says why), numpy values plain ones."""
     import numpy as np
-    if isinstance(v, np.generic):
-        return v.item()
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
     if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"not JSON: {type(v).__name__}")
+        return _clean(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, complex):
+        return [_clean(v.real), _clean(v.imag)]
+    return v

@@ -264,3 +264,10 @@ def test_moment_form_frontier_in_processes_equals_serial():
     keep = ("p_max", "bracket", "status", "tests")
     assert [{k: r[k] for k in keep} for r in procs] == [{k: r[k] for k in keep} for r in serial]
     assert serial[0]["status"] == "certified"
+
+
+def test_json_has_no_infinity():
+    from meshflight.requirements_cmd import _clean
+    doc = _clean({"a": [1.0, math.inf, -math.inf], "b": {"c": math.nan, "d": np.float64(2.5)}, "e": (1, 2)})
+    assert doc == {"a": [1.0, None, None], "b": {"c": None, "d": 2.5}, "e": [1, 2]}
+    json.dumps(doc, allow_nan=False)
