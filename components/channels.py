@@ -11,6 +11,15 @@ policy says what the receiver sees when a packet is lost:
 Mode order (the index θ used by the MJLS): Bernoulli: 0 = lost, 1 = received.
 Gilbert–Elliott: θ = 2·s + r with s ∈ {0 = good, 1 = bad} the hidden channel
 state and r ∈ {0 = lost, 1 = received}.
+
+A channel owns its mode semantics, once, here (issue 12 item 2): the class
+methods :meth:`_Lossy.transition` and :meth:`_Lossy.initial` map a parameter
+set to the mode process, and the class attributes ``received_modes``,
+``nominal_mode`` and ``lost_mode`` say which mode indices mean "received",
+"undisturbed" and "lost".  The solvers read them through
+:func:`mode_semantics` (and the frozen
+:class:`~meshflight.solvers.mjls_provenance.ChannelInfo`); nothing else
+writes a transition matrix or parses a mode label.
 """
 from __future__ import annotations
 
@@ -25,7 +34,38 @@ from .limits import limits
 POLICIES = ("hold", "zero", "flag")
 
 
+def stationary(P: np.ndarray) -> np.ndarray:
+    """The stationary distribution π = π P of a transition matrix (the default θ(0))."""
+    P = np.asarray(P, dtype=float)
+    if P.shape[0] == 1:
+        return np.ones(1)
+    w, v = np.linalg.eig(P.T)
+    k = int(np.argmin(abs(w - 1.0)))
+    pi = np.real(v[:, k])
+    return pi / pi.sum()
+
+
 class _Lossy(Block):
+    """A lossy channel: a mode process θ(k) and the loss policy applied to the packet.
+
+    Subclasses declare their mode semantics once, as class data and class
+    methods of the parameter set (no block instance is needed to evaluate
+    them, so a sweep over a probability rebuilds nothing):
+
+    ``transition(params)``  the mode transition matrix;
+    ``initial(params)``     the distribution of θ(0) (stationary by default);
+    ``received_modes``      the modes in which a packet arrives;
+    ``nominal_mode``        the undisturbed mode (received, good state);
+    ``lost_mode``           the mode of a channel that delivers nothing;
+    ``loss_parameter``      the parameter a loss sweep varies (None: none).
+    """
+
+    received_modes: tuple = ()
+    nominal_mode: int = 0
+    lost_mode: int = 0
+    loss_parameter: str | None = None
+    _probabilities: tuple = ()
+
     common = (
         Parameter("size", 1, kind="int", doc="number of scalars in a packet"),
         Parameter("unit", "", kind="str", doc="unit of the carried signal (empty: any)"),
@@ -55,6 +95,24 @@ class _Lossy(Block):
                 raise ParameterError(f"parameter {name!r} of block {self.name!r} ({self.type_name}) is a "
                                      f"probability and must lie in [0, 1], got {v}", block=self.name)
 
+    @classmethod
+    def transition(cls, params) -> np.ndarray:
+        """The mode transition matrix for the parameter set ``params`` (a mapping)."""
+        raise NotImplementedError
+
+    @classmethod
+    def initial(cls, params) -> np.ndarray:
+        """Distribution of θ(0) for ``params``: the stationary distribution of :meth:`transition`."""
+        return stationary(cls.transition(params))
+
+    def mode_transition(self) -> np.ndarray:
+        """This block's transition matrix (:meth:`transition` of its parameters)."""
+        return self.transition(self.params)
+
+    def initial_mode_distribution(self) -> np.ndarray:
+        """This block's θ(0) distribution (:meth:`initial` of its parameters)."""
+        return self.initial(self.params)
+
     def received(self, theta):
         return theta
 
@@ -80,15 +138,27 @@ class BernoulliChannel(_Lossy):
     """Packets lost independently with probability ``p`` (θ i.i.d.; 0 = lost, 1 = received)."""
 
     _probabilities = ("p",)
+    received_modes = (1,)
+    nominal_mode = 1
+    lost_mode = 0
+    loss_parameter = "p"
     parameters = (Parameter("p", 0.0, doc="loss probability"),) + _Lossy.common
 
     def setup(self):
         self.n_modes = 2
         super().setup()
 
-    def mode_transition(self) -> np.ndarray:
-        p = self.params["p"]
-        return np.array([[p, 1 - p], [p, 1 - p]])
+    @classmethod
+    def transition(cls, params) -> np.ndarray:
+        """Rows (p, 1 − p): θ i.i.d., Pr(lost) = p."""
+        row = cls.initial(params)
+        return np.vstack([row, row])
+
+    @classmethod
+    def initial(cls, params) -> np.ndarray:
+        """θ(0) ~ (p, 1 − p), the stationary distribution written exactly."""
+        p = float(params["p"])
+        return np.array([p, 1.0 - p])
 
     def mode_labels(self) -> list[str]:
         return ["lost", "received"]
@@ -103,6 +173,9 @@ class GilbertElliottChannel(_Lossy):
     """
 
     _probabilities = ("p_gb", "p_bg", "loss_good", "loss_bad")
+    received_modes = (1, 3)
+    nominal_mode = 1             # good/received
+    lost_mode = 2                # bad/lost
     parameters = (Parameter("p_gb", 0.05, doc="Pr(good → bad) per step"),
                   Parameter("p_bg", 0.5, doc="Pr(bad → good) per step"),
                   Parameter("loss_good", 0.0, doc="loss probability in the good state"),
@@ -115,8 +188,10 @@ class GilbertElliottChannel(_Lossy):
     def received(self, theta):
         return ca.fmod(theta, 2)
 
-    def mode_transition(self) -> np.ndarray:
-        p = self.params
+    @classmethod
+    def transition(cls, params) -> np.ndarray:
+        """P[2s + r, 2s' + r'] = T[s, s'] · Pr(r' | s') (hidden state chain times the loss in the new state)."""
+        p = params
         T = np.array([[1 - p["p_gb"], p["p_gb"]], [p["p_bg"], 1 - p["p_bg"]]])
         loss = np.array([p["loss_good"], p["loss_bad"]])
         P = np.zeros((4, 4))
@@ -129,6 +204,40 @@ class GilbertElliottChannel(_Lossy):
 
     def mode_labels(self) -> list[str]:
         return ["good/lost", "good/received", "bad/lost", "bad/received"]
+
+
+def channel_class(kind: str):
+    """The lossy channel class registered as ``kind``, or None if ``kind`` is not a lossy channel."""
+    from .base import REGISTRY
+    cls = REGISTRY.get(kind)
+    return cls if isinstance(cls, type) and issubclass(cls, _Lossy) else None
+
+
+def mode_semantics(block) -> dict:
+    """What a block's modes mean, from its channel class (the one place that says so).
+
+    Parameters
+    ----------
+    block : Block
+        A block with ``n_modes > 1``.
+
+    Returns
+    -------
+    dict
+        ``params`` (the probabilities, a dict), ``received`` (tuple of modes
+        in which a packet arrives), ``nominal`` (the undisturbed mode),
+        ``lost`` (the mode that delivers nothing) and ``loss_parameter``.
+        A block that is not a lossy channel (e.g. an FMU with modes) declares
+        no meaning: ``received`` is empty, ``lost`` None, and ``nominal`` the
+        most likely mode at θ(0).
+    """
+    if isinstance(block, _Lossy):
+        cls = type(block)
+        return {"params": {k: float(block.params[k]) for k in cls._probabilities},
+                "received": tuple(cls.received_modes), "nominal": int(cls.nominal_mode),
+                "lost": int(cls.lost_mode), "loss_parameter": cls.loss_parameter}
+    return {"params": {}, "received": (), "nominal": int(np.argmax(block.initial_mode_distribution())),
+            "lost": None, "loss_parameter": None}
 
 
 @register

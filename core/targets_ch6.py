@@ -67,7 +67,9 @@ def _t64():
     m = linearize(load(path(LEAD), overrides={"channel.policy": "zero"}))
     g0 = float(ct.norm(m.mode(1), p="inf"))      # p = 0: leader packets always received
     g1 = float(ct.norm(m.mode(0), p="inf"))      # p = 1: always lost
-    at = lambda p: hinf_norm(MJLS(list(m.A), list(m.B), list(m.C), list(m.D), [p, 1 - p], m.dt),
+    from meshflight.components.channels import BernoulliChannel
+    at = lambda p: hinf_norm(MJLS(list(m.A), list(m.B), list(m.C), list(m.D), BernoulliChannel.initial({"p": p}),
+                                  m.dt),
                              method="riccati", tol=1e-3)
     ps = [0.45, 0.5, 0.55]
     gs = [at(p) for p in ps]

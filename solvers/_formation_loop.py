@@ -16,6 +16,7 @@ from scipy import optimize
 from meshflight.components.errors import AnalysisError
 
 from ._freqresp import _fmt_poles
+from .mjls_provenance import joint_mode
 
 #: default frequency grid (rad/s): 0.6 % spacing, peaks then refined locally
 OMEGA = np.logspace(-2, 2, 1601)
@@ -25,23 +26,31 @@ OMEGA = np.logspace(-2, 2, 1601)
 def nominal_mode(m) -> int:
     """Index of the mode with every channel delivering (the lossless loop analysed here).
 
+    The channels' own semantics say which mode that is (each channel's
+    ``nominal`` mode in :attr:`~meshflight.solvers.mjls_model.MJLS.channel_info`);
+    no label is parsed.
+
     Parameters
     ----------
     m : MJLS
-        A linearized diagram; its ``mode_labels`` name each channel's mode.
+        A linearized diagram.
 
     Returns
     -------
     int
-    """
-    labels = getattr(m, "mode_labels", None) or ["nominal"]
-    if len(labels) == 1:
-        return 0
 
-    def score(lab: str) -> int:
-        parts = [p.split("=", 1)[-1] for p in lab.split(", ")]
-        return sum(p.endswith("received") for p in parts) * 2 + sum(p.startswith("good") for p in parts)
-    return int(max(range(len(labels)), key=lambda j: score(labels[j])))
+    Raises
+    ------
+    AnalysisError
+        ``m`` has several modes but no channel description to say which is nominal.
+    """
+    if m.n_modes == 1:
+        return 0
+    chans = getattr(m, "channel_info", ())
+    if not chans:
+        raise AnalysisError(f"a model of {m.n_modes} modes without channel descriptions: which mode is the "
+                            "lossless loop is not known", file=getattr(m, "source", None))
+    return joint_mode(chans, "nominal")
 
 
 def _linearize(diagram, inputs, outputs):

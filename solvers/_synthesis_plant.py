@@ -141,7 +141,8 @@ class GeneralizedPlant:
         C2l, D21l = C2.copy(), D21.copy()
         C2l[rows, :] = 0.0
         D21l[rows, :] = 0.0
-        return cls(A, B1, B2, C1, D11, D12, [C2l, C2], [D21l, D21], [p, 1.0 - p], dt,
+        from meshflight.components.channels import BernoulliChannel
+        return cls(A, B1, B2, C1, D11, D12, [C2l, C2], [D21l, D21], BernoulliChannel.initial({"p": p}), dt,
                    mode_names=("lost", "received"), **kw)
 
     def modes(self) -> list[tuple]:

@@ -17,7 +17,7 @@ import numpy as np
 
 from meshflight.components.errors import AnalysisError
 
-__all__ = ["ChannelInfo", "Provenance"]
+__all__ = ["ChannelInfo", "Provenance", "joint_mode"]
 
 
 def _frozen(a) -> np.ndarray:
@@ -33,6 +33,11 @@ def _frozen(a) -> np.ndarray:
 class ChannelInfo:
     """A channel's mode process as the linearization saw it (no Block object is kept).
 
+    The meaning of the modes and the map from parameters to the transition
+    matrix belong to the channel class (:mod:`meshflight.components.channels`);
+    this description keeps the parameter values and asks the class again
+    when a parameter changes (:meth:`with_params`).
+
     Parameters
     ----------
     name : str
@@ -44,10 +49,18 @@ class ChannelInfo:
     transition : ndarray
         The channel's own mode transition matrix (read-only).
     initial : ndarray
-        Distribution of the channel's θ(0) (read-only).
+        Distribution of θ(0) (read-only).
     bernoulli : bool
-        Modes (0 = lost, 1 = received) i.i.d. with a loss probability p that
-        a sweep may change (:meth:`with_loss_probability`).
+        The channel has a single loss probability that a sweep may change
+        (its class declares a ``loss_parameter``; :meth:`with_loss_probability`).
+    params : tuple of (str, float)
+        The channel's probabilities (its mode process parameters), sorted by name.
+    received : tuple of int
+        The modes in which a packet arrives (empty: the block declares none).
+    nominal : int
+        The undisturbed mode (packet received, channel in its good state).
+    lost : int or None
+        The mode in which the channel delivers nothing, or None.
     """
 
     name: str
@@ -56,41 +69,97 @@ class ChannelInfo:
     transition: np.ndarray = field(compare=False, repr=False)
     initial: np.ndarray = field(compare=False, repr=False)
     bernoulli: bool = False
+    params: tuple = ()
+    received: tuple = ()
+    nominal: int = 0
+    lost: int | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "labels", tuple(str(s) for s in self.labels))
         object.__setattr__(self, "transition", _frozen(self.transition))
         object.__setattr__(self, "initial", _frozen(self.initial))
+        object.__setattr__(self, "params", tuple(sorted((str(k), float(v)) for k, v in dict(self.params).items())))
+        object.__setattr__(self, "received", tuple(int(k) for k in self.received))
         k = self.transition.shape[0]
         if self.transition.shape != (k, k) or self.initial.shape != (k,) or len(self.labels) != k:
             raise AnalysisError(f"channel {self.name!r}: transition {self.transition.shape}, initial "
                                 f"{self.initial.shape} and {len(self.labels)} labels do not describe one "
                                 "mode process", block=self.name)
+        modes = list(self.received) + [self.nominal] + ([] if self.lost is None else [self.lost])
+        if any(not 0 <= j < k for j in modes):
+            raise AnalysisError(f"channel {self.name!r}: a received, nominal or lost mode lies outside "
+                                f"0..{k - 1}", block=self.name)
 
     @classmethod
     def of(cls, block) -> "ChannelInfo":
         """The description of a channel block (its parameters as they are now)."""
-        from meshflight.components.channels import BernoulliChannel
+        from meshflight.components.channels import mode_semantics
+        sem = mode_semantics(block)
         return cls(block.name, block.type_name, tuple(block.mode_labels()), block.mode_transition(),
-                   block.initial_mode_distribution(), isinstance(block, BernoulliChannel))
+                   block.initial_mode_distribution(), sem["loss_parameter"] is not None, sem["params"],
+                   sem["received"], sem["nominal"], sem["lost"])
 
     @property
     def n_modes(self) -> int:
         """Number of modes of this channel."""
         return self.transition.shape[0]
 
+    def _class(self):
+        from meshflight.components.channels import channel_class
+        cls = channel_class(self.kind)
+        if cls is None or not self.params:
+            raise AnalysisError(f"channel {self.name!r} ({self.kind}) has no parameters a new mode process "
+                                "could be computed from", block=self.name)
+        return cls
+
     @property
     def loss_probability(self) -> float | None:
-        """p of a Bernoulli channel (Pr(θ = 0, lost)); None for other channels."""
-        return float(self.transition[0, 0]) if self.bernoulli else None
+        """The loss probability of a channel with a ``loss_parameter`` (Pr(θ = lost)); None for others."""
+        if not self.bernoulli:
+            return None
+        return dict(self.params)[self._class().loss_parameter]
+
+    def with_params(self, **values: float) -> "ChannelInfo":
+        """The same channel with some probabilities changed; the channel class computes the new process."""
+        cls = self._class()
+        unknown = sorted(set(values) - set(dict(self.params)))
+        if unknown:
+            raise AnalysisError(f"channel {self.name!r} ({self.kind}) has no parameter {unknown[0]!r} "
+                                f"(it has {', '.join(k for k, _ in self.params)})", block=self.name)
+        params = {**dict(self.params), **{k: float(v) for k, v in values.items()}}
+        return dataclasses.replace(self, transition=cls.transition(params), initial=cls.initial(params),
+                                   params=params)
 
     def with_loss_probability(self, p: float) -> "ChannelInfo":
-        """The same Bernoulli channel with loss probability ``p``: rows (p, 1 − p), θ(0) ~ (p, 1 − p)."""
+        """The same channel with loss probability ``p`` (Bernoulli: rows (p, 1 − p), θ(0) ~ (p, 1 − p))."""
         if not self.bernoulli:
             raise AnalysisError(f"channel {self.name!r} ({self.kind}) has no single loss probability",
                                 block=self.name)
-        row = np.array([p, 1.0 - p])
-        return dataclasses.replace(self, transition=np.vstack([row, row]), initial=row)
+        return self.with_params(**{self._class().loss_parameter: p})
+
+
+def joint_mode(channels, which: str) -> int:
+    """Index of the joint mode with every channel in its ``which`` mode (first channel most significant).
+
+    Parameters
+    ----------
+    channels : sequence of ChannelInfo
+        In joint-mode order, as :attr:`Provenance.channels`.
+    which : {"nominal", "lost"}
+        ``"nominal"``: every channel undisturbed; ``"lost"``: every channel delivering nothing.
+
+    Raises
+    ------
+    AnalysisError
+        A channel declares no ``which`` mode.
+    """
+    k = 0
+    for c in channels:
+        j = c.nominal if which == "nominal" else c.lost if which == "lost" else None
+        if j is None:
+            raise AnalysisError(f"channel {c.name!r} ({c.kind}) declares no {which!r} mode", block=c.name)
+        k = k * c.n_modes + int(j)
+    return k
 
 
 @dataclass(frozen=True)

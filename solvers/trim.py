@@ -33,6 +33,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from meshflight.components.channels import mode_semantics
 from meshflight.components.errors import AnalysisError
 
 #: drift states: (block type, state) → how its rate follows the motion (velocity V [x y z], heading rate)
@@ -99,9 +100,8 @@ class Trim(dict):
 
 
 def _received_mode(b) -> int:
-    labels = b.mode_labels()
-    rec = [i for i, lab in enumerate(labels) if lab.endswith("received")]
-    return rec[0] if rec else int(np.argmax(b.initial_mode_distribution()))
+    """The mode a trim assumes for block ``b``: its channel's undisturbed mode (the channel says which)."""
+    return mode_semantics(b)["nominal"]
 
 
 def _order(d) -> list[str]:

@@ -120,9 +120,7 @@ def sensed_complementary_sensitivity(diagram, follower: str = "v_1_2", ahead: st
     m = linearize(d, inputs=[f"{ahead}.measurement"], outputs=[f"{follower}.pose"], discrete=sampled,
                   reduce=False)
     if isinstance(mode, str):
-        labels = getattr(m, "mode_labels", None) or ["nominal"]
-        hits = [k for k, lab in enumerate(labels) if lab.endswith("=" + mode)]
-        k = hits[-1] if hits else m.n_modes - 1
+        k = _joint_mode(m, mode)
     else:
         k = int(mode)
     H, Q = sla.hessenberg(m.A[k], calc_q=True)
@@ -177,12 +175,24 @@ def mesh_propagation(diagram, follower: str = "v_1_2", ahead: str | None = None,
 
 # ---------------------------------------------------------------------------
 # H∞ against the loss probability (Fig 6.9)
+def _joint_mode(m, which: str) -> int:
+    """The mode with every channel ``"received"`` (undisturbed) or ``"lost"``, as the channels define them."""
+    from .mjls_provenance import joint_mode
+    if which not in ("received", "lost"):
+        raise AnalysisError(f"mode must be \"received\", \"lost\" or a mode index, got {which!r}",
+                            file=getattr(m, "source", None))
+    if m.n_modes == 1:
+        return 0
+    if not m.channel_info:
+        raise AnalysisError(f"a model of {m.n_modes} modes without channel descriptions: which mode is "
+                            f"{which!r} is not known", file=getattr(m, "source", None))
+    return joint_mode(m.channel_info, "nominal" if which == "received" else "lost")
+
+
 def reference_norms(m) -> dict:
     """Single-mode H∞ norms at p = 0 and p = 1 with slycot AB13DD (the 'X' marks of Fig 6.9)."""
     import control as ct
-    labels = getattr(m, "mode_labels", None) or [str(k) for k in range(m.n_modes)]
-    k_rx = next((k for k, lab in enumerate(labels) if lab.endswith("=received")), m.n_modes - 1)
-    k_lost = next((k for k, lab in enumerate(labels) if lab.endswith("=lost")), 0)
+    k_rx, k_lost = _joint_mode(m, "received"), _joint_mode(m, "lost")
     out = {}
     for key, k in (("p0", k_rx), ("p1", k_lost)):
         t0 = time.perf_counter()
@@ -194,6 +204,7 @@ def reference_norms(m) -> dict:
 def _curve_chunk(ps, context, on_row) -> list[dict]:
     """One piece of :func:`loss_curve`: serial H∞ points of an i.i.d. two-mode MJLS (mode 0 = lost,
     1 = received), each warm-started by :func:`~meshflight.solvers.sweep._bracket_hint`."""
+    from meshflight.components.channels import BernoulliChannel
     from .hinf import HinfWarning
     from .mjls import MJLS, hinf_norm
     from .sweep import _bracket_hint
@@ -202,7 +213,7 @@ def _curve_chunk(ps, context, on_row) -> list[dict]:
     rows: list[dict] = []
     hints: dict = {}             # the certificate's hints from the previous point of this piece
     for p in ps:
-        mp = MJLS(A, B, C, D, [p, 1.0 - p], dt)
+        mp = MJLS(A, B, C, D, BernoulliChannel.initial({"p": p}), dt)     # the channel's i.i.d. row
         kw = _bracket_hint(rows, p, tol)
         t0 = time.perf_counter()
         with warnings.catch_warnings():
