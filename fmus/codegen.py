@@ -48,6 +48,7 @@ class Variable:
     unit: str = ""
     description: str = ""
     state_vr: int | None = None
+    ftype: str = "Real"        # FMI 2 type of an input or output: Real, Integer or Boolean (a TypeCast)
 
 
 @dataclass
@@ -164,12 +165,12 @@ class BlockModel:
 
         self.vr_u = len(V)
         for n, p in b.inputs.items():
-            for s, u in zip(scalar_names(n, p.size), element_units(p.unit, p.size)):
-                add(s, "input", p.default, u, f"input {n}")
+            for s, u, ft in zip(scalar_names(n, p.size), element_units(p.unit, p.size), _fmi2_types(b, p)):
+                add(s, "input", p.default, u, f"input {n}").ftype = ft
         self.vr_y = len(V)
         for n, p in b.outputs.items():
-            for s, u in zip(scalar_names(n, p.size), element_units(p.unit, p.size)):
-                add(s, "output", None, u, f"output {n}")
+            for s, u, ft in zip(scalar_names(n, p.size), element_units(p.unit, p.size), _fmi2_types(b, p)):
+                add(s, "output", None, u, f"output {n}").ftype = ft
         self.vr_p = len(V)
         for p in self.params:
             add(p.name, "parameter", float(b.params[p.name]), p.unit, p.doc)
@@ -291,6 +292,20 @@ class BlockModel:
         finally:
             os.chdir(cwd)
         return os.path.join(directory, "mf_casadi.c")
+
+
+def _fmi2_types(block, port) -> list[str]:
+    """FMI 2 type of each element of a native port: Real, or a TypeCast's Integer / Boolean side."""
+    from meshflight.components.signal_types import element_types, type_class
+    out = []
+    for t, _ in element_types(port):
+        k = type_class(t)
+        if k == "enumeration":
+            raise FMUError(f"block {block.name!r} ({block.type_name}): port {port.name!r} is an Enumeration; an "
+                           "exported enumeration needs its items declared, which a TypeCast does not have",
+                           block=block.name, port=port.name)
+        out.append({"float": "Real", "integer": "Integer", "boolean": "Boolean"}[k])
+    return out
 
 
 def _initial_parameter_map(block, state_names: list[str]) -> dict[str, str]:

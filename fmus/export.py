@@ -134,6 +134,10 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
         raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
                        "co-simulation (--interface cs) or as FMI 3 model exchange (--fmi-version 3)",
                        block=block.name)
+    if any(v.ftype != "Real" for v in model.variables) and (fmi_version != 2 or interface != "cs"):
+        # fmi2.c reads and writes Integer and Boolean variables; fmi3.c has Float64 only
+        raise FMUError(f"block {block.name!r} ({block.type_name}) has Integer or Boolean ports; it exports as an "
+                       "FMI 2 co-simulation FMU only (--fmi-version 2 --interface cs)", block=block.name)
     me, cs = interface == "me", interface == "cs"
     model_id = model_identifier or _model_id(block.name)
     key = export_key(block, sample_time, fmi_version, interface)

@@ -147,15 +147,18 @@ def fmi2_model_description(model: BlockModel, model_id: str, guid: str, *, me: b
             attrs["initial"] = spec["initial"]
         if v.description:
             attrs["description"] = v.description
+        if v.ftype != "Real":
+            attrs["variability"] = "discrete"     # FMI 2: Integer and Boolean variables are never continuous
         sv = ET.SubElement(mv, "ScalarVariable", attrs)
         real = {}
         if v.start is not None:
-            real["start"] = _fmt(v.start)
-        if v.unit:
+            real["start"] = (("true" if v.start else "false") if v.ftype == "Boolean" else
+                             str(int(v.start)) if v.ftype == "Integer" else _fmt(v.start))
+        if v.unit and v.ftype == "Real":
             real["unit"] = v.unit
         if v.state_vr is not None:
             real["derivative"] = str(index[v.state_vr])
-        ET.SubElement(sv, "Real", real)
+        ET.SubElement(sv, v.ftype, real)
     ms = ET.SubElement(root, "ModelStructure")
     idx = lambda vrs: " ".join(str(index[vr]) for vr in vrs)
     if model.ny:

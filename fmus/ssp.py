@@ -75,7 +75,11 @@ def _connector_types(b, kind: str, port: str, size: int) -> list[tuple[str, dict
     """SSP 1.0 connector type per element of a port: ``Real`` for native blocks; for an FmuBlock its
     variables' types (integers → ``Integer``, ``Boolean``, ``Enumeration`` with its type name, floats → ``Real``)."""
     if not getattr(b, "is_fmu", False):
-        return [("Real", {})] * size
+        # native ports are Real, except a TypeCast's Integer or Boolean side
+        from meshflight.components.signal_types import element_types, type_class
+        port_of = b.inputs if kind == "input" else b.outputs
+        return [({"integer": "Integer", "boolean": "Boolean"}.get(type_class(t), "Real"), {})
+                for t, _ in element_types(port_of[port])]
     ports = b.input_ports if kind == "input" else b.output_ports
     out = []
     for v, n in ports[port]["vars"]:
@@ -208,12 +212,6 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
                                "co-simulation FMUs (export the model as a co-simulation FMU, or wrap it in one)",
                                file=b.params["path"], block=name)
             fmus[name] = b.params["path"]
-        elif b.type_name == "TypeCast":
-            # its FMU would declare Real variables: the archive would join a Real connector to an
-            # Integer/Boolean/Enumeration one, which SSP 1.0 connects without any conversion
-            raise FMUError(f"block {name!r} is a TypeCast; exporting a type conversion to SSP is not supported "
-                           "(feed the typed input from an FMU output of its type, or leave it at its start value)",
-                           block=name)
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
             params[name] = _native_parameters(fmus[name])
@@ -349,7 +347,6 @@ def _component_block(name: str, c, base: str, path: str, native: bool, coupling:
                      overrides: dict):
     """The block of one SSD component: its native block (a meshflight FMU, ``native``) or an FmuBlock,
     with the component's bindings, then the enclosing systems', then the user's overrides applied."""
-    from meshflight.components import block_type
     from .block import FmuBlock, FmuInfo
     from .ssp_bindings import binding_values, resolve_inside
     if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
@@ -367,12 +364,19 @@ def _component_block(name: str, c, base: str, path: str, native: bool, coupling:
         if use_native:
             params = dict(info.meta["params"])
             params.update(given)
-            return block_type(info.meta["type"])(name, **params)
+            return _native_type(info.meta["type"])(name, **params)
         return FmuBlock(name, path=fmu, coupling=coupling, **given)
     except FMUError:
         raise
     except MeshflightError as e:
         raise FMUError(f"component {name!r}: {e.detail}", file=path, block=name) from None
+
+
+def _native_type(name: str):
+    """The class of a block type a meshflight FMU was exported from (registered blocks, or the types the
+    loader knows besides them, such as ``TypeCast``)."""
+    from meshflight.topologies.loader import _block_class
+    return _block_class(name)
 
 
 def _system_bindings(flat, base: str, path: str) -> dict[str, dict]:

@@ -315,18 +315,64 @@ def test_bare_ssd_errors_carry_file_and_line(tmp_path, typed_ssp):
     assert e.value.file == str(ssd) and e.value.line == _line_of(text, 'startConnector="flag" endElement="t"')
 
 
-def test_export_refuses_a_typecast(tmp_path, fmus):
+def test_typecast_exports_to_ssp_and_runs_natively_as_fmu_and_in_libcosim(tmp_path, fmus, monkeypatch):
+    # Constant 3 -> TypeCast(Integer) -> t.n and Constant 1 -> TypeCast(Boolean) -> t.b: cnt = 2*3 + 1 = 7 and
+    # flag = !b = 0 (typed2.c).  The casts export as FMI 2 CS FMUs with an Integer / Boolean output
+    # (fmi2GetInteger refuses a value that is not one), so the archive joins ssc:Integer to ssc:Integer
+    from fmpy.validation import validate_fmu
     from meshflight.components import block_type
+    from meshflight.fmus.export import export_fmu
     from meshflight.fmus.typecast import TypeCast
-    d = Diagram(sample_time=0.01)
-    d.add(block_type("Constant")("c", value=1.0))
-    d.add(TypeCast("cast", output_type="Integer"))
-    d.add(FmuBlock("t", path=fmus["typed2"]))
-    d.connect("c.y", "cast.u")
-    d.connect("cast.y", "t.n")
-    with pytest.raises(FMUError, match="block 'cast' is a TypeCast; exporting a type conversion"):
-        export_ssp(d.build(), str(tmp_path / "x.ssp"))
-    assert not (tmp_path / "x.ssp").exists() and not (tmp_path / "x.ssp.part").exists()
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+
+    def diagram(value=3.0):
+        d = Diagram(sample_time=0.01, t_final=0.05, name="cast")
+        d.add(block_type("Constant")("cn", value=value))
+        d.add(block_type("Constant")("cb", value=1.0))
+        d.add(FmuBlock("t", path=fmus["typed2"]))
+        d.add(TypeCast("c", output_type="Integer"))
+        d.add(TypeCast("cbb", output_type="Boolean"))
+        for a, b in (("cn.y", "c.u"), ("c.y", "t.n"), ("cb.y", "cbb.u"), ("cbb.y", "t.b")):
+            d.connect(a, b)
+        return d.build()
+    ssp = export_ssp(diagram(), str(tmp_path / "cast.ssp"))
+    ssd = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode()
+    comp = ssd[ssd.index('<ssd:Component name="c"'):]
+    assert re.search(r'<ssd:Connector name="y" kind="output">\s*<ssc:Integer', comp[:comp.index("</ssd:Component>")])
+    for native in (True, False):
+        r = simulate(load_ssp(ssp, native=native), 0.05)
+        np.testing.assert_array_equal(r["t.cnt"], 7.0)
+        np.testing.assert_array_equal(r["t.flag"], 0.0)
+    cast = export_fmu(TypeCast("k", output_type="Integer"), str(tmp_path / "k.fmu"), fmi_version=2,
+                      interface="cs", sample_time=0.01)
+    assert validate_fmu(cast) == []
+    # a value that is not an Integer is refused by the exported cast itself
+    frac = export_ssp(diagram(2.5), str(tmp_path / "frac.ssp"))
+    with pytest.raises(FMUError, match="block 'c': fmi2GetInteger returned Error"):
+        simulate(load_ssp(frac, native=False), 0.05)
+    lc = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not installed")
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    ex = lc.CosimExecution.from_ssp_file(ssp, step_size=10_000_000)
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    i = ex.slave_index_from_instance_name("t")
+    vr = {v.name.decode(): v.reference for v in ex.slave_variables(i)}
+    ex.step(5)
+    assert obs.last_integer_values(i, [vr["cnt"]]) == [7] and obs.last_boolean_values(i, [vr["flag"]]) == [False]
+
+
+def test_typecast_exports_only_where_it_can(tmp_path, fmus, monkeypatch):
+    from meshflight.fmus.export import export_fmu
+    from meshflight.fmus.typecast import TypeCast
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(FMUError, match="has Integer or Boolean ports; it exports as an FMI 2 co-simulation FMU"):
+        export_fmu(TypeCast("k", output_type="Integer"), str(tmp_path / "k.fmu"), fmi_version=3, interface="cs",
+                   sample_time=0.01)
+    with pytest.raises(FMUError, match="port 'y' is an Enumeration; an exported enumeration needs its items"):
+        export_fmu(TypeCast("k", output_type="Enumeration", declared_type="Mode"), str(tmp_path / "e.fmu"),
+                   fmi_version=2, interface="cs", sample_time=0.01)
 
 
 def test_fuzzed_connector_types_are_refused_exactly_when_the_class_differs(tmp_path, typed_ssp):
@@ -425,16 +471,16 @@ def test_every_rewiring_of_the_archive_loads_exactly_when_the_types_connect(tmp_
         assert "SystemStructure.ssd line" in str(e.value) and e.value.block == "t" and e.value.port == inp
 
 
-def test_export_ssp_cli_refuses_a_typecast_in_one_line_and_writes_nothing(tmp_path, fmus, capsys):
+def test_export_ssp_cli_refuses_an_enumeration_typecast_in_one_line_and_writes_nothing(tmp_path, fmus, capsys):
     blocks = BASE + '''
 [[blocks]]
 name = "cast"
 type = "TypeCast"
-params = {{ output_type = "Integer" }}
+params = {{ output_type = "Enumeration", declared_type = "Mode" }}
 '''
-    path, _ = _topology(tmp_path, fmus, blocks, [("c.y", "cast.u"), ("cast.y", "t.n")])
+    path, _ = _topology(tmp_path, fmus, blocks, [("c.y", "cast.u"), ("cast.y", "t.mode")])
     out = tmp_path / "x.ssp"
     assert main(["export-ssp", path, "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "block 'cast' is a TypeCast" in err[0]
+    assert len(err) == 1 and "block 'cast' (TypeCast): port 'y' is an Enumeration" in err[0]
     assert not out.exists() and not (tmp_path / "x.ssp.part").exists()

@@ -3,6 +3,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <stdarg.h>
+#include <math.h>
 #include "fmi2Functions.h"
 #include "mf_core.h"
 
@@ -109,20 +110,50 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
     return fmi2OK;
 }
 
+/* Integer and Boolean variables (a TypeCast's typed ports) live in the same double array: read back
+ * only when the value is one the type holds (never rounded or wrapped), set exactly */
+static fmi2Status mf2_get_typed(mf2 *s, const fmi2ValueReference vr[], size_t n, int *out, int boolean) {
+    int need_y = 0;
+    for (size_t k = 0; k < n; k++) {
+        if (!mf_core_valid_vr(vr[k])) { mf2_log(s, fmi2Error, "unknown value reference %u", vr[k]); return fmi2Error; }
+        if (vr[k] >= MF_VR_Y && vr[k] < MF_VR_Y + MF_NY) need_y = 1;
+    }
+    if (need_y && mf_core_outputs(&s->core)) return fmi2Error;
+    for (size_t k = 0; k < n; k++) {
+        double x = s->core.v[vr[k]];
+        if (x != floor(x) || x < (boolean ? 0.0 : -2147483648.0) || x > (boolean ? 1.0 : 2147483647.0)) {
+            mf2_log(s, fmi2Error, "value reference %u holds %.17g, which is not %s", vr[k], x,
+                    boolean ? "a Boolean (0 or 1)" : "an Integer");
+            return fmi2Error;
+        }
+        out[k] = (int)x;
+    }
+    return fmi2OK;
+}
+static fmi2Status mf2_set_typed(mf2 *s, const fmi2ValueReference vr[], size_t n, const int *in) {
+    for (size_t k = 0; k < n; k++) {
+        if (!mf_core_valid_vr(vr[k]) || !mf_core_settable(vr[k], !s->core.initialized)) {
+            mf2_log(s, fmi2Error, "value reference %u cannot be set now", vr[k]);
+            return fmi2Error;
+        }
+        s->core.v[vr[k]] = (double)in[k];
+    }
+    return fmi2OK;
+}
 FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
-    (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
+    return mf2_get_typed((mf2 *)c, vr, n, v, 0);
 }
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) {
-    (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
+    return mf2_get_typed((mf2 *)c, vr, n, v, 1);
 }
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
     (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
 }
 FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
-    (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
+    return mf2_set_typed((mf2 *)c, vr, n, v);
 }
 FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
-    (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
+    return mf2_set_typed((mf2 *)c, vr, n, v);
 }
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
     (void)c; (void)vr; (void)v; return n ? fmi2Error : fmi2OK;
