@@ -21,7 +21,9 @@ BUDGET_WITNESS_STEPS = 2000
 
 
 def _witness_from_above(game, m, fail_level: float, steps: int, max_tests: int = 8):
-    """A disturbance whose certified gain exceeds ``fail_level``, built from stabilizing solutions; or None.
+    """A disturbance whose certified gain exceeds ``fail_level``, built from stabilizing solutions.
+
+    Returns (LowerCertificate or None, whether value iteration was run).
 
     The Newton test broke down at ``fail_level``, so the norm is (very
     likely) above it.  γ is doubled until the Riccati equation has a
@@ -44,14 +46,16 @@ def _witness_from_above(game, m, fail_level: float, steps: int, max_tests: int =
             hi, G, K = g, r["G"], r["K"]
             c = cert.check_lower(m, K, (), game)
             if c.passed and c.gamma > fail_level:
-                return c
+                return c, False
             if hi / lo - 1.0 < 1e-3:
                 break
         elif r["feasible"] is False:
             lo = g
         else:
             break
-    return None if K is None else cert.lower_witness(game, m, fail_level, K, steps)
+    if K is None:
+        return None, False
+    return cert.lower_witness(game, m, fail_level, K, steps), True
 
 
 def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -> dict | None:
@@ -80,9 +84,12 @@ def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -
                 low = cert.check_lower(m, r["policy"], (), game)
                 steps = max(cert.witness_steps(game), BUDGET_WITNESS_STEPS) if witness_steps is None \
                     else int(witness_steps)
+                ran = False
                 if not (low.passed and low.gamma > fail_level):
-                    low = _witness_from_above(game, m, fail_level, steps)
-                if low is None or not (low.passed and low.gamma > fail_level):
+                    low, ran = _witness_from_above(game, m, fail_level, steps)
+                # value iteration from the broken test's policy only when none ran from a stabilizing
+                # gain (that one is better damped; two runs of 2000 steps doubled an undecided test's cost)
+                if not ran and (low is None or not (low.passed and low.gamma > fail_level)):
                     low = cert.lower_witness(game, m, fail_level, r["policy"], steps)
     if low is not None and low.passed and low.gamma > fail_level:
         return dict(verdict=FAILS, how=f"disturbance with certified gain {low.gamma:.6g} > {fail_level:.6g}",

@@ -6,6 +6,7 @@ bounds the answer; undecided points keep the bracket honest.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -26,8 +27,9 @@ class _Search:
         self.log: list[dict] = []
 
     def at(self, p: float) -> str:
+        t0 = time.perf_counter()
         r = self.test(p)
-        self.log.append(dict(p=float(p), **r))
+        self.log.append(dict(p=float(p), **r, seconds=time.perf_counter() - t0))
         return r["verdict"]
 
     def scan(self, grid) -> None:
