@@ -303,12 +303,7 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         op = _check_op(d, op)
     sig = _resolve(d, inputs, outputs)
     is_disc = d.is_discrete if discrete is None else bool(discrete)
-    names, owner = _state_names(d, is_disc)
-    idx = np.arange(len(names), dtype=np.intp)
-    if prune and sig.outputs:
-        keep = influencing_blocks(d, sig)
-        idx = np.array([i for i, b in enumerate(owner) if b in keep], dtype=np.intp)
-    names = [names[i] for i in idx]
+    names, idx = _kept_states(d, sig, is_disc, prune)
     chans = d.channels
     if is_disc and independent_bernoulli(chans) and moment is not False:
         mf = _moment(d, sig, chans, op, names, idx, moment, method, cache)
@@ -316,6 +311,30 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
             return reduce_links(mf) if reduce and sig.outputs and mf.n_states else mf
     _check_enumerable(d, chans)
     chans, tuples, P = joint_modes(d)
+    As, Bs, Cs, Ds, methods = _mode_matrices(d, sig, chans, tuples, idx, is_disc, op, method, cache)
+    if len(tuples) > 1 and np.allclose(P, P[0:1, :]):
+        Pm = P[0].copy()
+    else:
+        Pm = P
+    m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0,
+             provenance=_provenance(d, sig, names, chans, tuples, methods))
+    if reduce and sig.outputs and m.n_states:
+        m = reduce_unobservable(m)
+    return m
+
+
+def _kept_states(d, sig, is_disc: bool, prune: bool):
+    """Names and indices of the states kept: all, or (``prune``) those of blocks reaching an output."""
+    names, owner = _state_names(d, is_disc)
+    idx = np.arange(len(names), dtype=np.intp)
+    if prune and sig.outputs:
+        keep = influencing_blocks(d, sig)
+        idx = np.array([i for i, b in enumerate(owner) if b in keep], dtype=np.intp)
+    return [names[i] for i in idx], idx
+
+
+def _mode_matrices(d, sig, chans, tuples, idx, is_disc: bool, op, method: str, cache: dict):
+    """(A, B, C, D) of every joint mode on the kept states, and the Jacobian methods used; finite or refused."""
     As, Bs, Cs, Ds = [], [], [], []
     methods: set[str] = set()
     for tup in tuples:
@@ -327,15 +346,7 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         if not np.all(np.isfinite(M)):
             raise AnalysisError("linearization produced non-finite matrices (is the operating point valid?)",
                                 file=d.source)
-    if len(tuples) > 1 and np.allclose(P, P[0:1, :]):
-        Pm = P[0].copy()
-    else:
-        Pm = P
-    m = MJLS(A=As, B=Bs, C=Cs, D=Ds, P=Pm, dt=d.sample_time if is_disc else 0.0,
-             provenance=_provenance(d, sig, names, chans, tuples, methods))
-    if reduce and sig.outputs and m.n_states:
-        m = reduce_unobservable(m)
-    return m
+    return As, Bs, Cs, Ds, methods
 
 
 def active_modes(m) -> list[int]:

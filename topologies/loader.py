@@ -24,7 +24,9 @@ from meshflight.components.errors import MeshflightError, TopologyError
 
 from meshflight.components.limits import limits
 
-from .diagram import Diagram, Formation
+from .diagram import Diagram
+from .overrides import apply_overrides, parse_overrides, parse_value  # noqa: F401  (re-exported)
+from .sections import ANALYSIS_KEYS, FORMATION_KEYS, _analysis, _formation, _synthesis  # noqa: F401
 from .schema import check_depth, check_values, expect, kind_name, short, unknown_key
 
 TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connections", "analysis",
@@ -32,9 +34,7 @@ TOP_KEYS = {"name", "description", "sample_time", "t_final", "blocks", "connecti
             "follower_controller", "channel", "reference", "synthesis"}
 PATTERN_TABLES = ("vehicle", "controller", "leader", "leader_controller", "follower_controller", "channel",
                   "reference")
-ANALYSIS_KEYS = {"inputs", "outputs", "propagation_model"}
 CONNECTION_KEYS = {"from", "to"}
-FORMATION_KEYS = {"kind", "pattern", "leader", "followers", "info"}
 
 
 # File formats and block types that layers above the loader contribute: the FMI/SSP
@@ -128,96 +128,6 @@ class _Lines:
         return start
 
 
-def parse_value(text: str) -> Any:
-    """Parse the right-hand side of ``--set key=value`` as a TOML value (bare words are strings)."""
-    if len(text) > limits().max_file_bytes:
-        raise TopologyError(f"override value has {len(text)} characters (limit max_file_bytes)")
-    try:
-        value = tomllib.loads(f"v = {text}")["v"]
-        check_depth(value, None)
-        return value
-    except tomllib.TOMLDecodeError:
-        pass
-    except ValueError as e:  # an integer beyond str -> int's digit limit
-        raise TopologyError(f"override value is out of range ({str(e).split(':')[0]})") from None
-    except RecursionError:
-        raise TopologyError("override value is nested too deeply") from None
-    if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", text):
-        return text
-    raise MeshflightError(f"cannot read override value {short(text)} as TOML (numbers, [lists], \"strings\")")
-
-
-def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """Turn ``["vehicle.tau=0.2", ...]`` into ``{"vehicle.tau": 0.2, ...}``.
-
-    Parameters
-    ----------
-    items : list of str or None
-        ``KEY=VALUE`` strings, as given to ``--set``.
-
-    Returns
-    -------
-    dict
-    """
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise MeshflightError(f"override {short(it)} must read KEY=VALUE, e.g. vehicle.tau=0.2")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = parse_value(v.strip())
-        except MeshflightError as e:
-            raise TopologyError(f"--set {k.strip()[:80]}: {e.detail}") from None
-    return out
-
-
-def apply_overrides(doc: dict, overrides: dict[str, Any], source: str | None) -> dict:
-    """Apply dotted-key overrides to a parsed topology document (a deep copy is returned).
-
-    ``vehicle.tau`` sets a key of a table; in explicit files ``NAME.param``
-    sets a parameter of block ``NAME``.
-
-    Parameters
-    ----------
-    doc : dict
-        The parsed document.
-    overrides : dict
-        Dotted keys and values (:func:`parse_overrides`).
-    source : str or None
-        File name for error messages.
-
-    Returns
-    -------
-    dict
-    """
-    doc = copy.deepcopy(doc)
-    for key, value in overrides.items():
-        parts = key.split(".")
-        if not all(parts):
-            raise TopologyError(f"override key {key!r} is malformed", file=source)
-        blocks = {b.get("name"): b for b in doc.get("blocks", []) if isinstance(b, dict)}
-        if parts[0] in blocks and parts[0] not in doc:
-            target = blocks[parts[0]].setdefault("params", {})
-            parts = parts[1:]
-            if not parts:
-                raise TopologyError(f"override {key!r} names a block but no parameter", file=source, block=key)
-        else:
-            target = doc
-            if parts[0] not in doc and len(parts) > 1:
-                known = sorted(k for k, v in doc.items() if isinstance(v, dict)) + sorted(blocks)
-                raise TopologyError(f"override {key!r}: no table or block named {parts[0]!r} "
-                                    f"(tables and blocks: {', '.join(map(str, known))})", file=source)
-        for p in parts[:-1]:
-            nxt = target.get(p)
-            if nxt is None:
-                nxt = target[p] = {}
-            if not isinstance(nxt, dict):
-                raise TopologyError(f"override {key!r}: {p!r} is not a table", file=source)
-            target = nxt
-        target[parts[-1]] = value
-    return doc
-
-
 def parse_toml(text: str, source: str | None) -> dict:
     """Parse TOML text; every failure of the parser is a :class:`TopologyError` with the line."""
     cap = limits().max_file_bytes
@@ -291,6 +201,34 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
     TopologyError
         Naming the file, the line where it is known, the block and the port.
     """
+    source = _checked_source(path, text, overrides)
+    if text is None and (file_loader := _file_loader(source)) is not None:
+        return _load_with(file_loader, source, overrides)
+    if text is None:
+        doc, text = read_toml(source)
+    else:
+        doc = parse_toml(text, source)
+    lines = _Lines(text)
+    try:
+        check_depth(doc, source)
+        check_depth(overrides or {}, source)
+        doc = _expanded(doc, overrides or {}, source, lines)
+        d = build_explicit(doc, source, lines)
+        if isinstance(doc.get("pattern"), dict):     # for rebuilding the formation (topologies.rebuild)
+            d.meta["pattern"] = copy.deepcopy(doc["pattern"])
+    except MeshflightError as e:
+        if e.line is None:  # "[pattern] lambda ...": the line of that key
+            m = re.match(r"\[(\w+)\]:? (?:unknown key ')?(\w+)", e.detail)
+            if m:
+                e.line = lines.table_key(m.group(1), m.group(2))
+        raise e.with_file(source) from None
+    except RecursionError:
+        raise TopologyError("the document is nested too deeply", file=source) from None
+    return d
+
+
+def _checked_source(path, text, overrides) -> str:
+    """The source name of a :func:`load` call, its arguments checked (TopologyError if unusable)."""
     if path is not None and not isinstance(path, (str, os.PathLike)):
         raise TopologyError(f"topology path must be a string or path, got {kind_name(path)} ({short(path)})")
     if text is not None and not isinstance(text, str):
@@ -305,58 +243,45 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
         bad = [k for k in overrides if not isinstance(k, str)]
         if bad:
             raise TopologyError(f"override key {short(bad[0])} must be a string such as 'vehicle.tau'", file=source)
-    if text is None and (file_loader := _file_loader(source)) is not None:
-        try:
-            return file_loader(source, overrides=overrides)
-        except (MeshflightError, KeyboardInterrupt, MemoryError):
-            raise
-        except Exception as e:  # a damaged archive or XML document is the user's file: one line, exit 2
-            first = (str(e).splitlines() or [""])[0][:200]
-            raise TopologyError(f"cannot read this {os.path.splitext(source)[1]} file ({type(e).__name__}: {first})",
-                                file=source, line=getattr(e, "lineno", None)) from None
-    if text is None:
-        doc, text = read_toml(source)
-    else:
-        doc = parse_toml(text, source)
-    lines = _Lines(text)
+    return source
+
+
+def _load_with(file_loader: Callable[..., Diagram], source: str, overrides) -> Diagram:
+    """A file of a registered suffix (.ssp, .ssd) through its loader; a damaged file is one TopologyError."""
     try:
-        check_depth(doc, source)
-        check_depth(overrides or {}, source)
-        overrides = overrides or {}
-        # in a patterned file, ``NAME.param`` may set a parameter of a block the pattern generates
-        # (``--set ch_v3.p=0.5``): those keys wait until the pattern is expanded
-        later = ({k: v for k, v in overrides.items()
-                  if "." in k and k.split(".")[0] not in doc and k.split(".")[0] not in TOP_KEYS}
-                 if "pattern" in doc else {})
-        doc = apply_overrides(doc, {k: v for k, v in overrides.items() if k not in later}, source)
-        check_values(doc, source, lines)
-        unknown = sorted(set(doc) - TOP_KEYS)
-        if unknown:
-            hint = ("; the seed of the loss process is an argument: run --seed N or simulate(d, seed=N)"
-                    if unknown[0] == "seed" else "")
-            raise TopologyError(unknown_key("top level", unknown[0], TOP_KEYS) + hint,
-                                line=lines.table_key(unknown[0], unknown[0]))
-        if "pattern" in doc:
-            from .patterns import expand
-            doc = expand(doc, source)
-            doc = apply_overrides(doc, later, source)
-        else:
-            stray = [k for k in PATTERN_TABLES if k in doc]
-            if stray:
-                raise TopologyError(f"[{stray[0]}] is only read by a [pattern]; an explicit file lists its blocks "
-                                    "in [[blocks]]", line=lines.table_key(stray[0], stray[0]))
-        d = build_explicit(doc, source, lines)
-        if isinstance(doc.get("pattern"), dict):     # for rebuilding the formation (topologies.rebuild)
-            d.meta["pattern"] = copy.deepcopy(doc["pattern"])
-    except MeshflightError as e:
-        if e.line is None:  # "[pattern] lambda ...": the line of that key
-            m = re.match(r"\[(\w+)\]:? (?:unknown key ')?(\w+)", e.detail)
-            if m:
-                e.line = lines.table_key(m.group(1), m.group(2))
-        raise e.with_file(source) from None
-    except RecursionError:
-        raise TopologyError("the document is nested too deeply", file=source) from None
-    return d
+        return file_loader(source, overrides=overrides)
+    except (MeshflightError, KeyboardInterrupt, MemoryError):
+        raise
+    except Exception as e:  # a damaged archive or XML document is the user's file: one line, exit 2
+        first = (str(e).splitlines() or [""])[0][:200]
+        raise TopologyError(f"cannot read this {os.path.splitext(source)[1]} file ({type(e).__name__}: {first})",
+                            file=source, line=getattr(e, "lineno", None)) from None
+
+
+def _expanded(doc: dict, overrides: dict, source: str, lines: "_Lines") -> dict:
+    """The document with its overrides applied, checked, and its [pattern] expanded to the explicit form."""
+    # in a patterned file, ``NAME.param`` may set a parameter of a block the pattern generates
+    # (``--set ch_v3.p=0.5``): those keys wait until the pattern is expanded
+    later = ({k: v for k, v in overrides.items()
+              if "." in k and k.split(".")[0] not in doc and k.split(".")[0] not in TOP_KEYS}
+             if "pattern" in doc else {})
+    doc = apply_overrides(doc, {k: v for k, v in overrides.items() if k not in later}, source)
+    check_values(doc, source, lines)
+    unknown = sorted(set(doc) - TOP_KEYS)
+    if unknown:
+        hint = ("; the seed of the loss process is an argument: run --seed N or simulate(d, seed=N)"
+                if unknown[0] == "seed" else "")
+        raise TopologyError(unknown_key("top level", unknown[0], TOP_KEYS) + hint,
+                            line=lines.table_key(unknown[0], unknown[0]))
+    if "pattern" in doc:
+        from .patterns import expand
+        doc = expand(doc, source)
+        return apply_overrides(doc, later, source)
+    stray = [k for k in PATTERN_TABLES if k in doc]
+    if stray:
+        raise TopologyError(f"[{stray[0]}] is only read by a [pattern]; an explicit file lists its blocks "
+                            "in [[blocks]]", line=lines.table_key(stray[0], stray[0]))
+    return doc
 
 
 def _number(doc: dict, key: str, default, source, lines) -> float | None:
@@ -396,52 +321,72 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         raise TopologyError(f"the diagram has {len(blocks)} blocks (limit max_blocks = {cap}; raise it with "
                             "--max-blocks or MESHFLIGHT_MAX_BLOCKS)", file=source)
     for i, b in enumerate(blocks):
-        if not isinstance(b, dict):
-            raise TopologyError(f"block #{i + 1} must be a table with 'name' and 'type', got {kind_name(b)} "
-                                f"({short(b)})", file=source, line=lines.array_item("blocks", i))
-        line = b.get("_line") or lines.array_item("blocks", i)
-        if "name" not in b or "type" not in b:
-            raise TopologyError(f"block #{i + 1} needs 'name' and 'type'", file=source, line=line)
-        expect(b["name"], str, f"block #{i + 1}: name", source, lines.key_in_item("blocks", i, "name") or line)
-        expect(b["type"], str, f"block {b['name']!r}: type", source,
-               lines.key_in_item("blocks", i, "type") or line, block=b["name"])
-        extra = sorted(set(b) - {"name", "type", "params", "_line"})
-        if extra:
-            raise TopologyError(unknown_key(f"block {b['name']!r}", extra[0], {"name", "type", "params"}) +
-                                " (block parameters go in params = {...})",
-                                file=source, line=line, block=b["name"])
-        try:
-            cls = _block_class(b["type"])
-        except MeshflightError as e:
-            raise TopologyError(f"block {b['name']!r}: {e.detail}", file=source,
-                                line=lines.key_in_item("blocks", i, "type") or line, block=b["name"]) from None
-        params = b.get("params", {})
-        if not isinstance(params, dict):
-            raise TopologyError(f"block {b['name']!r}: params must be a table", file=source, line=line,
-                                block=b["name"])
-        try:
-            if b["type"] == "FMU":
-                params = dict(params)
-                if "path" in params and source and not os.path.isabs(params["path"]):
-                    params["path"] = os.path.join(os.path.dirname(os.path.abspath(source)), params["path"])
-                if isinstance(params.get("path"), str):
-                    _check_archive(params["path"], b["name"])
-            blk = cls(b["name"], **params)
-        except MeshflightError as e:
-            bad = re.search(r"parameter '([^']+)'", e.detail)
-            ln = lines.key_in_item("blocks", i, bad.group(1)) if bad else None
-            raise TopologyError(e.detail, file=source, line=ln or line, block=b["name"]) from None
-        except TypeError as e:
-            raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
-        except Exception as e:  # a damaged FMU archive is the user's file, not our bug: one line, exit 2
-            if b["type"] != "FMU":
-                raise
-            first = (str(e).splitlines() or [""])[0][:200]
-            raise TopologyError(f"block {b['name']!r}: cannot load the FMU ({type(e).__name__}: {first})",
-                                file=source, line=lines.key_in_item("blocks", i, "path") or line,
-                                block=b["name"]) from None
-        d.add(blk, line=line)
-    conns = doc.get("connections", [])
+        _add_block(d, i, b, source, lines)
+    _add_connections(d, doc.get("connections", []), source, lines)
+    d.analysis = _analysis(doc.get("analysis", {}), d, source, lines)
+    syn = doc.get("synthesis")
+    if syn is not None:
+        _synthesis(syn, d, source, lines)
+    d.meta = {k: doc[k] for k in ("description",) if k in doc}
+    d.meta["document"] = doc
+    f = doc.get("formation")
+    if f is not None:
+        d.formation = _formation(f, d, source, lines)
+    d.build()
+    return d
+
+
+def _add_block(d: Diagram, i: int, b: Any, source: str | None, lines: _Lines) -> None:
+    """Block #i+1 of ``[[blocks]]`` checked, constructed from its type and parameters, and added to ``d``."""
+    if not isinstance(b, dict):
+        raise TopologyError(f"block #{i + 1} must be a table with 'name' and 'type', got {kind_name(b)} "
+                            f"({short(b)})", file=source, line=lines.array_item("blocks", i))
+    line = b.get("_line") or lines.array_item("blocks", i)
+    if "name" not in b or "type" not in b:
+        raise TopologyError(f"block #{i + 1} needs 'name' and 'type'", file=source, line=line)
+    expect(b["name"], str, f"block #{i + 1}: name", source, lines.key_in_item("blocks", i, "name") or line)
+    expect(b["type"], str, f"block {b['name']!r}: type", source,
+           lines.key_in_item("blocks", i, "type") or line, block=b["name"])
+    extra = sorted(set(b) - {"name", "type", "params", "_line"})
+    if extra:
+        raise TopologyError(unknown_key(f"block {b['name']!r}", extra[0], {"name", "type", "params"}) +
+                            " (block parameters go in params = {...})",
+                            file=source, line=line, block=b["name"])
+    try:
+        cls = _block_class(b["type"])
+    except MeshflightError as e:
+        raise TopologyError(f"block {b['name']!r}: {e.detail}", file=source,
+                            line=lines.key_in_item("blocks", i, "type") or line, block=b["name"]) from None
+    params = b.get("params", {})
+    if not isinstance(params, dict):
+        raise TopologyError(f"block {b['name']!r}: params must be a table", file=source, line=line,
+                            block=b["name"])
+    try:
+        if b["type"] == "FMU":
+            params = dict(params)
+            if "path" in params and source and not os.path.isabs(params["path"]):
+                params["path"] = os.path.join(os.path.dirname(os.path.abspath(source)), params["path"])
+            if isinstance(params.get("path"), str):
+                _check_archive(params["path"], b["name"])
+        blk = cls(b["name"], **params)
+    except MeshflightError as e:
+        bad = re.search(r"parameter '([^']+)'", e.detail)
+        ln = lines.key_in_item("blocks", i, bad.group(1)) if bad else None
+        raise TopologyError(e.detail, file=source, line=ln or line, block=b["name"]) from None
+    except TypeError as e:
+        raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
+    except Exception as e:  # a damaged FMU archive is the user's file, not our bug: one line, exit 2
+        if b["type"] != "FMU":
+            raise
+        first = (str(e).splitlines() or [""])[0][:200]
+        raise TopologyError(f"block {b['name']!r}: cannot load the FMU ({type(e).__name__}: {first})",
+                            file=source, line=lines.key_in_item("blocks", i, "path") or line,
+                            block=b["name"]) from None
+    d.add(blk, line=line)
+
+
+def _add_connections(d: Diagram, conns: Any, source: str | None, lines: _Lines) -> None:
+    """Every ``[[connections]]`` entry (one source, one or several destinations) checked and wired in ``d``."""
     if not isinstance(conns, list):
         raise TopologyError(f"connections must be an array of tables ([[connections]]), got {kind_name(conns)} "
                             f"({short(conns)})", file=source, line=lines.table_key("connections", "connections"))
@@ -461,34 +406,6 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
         for to in tos:
             expect(to, str, f"connection #{i + 1}: to", source, line)
             d.connect(c["from"], to, line=line)
-    d.analysis = _analysis(doc.get("analysis", {}), d, source, lines)
-    syn = doc.get("synthesis")
-    if syn is not None:
-        if not isinstance(syn, dict):
-            raise TopologyError("[synthesis] must be a table with 'controls' and 'measurements'", file=source)
-        d.synthesis = dict(syn)
-        for key in ("controls", "measurements"):
-            refs = syn.get(key, [])
-            if not isinstance(refs, list) or not all(isinstance(r, str) for r in refs):
-                raise TopologyError(f"[synthesis] {key} must be an array of \"block.port\" strings, got {refs!r}"[:300],
-                                    file=source, line=lines.table_key("synthesis", key))
-        for ref in syn.get("controls", []):
-            b, _, port = str(ref).partition(".")
-            if b not in d.blocks or port not in d.blocks[b].inputs:
-                raise TopologyError(f"[synthesis] control {ref!r} is not an input port of the diagram "
-                                    "(the open slot the controller will drive)", file=source,
-                                    line=lines.table_key("synthesis", "controls"), block=b, port=port)
-            if (b, port) in d.connections:
-                raise TopologyError(f"[synthesis] control {ref!r} is connected; the controller slot must be left open",
-                                    file=source, line=lines.table_key("synthesis", "controls"), block=b, port=port)
-            d.open_inputs.add((b, port))
-    d.meta = {k: doc[k] for k in ("description",) if k in doc}
-    d.meta["document"] = doc
-    f = doc.get("formation")
-    if f is not None:
-        d.formation = _formation(f, d, source, lines)
-    d.build()
-    return d
 
 
 def _check_archive(path: str, block: str) -> None:
@@ -503,77 +420,3 @@ def _check_archive(path: str, block: str) -> None:
                     or re.match(r"^[A-Za-z]:", name)):
                 raise TopologyError(f"block {block!r}: FMU archive {os.path.basename(path)!r} has an illegal entry "
                                     f"{name!r} (absolute, '..' or backslash paths would land outside the FMU)")
-
-
-def _analysis(a: Any, d: Diagram, source: str | None, lines: _Lines) -> dict:
-    """Check the shape of ``[analysis]``: ``inputs`` are ``"block.port"`` strings, ``outputs`` strings or
-    ``{signal, weight}`` tables.  Whether the ports exist is checked by the analysis that reads them
-    (:func:`meshflight.solvers.linearize.linearize`), which names the port."""
-    line = lines.table_key("analysis", "analysis")
-    expect(a, dict, "[analysis]", source, line)
-    extra = sorted(set(a) - ANALYSIS_KEYS)
-    if extra:
-        raise TopologyError(unknown_key("[analysis]", extra[0], ANALYSIS_KEYS), file=source,
-                            line=lines.table_key("analysis", extra[0]) or line)
-
-    def port(ref, what, key, outputs_only):
-        ln = lines.table_key("analysis", key) or line
-        expect(ref, str, f"[analysis] {what}", source, ln)
-        b, _, p = ref.partition(".")
-        blk = d.blocks.get(b)
-        return (blk.outputs.get(p) or blk.inputs.get(p)) if blk is not None else None
-
-    for ref in expect(a.get("inputs", []), list, "[analysis] inputs", source, line):
-        port(ref, "input", "inputs", False)
-    for o in expect(a.get("outputs", []), list, "[analysis] outputs", source, line):
-        if isinstance(o, dict):
-            extra = sorted(set(o) - {"signal", "weight"})
-            if extra or "signal" not in o:
-                raise TopologyError(f"[analysis] output {short(o)} must be a table {{signal = \"block.port\", "
-                                    "weight = w}", file=source, line=lines.table_key("analysis", "outputs") or line)
-            p = port(o["signal"], "output", "outputs", True)
-            w = o.get("weight", 1.0)
-            ws = w if isinstance(w, list) else [w]
-            if (not ws or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in ws)
-                    or (isinstance(w, list) and p is not None and len(ws) not in (1, p.size))):
-                size = p.size if p is not None else "its port's size in"
-                raise TopologyError(f"[analysis] weight of {o['signal']!r} must be a number or {size} numbers, "
-                                    f"got {short(w)}", file=source, line=lines.table_key("analysis", "outputs") or line)
-        else:
-            port(o, "output", "outputs", True)
-    model = a.get("propagation_model", "diagram")
-    if model not in ("diagram", "continuous"):
-        raise TopologyError(f"[analysis] propagation_model must be \"diagram\" or \"continuous\", got {short(model)}",
-                            file=source, line=lines.table_key("analysis", "propagation_model") or line)
-    return dict(a)
-
-
-def _formation(f: Any, d: Diagram, source: str | None, lines: _Lines) -> Formation:
-    """Check a ``[formation]`` table: every follower names its spacing error and control output."""
-    line = lines.table_key("formation", "formation")
-    expect(f, dict, "[formation]", source, line)
-    extra = sorted(set(f) - FORMATION_KEYS)
-    if extra:
-        raise TopologyError(unknown_key("[formation]", extra[0], FORMATION_KEYS), file=source, line=line)
-    kind = expect(f.get("kind", "string"), str, "[formation] kind", source, line)
-    pattern = expect(f.get("pattern", ""), str, "[formation] pattern", source, line)
-    leader = expect(f.get("leader", {}), dict, "[formation] leader", source, line)
-    info = expect(f.get("info", {}), dict, "[formation] info", source, line)
-    followers = expect(f.get("followers", []), list, "[formation] followers (an array of tables)", source, line)
-    for i, fo in enumerate(followers):
-        what = f"[formation] follower #{i + 1}"
-        expect(fo, dict, what, source, line)
-        for key in ("name", "spacing_error", "control"):
-            if key not in fo:
-                raise TopologyError(f"{what} needs {key!r} (name, spacing_error and control)", file=source, line=line)
-        for key, v in fo.items():
-            if key in ("name", "spacing_error", "control", "position", "disturbance"):
-                expect(v, str, f"{what}: {key}", source, line)
-        expect(fo["name"], str, f"{what}: name", source, line)
-        for key in ("spacing_error", "control", "position"):
-            if key in fo:
-                b, _, port = fo[key].partition(".")
-                if b not in d.blocks or port not in d.blocks[b].outputs:
-                    raise TopologyError(f"{what} ({fo['name']!r}): {key} {fo[key]!r} is not an output port of the "
-                                        "diagram", file=source, line=line, block=b, port=port)
-    return Formation(kind=kind, pattern=pattern, leader=dict(leader), followers=list(followers), info=dict(info))
