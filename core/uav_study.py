@@ -325,6 +325,35 @@ def _loss_section(s) -> Section:
             key="packet_loss", data={"rows": rows, "reference_norms": refs})
 
 
+def _time_stage(lam: float, cruise: dict, figure: str) -> dict:
+    """Figs 6.6, 6.7: predecessor following and the λ design co-simulated for 30 s; peaks by design."""
+    r_pred = simulate(load(path(PREDECESSOR), overrides=cruise), 30.0)
+    r_lead = simulate(load(path(LEADER), overrides=cruise), 30.0)
+    plot_time_responses({"predecessor (Eq 6.5)": r_pred, f"λ = {lam:g} (Eq 6.6)": r_lead}, figure)
+    return {"predecessor": _peaks(r_pred), "leader_predecessor": _peaks(r_lead)}
+
+
+def _write_study(outdir: str, st: SimpleNamespace, lead, quick: bool, t_start: float) -> dict:
+    """The report's sections (the diagram first) written into ``outdir``; the paths by format."""
+    sections = [_propagation_section(st), _time_section(st), _lossy_section(st), _loss_section(st)]
+    from meshflight.graph_draw import graph_section
+    sections.insert(0, graph_section(lead, outdir, title="The diagram (λ = 0.4 design, Eq 6.6)"))
+    st.timings["total"] = round(time.perf_counter() - t_start, 3)
+    return write_report(outdir, "Formation flight of nine helicopters (thesis Chapter 6)", sections,
+                        meta={"quick": quick, "policy": st.policy, "seconds": st.timings["total"]})
+
+
+def _summary(st: SimpleNamespace, report: str, figures: list, log: str) -> dict:
+    """The dict :func:`run_study` returns (its Returns section)."""
+    return {"report": report, "figures": figures,
+            "log": log, "propagation": st.prop, "propagation_sampled": st.prop_s, "T_lp": st.tlp,
+            "peaks": st.peaks,
+            "hinf": [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "status": r["status"],
+                      "bracket": r["bracket"]} for r in st.rows],
+            "reference_norms": st.refs, "crossover": st.cross, "states": st.m.n_states, "policy": st.policy,
+            "timings": st.timings}
+
+
 def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy: str = "zero",
               loss: float = 0.2, seed: int = 0, points: int | None = None) -> dict:
     """Run the whole Chapter 6 study and write its report into ``outdir``.
@@ -378,11 +407,7 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     t0 = time.perf_counter()
     say("co-simulating predecessor following and the λ = 0.4 design (Figs 6.6, 6.7)")
     cruise = {"reference.pole": 0.0}
-    r_pred = simulate(load(path(PREDECESSOR), overrides=cruise), 30.0)
-    r_lead = simulate(load(path(LEADER), overrides=cruise), 30.0)
-    plot_time_responses({"predecessor (Eq 6.5)": r_pred, f"λ = {lam:g} (Eq 6.6)": r_lead},
-                        fig("fig6_6_7_time_responses.png"))
-    peaks = {"predecessor": _peaks(r_pred), "leader_predecessor": _peaks(r_lead)}
+    peaks = _time_stage(lam, cruise, fig("fig6_6_7_time_responses.png"))
     lap("time_responses", t0)
 
     # 3. the nine UAVs with random leader-packet losses (flag fallback), logged
@@ -404,18 +429,8 @@ def run_study(outdir: str, quick: bool = False, progress: bool = True, *, policy
     st = SimpleNamespace(lam=lam, prop=prop, prop_s=prop_s, tlp=tlp, peaks=peaks, loss=loss, seed=seed,
                          lost_frac=lost_frac, m=m, policy=policy, tol=tol, refs=refs, cross=cross, g0=g0, g1=g1,
                          ps=ps, timings=timings, rows=rows)
-    sections = [_propagation_section(st), _time_section(st), _lossy_section(st), _loss_section(st)]
-    from meshflight.graph_draw import graph_section
-    sections.insert(0, graph_section(lead, outdir, title="The diagram (λ = 0.4 design, Eq 6.6)"))
-    timings["total"] = round(time.perf_counter() - t_start, 3)
-    paths = write_report(outdir, "Formation flight of nine helicopters (thesis Chapter 6)", sections,
-                         meta={"quick": quick, "policy": policy, "seconds": timings["total"]})
+    paths = _write_study(outdir, st, lead, quick, t_start)
     say(f"done in {timings['total']:.1f} s")     # outdir may be a staging folder: the caller names the final path
-    return {"report": paths.get("html", os.path.join(outdir, "report.html")),
-            "figures": [fig(f) for f in ("fig6_5_propagation.png", "fig6_6_7_time_responses.png",
-                                         "lossy_run.png", "fig6_9_loss.png")],
-            "log": log, "propagation": prop, "propagation_sampled": prop_s, "T_lp": tlp, "peaks": peaks,
-            "hinf": [{"p": r["p"], "gamma": r["gamma"], "normalized": r["normalized"], "status": r["status"],
-                      "bracket": r["bracket"]} for r in rows],
-            "reference_norms": refs, "crossover": cross, "states": m.n_states, "policy": policy,
-            "timings": timings}
+    return _summary(st, paths.get("html", os.path.join(outdir, "report.html")),
+                    [fig(f) for f in ("fig6_5_propagation.png", "fig6_6_7_time_responses.png",
+                                      "lossy_run.png", "fig6_9_loss.png")], log)

@@ -84,6 +84,37 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
     -------
     SimulationResult, or EnsembleResult with ``runs``
     """
+    d, t_final, log = _checked_arguments(diagram, t_final, seed, method, log)
+    if runs is not None:
+        return _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, progress, executor, theta)
+    eng = _Engine(d, record, method)
+    steps, rec, thetas = _buffers(eng, t_final, d)
+    prescribed = _prescribed_modes(eng, theta, steps, d) if theta else None
+    writer = _open_log(log, eng, d, seed) if log else None
+    bar = None
+    try:
+        bar = Progress("co-simulating", steps, enabled=progress)
+        _step_all(eng, d, steps, np.random.default_rng(seed), prescribed, rec, thetas, writer, bar)
+    except KeyboardInterrupt:  # SIGINT (and SIGTERM/SIGHUP from the CLI): keep the log, finalized
+        if writer is not None:
+            writer.commit()
+            writer = None
+        raise
+    except BaseException:      # a failed run leaves no log behind
+        if writer is not None:
+            writer.abort()
+            writer = None
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    if writer is not None:
+        writer.commit()
+    return _result(eng, d, rec, thetas, steps, seed)
+
+
+def _checked_arguments(diagram, t_final, seed, method, log):
+    """The built diagram, t_final (s) and log path of a :func:`simulate` call; SimulationError if unusable."""
     if not hasattr(diagram, "build"):
         raise SimulationError(f"simulate needs a Diagram (from meshflight.load), got {type(diagram).__name__}")
     d = diagram.build()
@@ -111,102 +142,105 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         raise SimulationError(f"t_final / sample_time = {t_final:g} / {h:g} s is {t_final / h:.3g} steps (limit "
                               f"max_steps = {lim.max_steps}; raise it with --max-steps or MESHFLIGHT_MAX_STEPS)",
                               file=d.source)
-    if runs is not None:
-        return _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, progress, executor, theta)
-    eng = _Engine(d, record, method)
-    h = eng.h
-    steps = int(round(t_final / h))
+    return d, t_final, log
+
+
+def _buffers(eng: _Engine, t_final: float, d):
+    """Number of steps and the empty records (steps+1 × recorded values, steps+1 × channels) of one run."""
+    steps = int(round(t_final / eng.h))
     if steps < 1:
-        raise SimulationError(f"t_final {t_final} is shorter than one step ({h})", file=d.source)
-    rng = np.random.default_rng(seed)
-    sig = eng.sig0.copy()
+        raise SimulationError(f"t_final {t_final} is shorter than one step ({eng.h})", file=d.source)
     nrec = len(eng.record_idx)
+    lim = limits()
     if (steps + 1) * max(nrec, 1) > lim.max_values:
         raise SimulationError(f"{steps + 1} steps × {nrec} recorded signals is {(steps + 1) * nrec:.3g} values "
                               f"(limit max_values = {lim.max_values}, about {lim.max_values * 8 / 1e9:.1f} GB); "
                               "shorten t_final, record fewer signals, or raise MESHFLIGHT_MAX_VALUES", file=d.source)
-    rec = np.empty((steps + 1, nrec))
-    thetas = np.zeros((steps + 1, len(eng.channels)), np.intp)
-    prescribed = None
-    if theta:
-        prescribed = np.zeros((steps + 1, len(eng.channels)), np.intp)
-        for name, seq in theta.items():
-            if name not in eng.channel_index:
-                raise SimulationError(f"theta given for {name!r}, which is not a channel of the diagram",
-                                      file=d.source, block=name)
-            seq = _mode_sequence(seq, name, eng.channels[eng.channel_index[name]].n_modes, d.source)
-            if seq.shape[0] < steps + 1:
-                raise SimulationError(f"theta for {name!r} has {seq.shape[0]} entries, need {steps + 1}",
-                                      file=d.source, block=name)
-            prescribed[:, eng.channel_index[name]] = seq[:steps + 1]
-        given = np.zeros(len(eng.channels), bool)
-        given[[eng.channel_index[n] for n in theta]] = True
-    writer = None
-    if log:
-        from .mcaplog import LogWriter
-        writer = LogWriter(log, eng.record_names, {r: eng.units[r] for r in eng.record_names},
-                           [b.name for b in eng.channels],
-                           meta={"topology": d.source or d.name, "seed": seed, "sample_time": h,
-                                 "formation": _formation_dict(d)})
-        writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
-    bar = None
-    try:
-        for g in eng.groups:
-            g.tabulate(h, steps + 2)
-        plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
-        th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
-        bar = Progress("co-simulating", steps, enabled=progress)
-        for k in range(steps + 1):
-            t = k * h
+    return steps, np.empty((steps + 1, nrec)), np.zeros((steps + 1, len(eng.channels)), np.intp)
+
+
+def _open_log(log: str, eng: _Engine, d, seed):
+    """The MCAP writer of one run: every recorded signal and the channels' modes, step by step."""
+    from .mcaplog import LogWriter
+    writer = LogWriter(log, eng.record_names, {r: eng.units[r] for r in eng.record_names},
+                       [b.name for b in eng.channels],
+                       meta={"topology": d.source or d.name, "seed": seed, "sample_time": eng.h,
+                             "formation": _formation_dict(d)})
+    writer.set_sizes([eng.port_slice[r].stop - eng.port_slice[r].start for r in eng.record_names])
+    return writer
+
+
+def _prescribed_modes(eng: _Engine, theta: dict, steps: int, d):
+    """The replayed mode sequences: (steps+1 × channels array, mask of the channels given)."""
+    prescribed = np.zeros((steps + 1, len(eng.channels)), np.intp)
+    for name, seq in theta.items():
+        if name not in eng.channel_index:
+            raise SimulationError(f"theta given for {name!r}, which is not a channel of the diagram",
+                                  file=d.source, block=name)
+        seq = _mode_sequence(seq, name, eng.channels[eng.channel_index[name]].n_modes, d.source)
+        if seq.shape[0] < steps + 1:
+            raise SimulationError(f"theta for {name!r} has {seq.shape[0]} entries, need {steps + 1}",
+                                  file=d.source, block=name)
+        prescribed[:, eng.channel_index[name]] = seq[:steps + 1]
+    given = np.zeros(len(eng.channels), bool)
+    given[[eng.channel_index[n] for n in theta]] = True
+    return prescribed, given
+
+
+def _step_all(eng: _Engine, d, steps: int, rng, prescribed, rec, thetas, writer, bar) -> None:
+    """Steps 1–4 of the module docstring for k = 0 … steps, filling ``rec`` and ``thetas`` in place."""
+    h = eng.h
+    sig = eng.sig0.copy()
+    for g in eng.groups:
+        g.tabulate(h, steps + 2)
+    plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
+    th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
+    for k in range(steps + 1):
+        t = k * h
+        if eng.channels:
+            if prescribed is not None:
+                th = np.where(prescribed[1], prescribed[0][k], th)
+            thetas[k] = th
+        if plan is None:
+            eng.evaluate_outputs(t, sig, th)
+            rec[k] = sig[eng.record_idx]
+            finite = np.isfinite(sig).all()
+        else:
             if eng.channels:
-                if prescribed is not None:
-                    th = np.where(given, prescribed[k], th)
-                thetas[k] = th
-            if plan is None:
-                eng.evaluate_outputs(t, sig, th)
-                rec[k] = sig[eng.record_idx]
-                finite = np.isfinite(sig).all()
-            else:
-                if eng.channels:
-                    plan.set_modes(th)
-                out = plan.outputs(k)
-                rec[k] = out if out.ndim == 1 else out[:, 0]
-                finite = plan.finite()
-                if not finite:
-                    sig = plan.signals().reshape(-1)
+                plan.set_modes(th)
+            out = plan.outputs(k)
+            rec[k] = out if out.ndim == 1 else out[:, 0]
+            finite = plan.finite()
             if not finite:
-                bad = _first_nonfinite(eng, sig)
-                hint = ("; the exact method advances the LTI blocks as one system, so the signal named may not be "
-                        "the cause: --method blockwise names the block that diverges first"
-                        if eng.method == "exact" else "")
-                raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s{hint}", file=d.source,
-                                      block=bad.split(".")[0], port=bad.split(".")[1])
-            if writer is not None:
-                writer.write_step(t, rec[k], thetas[k])
-            if k == steps:
-                break
-            if plan is not None:
-                plan.advance()
-            else:
-                eng.advance(t, sig, th)
-            if eng.channels:
-                th = eng.draw_next(th, rng)
-            bar.update(k + 1)
-    except KeyboardInterrupt:  # SIGINT (and SIGTERM/SIGHUP from the CLI): keep the log, finalized
+                sig = plan.signals().reshape(-1)
+        if not finite:
+            _raise_nonfinite(eng, sig, t, d)
         if writer is not None:
-            writer.commit()
-            writer = None
-        raise
-    except BaseException:      # a failed run leaves no log behind
-        if writer is not None:
-            writer.abort()
-            writer = None
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    if writer is not None:
-        writer.commit()
+            writer.write_step(t, rec[k], thetas[k])
+        if k == steps:
+            break
+        if plan is not None:
+            plan.advance()
+        else:
+            eng.advance(t, sig, th)
+        if eng.channels:
+            th = eng.draw_next(th, rng)
+        bar.update(k + 1)
+
+
+def _raise_nonfinite(eng: _Engine, sig: np.ndarray, t: float, d) -> None:
+    """SimulationError naming the first non-finite signal at time ``t``."""
+    bad = _first_nonfinite(eng, sig)
+    hint = ("; the exact method advances the LTI blocks as one system, so the signal named may not be "
+            "the cause: --method blockwise names the block that diverges first"
+            if eng.method == "exact" else "")
+    raise SimulationError(f"signal {bad!r} became non-finite at t = {t:g} s{hint}", file=d.source,
+                          block=bad.split(".")[0], port=bad.split(".")[1])
+
+
+def _result(eng: _Engine, d, rec: np.ndarray, thetas: np.ndarray, steps: int, seed) -> SimulationResult:
+    """The recorded columns as signals by name, the modes by channel, units and metadata."""
+    h = eng.h
     time = np.arange(steps + 1) * h
     signals, j = {}, 0
     for r in eng.record_names:

@@ -205,6 +205,76 @@ def _leader_links(b: Builder, doc: dict, source: str | None, kind: str, n: int):
     return lambda i: f"ch_v{i}.y"
 
 
+def _leader_source(b: Builder, kv, ltype: str, lparams: dict, source: str | None) -> None:
+    """The leader's input: its acceleration (Eq 2.8), or a speed reference tracked as u_0 = k_v (r − v_0)."""
+    if kv is None:
+        lparams.setdefault("unit", "m/s2")
+        b.block("lead", ltype, **lparams)
+        b.wire("lead.y", "v0.accel")
+        return
+    if isinstance(kv, bool) or not isinstance(kv, (int, float)) or kv <= 0:
+        raise TopologyError(f"[pattern] leader_speed_gain must be a positive number, got {kv!r}", file=source)
+    lparams.setdefault("unit", "m/s")
+    b.block("lead", ltype, **lparams)
+    b.block("vc", "Sum", weights=[1.0, -1.0], unit="m/s")
+    b.block("kv", "Gain", k=float(kv), input_unit="m/s", output_unit="m/s2")
+    b.wire("lead.y", "vc.u1")
+    b.wire("v0.velocity", "vc.u2")
+    b.wire("vc.y", "kv.u")
+    b.wire("kv.y", "v0.accel")
+
+
+def _follower(b: Builder, i: int, kind: str, delta: float, ctype: str, cparams: dict, leader, leader_signal) -> dict:
+    """Follower i's spacing error, controller(s) and control sum; its entry of ``formation.followers``.
+
+    ``leader`` is (type, params, predecessor gain, leader gain) of the
+    leader-following term (kind ``leader_predecessor``), else None.
+    """
+    b.block(f"e{i}", "SpacingError", spacing=[delta])
+    b.wire(f"v{i - 1}.position", f"e{i}.ahead")
+    b.wire(f"v{i}.position", f"e{i}.own")
+    control = f"k{i}.y"
+    if kind == "leader_predecessor":
+        kltype, klparams, gp, gl = leader
+        _controller(b, f"k{i}", ctype, cparams, gp)
+        b.wire(f"e{i}.e", f"k{i}.u")
+        b.block(f"el{i}", "SpacingError", spacing=[i * delta])
+        b.wire(leader_signal(i), f"el{i}.ahead")
+        b.wire(f"v{i}.position", f"el{i}.own")
+        _controller(b, f"kl{i}", kltype, klparams, gl)
+        b.wire(f"el{i}.e", f"kl{i}.u")
+        b.block(f"u{i}", "Sum", weights=[1.0, 1.0], unit="m/s2")
+        b.wire(f"k{i}.y", f"u{i}.u1")
+        b.wire(f"kl{i}.y", f"u{i}.u2")
+        control = f"u{i}.y"
+    elif kind in ("predecessor", "bidirectional"):
+        _controller(b, f"k{i}", ctype, cparams)
+        b.wire(f"e{i}.e", f"k{i}.u")
+    b.wire(control, f"v{i}.accel")
+    return {"name": f"v{i}", "spacing_error": f"e{i}.e", "control": control,
+            "position": f"v{i}.position", "disturbance": f"v{i}.disturbance", "level": i}
+
+
+def _look_behind(b: Builder, doc: dict, source: str | None, ctype: str, cparams: dict, followers: list) -> None:
+    """Bidirectional string: re-route u_i = K_p e_i − K_f e_{i+1} for i < N (``followers`` updated in place)."""
+    n = len(followers)
+    ftype, fparams = spec(doc, "follower_controller", ctype, source)
+    if "follower_controller" not in doc:
+        fparams = cparams
+    b.connections = [c for c in b.connections if not (c["to"].endswith(".accel") and c["to"] != "v0.accel")]
+    for i in range(1, n + 1):
+        if i < n:
+            _controller(b, f"kf{i}", ftype, fparams)
+            b.wire(f"e{i + 1}.e", f"kf{i}.u")
+            b.block(f"u{i}", "Sum", weights=[1.0, -1.0], unit="m/s2")
+            b.wire(f"k{i}.y", f"u{i}.u1")
+            b.wire(f"kf{i}.y", f"u{i}.u2")
+            b.wire(f"u{i}.y", f"v{i}.accel")
+            followers[i - 1]["control"] = f"u{i}.y"
+        else:
+            b.wire(f"k{i}.y", f"v{i}.accel")
+
+
 def _string(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     n = get(pat, "followers", None, int, source, positive=True)
@@ -219,25 +289,9 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
     kv = pat.get("leader_speed_gain")
     for i in range(n + 1):
         b.block(f"v{i}", vtype, **dict(vparams, x0=-i * delta))
-    if kv is None:
-        # the source is the leader's acceleration (Eq 2.8)
-        lparams.setdefault("unit", "m/s2")
-        b.block("lead", ltype, **lparams)
-        b.wire("lead.y", "v0.accel")
-    else:
-        # the source is a speed reference the leader tracks: u_0 = k_v (r - v_0)
-        if isinstance(kv, bool) or not isinstance(kv, (int, float)) or kv <= 0:
-            raise TopologyError(f"[pattern] leader_speed_gain must be a positive number, got {kv!r}", file=source)
-        lparams.setdefault("unit", "m/s")
-        b.block("lead", ltype, **lparams)
-        b.block("vc", "Sum", weights=[1.0, -1.0], unit="m/s")
-        b.block("kv", "Gain", k=float(kv), input_unit="m/s", output_unit="m/s2")
-        b.wire("lead.y", "vc.u1")
-        b.wire("v0.velocity", "vc.u2")
-        b.wire("vc.y", "kv.u")
-        b.wire("kv.y", "v0.accel")
-    followers = []
+    _leader_source(b, kv, ltype, lparams, source)
     lam = pat.get("lambda")
+    leader = None
     if kind == "leader_predecessor":
         if "leader_controller" in doc:
             kltype, klparams = spec(doc, "leader_controller", ctype, source)
@@ -245,51 +299,11 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
         else:
             lam = number_in(pat, "lambda", 0.5, 0.0, 1.0, source)
             kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
+        leader = (kltype, klparams, gp, gl)
     leader_signal = _leader_links(b, doc, source, kind, n)
-    for i in range(1, n + 1):
-        b.block(f"e{i}", "SpacingError", spacing=[delta])
-        b.wire(f"v{i - 1}.position", f"e{i}.ahead")
-        b.wire(f"v{i}.position", f"e{i}.own")
-        control = f"k{i}.y"
-        if kind == "predecessor":
-            _controller(b, f"k{i}", ctype, cparams)
-            b.wire(f"e{i}.e", f"k{i}.u")
-        elif kind == "leader_predecessor":
-            _controller(b, f"k{i}", ctype, cparams, gp)
-            b.wire(f"e{i}.e", f"k{i}.u")
-            b.block(f"el{i}", "SpacingError", spacing=[i * delta])
-            b.wire(leader_signal(i), f"el{i}.ahead")
-            b.wire(f"v{i}.position", f"el{i}.own")
-            _controller(b, f"kl{i}", kltype, klparams, gl)
-            b.wire(f"el{i}.e", f"kl{i}.u")
-            b.block(f"u{i}", "Sum", weights=[1.0, 1.0], unit="m/s2")
-            b.wire(f"k{i}.y", f"u{i}.u1")
-            b.wire(f"kl{i}.y", f"u{i}.u2")
-            control = f"u{i}.y"
-        elif kind == "bidirectional":
-            _controller(b, f"k{i}", ctype, cparams)
-            b.wire(f"e{i}.e", f"k{i}.u")
-            control = f"k{i}.y"
-        b.wire(control, f"v{i}.accel")
-        followers.append({"name": f"v{i}", "spacing_error": f"e{i}.e", "control": control,
-                          "position": f"v{i}.position", "disturbance": f"v{i}.disturbance", "level": i})
+    followers = [_follower(b, i, kind, delta, ctype, cparams, leader, leader_signal) for i in range(1, n + 1)]
     if kind == "bidirectional":
-        ftype, fparams = spec(doc, "follower_controller", ctype, source)
-        if "follower_controller" not in doc:
-            fparams = cparams
-        # re-route: u_i = K_p e_i − K_f e_{i+1} for i < N
-        b.connections = [c for c in b.connections if not (c["to"].endswith(".accel") and c["to"] != "v0.accel")]
-        for i in range(1, n + 1):
-            if i < n:
-                _controller(b, f"kf{i}", ftype, fparams)
-                b.wire(f"e{i + 1}.e", f"kf{i}.u")
-                b.block(f"u{i}", "Sum", weights=[1.0, -1.0], unit="m/s2")
-                b.wire(f"k{i}.y", f"u{i}.u1")
-                b.wire(f"kf{i}.y", f"u{i}.u2")
-                b.wire(f"u{i}.y", f"v{i}.accel")
-                followers[i - 1]["control"] = f"u{i}.y"
-            else:
-                b.wire(f"k{i}.y", f"v{i}.accel")
+        _look_behind(b, doc, source, ctype, cparams, followers)
     formation = {"kind": "string", "pattern": kind,
                  "leader": {"name": "v0", "position": "v0.position", "input": "lead.y"},
                  "followers": followers,

@@ -44,6 +44,72 @@ def _vector(pat: dict, key: str, default, source: str | None) -> list[float]:
     return [float(x) for x in v]
 
 
+def _offset(i: int, j: int, dR: list, dC: list, scale: float = 1.0) -> list[float]:
+    """(i−1)δ^C + (j−1)δ^R, the desired displacement of p_ij from p_11 (times ``scale``)."""
+    return [scale * ((i - 1) * c + (j - 1) * r) for r, c in zip(dR, dC)]
+
+
+def _leader_term(doc: dict, pat: dict, kind: str, ctype: str, cparams: dict, source: str | None):
+    """λ and the leader-following controller (type, params, predecessor gain, leader gain), or (λ, None)."""
+    lam = pat.get("lambda")
+    if kind != "mesh_leader_predecessor":
+        return lam, None
+    if "leader_controller" in doc:
+        kltype, klparams = spec(doc, "leader_controller", ctype, source)
+        return lam, (kltype, klparams, 1.0, 1.0)
+    lam = 0.5 if lam is None else lam
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0:
+        raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source)
+    lam = float(lam)
+    return lam, (ctype, cparams, lam, 1.0 - lam)
+
+
+def _mesh_follower(b: Builder, i: int, j: int, kind: str, dR: list, dC: list, ctype: str, cparams: dict,
+                   leader) -> dict:
+    """Vehicle (i, j): its row/column spacing errors (averaged inside the mesh), controller(s), entry."""
+    n = len(dR)
+    me = f"v_{i}_{j}.position"
+    errs = []
+    if j > 1:
+        b.block(f"eR_{i}_{j}", "SpacingError", spacing=dR)
+        b.wire(f"v_{i}_{j - 1}.position", f"eR_{i}_{j}.ahead")
+        b.wire(me, f"eR_{i}_{j}.own")
+        errs.append(f"eR_{i}_{j}.e")
+    if i > 1:
+        b.block(f"eC_{i}_{j}", "SpacingError", spacing=dC)
+        b.wire(f"v_{i - 1}_{j}.position", f"eC_{i}_{j}.ahead")
+        b.wire(me, f"eC_{i}_{j}.own")
+        errs.append(f"eC_{i}_{j}.e")
+    if len(errs) == 2:
+        b.block(f"e_{i}_{j}", "Sum", weights=[0.5, 0.5], size=n, unit="m")
+        b.wire(errs[0], f"e_{i}_{j}.u1")
+        b.wire(errs[1], f"e_{i}_{j}.u2")
+        e = f"e_{i}_{j}.y"
+    else:
+        e = errs[0]          # boundary: the one defined error, unaveraged (§3.3)
+    if kind == "mesh_predecessor":
+        _controller(b, f"k_{i}_{j}", ctype, cparams)
+        b.wire(e, f"k_{i}_{j}.u")
+        control = f"k_{i}_{j}.y"
+    else:
+        kltype, klparams, gp, gl = leader
+        _controller(b, f"k_{i}_{j}", ctype, cparams, gp)
+        b.wire(e, f"k_{i}_{j}.u")
+        b.block(f"el_{i}_{j}", "SpacingError", spacing=_offset(i, j, dR, dC))
+        b.wire("v_1_1.position", f"el_{i}_{j}.ahead")
+        b.wire(me, f"el_{i}_{j}.own")
+        _controller(b, f"kl_{i}_{j}", kltype, klparams, gl)
+        b.wire(f"el_{i}_{j}.e", f"kl_{i}_{j}.u")
+        b.block(f"u_{i}_{j}", "Sum", weights=[1.0, 1.0], size=n, unit="m/s2")
+        b.wire(f"k_{i}_{j}.y", f"u_{i}_{j}.u1")
+        b.wire(f"kl_{i}_{j}.y", f"u_{i}_{j}.u2")
+        control = f"u_{i}_{j}.y"
+    b.wire(control, f"v_{i}_{j}.accel")
+    return {"name": f"v_{i}_{j}", "index": [i, j], "spacing_error": e, "control": control,
+            "position": me, "disturbance": f"v_{i}_{j}.disturbance", "level": i + j - 2,
+            "predecessors": ([f"v_{i}_{j - 1}"] if j > 1 else []) + ([f"v_{i - 1}_{j}"] if i > 1 else [])}
+
+
 def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     rows = get(pat, "rows", None, int, source, positive=True)
@@ -68,73 +134,15 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     if not isinstance(lparams["direction"], list) or len(lparams["direction"]) != n:
         raise TopologyError(f"[leader] direction must have {n} entries (the size of the spacing vectors), "
                             f"got {lparams['direction']!r}", file=source)
-    lam = pat.get("lambda")
-    if kind == "mesh_leader_predecessor":
-        if "leader_controller" in doc:
-            kltype, klparams = spec(doc, "leader_controller", ctype, source)
-            gp, gl = 1.0, 1.0
-        else:
-            lam = 0.5 if lam is None else lam
-            if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0:
-                raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source)
-            lam = float(lam)
-            kltype, klparams, gp, gl = ctype, cparams, lam, 1.0 - lam
-
-    def offset(i: int, j: int, scale: float = 1.0) -> list[float]:
-        # (i−1)δ^C + (j−1)δ^R, the desired displacement of p_ij from p_11
-        return [scale * ((i - 1) * c + (j - 1) * r) for r, c in zip(dR, dC)]
-
+    lam, leader = _leader_term(doc, pat, kind, ctype, cparams, source)
     b = Builder(doc)
     b.block("lead", ltype, **lparams)
     for i in range(1, rows + 1):
         for j in range(1, cols + 1):
-            b.block(f"v_{i}_{j}", vtype, **dict(vparams, p0=offset(i, j, -1.0)))
+            b.block(f"v_{i}_{j}", vtype, **dict(vparams, p0=_offset(i, j, dR, dC, -1.0)))
     b.wire("lead.y", "v_1_1.accel")
-    followers = []
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            if i == 1 and j == 1:
-                continue
-            me = f"v_{i}_{j}.position"
-            errs = []
-            if j > 1:
-                b.block(f"eR_{i}_{j}", "SpacingError", spacing=dR)
-                b.wire(f"v_{i}_{j - 1}.position", f"eR_{i}_{j}.ahead")
-                b.wire(me, f"eR_{i}_{j}.own")
-                errs.append(f"eR_{i}_{j}.e")
-            if i > 1:
-                b.block(f"eC_{i}_{j}", "SpacingError", spacing=dC)
-                b.wire(f"v_{i - 1}_{j}.position", f"eC_{i}_{j}.ahead")
-                b.wire(me, f"eC_{i}_{j}.own")
-                errs.append(f"eC_{i}_{j}.e")
-            if len(errs) == 2:
-                b.block(f"e_{i}_{j}", "Sum", weights=[0.5, 0.5], size=n, unit="m")
-                b.wire(errs[0], f"e_{i}_{j}.u1")
-                b.wire(errs[1], f"e_{i}_{j}.u2")
-                e = f"e_{i}_{j}.y"
-            else:
-                e = errs[0]          # boundary: the one defined error, unaveraged (§3.3)
-            if kind == "mesh_predecessor":
-                _controller(b, f"k_{i}_{j}", ctype, cparams)
-                b.wire(e, f"k_{i}_{j}.u")
-                control = f"k_{i}_{j}.y"
-            else:
-                _controller(b, f"k_{i}_{j}", ctype, cparams, gp)
-                b.wire(e, f"k_{i}_{j}.u")
-                b.block(f"el_{i}_{j}", "SpacingError", spacing=offset(i, j))
-                b.wire("v_1_1.position", f"el_{i}_{j}.ahead")
-                b.wire(me, f"el_{i}_{j}.own")
-                _controller(b, f"kl_{i}_{j}", kltype, klparams, gl)
-                b.wire(f"el_{i}_{j}.e", f"kl_{i}_{j}.u")
-                b.block(f"u_{i}_{j}", "Sum", weights=[1.0, 1.0], size=n, unit="m/s2")
-                b.wire(f"k_{i}_{j}.y", f"u_{i}_{j}.u1")
-                b.wire(f"kl_{i}_{j}.y", f"u_{i}_{j}.u2")
-                control = f"u_{i}_{j}.y"
-            b.wire(control, f"v_{i}_{j}.accel")
-            followers.append({"name": f"v_{i}_{j}", "index": [i, j], "spacing_error": e, "control": control,
-                              "position": me, "disturbance": f"v_{i}_{j}.disturbance", "level": i + j - 2,
-                              "predecessors": ([f"v_{i}_{j - 1}"] if j > 1 else [])
-                              + ([f"v_{i - 1}_{j}"] if i > 1 else [])})
+    followers = [_mesh_follower(b, i, j, kind, dR, dC, ctype, cparams, leader)
+                 for i in range(1, rows + 1) for j in range(1, cols + 1) if (i, j) != (1, 1)]
     formation = {"kind": "mesh", "pattern": kind,
                  "leader": {"name": "v_1_1", "position": "v_1_1.position", "input": "lead.y"},
                  "followers": followers,

@@ -70,6 +70,77 @@ def _leader_links(b: Builder, doc: dict, source: str | None, kind: str, rows: in
     return (lambda i, j: f"ch_v_{i}_{j}"), chparams["policy"], links
 
 
+def _reference(doc: dict, source: str | None) -> dict:
+    """The [reference] table over its defaults (pole, times, values, direction), checked."""
+    ref = dict(DEFAULT_REFERENCE)
+    given = doc.get("reference", {})
+    if not isinstance(given, dict):
+        raise TopologyError(f"[reference] must be a table (pole, times, values, direction), got {given!r}"[:300],
+                            file=source)
+    ref.update(given)
+    if isinstance(ref["pole"], bool) or not isinstance(ref["pole"], (int, float)):
+        raise TopologyError(f"[reference] pole must be a number, got {ref['pole']!r}"[:200], file=source)
+    unknown = sorted(set(ref) - set(DEFAULT_REFERENCE))
+    if unknown:
+        raise TopologyError(f"[reference] has unknown key {unknown[0]!r} (keys: pole, times, values, direction)",
+                            file=source)
+    return ref
+
+
+def _leader(b: Builder, ctype: str, cparams: dict) -> None:
+    """The leader: Shim's controller on the reference error (Eq 6.4)."""
+    b.block("e_1_1", "MeshSpacingError", spacing=[[0.0, 0.0, 0.0, 0.0]])
+    b.wire("ref.reference", "e_1_1.ahead1")
+    b.wire("v_1_1.measurement", "e_1_1.own")
+    b.block("k_1_1", ctype, **cparams)
+    b.wire("e_1_1.e", "k_1_1.error")
+    b.wire("e_1_1.e_rate", "k_1_1.error_rate")
+    b.wire("v_1_1.attitude", "k_1_1.attitude")
+    b.wire("k_1_1.delta", "v_1_1.delta")
+
+
+def _uav_follower(b: Builder, i: int, j: int, kind: str, dR: list, dC: list, ctype: str, cparams: dict,
+                  lam: float, link, policy) -> dict:
+    """Helicopter (i, j): its mesh spacing error, controller (with the leader term), entry of ``followers``."""
+    v, e, k = f"v_{i}_{j}", f"e_{i}_{j}", f"k_{i}_{j}"
+    ahead, spacing = [], []
+    if j > 1:
+        ahead.append(f"v_{i}_{j - 1}")
+        spacing.append(dR)
+    if i > 1:
+        ahead.append(f"v_{i - 1}_{j}")
+        spacing.append(dC)
+    b.block(e, "MeshSpacingError", spacing=spacing)
+    for n, a in enumerate(ahead, 1):
+        b.wire(f"{a}.measurement", f"{e}.ahead{n}")
+    b.wire(f"{v}.measurement", f"{e}.own")
+    via = link(i, j) if link else None
+    direct = via is None
+    if kind == "uav_mesh_leader":
+        fallback = policy == "flag" and not direct
+        b.block(k, ctype, **dict(cparams, lam=lam, leader=True, fallback=fallback))
+        el = f"el_{i}_{j}"
+        offset = [(i - 1) * c + (j - 1) * r for c, r in zip(dC, dR)]
+        b.block(el, "MeshSpacingError", spacing=[offset])
+        b.wire("v_1_1.measurement" if direct else f"{via}.y", f"{el}.ahead1")
+        b.wire(f"{v}.measurement", f"{el}.own")
+        b.wire(f"{el}.e", f"{k}.leader_error")
+        b.wire(f"{el}.e_rate", f"{k}.leader_error_rate")
+        if fallback:
+            b.wire(f"{via}.received", f"{k}.received")
+    else:
+        b.block(k, ctype, **cparams)
+    b.wire(f"{e}.e", f"{k}.error")
+    b.wire(f"{e}.e_rate", f"{k}.error_rate")
+    b.wire(f"{v}.attitude", f"{k}.attitude")
+    b.wire(f"{k}.delta", f"{v}.delta")
+    return {"name": v, "spacing_error": f"{e}.e", "control": f"{k}.delta",
+            "position": f"{v}.pose", "measurement": f"{v}.measurement",
+            "disturbance": f"{v}.disturbance", "level": i + j - 2, "row": i, "col": j,
+            "ahead": ahead, "leader_direct": direct,
+            **({"leader_link": via} if via else {})}
+
+
 def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     pat = doc["pattern"]
     rows = get(pat, "rows", 3, int, source, positive=True)
@@ -88,18 +159,7 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
         if forbidden in cparams:
             raise TopologyError(f"[controller] {forbidden} is set by the pattern (use [pattern] lambda and "
                                 f"[channel] policy)", file=source)
-    ref = dict(DEFAULT_REFERENCE)
-    given = doc.get("reference", {})
-    if not isinstance(given, dict):
-        raise TopologyError(f"[reference] must be a table (pole, times, values, direction), got {given!r}"[:300],
-                            file=source)
-    ref.update(given)
-    if isinstance(ref["pole"], bool) or not isinstance(ref["pole"], (int, float)):
-        raise TopologyError(f"[reference] pole must be a number, got {ref['pole']!r}"[:200], file=source)
-    unknown = sorted(set(ref) - set(DEFAULT_REFERENCE))
-    if unknown:
-        raise TopologyError(f"[reference] has unknown key {unknown[0]!r} (keys: pole, times, values, direction)",
-                            file=source)
+    ref = _reference(doc, source)
     lam = 1.0
     if kind == "uav_mesh_leader":
         lam = pat.get("lambda", 0.4)
@@ -127,59 +187,9 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     link, policy, links = _leader_links(b, doc, source, kind, rows, cols)
     chan = "leader_link" if links == "shared" and link is not None else None
 
-    # the leader: Shim's controller on the reference error (Eq 6.4)
-    b.block("e_1_1", "MeshSpacingError", spacing=[[0.0, 0.0, 0.0, 0.0]])
-    b.wire("ref.reference", "e_1_1.ahead1")
-    b.wire("v_1_1.measurement", "e_1_1.own")
-    b.block("k_1_1", ctype, **cparams)
-    b.wire("e_1_1.e", "k_1_1.error")
-    b.wire("e_1_1.e_rate", "k_1_1.error_rate")
-    b.wire("v_1_1.attitude", "k_1_1.attitude")
-    b.wire("k_1_1.delta", "v_1_1.delta")
-
-    followers = []
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            if i == j == 1:
-                continue
-            v, e, k = f"v_{i}_{j}", f"e_{i}_{j}", f"k_{i}_{j}"
-            ahead, spacing = [], []
-            if j > 1:
-                ahead.append(f"v_{i}_{j - 1}")
-                spacing.append(dR)
-            if i > 1:
-                ahead.append(f"v_{i - 1}_{j}")
-                spacing.append(dC)
-            b.block(e, "MeshSpacingError", spacing=spacing)
-            for n, a in enumerate(ahead, 1):
-                b.wire(f"{a}.measurement", f"{e}.ahead{n}")
-            b.wire(f"{v}.measurement", f"{e}.own")
-            level = i + j - 2
-            via = link(i, j) if link else None
-            direct = via is None
-            if kind == "uav_mesh_leader":
-                fallback = policy == "flag" and not direct
-                b.block(k, ctype, **dict(cparams, lam=lam, leader=True, fallback=fallback))
-                el = f"el_{i}_{j}"
-                offset = [(i - 1) * c + (j - 1) * r for c, r in zip(dC, dR)]
-                b.block(el, "MeshSpacingError", spacing=[offset])
-                b.wire("v_1_1.measurement" if direct else f"{via}.y", f"{el}.ahead1")
-                b.wire(f"{v}.measurement", f"{el}.own")
-                b.wire(f"{el}.e", f"{k}.leader_error")
-                b.wire(f"{el}.e_rate", f"{k}.leader_error_rate")
-                if fallback:
-                    b.wire(f"{via}.received", f"{k}.received")
-            else:
-                b.block(k, ctype, **cparams)
-            b.wire(f"{e}.e", f"{k}.error")
-            b.wire(f"{e}.e_rate", f"{k}.error_rate")
-            b.wire(f"{v}.attitude", f"{k}.attitude")
-            b.wire(f"{k}.delta", f"{v}.delta")
-            followers.append({"name": v, "spacing_error": f"{e}.e", "control": f"{k}.delta",
-                              "position": f"{v}.pose", "measurement": f"{v}.measurement",
-                              "disturbance": f"{v}.disturbance", "level": level, "row": i, "col": j,
-                              "ahead": ahead, "leader_direct": direct,
-                              **({"leader_link": via} if via else {})})
+    _leader(b, ctype, cparams)
+    followers = [_uav_follower(b, i, j, kind, dR, dC, ctype, cparams, lam, link, policy)
+                 for i in range(1, rows + 1) for j in range(1, cols + 1) if (i, j) != (1, 1)]
     formation = {"kind": "mesh", "pattern": kind,
                  "leader": {"name": "v_1_1", "position": "v_1_1.pose", "measurement": "v_1_1.measurement",
                             "control": "k_1_1.delta", "input": "cmd.y", "tracking_error": "e_1_1.e"},
