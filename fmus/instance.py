@@ -1,11 +1,14 @@
 """One instantiated FMU (fmpy underneath): instantiation, FMI calls with errors that name them, values.
 
 Every failing FMI call raises :class:`~meshflight.errors.FMUError` naming
-the FMU, the call, its status and the simulation time.
+the FMU, the call, its status and the simulation time, and the FMU's own last
+log message (which is kept, not printed: stdout stays the command's).
 """
 from __future__ import annotations
 
 import ctypes
+import itertools
+import weakref
 
 import numpy as np
 
@@ -44,8 +47,10 @@ class FmuInstance(MeIntegration):
         kw = dict(guid=md.guid, unzipDirectory=archive.unpacked(self.path), modelIdentifier=kind.modelIdentifier,
                   instanceName=instance_name or block.name)
         self.fmu = None
+        self.log: list[str] = []            # the FMU's log messages (the last few), for error messages
+        self._log_refs = _logger(self, info.version)
         self.fmu = self._call("Instantiate", lambda: cls(**kw))
-        self._call("Instantiate", self.fmu.instantiate)
+        self._call("Instantiate", lambda: self.fmu.instantiate(**self._log_refs[1]))
         self._instantiated = True
         in_vars = [(v, n) for p in block.input_ports.values() for v, n in p["vars"]]
         out_vars = [(v, n) for p in block.output_ports.values() for v, n in p["vars"]]
@@ -111,7 +116,12 @@ class FmuInstance(MeIntegration):
             st = _STATUS[status] if isinstance(status, int) and 0 <= status < len(_STATUS) else "failed"
             func = getattr(e, "function", None) or f"{self.fmi}{what}"
             raise FMUError(f"block {self.block.name!r}: {func} returned {st} at t = {self.t:g} s"
-                           + ("" if status is not None else f" ({e})"), file=self.path, block=self.block.name) from None
+                           + ("" if status is not None else f" ({e})") + self.last_log(), file=self.path,
+                           block=self.block.name) from None
+
+    def last_log(self) -> str:
+        """``"; the FMU logged: …"`` with its last error or warning message (empty if none)."""
+        return f"; the FMU logged: {self.log[-1]}" if getattr(self, "log", None) else ""
 
     def _guarded(self, what: str, fn):
         timeout = self.block.params.get("fmu_timeout") or None
@@ -272,3 +282,54 @@ class FmuInstance(MeIntegration):
             except Exception:  # noqa: BLE001
                 pass
             self._instantiated = False
+
+
+_BY_ENV: "weakref.WeakValueDictionary[int, FmuInstance]" = weakref.WeakValueDictionary()
+_ENV = itertools.count(1)
+_FMI2_LOGGER: list = []        # one ctypes logger for every instance (fmpy's native proxy keeps one)
+
+
+def _keep(inst, status, message) -> None:
+    if status >= 1:                                      # warnings and worse
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        inst.log[:] = (inst.log + [" ".join(text.split())[:300]])[-5:]
+
+
+def _fmi2_dispatch(env, name, status, category, message) -> None:
+    inst = _BY_ENV.get(env or 0)
+    if inst is None:                                     # an FMU fmpy instantiated itself: its usual printout
+        from fmpy.fmi2 import printLogMessage
+        printLogMessage(env, name, status, category, message)
+        return
+    _keep(inst, status, message)
+
+
+def _logger(inst, version: int):
+    """FMU log callbacks that keep the last messages of ``inst`` (warnings and errors) instead of printing
+    them; returns ``(references to keep alive, instantiate keyword arguments)``.
+
+    FMI 2 loggers are variadic; fmpy's native proxy expands the arguments but keeps a single logger for
+    the process, so every instance shares one logger that finds its instance by ``componentEnvironment``.
+    """
+    if version == 2:
+        from ctypes import byref, c_void_p
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                               fmi2CallbackLoggerTYPE)
+        if not _FMI2_LOGGER:
+            _FMI2_LOGGER.append(fmi2CallbackLoggerTYPE(_fmi2_dispatch))
+        key = next(_ENV)
+        _BY_ENV[key] = inst
+        cb = fmi2CallbackFunctions()
+        cb.logger = _FMI2_LOGGER[0]
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cb.componentEnvironment = c_void_p(key)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy the format string itself is kept
+            pass
+        return cb, {"callbacks": cb}
+    fn = lambda env, status, category, message: _keep(inst, status, message)  # noqa: E731
+    return fn, {"logMessage": fn}

@@ -142,7 +142,7 @@ class FmuGroup:
         self._current = rc - 1
         st = _STATUS[status] if 0 <= status < len(_STATUS) else "failed"
         raise FMUError(f"block {inst.block.name!r}: fmi2{('SetReal', 'DoStep', 'GetReal')[call]} returned {st} at "
-                       f"t = {t:g} s", file=inst.path, block=inst.block.name)
+                       f"t = {t:g} s{inst.last_log()}", file=inst.path, block=inst.block.name)
 
     def close(self) -> None:
         self._finalizer()

@@ -315,7 +315,7 @@ def test_bare_ssd_errors_carry_file_and_line(tmp_path, typed_ssp):
     assert e.value.file == str(ssd) and e.value.line == _line_of(text, 'startConnector="flag" endElement="t"')
 
 
-def test_typecast_exports_to_ssp_and_runs_natively_as_fmu_and_in_libcosim(tmp_path, fmus, monkeypatch):
+def test_typecast_exports_to_ssp_and_runs_natively_as_fmu_and_in_libcosim(tmp_path, fmus, monkeypatch, capfd):
     # Constant 3 -> TypeCast(Integer) -> t.n and Constant 1 -> TypeCast(Boolean) -> t.b: cnt = 2*3 + 1 = 7 and
     # flag = !b = 0 (typed2.c).  The casts export as FMI 2 CS FMUs with an Integer / Boolean output
     # (fmi2GetInteger refuses a value that is not one), so the archive joins ssc:Integer to ssc:Integer
@@ -346,10 +346,14 @@ def test_typecast_exports_to_ssp_and_runs_natively_as_fmu_and_in_libcosim(tmp_pa
     cast = export_fmu(TypeCast("k", output_type="Integer"), str(tmp_path / "k.fmu"), fmi_version=2,
                       interface="cs", sample_time=0.01)
     assert validate_fmu(cast) == []
-    # a value that is not an Integer is refused by the exported cast itself
+    # a value that is not an Integer is refused by the exported cast itself; the error carries the FMU's own
+    # log message, which is not printed (stdout belongs to the command)
     frac = export_ssp(diagram(2.5), str(tmp_path / "frac.ssp"))
-    with pytest.raises(FMUError, match="block 'c': fmi2GetInteger returned Error"):
+    capfd.readouterr()
+    with pytest.raises(FMUError, match=r"block 'c': fmi2GetInteger returned Error at t = 0 s; the FMU logged: "
+                                       r"value reference \d+ holds 2.5, which is not an Integer"):
         simulate(load_ssp(frac, native=False), 0.05)
+    assert "2.5" not in capfd.readouterr().out
     lc = pytest.importorskip("libcosimpy.CosimExecution", reason="libcosimpy is not installed")
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
