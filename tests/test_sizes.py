@@ -32,9 +32,6 @@ ALLOWED_FUNCTIONS = {
 #: files still over the limit, file → why
 ALLOWED_FILES = {
     "solvers/_hinf_certificate.py": "566 lines: H∞ certificate (another engineer's file, not to be touched)",
-    # the FMI engineer edits base.py in this wave (connection type checks); the parameter validation
-    # (_validate_value and its helpers, ~90 lines) is the piece to move out next
-    "components/base.py": "509 lines: Block, Port, Parameter, State and parameter validation",
 }
 
 
