@@ -30,11 +30,13 @@ import json
 import os
 import platform
 import time
+import warnings
 
 import numpy as np
 
 import meshflight as mf
 from meshflight.solvers import uav_analysis as ua
+from meshflight.solvers.hinf import HinfWarning
 from meshflight.solvers.mjls import MJLS, hinf_norm
 from meshflight.solvers.sweep import loss_sweep
 from meshflight.topologies import path
@@ -79,7 +81,9 @@ def _certificate_cost(m, ps, tol):
     for p, mp in zip(ps, mats):
         g0 = sw._guess(c["rows"], float(p))
         t0 = time.perf_counter()
-        r = hinf_norm(mp, tol=tol, gamma0=g0, hints=c["hints"])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", HinfWarning)    # the row's status and bracket carry it
+            r = hinf_norm(mp, tol=tol, gamma0=g0, hints=c["hints"])
         c["seconds"] += time.perf_counter() - t0
         c["hints"] = r.detail.get("hints", {})
         c["certificate_seconds"] += r.detail.get("certificate_seconds", 0.0)
