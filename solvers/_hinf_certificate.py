@@ -152,41 +152,55 @@ EPS_LD = float(np.finfo(LD).eps)      # 1.1e-19 on x86-64 (80-bit), 1.9e-34 wher
 
 
 def lmi_matrices(md: _Modes, G, gamma, dtype=float):
-    """The assembled Λ (one per unknown) of the strict Theorem 5.3 inequality."""
-    m, q = md.m, md.C[0].shape[0]
-    M = [np.asarray(Mj, dtype=dtype) for Mj in md.M]
+    """The assembled Λ (one per unknown) of the strict Theorem 5.3 inequality.
+
+    Mᵀ diag(E, I) M is formed as [A B]ᵀ E [A B] + [C D]ᵀ [C D] (the zero
+    blocks of diag(E, I) skipped: a third fewer long-double products on the
+    9-UAV mesh, q = 68 outputs).  Each entry is still a sum of the same
+    nonzero products, now with inner dimensions n, n and q instead of n + q
+    twice, so the rounding bound of :func:`check_upper` covers it.
+    """
+    m, n = md.m, md.n
+    AB = [np.asarray(np.hstack([a, b]), dtype=dtype) for a, b in zip(md.A, md.B)]
+    CD = [np.asarray(np.hstack([c, d]), dtype=dtype) for c, d in zip(md.C, md.D)]
     G = [np.asarray(g, dtype=dtype) for g in G]
     E = md.expect(G)
-
-    def bd(X, k, v):
-        out = np.zeros((X.shape[0] + k, X.shape[0] + k), dtype=dtype)
-        out[:X.shape[0], :X.shape[0]] = X
-        out[X.shape[0]:, X.shape[0]:] = v * np.eye(k, dtype=dtype)
-        return out
     g2 = np.asarray(gamma, dtype=dtype) ** 2
+
+    def diag_part(X):
+        out = np.zeros((n + m, n + m), dtype=dtype)
+        out[:n, :n] = X
+        out[n:, n:] = g2 * np.eye(m, dtype=dtype)
+        return out
+
+    def quad(ab, cd, e):
+        return ab.T @ (e @ ab) + cd.T @ cd
     if md.iid:
-        L = bd(G[0], m, g2)
-        W = bd(E[0], q, 1)
-        for pj, Mj in zip(md.p, M):
-            L = L - np.asarray(pj, dtype=dtype) * (Mj.T @ W @ Mj)
+        L = diag_part(G[0])
+        for pj, ab, cd in zip(md.p, AB, CD):
+            L = L - np.asarray(pj, dtype=dtype) * quad(ab, cd, E[0])
         return [0.5 * (L + L.T)]
     out = []
-    for i, Mj in enumerate(M):
-        L = bd(G[i], m, g2) - Mj.T @ bd(E[i], q, 1) @ Mj
+    for i, (ab, cd) in enumerate(zip(AB, CD)):
+        L = diag_part(G[i]) - quad(ab, cd, E[i])
         out.append(0.5 * (L + L.T))
     return out
 
 
 def _abs_lmi(md: _Modes, G, gamma):
     """Entrywise bound |diag(G, γ²I)| + Σ |M|ᵀ diag(|E(G)|, I) |M| of the terms of Λ."""
-    m, q = md.m, md.C[0].shape[0]
-    aM = [np.abs(M) for M in md.M]
+    m = md.m
+    aAB = [np.abs(np.hstack([a, b])) for a, b in zip(md.A, md.B)]
+    aCD = [np.abs(np.hstack([c, d])) for c, d in zip(md.C, md.D)]
     E = md.expect([np.abs(g) for g in G])
+
+    def quad(ab, cd, e):
+        return ab.T @ (e @ ab) + cd.T @ cd
     if md.iid:
-        S = sum(pj * (a.T @ sla.block_diag(E[0], np.eye(q)) @ a) for pj, a in zip(md.p, aM))
+        S = sum(pj * quad(ab, cd, E[0]) for pj, ab, cd in zip(md.p, aAB, aCD))
         return [sla.block_diag(np.abs(G[0]), gamma * gamma * np.eye(m)) + S]
-    return [sla.block_diag(np.abs(g), gamma * gamma * np.eye(m)) + a.T @ sla.block_diag(e, np.eye(q)) @ a
-            for g, a, e in zip(G, aM, E)]
+    return [sla.block_diag(np.abs(g), gamma * gamma * np.eye(m)) + quad(ab, cd, e)
+            for g, ab, cd, e in zip(G, aAB, aCD, E)]
 
 
 def _scaled_margin(L, bound):
