@@ -31,7 +31,7 @@ ALLOWED_FUNCTIONS = {
 
 #: files still over the limit, file → why
 ALLOWED_FILES = {
-    "solvers/_hinf_certificate.py": "566 lines: H∞ certificate (another engineer's file, not to be touched)",
+    "solvers/_hinf_certificate.py": "580 lines: H∞ certificate (another engineer's file, not to be touched)",
 }
 
 
