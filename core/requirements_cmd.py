@@ -90,6 +90,8 @@ def _row_text(r: dict) -> str:
         return f"  {T}: budget met at every p tested, p = 1 included (the loss-free fallback is good enough)"
     if st == "none":
         return f"  {T}: budget not met even at p = 0 (fails at p = {r['bracket'][1]:.4g})"
+    if st == "fallback_not_sms":
+        return f"  {T}: {r['reason']}"
     if st == "reference_uncertified":
         return f"  {T}: refused: {r.get('reason', '')}"
     lo, hi = r["bracket"]

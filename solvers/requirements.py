@@ -82,8 +82,14 @@ def _frontier_row(T: float, m, opts: dict) -> dict:
     row: dict[str, Any] = dict(T=float(T), reference=opts["reference"], gamma_ref=float(ref),
                                gamma_ref_bracket=[lo0, hi0], level=K * lo0, fail_level=K * hi0)
     if not (lo0 > 0 and math.isfinite(hi0)):
-        row.update(p_max=None, bracket=[None, None], status="reference_uncertified",
-                   reason=f"the reference norm at p = {p_ref:g} is not certified ({ref.status})",
+        if ref.status == "not_sms" and opts["reference"] == "fallback":
+            reason = ("never receiving (p = 1) the formation is not second-moment stable (γ = ∞): the link pays "
+                      "at every p where the loop is SMS, and no finite budget over γ(1) exists")
+            status = "fallback_not_sms"
+        else:
+            reason, status = f"the reference norm at p = {p_ref:g} is not certified ({ref.status})", \
+                "reference_uncertified"
+        row.update(p_max=None, bracket=[None, None], status=status, reason=reason,
                    gamma_at_p_max=None, gamma_bracket=None, tests=0)
         return row
     top = 1.0 if opts["reference"] == "ideal" else 1.0 - opts["p_tol"]
@@ -141,7 +147,8 @@ def frontier(models: Sequence[tuple[float, Any]], budget: float, *, reference: s
     -------
     list of dict
         One row per sample time: ``T``, ``p_max``, ``bracket`` (on p),
-        ``status`` (see :func:`max_loss`, or ``"reference_uncertified"``),
+        ``status`` (see :func:`max_loss`, or ``"reference_uncertified"``, or
+        ``"fallback_not_sms"`` when the p = 1 reference is not SMS),
         ``gamma_at_p_max`` and ``gamma_bracket`` (its certified bracket),
         ``gamma_ref`` / ``gamma_ref_bracket``, ``level`` / ``fail_level``
         (the γ thresholds tested), ``tests`` and ``log``.

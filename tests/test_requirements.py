@@ -271,3 +271,13 @@ def test_json_has_no_infinity():
     doc = _clean({"a": [1.0, math.inf, -math.inf], "b": {"c": math.nan, "d": np.float64(2.5)}, "e": (1, 2)})
     assert doc == {"a": [1.0, None, None], "b": {"c": None, "d": 2.5}, "e": [1, 2]}
     json.dumps(doc, allow_nan=False)
+
+
+def test_fallback_reference_that_is_not_sms_is_said(lossy):
+    """The lossy platoon never receiving the leader's position is not SMS (a held/zeroed position: eigenvalue 1)."""
+    d, m = lossy
+    from meshflight.solvers.mjls import sms
+    from meshflight.solvers.sweep import _Models
+    assert not sms(_Models(m, None).at(1.0))[0]
+    (row,) = frontier([(0.1, m)], 1.0, reference="fallback")
+    assert row["status"] == "fallback_not_sms" and row["p_max"] is None and "not second-moment stable" in row["reason"]
