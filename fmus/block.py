@@ -255,6 +255,28 @@ class FmuBlock(Block):
             raise FMUError(f"block {self.name!r}: parameter 'path': cannot load the FMU {os.path.basename(path)!r}: "
                            f"{e.detail}", file=path, block=self.name) from None
         self.info = info
+        want = self._choose_interface(info, path)
+        self.interface = want
+        if self.params["coupling"] not in ("direct", "after_step"):
+            raise FMUError(f"block {self.name!r}: coupling must be 'direct' or 'after_step', got "
+                           f"{self.params['coupling']!r}", file=path, block=self.name)
+        self.jacobian_method = "directional" if info.provides_directional(want) else "central"
+        for v in info.md.modelVariables:
+            # clocks tick partitions the master would have to activate; stepping past them would be wrong
+            if v.type == "Clock":
+                raise FMUError(f"block {self.name!r}: variable {v.name!r} is a Clock; clocked FMUs (FMI 3 clocks) "
+                               "are not supported", file=path, block=self.name)
+        self._declare_ports(info, path)
+        self._declare_states(info, want)
+        de = info.md.defaultExperiment
+        self.step_size = float(info.meta.get("sample_time") or (de.stepSize if de is not None and de.stepSize
+                                                                 else 0.0) or 0.01)
+        self.state_vrs = [s.valueReference for s, _ in info.states][: self.n_cont]
+        self.derivative_vrs = [d.valueReference for _, d in info.states][: self.n_cont]
+
+    def _choose_interface(self, info: FmuInfo, path: str) -> str:
+        """``"cs"`` or ``"me"``: the ``interface`` parameter, or the FMU's first for ``"auto"``; refuses one
+        the FMU does not provide."""
         have = info.interfaces()
         want = self.params["interface"]
         if want not in ("auto", "cs", "me"):
@@ -268,16 +290,11 @@ class FmuBlock(Block):
             full = {"cs": "co-simulation", "me": "model exchange"}
             raise FMUError(f"block {self.name!r}: the FMU (FMI {info.version}) does not provide {full[want]} "
                            f"(it provides: {', '.join(full[h] for h in have) or 'nothing'})", file=path, block=self.name)
-        self.interface = want
-        if self.params["coupling"] not in ("direct", "after_step"):
-            raise FMUError(f"block {self.name!r}: coupling must be 'direct' or 'after_step', got "
-                           f"{self.params['coupling']!r}", file=path, block=self.name)
-        self.jacobian_method = "directional" if info.provides_directional(want) else "central"
-        for v in info.md.modelVariables:
-            # clocks tick partitions the master would have to activate; stepping past them would be wrong
-            if v.type == "Clock":
-                raise FMUError(f"block {self.name!r}: variable {v.name!r} is a Clock; clocked FMUs (FMI 3 clocks) "
-                               "are not supported", file=path, block=self.name)
+        return want
+
+    def _declare_ports(self, info: FmuInfo, path: str) -> None:
+        """Declare the FMU's inputs (with their start values as defaults) and outputs (with the feedthrough
+        its ModelStructure lists)."""
         self.input_ports, self.output_ports = _ports(info, "input"), _ports(info, "output")
         # an FMU input has a start value, so it may stay unconnected, unless meshflight exported
         # the FMU from a block whose input was required
@@ -305,6 +322,9 @@ class FmuBlock(Block):
             self._feedthrough[n] = tuple(i for i in self.input_ports if i in ft)
             self.declare_output(n, p["size"], p["unit"], feedthrough=self._feedthrough[n],
                                 signal_type=p["signal_type"], declared_type=p["declared_type"])
+
+    def _declare_states(self, info: FmuInfo, want: str) -> None:
+        """Declare the continuous states the FMU lists and the ``xd.*`` discrete states of a meshflight export."""
         # states are declared when the FMU lists them (ME, or CS with Derivatives): the linearizer needs them,
         # and a CS FMU linearized without them would pass for a static gain
         x0 = []
@@ -326,11 +346,6 @@ class FmuBlock(Block):
             self.declare_discrete_state("xd", len(self.discrete_vars), np.array(
                 [float(self.start_values[v.name]) if v.name in self.start_values else start_value(v)
                  for v in self.discrete_vars]))
-        de = info.md.defaultExperiment
-        self.step_size = float(info.meta.get("sample_time") or (de.stepSize if de is not None and de.stepSize
-                                                                 else 0.0) or 0.01)
-        self.state_vrs = [s.valueReference for s, _ in info.states][: self.n_cont]
-        self.derivative_vrs = [d.valueReference for _, d in info.states][: self.n_cont]
 
     def _resolve_starts(self, given: dict) -> dict:
         aliases = self.info.meta.get("initial_parameters", {})

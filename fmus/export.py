@@ -126,18 +126,7 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     if getattr(block, "is_fmu", False):
         raise FMUError(f"block {block.name!r} is already an FMU ({block.params.get('path')})", block=block.name)
     model = BlockModel(block, float(sample_time))
-    if interface == "me" and model.n_modes > 1:
-        raise FMUError(f"block {block.name!r} ({block.type_name}) is a channel: its mode process steps once per "
-                       "communication step, so it exports as co-simulation only (--interface cs)", block=block.name)
-    if interface == "me" and model.nxd and fmi_version == 2:
-        # FMI 3 model exchange keeps the sampling with time events (fmi3.c); FMI 2's event loop is not written
-        raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
-                       "co-simulation (--interface cs) or as FMI 3 model exchange (--fmi-version 3)",
-                       block=block.name)
-    if any(v.ftype != "Real" for v in model.variables) and (fmi_version != 2 or interface != "cs"):
-        # fmi2.c reads and writes Integer and Boolean variables; fmi3.c has Float64 only
-        raise FMUError(f"block {block.name!r} ({block.type_name}) has Integer or Boolean ports; it exports as an "
-                       "FMI 2 co-simulation FMU only (--fmi-version 2 --interface cs)", block=block.name)
+    _refuse_flavour(block, model, fmi_version, interface)
     me, cs = interface == "me", interface == "cs"
     model_id = model_identifier or _model_id(block.name)
     key = export_key(block, sample_time, fmi_version, interface)
@@ -155,9 +144,36 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
     meta.update(fmi_version=fmi_version, interface=interface, sample_time=float(sample_time),
                 lti=model.lti, initial_parameters=model.initial_map, rk4_substeps=RK4_SUBSTEPS,
                 required_inputs=[n for n, p in block.inputs.items() if not p.optional], n_modes=model.n_modes)
+    header = model.model_header(guid, model_id, me, cs, RK4_SUBSTEPS)
+    _build_archive(model, path, model_id, header, xml, meta, wrapper, plat, sources)
+    return path
+
+
+def _refuse_flavour(block, model: BlockModel, fmi_version: int, interface: str) -> None:
+    """Refuse an FMI version / interface the block's model cannot be exported as (:class:`FMUError`)."""
+    if interface == "me" and model.n_modes > 1:
+        raise FMUError(f"block {block.name!r} ({block.type_name}) is a channel: its mode process steps once per "
+                       "communication step, so it exports as co-simulation only (--interface cs)", block=block.name)
+    if interface == "me" and model.nxd and fmi_version == 2:
+        # FMI 3 model exchange keeps the sampling with time events (fmi3.c); FMI 2's event loop is not written
+        raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
+                       "co-simulation (--interface cs) or as FMI 3 model exchange (--fmi-version 3)",
+                       block=block.name)
+    if any(v.ftype != "Real" for v in model.variables) and (fmi_version != 2 or interface != "cs"):
+        # fmi2.c reads and writes Integer and Boolean variables; fmi3.c has Float64 only
+        raise FMUError(f"block {block.name!r} ({block.type_name}) has Integer or Boolean ports; it exports as an "
+                       "FMI 2 co-simulation FMU only (--fmi-version 2 --interface cs)", block=block.name)
+
+
+def _build_archive(model: BlockModel, path: str, model_id: str, header: str, xml: str, meta: dict,
+                   wrapper: str, plat: str, sources: list[str]) -> None:
+    """Compile the model's C with ``sources`` in a temporary directory and zip the FMU into ``path``.
+
+    The archive is written to ``path + ".part"`` and renamed, so ``path`` is never a partial FMU.
+    """
     with tempfile.TemporaryDirectory(prefix="meshflight-build-") as build:
         with open(os.path.join(build, "mf_model.h"), "w") as fh:
-            fh.write(model.model_header(guid, model_id, me, cs, RK4_SUBSTEPS))
+            fh.write(header)
         csrc = model.write_casadi(build)
         lib = os.path.join(build, model_id + ".so")
         compile_library(build, [csrc, *sources], lib)
@@ -173,7 +189,6 @@ def export_fmu(block, path: str, *, fmi_version: int = 3, interface: str = "me",
             for f in ("mf_core.h", "mf_core.c", wrapper):
                 zf.write(os.path.join(C_DIR, f), f"sources/{f}")
         os.replace(tmp, path)
-    return path
 
 
 def cached_fmu(block, *, sample_time: float, fmi_version: int = 2, interface: str = "cs") -> str:

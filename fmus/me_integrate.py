@@ -33,12 +33,6 @@ class MeIntegration:
         after each step may ask for event mode (*step event*).  Every event is followed by the event
         iteration and by re-reading the states, and the integration restarts from there.
         """
-        from scipy.integrate import DOP853
-
-        def f(tt, x):
-            self.set_states(x, tt)
-            return self.get_derivatives(tt)
-
         t = t0
         x = self.get_states()
         sign = np.sign(self.get_indicators(t, x))
@@ -59,47 +53,11 @@ class MeIntegration:
                 break
             t_end = t1 if te is None or te >= t1 - tol_end else te
             if self.nx == 0:
-                # no states: indicators can still depend on time; look for a crossing over [t, t_end]
-                zn = self.get_indicators(t_end, x)
-                crossed = (sign != 0) & (zn * sign <= 0)
-                if crossed.any():
-                    _, tb = self._locate(lambda tt: x, t, t_end, crossed, sign)
-                    t, event = tb, "state"
-                else:
-                    sign = np.where(sign == 0, np.sign(zn), sign)
-                    t, event = t_end, None
+                t, sign, event = self._scan_stateless(t, x, t_end, sign)
             elif self._compiled_me() is not None:
                 t, x, event = self._integrate_compiled(t, x, t_end)
             else:
-                solver = DOP853(f, t, x, t_end, rtol=1e-10, atol=1e-12)
-                event = None
-                while solver.status == "running":
-                    solver.step()
-                    if solver.status == "failed":
-                        raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at "
-                                       f"t = {solver.t:.12g} s", file=self.path, block=self.block.name)
-                    tn, xn = solver.t, solver.y.copy()
-                    zn = self.get_indicators(tn, xn)
-                    crossed = (sign != 0) & (zn * sign <= 0)
-                    if crossed.any():
-                        ta, tb = self._locate(solver.dense_output(), solver.t_old, tn, crossed, sign)
-                        x = solver.dense_output()(tb)
-                        t, event = tb, "state"
-                        break
-                    # an indicator that started at zero takes the sign it leaves with, without an event
-                    sign = np.where(sign == 0, np.sign(zn), sign)
-                    self.set_states(xn, tn)
-                    enter, terminate = self._call("CompletedIntegratorStep",
-                                                  lambda: self.fmu.completedIntegratorStep())[:2]
-                    if terminate:
-                        self.t = tn
-                        raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
-                                       f"t = {tn:.12g} s (completedIntegratorStep)", file=self.path,
-                                       block=self.block.name)
-                    t, x = tn, xn
-                    if enter:
-                        event = "step"
-                        break
+                t, x, sign, event = self._integrate_dop853(t, x, t_end, sign)
             if event is None:
                 self.set_states(x, t)
                 if self._next_time_event is not None and abs(t - self._next_time_event) <= tol_end + 1e-13 * abs(t):
@@ -114,6 +72,56 @@ class MeIntegration:
                            f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
         self.set_states(x, t1)
         self._sign_end = np.where(sign == 0, np.sign(self.get_indicators(t1, x)), sign)
+
+    def _scan_stateless(self, t: float, x: np.ndarray, t_end: float, sign: np.ndarray):
+        """No states, but indicators may depend on time: ``(t, sign, event)`` after a crossing over
+        [t, t_end] (located, event ``"state"``) or at t_end without one (event None)."""
+        zn = self.get_indicators(t_end, x)
+        crossed = (sign != 0) & (zn * sign <= 0)
+        if crossed.any():
+            _, tb = self._locate(lambda tt: x, t, t_end, crossed, sign)
+            return tb, sign, "state"
+        return t_end, np.where(sign == 0, np.sign(zn), sign), None
+
+    def _integrate_dop853(self, t: float, x: np.ndarray, t_end: float, sign: np.ndarray):
+        """DOP853 from t towards t_end, step by step: ``(t, x, sign, event)`` at the first state event
+        (located), step event (``completedIntegratorStep`` asked for event mode), or t_end (event None)."""
+        from scipy.integrate import DOP853
+
+        def f(tt, xx):
+            self.set_states(xx, tt)
+            return self.get_derivatives(tt)
+
+        solver = DOP853(f, t, x, t_end, rtol=1e-10, atol=1e-12)
+        event = None
+        while solver.status == "running":
+            solver.step()
+            if solver.status == "failed":
+                raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at "
+                               f"t = {solver.t:.12g} s", file=self.path, block=self.block.name)
+            tn, xn = solver.t, solver.y.copy()
+            zn = self.get_indicators(tn, xn)
+            crossed = (sign != 0) & (zn * sign <= 0)
+            if crossed.any():
+                ta, tb = self._locate(solver.dense_output(), solver.t_old, tn, crossed, sign)
+                x = solver.dense_output()(tb)
+                t, event = tb, "state"
+                break
+            # an indicator that started at zero takes the sign it leaves with, without an event
+            sign = np.where(sign == 0, np.sign(zn), sign)
+            self.set_states(xn, tn)
+            enter, terminate = self._call("CompletedIntegratorStep",
+                                          lambda: self.fmu.completedIntegratorStep())[:2]
+            if terminate:
+                self.t = tn
+                raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
+                               f"t = {tn:.12g} s (completedIntegratorStep)", file=self.path,
+                               block=self.block.name)
+            t, x = tn, xn
+            if enter:
+                event = "step"
+                break
+        return t, x, sign, event
 
     def _integrate_without_indicators(self, t0: float, t1: float) -> None:
         """:meth:`_integrate` for an FMU without event indicators, segments in C (:mod:`.fastme`).

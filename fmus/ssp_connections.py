@@ -125,6 +125,14 @@ def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
         key = slot[k][:2]
         if key not in order:
             order.append(key)
+    offsets, total, unit = _source_offsets(d, db, dp, inp, order, ssp, c, _units_compatible)
+    K = _selection(d, db, dp, inp, slot, conns, offsets, total, ssp, c)
+    _add_selection(d, db, dp, inp, order, offsets, K, unit, ssp, c, block_type)
+
+
+def _source_offsets(d, db, dp, inp, order, ssp, c, _units_compatible):
+    """Column offset and size of each source output in the stacked source vector, its total size and the
+    common unit; refuses a missing output and units that do not match the input or each other."""
     offsets, total, unit = {}, 0, ""
     for sb, sp in order:
         try:
@@ -141,6 +149,13 @@ def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
         unit = unit or out.unit
         offsets[(sb, sp)] = (total, out.size)
         total += out.size
+    return offsets, total, unit
+
+
+def _selection(d, db, dp, inp, slot, conns, offsets, total, ssp, c) -> np.ndarray:
+    """The 0/1 matrix K (one 1 per row) with ``input = K · stacked sources``; refuses an element out of
+    range, a vector output feeding one element and element types that do not connect."""
+    n = inp.size
     K = np.zeros((n, total))
     dst_types = element_types(inp)
     for k in range(1, n + 1):
@@ -159,6 +174,12 @@ def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
             raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp,
                             conns.get(k, c), block=db, port=dp)
         K[k - 1, off + j - 1] = 1.0
+    return K
+
+
+def _add_selection(d, db, dp, inp, order, offsets, K, unit, ssp, c, block_type) -> None:
+    """Add the selection ``Gain`` (fed by a ``Mux`` when there are several sources) and connect it."""
+    n = inp.size
     stem = f"{db}_{dp}_ssp"
     gain = f"{stem}_select"
     if gain in d.blocks or f"{stem}_mux" in d.blocks:

@@ -19,11 +19,6 @@ MAX_FILE_LINES = 500
 
 #: functions still over the limit, (file, function name) → why (measured 2026-12-15)
 ALLOWED_FUNCTIONS = {
-    # owned by the FMI engineer, being edited in this wave (not to be touched by the size split)
-    ("fmus/block.py", "setup"): "86 lines: FMU block setup (FMI engineer's file)",
-    ("fmus/export.py", "export_fmu"): "90 lines: FMU export (FMI engineer's file)",
-    ("fmus/me_integrate.py", "_integrate"): "92 lines: model-exchange integration (FMI engineer's file)",
-    ("fmus/ssp_connections.py", "_route"): "88 lines: SSP connection routing (FMI engineer's file)",
     # hinf.py (H∞ engineer's file) is at exactly 500 lines: any helper split from hinf_norm (57 of its
     # 102 lines are the numpydoc docstring) pushes the file over; it needs a module of its own first
     ("solvers/hinf.py", "hinf_norm"): "102 lines: γ search + certification of one H∞ norm",
