@@ -85,7 +85,8 @@ class _Search:
 def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: float | None = None,
              p_tol: float = 5e-4, grid: int | Sequence[float] = 6, p_range: tuple[float, float] = (0.0, 1.0),
              tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None,
-             full: bool | None = None, test: Callable[[float], dict] | None = None) -> dict:
+             full: bool | None = None, test: Callable[[float], dict] | None = None,
+             hint: tuple[float, float] | None = None) -> dict:
     """The largest loss probability whose H∞ norm is certified below ``level``.
 
     Parameters
@@ -109,6 +110,11 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
         Most budget tests (the bracket is reported as it stands when reached).
     witness_steps, full : optional
         Passed to :func:`budget_test`.
+    hint : (float, float), optional
+        An expected bracket (e.g. a neighbouring sample time's, widened): the
+        scan tests the grid points below it, then its two ends, then the grid
+        above — still an increasing sequence stopped at its first certified
+        failure, so the answer means the same; a good hint only saves tests.
     test : callable, optional
         ``test(p) -> {"verdict", "how", "gamma_bracket"}`` instead of
         :func:`budget_test` of ``model_at(p)`` (e.g. a baseline that decides
@@ -132,6 +138,10 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
     pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
     if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
         raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
+    if hint is not None:
+        lo_h, hi_h = max(float(hint[0]), a), min(float(hint[1]), b)
+        if pts[0] < lo_h < hi_h:
+            pts = [p for p in pts if p < lo_h] + [lo_h, hi_h] + [p for p in pts if p > hi_h]
     if test is None:
         def test(p):
             return budget_test(model_at(p), level, fail_level=fail_level, tol=tol, full=full,

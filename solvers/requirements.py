@@ -72,7 +72,14 @@ def _certified_norm(m, tol):
         return hinf_norm(m, tol=tol)
 
 
-def _frontier_row(T: float, m, opts: dict) -> dict:
+def _hint(prev: dict | None, p_tol: float) -> tuple[float, float] | None:
+    """The previous sample time's bracket, widened (×0.7 below, ×1.4 above): where to look first."""
+    if not prev or prev.get("p_max") is None or prev["bracket"][1] is None or prev["status"] == "all_p":
+        return None
+    return 0.7 * prev["p_max"], min(1.0, 1.4 * prev["bracket"][1] + p_tol)
+
+
+def _frontier_row(T: float, m, opts: dict, hint: tuple[float, float] | None = None) -> dict:
     """p_max at one sample time: the reference norm, the search, the certified γ at p_max."""
     at = _model_fn(m, opts["channel"])
     p_ref = 0.0 if opts["reference"] == "ideal" else 1.0
@@ -94,7 +101,7 @@ def _frontier_row(T: float, m, opts: dict) -> dict:
         return row
     top = 1.0 if opts["reference"] == "ideal" else 1.0 - opts["p_tol"]
     res = max_loss(at, K * lo0, fail_level=K * hi0, p_tol=opts["p_tol"], grid=opts["grid"],
-                   p_range=(0.0, top), tol=opts["tol"], witness_steps=opts.get("witness_steps"))
+                   p_range=(0.0, top), tol=opts["tol"], witness_steps=opts.get("witness_steps"), hint=hint)
     row.update(p_max=res["p_max"], bracket=res["bracket"], status=res["status"], undecided=res["undecided"],
                tests=len(res["tests"]), log=res["tests"])
     if res["p_max"] is not None and opts["gamma_at_p_max"]:
@@ -106,11 +113,16 @@ def _frontier_row(T: float, m, opts: dict) -> dict:
 
 
 def _frontier_chunk(piece, opts, on_row) -> list[dict]:
-    rows = []
+    """Sample times of one piece in order, each search hinted by the previous row's bracket."""
+    rows: list[dict] = []
     for T, m in piece:
-        rows.append(_frontier_row(T, m, opts))
+        rows.append(_frontier_row(T, m, opts, _hint(rows[-1] if rows else None, opts["p_tol"])))
         on_row(rows[-1])
     return rows
+
+
+#: sample times per piece of the frontier: hinted searches within a piece, pieces in parallel
+FRONTIER_PIECE = 4
 
 
 def frontier(models: Sequence[tuple[float, Any]], budget: float, *, reference: str = "ideal",
@@ -138,8 +150,10 @@ def frontier(models: Sequence[tuple[float, Any]], budget: float, *, reference: s
     gamma_at_p_max : bool
         Also compute the certified γ at p_max (one full norm a sample time).
     executor : optional
-        Where the sample times run (:func:`meshflight.solvers.executors.run`,
-        one sample time per job; the rows do not depend on it).
+        Where the sample times run (:func:`meshflight.solvers.executors.run`):
+        pieces of FRONTIER_PIECE consecutive sample times, each searched from
+        the previous one's bracket; the split depends on the sample times only,
+        so the rows do not depend on the executor.
     progress : callable, optional
         ``progress(done, total, row)``.
 
@@ -164,7 +178,7 @@ def frontier(models: Sequence[tuple[float, Any]], budget: float, *, reference: s
         raise AnalysisError(f"p_tol must lie in (0, 0.5), got {p_tol!r}")
     opts = dict(budget=float(budget), reference=reference, channel=channel, p_tol=float(p_tol), grid=int(grid),
                 tol=float(tol), gamma_at_p_max=bool(gamma_at_p_max))
-    return run(_frontier_chunk, list(models), opts, executor=executor, progress=progress, piece=1)
+    return run(_frontier_chunk, list(models), opts, executor=executor, progress=progress, piece=FRONTIER_PIECE)
 
 
 def default_sample_times(T0: float) -> list[float]:

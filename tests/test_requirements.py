@@ -281,3 +281,15 @@ def test_fallback_reference_that_is_not_sms_is_said(lossy):
     assert not sms(_Models(m, None).at(1.0))[0]
     (row,) = frontier([(0.1, m)], 1.0, reference="fallback")
     assert row["status"] == "fallback_not_sms" and row["p_max"] is None and "not second-moment stable" in row["reason"]
+
+
+def test_hinted_search_means_the_same_and_saves_tests():
+    """A hint only reorders the increasing scan: same bracket (to p_tol) with a good hint, still right with a bad one."""
+    at, gamma = _family(lambda p: 1 + 8 * p)        # crossing at p = 3/8 for the level 2·γ(0)
+    cold = max_loss(at, 4.0 * 1.0001, p_tol=1e-3)
+    warm = max_loss(at, 4.0 * 1.0001, p_tol=1e-3, hint=(0.35, 0.40))
+    bad = max_loss(at, 4.0 * 1.0001, p_tol=1e-3, hint=(0.5, 0.6))       # both ends above the crossing
+    crossing = (4 * 1.0001 ** 2 - 1) / 8                 # f(p) = (γ·(1 − a))² at γ = 4.0004
+    for r in (cold, warm, bad):
+        assert r["status"] == "certified" and r["bracket"][0] <= crossing <= r["bracket"][1]
+    assert len(warm["tests"]) < len(cold["tests"])
