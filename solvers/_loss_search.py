@@ -82,6 +82,21 @@ class _Search:
         self.und = sorted(u for u in self.und if u > self.lo)
 
 
+def _scan_points(grid, p_range, hint) -> list[float]:
+    """The increasing points of the upward scan: the grid, with a hint's two ends in their place."""
+    a, b = (float(v) for v in p_range)
+    if not (0.0 <= a < b <= 1.0):
+        raise AnalysisError(f"max_loss: p_range must satisfy 0 <= a < b <= 1, got {p_range}")
+    pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
+    if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
+        raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
+    if hint is not None:
+        lo_h, hi_h = max(float(hint[0]), a), min(float(hint[1]), b)
+        if pts[0] < lo_h < hi_h:
+            pts = [p for p in pts if p < lo_h] + [lo_h, hi_h] + [p for p in pts if p > hi_h]
+    return pts
+
+
 def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: float | None = None,
              p_tol: float = 5e-4, grid: int | Sequence[float] = 6, p_range: tuple[float, float] = (0.0, 1.0),
              tol: float = 1e-4, max_tests: int = 60, witness_steps: int | None = None,
@@ -132,16 +147,7 @@ def max_loss(model_at: Callable[[float], Any], level: float, *, fail_level: floa
         points keep the bracket wider than p_tol) — ``undecided`` (those
         points), ``tests`` (the log of every budget test).
     """
-    a, b = (float(v) for v in p_range)
-    if not (0.0 <= a < b <= 1.0):
-        raise AnalysisError(f"max_loss: p_range must satisfy 0 <= a < b <= 1, got {p_range}")
-    pts = [float(p) for p in (np.linspace(a, b, int(grid)) if np.ndim(grid) == 0 else grid)]
-    if len(pts) < 2 or any(not (a <= p <= b) for p in pts) or pts != sorted(pts):
-        raise AnalysisError("max_loss: grid must hold at least 2 increasing points inside p_range")
-    if hint is not None:
-        lo_h, hi_h = max(float(hint[0]), a), min(float(hint[1]), b)
-        if pts[0] < lo_h < hi_h:
-            pts = [p for p in pts if p < lo_h] + [lo_h, hi_h] + [p for p in pts if p > hi_h]
+    pts = _scan_points(grid, p_range, hint)
     if test is None:
         def test(p):
             return budget_test(model_at(p), level, fail_level=fail_level, tol=tol, full=full,
