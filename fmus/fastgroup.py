@@ -14,11 +14,7 @@ system gcc into ``$MESHFLIGHT_CACHE/fmus``; without gcc the Python loop runs.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 
 import numpy as np
 
@@ -36,30 +32,16 @@ class _Slot(ctypes.Structure):
 def _library():
     if _LIB:
         return _LIB[0]
-    gcc = shutil.which("gcc") or shutil.which("cc")
+    from ._clib import compiled_library
+    from .codegen import fmi_headers
     lib = None
-    if gcc is not None:
-        from .codegen import fmi_headers
-        from .export import cache_dir
-        with open(_SRC, "rb") as fh:
-            digest = hashlib.sha256(fh.read()).hexdigest()[:16]
-        path = os.path.join(cache_dir(), f"mf_master_{digest}.so")
-        if not os.path.isfile(path):
-            fd, tmp = tempfile.mkstemp(suffix=".so", dir=os.path.dirname(path))
-            os.close(fd)
-            proc = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-std=c99", "-I", fmi_headers(), "-o", tmp, _SRC],
-                                  capture_output=True)
-            if proc.returncode:
-                os.unlink(tmp)
-                path = None
-            else:
-                os.replace(tmp, path)
-        if path is not None:
-            lib = ctypes.CDLL(path)
-            p = ctypes.c_void_p
-            lib.mf_group_outputs.argtypes = [ctypes.c_long, p, p, p, p]
-            lib.mf_group_advance.argtypes = [ctypes.c_long, p, p, ctypes.c_double, ctypes.c_double, p, p,
-                                             ctypes.c_long, p]
+    path = compiled_library(_SRC, "mf_master", flags=("-I", fmi_headers()))
+    if path is not None:
+        lib = ctypes.CDLL(path)
+        p = ctypes.c_void_p
+        lib.mf_group_outputs.argtypes = [ctypes.c_long, p, p, p, p]
+        lib.mf_group_advance.argtypes = [ctypes.c_long, p, p, ctypes.c_double, ctypes.c_double, p, p,
+                                         ctypes.c_long, p]
     _LIB.append(lib)
     return lib
 

@@ -15,11 +15,7 @@ indicators keep the scipy path (DOP853 with dense output for the root location).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 
 import numpy as np
 
@@ -35,29 +31,15 @@ class _Me(ctypes.Structure):
 def _library():
     if _LIB:
         return _LIB[0]
-    gcc = shutil.which("gcc") or shutil.which("cc")
+    from ._clib import compiled_library
     lib = None
-    if gcc is not None:
-        from .export import cache_dir
-        with open(_SRC, "rb") as fh:
-            digest = hashlib.sha256(fh.read()).hexdigest()[:16]
-        path = os.path.join(cache_dir(), f"mf_me_{digest}.so")
-        if not os.path.isfile(path):
-            fd, tmp = tempfile.mkstemp(suffix=".so", dir=os.path.dirname(path))
-            os.close(fd)
-            proc = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-std=c99", "-o", tmp, _SRC, "-lm"],
-                                  capture_output=True)
-            if proc.returncode:
-                os.unlink(tmp)
-                path = None
-            else:
-                os.replace(tmp, path)
-        if path is not None:
-            lib = ctypes.CDLL(path)
-            p = ctypes.c_void_p
-            lib.mf_me_integrate.argtypes = [p, ctypes.c_long, p, p, ctypes.c_double, ctypes.c_double,
-                                            ctypes.c_double, p, p, p]
-            lib.mf_me_integrate.restype = ctypes.c_int
+    path = compiled_library(_SRC, "mf_me", libs=("-lm",))
+    if path is not None:
+        lib = ctypes.CDLL(path)
+        p = ctypes.c_void_p
+        lib.mf_me_integrate.argtypes = [p, ctypes.c_long, p, p, ctypes.c_double, ctypes.c_double,
+                                        ctypes.c_double, p, p, p]
+        lib.mf_me_integrate.restype = ctypes.c_int
     _LIB.append(lib)
     return lib
 

@@ -578,3 +578,15 @@ def lower_witness(game, m, gamma, K_start, max_steps=20000) -> LowerCertificate 
         schedule.append(K)
         G = F
     return None
+
+
+def verdict(up, low, tol):
+    """(HinfCertificate, reason or None): ``success`` needs both ends certified within ``tol`` (both H∞ routes)."""
+    cert = HinfCertificate(up, low)
+    if up is None or not up.passed:
+        return cert, "no strict Theorem 5.3 certificate found for the upper bound"
+    if low is None or not low.passed:
+        return cert, "no disturbance found that certifies the lower bound"
+    if up.gamma / low.gamma - 1 > tol:
+        return cert, f"certified bracket [{low.gamma:.6g}, {up.gamma:.6g}] wider than tol={tol:g}"
+    return cert, None

@@ -294,16 +294,7 @@ def verify(mf, certificate) -> tuple[bool, bool]:
 
 
 # ---------------------------------------------------------------------------
-def _verdict(up, low, tol):
-    """(HinfCertificate, reason or None), the rule of :func:`hinf._verdict`."""
-    cert = _cert.HinfCertificate(up, low)
-    if up is None or not up.passed:
-        return cert, "no strict Theorem 5.3 certificate found for the upper bound"
-    if low is None or not low.passed:
-        return cert, "no disturbance found that certifies the lower bound"
-    if up.gamma / low.gamma - 1 > tol:
-        return cert, f"certified bracket [{low.gamma:.6g}, {up.gamma:.6g}] wider than tol={tol:g}"
-    return cert, None
+_verdict = _cert.verdict       # the one rule, shared with the other H∞ route
 
 
 def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps, approach):

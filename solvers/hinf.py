@@ -317,15 +317,7 @@ def _hints_of(cert) -> dict:
     return {"eps": up.eps} if up is not None and up.passed and up.kind == "lmi" else {}
 
 
-def _verdict(up, low, tol):
-    cert = _cert.HinfCertificate(up, low)
-    if up is None or not up.passed:
-        return cert, "no strict Theorem 5.3 certificate found for the upper bound"
-    if low is None or not low.passed:
-        return cert, "no disturbance found that certifies the lower bound"
-    if up.gamma / low.gamma - 1 > tol:
-        return cert, f"certified bracket [{low.gamma:.6g}, {up.gamma:.6g}] wider than tol={tol:g}"
-    return cert, None
+_verdict = _cert.verdict       # the one rule, shared with the other H∞ route
 
 
 def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, hints=None,
