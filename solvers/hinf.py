@@ -17,11 +17,11 @@ import time
 import warnings
 
 import numpy as np
-import scipy.linalg as sla
 
 from meshflight.components.errors import MeshflightError
 
 from . import _hinf_certificate as _cert
+from ._hinf_lower import mean_lower_bound as _mean_lower_bound
 from . import _mjls_riccati as _ric
 from . import _sms
 from . import progress as _progress
@@ -162,27 +162,6 @@ def _d_bound(m):
     if m.is_iid:
         return math.sqrt(max(np.linalg.eigvalsh(sum(m.P[0, j] * m.D[j].T @ m.D[j] for j in m._active())).max(), 0.0))
     return max(math.sqrt(max(np.linalg.eigvalsh(d.T @ d).max(), 0.0)) for d in m.D)
-
-
-def _mean_lower_bound(m) -> float:
-    """A lower bound on the i.i.d. H∞ norm from the mean dynamics.
-
-    θ(k) is independent of x(k), so E x obeys the LTI system
-    (Ā, B̄, C̄, D̄) = Σ_j p_j (A_j, B_j, C_j, D_j), and E‖z‖² ≥ ‖E z‖²: any
-    gain of the mean system at any frequency bounds ‖S‖∞ from below.
-    """
-    p = m.P[0]
-    Ab, Bb, Cb, Db = (sum(pj * M for pj, M in zip(p, Ms)) for Ms in (m.A, m.B, m.C, m.D))
-    n = m.n_states
-    lam = np.linalg.eigvals(Ab)
-    ws = np.concatenate([np.linspace(0.0, np.pi, 17), np.abs(np.angle(lam[np.abs(lam) > 0.5]))[:64]])
-    best = 0.0
-    H, Q = sla.hessenberg(Ab, calc_q=True)
-    Bh, Ch = Q.T @ Bb, Cb @ Q
-    for w in ws:
-        X = sla.solve(np.exp(1j * w) * np.eye(n) - H, Bh)
-        best = max(best, np.linalg.norm(Ch @ X + Db, 2))
-    return float(best)
 
 
 def _static(m, t0):
@@ -380,14 +359,10 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, h
         ``tol``: then only ``bracket`` is proven (an end that could not be
         proven is 0 or ``inf``) and γ is the method's unproven value.
     """
-    gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps)
-    if route not in ("auto", "moment", "equivalent"):
-        raise MeshflightError(f"hinf_norm: route must be 'auto', 'moment' or 'equivalent', got {route!r}"[:200])
+    gamma0, bracket = _checked_args(method, tol, gamma0, bracket, witness_steps, route)
     if isinstance(m, IndependentLinksMJLS) and m.n_states and method != "lmi" and (
             route == "moment" or (route == "auto" and _links_hinf.moment_route(m))):
-        res = HinfResult(**_links_hinf.hinf_norm(m, tol, bracket, gamma0, witness_steps,
-                                                 _progress.resolve(progress), _approach))
-        return res if res.status in ("success", "not_sms") else _refuse(res)
+        return _moment(m, tol, bracket, gamma0, witness_steps, progress)
     m = as_modes(m)     # independent links: the exact 2k-mode equivalent of the moment form
     progress = _progress.resolve(progress)
     t0 = time.perf_counter()
@@ -398,10 +373,16 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, h
         return HinfResult(math.inf, "not_sms", method, (math.inf, math.inf), None, 0,
                           time.perf_counter() - t0, dict(reason="not second-moment stable"))
     try:
-        gamma, used, iters, detail, out = _solve(m, game, method, tol, bracket, gamma0, t0, progress)
+        solved = _solve(m, game, method, tol, bracket, gamma0, t0, progress)
     except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
         return _refuse(HinfResult(math.inf, "numerical_trouble", method, (0.0, math.inf), None, 0,
                                   time.perf_counter() - t0, dict(reason=str(e))))
+    return _certified(m, game, solved, tol, witness_steps, hints, progress, t0)
+
+
+def _certified(m, game, solved, tol, witness_steps, hints, progress, t0) -> HinfResult:
+    """Certify the search's bracket both ways (:func:`_certify`) and build the answer."""
+    gamma, used, iters, detail, out = solved
     t1 = time.perf_counter()
     if progress is not None:
         progress("H∞ norm", 0, 0, f"certifying the bracket [{out['lo']:.6g}, {out['hi']:.6g}] both ways")
@@ -410,12 +391,23 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, h
     detail["hints"] = _hints_of(cert)
     if progress is not None:
         progress("H∞ norm", 1, 1, "done")
+    return _result(gamma, used, iters, detail, float(out["hi"]), cert, reason, t0)
+
+
+def _moment(m, tol, bracket, gamma0, witness_steps, progress) -> HinfResult:
+    """The moment-form route (:mod:`._links_hinf`): the same search and certificates on M₀ + Σ θ_i L_i R_i."""
+    res = HinfResult(**_links_hinf.hinf_norm(m, tol, bracket, gamma0, witness_steps,
+                                             _progress.resolve(progress), _approach))
+    return res if res.status in ("success", "not_sms") else _refuse(res)
+
+
+def _result(gamma, used, iters, detail, search_hi, cert, reason, t0) -> HinfResult:
+    """The answer from the certificate: ``success`` inside a bracket within tol, else refused with the bracket."""
     lo = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
     hi = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
-    if reason is None:
-        gamma = _inside(gamma, lo, hi, used, float(out["hi"]), detail)
     seconds = time.perf_counter() - t0
     if reason is None:
+        gamma = _inside(gamma, lo, hi, used, search_hi, detail)
         return HinfResult(gamma, "success", used, (lo, hi), cert, iters, seconds, detail)
     detail["reason"] = reason
     # The number is the method's own (inside the bracket when the upper end is
@@ -442,8 +434,10 @@ def _solve(m, game, method, tol, bracket, gamma0, t0, progress=None):
     return gamma, used, iters, detail, out
 
 
-def _checked_args(method, tol, gamma0, bracket, witness_steps):
+def _checked_args(method, tol, gamma0, bracket, witness_steps, route="auto"):
     """Validate hinf_norm's arguments; returns the usable (gamma0, bracket) hints."""
+    if route not in ("auto", "moment", "equivalent"):
+        raise MeshflightError(f"hinf_norm: route must be 'auto', 'moment' or 'equivalent', got {route!r}"[:200])
     if method not in ("auto", "lmi", "riccati"):
         raise MeshflightError(f"hinf_norm: unknown method {method!r}; use 'auto', 'riccati' or 'lmi'")
     if not (isinstance(tol, (int, float)) and 0 < tol < 1):

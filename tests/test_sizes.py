@@ -18,16 +18,10 @@ MAX_FUNCTION_LINES = 80
 MAX_FILE_LINES = 500
 
 #: functions still over the limit, (file, function name) → why (measured 2026-12-15)
-ALLOWED_FUNCTIONS = {
-    # hinf.py (H∞ engineer's file) is at exactly 500 lines: any helper split from hinf_norm (57 of its
-    # 102 lines are the numpydoc docstring) pushes the file over; it needs a module of its own first
-    ("solvers/hinf.py", "hinf_norm"): "102 lines: γ search + certification of one H∞ norm",
-}
+ALLOWED_FUNCTIONS: dict = {}
 
 #: files still over the limit, file → why
-ALLOWED_FILES = {
-    "solvers/_hinf_certificate.py": "580 lines: H∞ certificate (another engineer's file, not to be touched)",
-}
+ALLOWED_FILES: dict = {}
 
 
 def package_files(root: pathlib.Path = ROOT) -> list[pathlib.Path]:
