@@ -16,18 +16,19 @@ class MeIntegration:
     EVENT_TOL = 1e-12   # state events are located to this width in time (relative to max(1, |t|))
 
     def _advance_me(self, t0: float, t1: float) -> None:
-        """Integrate over one communication step: in C without event indicators, else :meth:`_integrate`."""
-        if not self.nz and self.nx and self._compiled_me() is not None:
-            self._integrate_without_indicators(t0, t1)
+        """Integrate over one communication step: in C (:meth:`_integrate_fast`), else :meth:`_integrate`."""
+        if self.nx and self._compiled_me() is not None:
+            self._integrate_fast(t0, t1)
         else:
             self._integrate(t0, t1)
 
     def _integrate(self, t0: float, t1: float) -> None:
         """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
 
-        DOP853 (rtol 1e-10, atol 1e-12), step by step (an FMU without event indicators goes through
-        :meth:`_integrate_without_indicators` instead).  After each accepted step: a sign change of an
-        event indicator is a *state event*, located by bisection on the step's dense output to
+        DOP853 (rtol 1e-10, atol 1e-12), step by step: the scipy path, taken without a C compiler, with
+        ``MESHFLIGHT_FMU_LOOP=python`` and for FMUs without continuous states (else
+        :meth:`_integrate_fast`).  After each accepted step: a sign change of an event indicator is a
+        *state event*, located by bisection on the step's dense output to
         ``EVENT_TOL``; the FMU then sees the first time at which the indicator has changed sign.  A
         ``nextEventTime`` ends the integration there (*time event*).  ``completedIntegratorStep``
         after each step may ask for event mode (*step event*).  Every event is followed by the event
@@ -54,8 +55,6 @@ class MeIntegration:
             t_end = t1 if te is None or te >= t1 - tol_end else te
             if self.nx == 0:
                 t, sign, event = self._scan_stateless(t, x, t_end, sign)
-            elif self._compiled_me() is not None:
-                t, x, event = self._integrate_compiled(t, x, t_end)
             else:
                 t, x, sign, event = self._integrate_dop853(t, x, t_end, sign)
             if event is None:
@@ -123,37 +122,50 @@ class MeIntegration:
                 break
         return t, x, sign, event
 
-    def _integrate_without_indicators(self, t0: float, t1: float) -> None:
-        """:meth:`_integrate` for an FMU without event indicators, segments in C (:mod:`.fastme`).
+    def _integrate_fast(self, t0: float, t1: float) -> None:
+        """:meth:`_integrate` with its segments in C (:mod:`.fastme`): the same events, the same semantics.
 
-        The same time and step events; no state event can occur.  After a C segment the FMU already holds
-        the time and states it ended at (its last right-hand side was there), so they are not set again.
+        The C segment reads the states, locates state events on its own continuous extension (to
+        ``EVENT_TOL``, like the scipy path) and returns only at an event or at the segment's end, leaving
+        the FMU at the time and states it stopped at (so they are not set again).  Events are handled here
+        as in :meth:`_integrate`; after each one the next segment takes the indicators' signs afresh.
         """
-        t, x = t0, self.get_states()
+        fast = self._fast_me
+        last = getattr(self, "_sign_end", None)
+        check = last is not None and last.size == self.nz and self.nz > 0
+        if check:
+            fast.sign[:] = last
+        t, x, fresh = t0, None, False          # x None: the next segment reads the states from the FMU
         tol_end = 1e-13 * max(1.0, abs(t1))
         for _ in range(100000):
             te = self._next_time_event
             if te is not None and te <= t + tol_end:          # due now (announced for the present time)
-                self.set_states(x, t)
-                x = self._handle_event(t, "time")
+                self.set_states(self.get_states() if x is None else x, t)
+                x, check, fresh = self._handle_event(t, "time"), False, True
                 continue
             if t >= t1 - tol_end:
                 break
             t_end = t1 if te is None or te >= t1 - tol_end else te
-            t, x, event = self._integrate_compiled(t, x, t_end)
-            self.t = t
+            t, x, event = self._integrate_compiled(t, x, t_end, check)
+            check, self.t = False, t
             if event is None:
+                fresh = False
                 if te is not None and abs(t - te) <= tol_end + 1e-13 * abs(t):
-                    x = self._handle_event(t, "time")
+                    x, fresh = self._handle_event(t, "time"), True
                 continue
-            x = self._handle_event(t, event)
+            x, fresh = self._handle_event(t, event), True
         else:
             raise FMUError(f"block {self.block.name!r}: more than 100000 events in one communication step at "
                            f"t = {t:.12g} s (chattering)", file=self.path, block=self.block.name)
-        if t != t1:
+        if x is None:
+            x = self.get_states()
+        if t != t1 or fresh:
             self.set_states(x, t1)
         self.t = t1
-        self._sign_end = np.zeros(0)
+        if fresh and self.nz:       # the last event changed the indicators: their signs now, at t1
+            self._call("GetEventIndicators", lambda: self.fmu.getEventIndicators(self._pz, self.nz))
+            fast.sign[:] = np.sign(self._z)
+        self._sign_end = fast.sign.copy()
 
     def _compiled_me(self):
         """The compiled integrator of this instance (:mod:`.fastme`), or None; built once."""
@@ -163,12 +175,14 @@ class MeIntegration:
             fast = self._fast_me = CompiledMe.build(self)
         return fast
 
-    def _integrate_compiled(self, t: float, x: np.ndarray, t_end: float):
-        """One segment in C (no event indicators): ``(t, x, event)`` with event ``"step"`` or None."""
-        rc, tn, xn, enter, terminate, call = self._fast_me.integrate(t, x, t_end)
+    def _integrate_compiled(self, t: float, x, t_end: float, check_last: bool = False):
+        """One segment in C: ``(t, x, event)`` with event ``"state"``, ``"step"`` or None (see
+        :meth:`.fastme.CompiledMe.integrate`); a failed call, a step size underflow and a request to
+        terminate are errors naming the block."""
+        rc, tn, xn, event, terminate, call = self._fast_me.integrate(t, x, t_end, check_last)
         if rc == -1:
             raise FMUError(f"block {self.block.name!r}: {self.fmi}{call} failed at t = {tn:.12g} s (compiled "
-                           "integrator)", file=self.path, block=self.block.name)
+                           "integrator)" + self.last_log(), file=self.path, block=self.block.name)
         if rc:
             raise FMUError(f"block {self.block.name!r}: integrating the model-exchange FMU failed at "
                            f"t = {tn:.12g} s (step size underflow)", file=self.path, block=self.block.name)
@@ -176,7 +190,7 @@ class MeIntegration:
             self.t = tn
             raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
                            f"t = {tn:.12g} s (completedIntegratorStep)", file=self.path, block=self.block.name)
-        return tn, xn, ("step" if enter else None)
+        return tn, xn, event
 
     def _locate(self, dense, ta: float, tb: float, crossed: np.ndarray, sign: np.ndarray) -> tuple[float, float]:
         """Bracket [ta, tb] of the first sign change among ``crossed`` indicators, narrowed to EVENT_TOL."""

@@ -2,7 +2,8 @@
 
 References: closed forms of the fixtures' ODEs, and the scipy DOP853 path (``MESHFLIGHT_FMU_LOOP=python``)
 at the same tolerances.  Fixtures: the lag of tests/resources/fmi_events (FMI 2 ME, der(x) = (k u − x)/a,
-a = 0.3, k = 1, x0 = 0.5), a LagVehicle exported as FMI 3 ME, the bouncing ball (event indicators).
+a = 0.3, k = 1, x0 = 0.5), a LagVehicle exported as FMI 3 ME.  FMUs with event indicators:
+tests/test_fmi_me_events_fast.py.
 """
 from __future__ import annotations
 
@@ -75,11 +76,3 @@ def test_exported_me_vehicle_matches_the_closed_form(tmp_path, monkeypatch):
     r = simulate(d.build(), 2.0)
     t = r.time
     np.testing.assert_allclose(r["v.position"], t * t / 2 - 0.1 * t + 0.01 * (1 - np.exp(-t / 0.1)), atol=1e-9)
-
-
-def test_fmus_with_event_indicators_keep_the_scipy_path(tmp_path):
-    inst = FmuInstance(FmuBlock("ball", path=build_fmu("bball", tmp_path)))
-    try:
-        assert inst.nz == 1 and inst._compiled_me() is None
-    finally:
-        inst.free()
