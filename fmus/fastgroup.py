@@ -42,6 +42,8 @@ def _library():
         lib.mf_group_outputs.argtypes = [ctypes.c_long, p, p, p, p]
         lib.mf_group_advance.argtypes = [ctypes.c_long, p, p, ctypes.c_double, ctypes.c_double, p, p,
                                          ctypes.c_long, p]
+        lg, d = ctypes.c_long, ctypes.c_double
+        lib.mf_run.argtypes = [lg, p, lg, p, p, lg, lg, lg, lg, d, p, lg, p, p, p]
     _LIB.append(lib)
     return lib
 

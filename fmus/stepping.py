@@ -133,6 +133,29 @@ class FmuGroup:
             if self.after[i]:
                 self.cached[i] = inst.get_outputs(t + self.h)
 
+    def run_whole(self, passes, advancing, sig: np.ndarray, steps: int, rec: np.ndarray, record_idx: np.ndarray,
+                  progress=None) -> int | None:
+        """The whole run in one compiled loop when every batch is a compiled FMU group, else None.
+
+        ``passes`` and ``advancing`` are the master's batches' steppers in its order; see
+        :func:`._fastrun.run_whole` for the arguments and the result.
+        """
+        from ._fastrun import run_whole
+        if not all(isinstance(g, FmuGroup) for g in [*passes, *advancing]):
+            return None
+        return run_whole(passes, advancing, sig, self.h, steps, rec, record_idx, progress)
+
+    def adopt_cache(self, held: np.ndarray) -> None:
+        """Take the outputs the compiled loop read after the last step (``held``: per FMU) as this group's own."""
+        if self.loop is None:
+            return
+        if self._jacobi and held.all():
+            self._held = self.loop.cache[:, :self._ny].copy()
+            self.cached = self._held
+            return
+        for i in np.flatnonzero(held):
+            self.cached[i] = self.loop.cache[i, :self.instances[i].n_y].copy()
+
     def _check(self, result: tuple[int, int, int], t: float) -> None:
         """Turn a failure reported by the compiled loop into the FMUError the Python loop would raise."""
         rc, call, status = result
