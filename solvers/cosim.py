@@ -194,6 +194,12 @@ def _step_all(eng: _Engine, d, steps: int, rng, prescribed, rec, thetas, writer,
     for g in eng.groups:
         g.tabulate(h, steps + 2)
     plan = linear_step(eng, steps)      # all-affine diagrams: a few sparse products per step
+    if plan is None and writer is None and not eng.channels:
+        done = _whole_run(eng, steps, sig, rec, bar)
+        if done is not None:
+            if done <= steps:
+                _raise_nonfinite(eng, sig, (done - 1) * h, d)
+            return
     th = eng.draw_initial(rng) if eng.channels else np.zeros(0, np.intp)
     for k in range(steps + 1):
         t = k * h
@@ -226,6 +232,17 @@ def _step_all(eng: _Engine, d, steps: int, rng, prescribed, rec, thetas, writer,
         if eng.channels:
             th = eng.draw_next(th, rng)
         bar.update(k + 1)
+
+
+def _whole_run(eng: _Engine, steps: int, sig: np.ndarray, rec: np.ndarray, bar) -> int | None:
+    """Rows recorded when every batch is a black-box stepper that runs the whole loop itself (FMU groups:
+    meshflight.fmus._fastrun, the same calls in the same order), else None (step here)."""
+    steppers = [g.stepper for g in eng.groups]
+    run = getattr(steppers[0], "run_whole", None) if steppers and all(s is not None for s in steppers) else None
+    if run is None or eng.exact is not None:
+        return None
+    return run([g.stepper for g in eng.passes], [g.stepper for g in eng.advancing], sig, steps, rec,
+               eng.record_idx, bar.update)
 
 
 def _raise_nonfinite(eng: _Engine, sig: np.ndarray, t: float, d) -> None:
