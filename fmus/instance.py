@@ -34,8 +34,7 @@ class FmuInstance(MeIntegration):
 
     def __init__(self, block, instance_name: str | None = None, extra_starts: dict | None = None,
                  interface: str | None = None):
-        from fmpy.fmi2 import FMU2Model, FMU2Slave
-        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        from ._fastinst import FMU2Model, FMU2Slave, FMU3Model, FMU3Slave   # fmpy's, function table cached
         self.block, info = block, block.info
         self.info, self.path, self.t = info, info.path, 0.0
         self.interface = interface or block.interface

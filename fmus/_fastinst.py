@@ -1,0 +1,47 @@
+"""fmpy's FMU classes with their FMI function table built once per class, not once per instance.
+
+fmpy's ``_FMU._loadFunctions`` runs ``inspect.getmembers`` and ``inspect.signature`` over the ~34 FMI
+wrappers of its class every time an FMU is loaded, to learn each C function's argument and result
+types; for the 17 FMUs of issue 13's archive that was 0.034 s of 0.054 s of instantiation.  The
+types depend on the class alone.  The classes here let fmpy build the table for the first instance
+of a class, keep it (name, argument names, argument types, result type per function), and give every
+later instance the same attributes on its own library's functions — what fmpy would have set, so
+every call behaves the same.  A function missing from a library raises the same ``AttributeError``.
+"""
+from __future__ import annotations
+
+from fmpy import fmi2, fmi3
+
+_TABLES: dict[type, list[tuple]] = {}
+
+
+class _CachedFunctions:
+    """Mixin: ``_loadFunctions`` from the table of the first instance of the class (see module docstring)."""
+
+    def _loadFunctions(self) -> None:          # noqa: N802 - fmpy's name
+        table = _TABLES.get(type(self))
+        if table is None:
+            super()._loadFunctions()
+            _TABLES[type(self)] = [(name, f.argnames, f.argtypes, f.restype) for name, f in self._functions.items()]
+            return
+        dll, functions = self.dll, self._functions
+        for name, argnames, argtypes, restype in table:
+            c_fun = getattr(dll, name)
+            c_fun.argnames, c_fun.argtypes, c_fun.restype = argnames, argtypes, restype
+            functions[name] = c_fun
+
+
+class FMU2Slave(_CachedFunctions, fmi2.FMU2Slave):
+    """fmpy's FMI 2.0 co-simulation FMU, its function table built once (see module docstring)."""
+
+
+class FMU2Model(_CachedFunctions, fmi2.FMU2Model):
+    """fmpy's FMI 2.0 model-exchange FMU, its function table built once (see module docstring)."""
+
+
+class FMU3Slave(_CachedFunctions, fmi3.FMU3Slave):
+    """fmpy's FMI 3.0 co-simulation FMU, its function table built once (see module docstring)."""
+
+
+class FMU3Model(_CachedFunctions, fmi3.FMU3Model):
+    """fmpy's FMI 3.0 model-exchange FMU, its function table built once (see module docstring)."""
