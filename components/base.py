@@ -10,7 +10,12 @@ and writes its dynamics once, in casadi symbols:
 ``u`` is a dict of input vectors by port name and ``theta`` the mode of the
 block (only channels have one).  A block holds no run-time values: states and
 inputs live in the simulation, so the same block is evaluated numerically,
-symbolically (for exact Jacobians) and as generated C code (FMU export).
+symbolically (for exact Jacobians) and as generated C code (FMU export).  Its
+parameter values are read-only after construction (:class:`FrozenParams`); the
+dynamics read them from ``self.params``, which evaluation rebinds without
+changing the block (:meth:`Block.bound`): compiling binds the data parameters
+to casadi symbols, so the compiled functions take them as an input and blocks
+of one structure share them (:mod:`.parameter_data`).
 
 Direct feedthrough is declared per output (default: every input, the
 conservative choice) and refined by the symbolic dependence of the output
@@ -19,6 +24,7 @@ algebraic loop.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any, ClassVar, Iterable, Sequence
 
@@ -28,7 +34,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError, MeshflightError
 from meshflight.components.limits import limits
 from meshflight.components.signal_types import port_type_label
-from meshflight.components.values import _short, _validate_value  # noqa: F401  (_short: topologies.schema)
+from meshflight.components.values import FrozenParams, _short, _validate_value  # noqa: F401  (_short: schema)
 
 REGISTRY: dict[str, type["Block"]] = {}
 
@@ -205,7 +211,7 @@ class Block:
         self.name = name
         #: name of the channel whose mode θ this block reads (set by blocks that switch on it)
         self.mode_of: str | None = None
-        self.params = self._validate(params)
+        self._params = FrozenParams(self._validate(params))
         self.inputs: dict[str, Port] = {}
         self.outputs: dict[str, Port] = {}
         self.continuous_states: dict[str, State] = {}
@@ -215,7 +221,12 @@ class Block:
         self._x0c: list[np.ndarray] = []
         self._x0d: list[np.ndarray] = []
         self.setup()
-        self._compiled: "CompiledBlock | None" = None
+        self._compiled: "BoundCompiled | None" = None
+
+    @property
+    def params(self) -> FrozenParams:
+        """The parameter values, read-only (a block is a description; see :meth:`bound`)."""
+        return self._params
 
     # -- declaration --------------------------------------------------------------
     def _validate(self, given: dict[str, Any]) -> dict[str, Any]:
@@ -347,10 +358,11 @@ class Block:
         return self.n_disc > 0 or self.sampled
 
     def signature(self) -> tuple:
-        """Key under which identical blocks are batched and compiled once.
+        """Key under which the master batches identical blocks (type and every dynamics parameter's value).
 
         Initial-condition parameters are left out: they do not change the
-        dynamics.
+        dynamics.  Blocks evaluated through casadi maps batch by
+        :meth:`structure` instead, their parameter vectors stacked.
         """
         items = [("mode_of", self.mode_of is not None)]
         for p in self.parameters:
@@ -360,10 +372,46 @@ class Block:
             items.append((p.name, repr(v.tolist()) if isinstance(v, np.ndarray) else repr(v)))
         return (type(self), tuple(items))
 
-    def compiled(self) -> "CompiledBlock":
-        """Numeric casadi functions of this block (shared by identical blocks)."""
+    def structure(self) -> tuple:
+        """Key of the compile cache: what shapes the compiled functions, not the data parameters' values.
+
+        The type, whether the block reads a channel's mode, the value of every
+        parameter that is no data parameter (sizes, vectors, matrices, strings,
+        flags, floats equal to 0 or branched on in Python) and a fingerprint of
+        what :meth:`setup` derived (ports, states, stored matrices); see
+        :mod:`meshflight.components.parameter_data`.
+        """
+        return structure_key(self)[0]
+
+    def bound(self, values) -> "Block":
+        """This block reading the parameter values ``values`` (a mapping, merged over its own).
+
+        A shallow copy: the block itself is not changed.  Compilation binds
+        the data parameters to casadi symbols this way; a parameter context
+        binds numbers.
+        """
+        view = copy.copy(self)
+        view._params = FrozenParams({**self._params, **dict(values)})
+        view._compiled = None
+        return view
+
+    def parameter_vector(self, values=None) -> np.ndarray:
+        """The vector ``p`` of the compiled functions: the data parameters' values, in order.
+
+        Parameters
+        ----------
+        values : mapping, optional
+            Values to read instead of the block's own (a parameter context's).
+        """
+        src = self._params if values is None else {**self._params, **dict(values)}
+        return np.array([float(src[n]) for n in self.compiled().data], float)
+
+    def compiled(self) -> "BoundCompiled":
+        """Numeric casadi functions of this block at its parameter values (shared by blocks of one structure)."""
         if self._compiled is None:
-            self._compiled = COMPILE_CACHE.get(self.signature(), lambda: CompiledBlock(self))
+            key, data = structure_key(self)
+            shared = COMPILE_CACHE.get(key, lambda: CompiledBlock(self, data))
+            self._compiled = BoundCompiled(shared, np.array([float(self._params[n]) for n in data], float))
         return self._compiled
 
     def port(self, name: str, direction: str | None = None) -> Port:
@@ -413,4 +461,5 @@ def dm(M: Sequence) -> ca.DM:
 
 # The compile machinery (casadi Functions of a block, the bounded cache) lives in compiled.py;
 # imported at the end because it needs nothing of this module and Block.compiled looks both up here.
-from .compiled import COMPILE_CACHE, CompileCache, CompiledBlock  # noqa: E402,F401
+from .compiled import COMPILE_CACHE, BoundCompiled, CompileCache, CompiledBlock  # noqa: E402,F401
+from .parameter_data import structure_key  # noqa: E402

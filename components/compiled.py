@@ -1,29 +1,40 @@
 """The compile machinery of a block: its casadi Functions and structure (:class:`CompiledBlock`),
-shared by identical blocks through a bounded cache (:class:`CompileCache`).
+shared by blocks of one structure through a bounded cache (:class:`CompileCache`), and a block's view
+of them at its own parameter values (:class:`BoundCompiled`).
+
+The functions take the block's numeric dynamics parameters as their last
+input, a casadi parameter vector ``p``, so blocks that differ only in those
+values (a τ sweep, vehicles of different τ) share one compiled set; which
+parameters are data and which stay in the cache key is said in
+:mod:`meshflight.components.parameter_data`.
 
 Part of :mod:`meshflight.components.base`, which re-exports these names;
 :meth:`Block.compiled <meshflight.components.base.Block.compiled>` is the way in.
 """
 from __future__ import annotations
 
+import collections
+import threading
+
 import casadi as ca
 import numpy as np
 
 from meshflight.components.errors import MeshflightError
 
-__all__ = ["CompileCache", "COMPILE_CACHE", "CompiledBlock"]
+__all__ = ["BoundCompiled", "CompileCache", "COMPILE_CACHE", "CompiledBlock", "symbolic_dynamics"]
 
 
 class CompileCache:
-    """Bounded (least recently used) cache of :class:`CompiledBlock` by :meth:`Block.signature`.
+    """Bounded (least recently used) cache of :class:`CompiledBlock` by :meth:`Block.structure`.
 
-    Identical blocks (same type, same dynamics parameters) share one set of
-    casadi Functions, within a diagram and across diagrams (a sweep that
-    reloads the same topology compiles nothing new).  The cache holds at most
-    ``maxsize`` entries, so a sweep over a numeric parameter (τ, a gain),
-    whose every value is another signature, keeps memory bounded instead of
-    growing with every step.  A block keeps its own reference, so eviction
-    never invalidates a diagram in use.  Thread-safe.
+    Blocks of one structure (type, sizes, structural parameters; see
+    :mod:`meshflight.components.parameter_data`) share one set of casadi
+    Functions, within a diagram and across diagrams: a sweep over a data
+    parameter (τ, a probability) or a reloaded topology compiles nothing new.
+    The cache holds at most ``maxsize`` entries, so a sweep over a structural
+    parameter (a transfer function's coefficients) keeps memory bounded.  A
+    block keeps its own reference, so eviction never invalidates a diagram in
+    use.  Thread-safe.
 
     Parameters
     ----------
@@ -32,8 +43,6 @@ class CompileCache:
     """
 
     def __init__(self, maxsize: int = 512):
-        import collections
-        import threading
         self.maxsize = int(maxsize)
         self._data: "collections.OrderedDict[tuple, CompiledBlock]" = collections.OrderedDict()
         self._lock = threading.Lock()
@@ -70,108 +79,208 @@ class CompileCache:
 COMPILE_CACHE = CompileCache()
 
 
+def symbolic_dynamics(block, data: tuple[str, ...] = ()) -> dict:
+    """A block's dynamics in casadi symbols, its data parameters ``data`` as symbols too.
+
+    Parameters
+    ----------
+    block : Block
+        The block (not changed: its dynamics are evaluated on
+        :meth:`~meshflight.components.base.Block.bound` with symbolic values).
+    data : tuple of str
+        Parameters read as the symbol vector ``p`` (in this order); the
+        others keep their numeric values.
+
+    Returns
+    -------
+    dict
+        ``t, xc, xd, uvec, theta, p`` (symbols), ``u`` (input symbols by
+        port), ``y, dx, xn`` (stacked outputs, derivatives, discrete update).
+
+    Raises
+    ------
+    MeshflightError
+        If an output is missing or a size differs from its declaration.
+    """
+    nu = sum(p.size for p in block.inputs.values())
+    t, theta = ca.SX.sym("t"), ca.SX.sym("theta")
+    xc, xd, uvec = ca.SX.sym("xc", block.n_cont), ca.SX.sym("xd", block.n_disc), ca.SX.sym("u", nu)
+    syms = {n: ca.SX.sym(n) for n in data}
+    view = block.bound(syms) if syms else block
+    u, k = {}, 0
+    for n, p in block.inputs.items():
+        u[n] = uvec[k:k + p.size]
+        k += p.size
+    y = view.output(t, xc, xd, u, theta)
+    missing = [n for n in block.outputs if n not in y]
+    if missing:
+        raise MeshflightError(f"block {block.name!r} ({block.type_name}) defines no value for output "
+                              f"{missing[0]!r}", block=block.name, port=missing[0])
+    y_parts = []
+    for n, p in block.outputs.items():
+        e = ca.SX(y[n]) if not isinstance(y[n], ca.SX) else y[n]
+        if e.numel() != p.size:
+            raise MeshflightError(f"block {block.name!r} ({block.type_name}) computes {e.numel()} values for "
+                                  f"output {n!r} of size {p.size}", block=block.name, port=n)
+        y_parts.append(ca.reshape(e, p.size, 1))
+    dx = ca.SX(view.derivatives(t, xc, xd, u, theta))
+    xn = ca.SX(view.update(t, xc, xd, u, theta))
+    if dx.numel() != block.n_cont or xn.numel() != block.n_disc:
+        raise MeshflightError(f"block {block.name!r} ({block.type_name}): derivatives/update sizes "
+                              f"({dx.numel()}, {xn.numel()}) differ from its states "
+                              f"({block.n_cont}, {block.n_disc})", block=block.name)
+    return dict(t=t, xc=xc, xd=xd, uvec=uvec, theta=theta, u=u,
+                p=ca.vertcat(*syms.values()) if syms else ca.SX(0, 1),
+                y=ca.vertcat(*y_parts) if y_parts else ca.SX(0, 1),
+                dx=ca.reshape(dx, block.n_cont, 1), xn=ca.reshape(xn, block.n_disc, 1))
+
+
 class CompiledBlock:
     """Casadi functions and structure derived once from a block's symbolic dynamics.
 
+    Shared by every block of the same :meth:`~meshflight.components.base.Block.structure`;
+    a block reaches them through its :class:`BoundCompiled` view.
+
+    Parameters
+    ----------
+    block : Block
+        The first block of this structure.
+    data : tuple of str
+        Its data parameters, the entries of ``p`` in order.
+
     Attributes
     ----------
-    out_fn, deriv_fn, update_fn : casadi.Function
-        ``(t, xc, xd, u, theta) -> y | dxc | xd_next`` with ``u`` and ``y``
-        all ports stacked in declaration order.
+    out_p, deriv_p, update_p : casadi.Function
+        ``(t, xc, xd, u, theta, p) -> y | dxc | xd_next`` with ``u`` and ``y``
+        all ports stacked in declaration order and ``p`` the data parameters.
+    jac_p : casadi.Function
+        The nine Jacobians of (dxc, xd_next, y) with respect to (xc, xd, u).
+    data : tuple of str
+        Names of the entries of ``p``.
     feedthrough : dict[str, tuple[str, ...]]
         For each output, the inputs it really depends on (declared ∩ symbolic).
     is_affine : bool
         True if, for each fixed mode θ, the dynamics and outputs are affine in
-        (xc, xd, u) with Jacobians independent of t; :meth:`affine` then gives
-        the matrices.  Sources are affine but ``time_varying``.
+        (xc, xd, u) with Jacobians independent of t; :meth:`BoundCompiled.affine`
+        then gives the matrices.  Sources are affine but ``time_varying``.
     """
 
-    def __init__(self, block):          # a meshflight.components.base.Block (not imported: no cycle)
-        nu = sum(p.size for p in block.inputs.values())
-        t = ca.SX.sym("t")
-        xc = ca.SX.sym("xc", block.n_cont)
-        xd = ca.SX.sym("xd", block.n_disc)
-        uvec = ca.SX.sym("u", nu)
-        theta = ca.SX.sym("theta")
-        u, k = {}, 0
-        for n, p in block.inputs.items():
-            u[n] = uvec[k:k + p.size]
-            k += p.size
-        y = block.output(t, xc, xd, u, theta)
-        missing = [n for n in block.outputs if n not in y]
-        if missing:
-            raise MeshflightError(f"block {block.name!r} ({block.type_name}) defines no value for output "
-                                  f"{missing[0]!r}", block=block.name, port=missing[0])
-        y_parts = []
-        for n, p in block.outputs.items():
-            e = ca.SX(y[n]) if not isinstance(y[n], ca.SX) else y[n]
-            if e.numel() != p.size:
-                raise MeshflightError(f"block {block.name!r} ({block.type_name}) computes {e.numel()} values for "
-                                      f"output {n!r} of size {p.size}", block=block.name, port=n)
-            y_parts.append(ca.reshape(e, p.size, 1))
-        yexpr = ca.vertcat(*y_parts) if y_parts else ca.SX(0, 1)
-        dx = ca.SX(block.derivatives(t, xc, xd, u, theta))
-        xn = ca.SX(block.update(t, xc, xd, u, theta))
-        if dx.numel() != block.n_cont or xn.numel() != block.n_disc:
-            raise MeshflightError(f"block {block.name!r} ({block.type_name}): derivatives/update sizes "
-                                  f"({dx.numel()}, {xn.numel()}) differ from its states "
-                                  f"({block.n_cont}, {block.n_disc})", block=block.name)
-        dx = ca.reshape(dx, block.n_cont, 1)
-        xn = ca.reshape(xn, block.n_disc, 1)
-        args = [t, xc, xd, uvec, theta]
-        names = ["t", "xc", "xd", "u", "theta"]
-        self.out_fn = ca.Function(f"{block.type_name}_out", args, [yexpr], names, ["y"])
-        self.deriv_fn = ca.Function(f"{block.type_name}_deriv", args, [dx], names, ["dxc"])
-        self.update_fn = ca.Function(f"{block.type_name}_update", args, [xn], names, ["xd_next"])
+    def __init__(self, block, data: tuple[str, ...] = ()):   # a Block (not imported: no cycle)
+        s = symbolic_dynamics(block, tuple(data))
+        self.data, self.n_p = tuple(data), len(data)
+        t, xc, xd, uvec, theta, p, u = s["t"], s["xc"], s["xd"], s["uvec"], s["theta"], s["p"], s["u"]
+        yexpr, dx, xn = s["y"], s["dx"], s["xn"]
+        args = [t, xc, xd, uvec, theta, p]
+        names = ["t", "xc", "xd", "u", "theta", "p"]
+        self.out_p = ca.Function(f"{block.type_name}_out", args, [yexpr], names, ["y"])
+        self.deriv_p = ca.Function(f"{block.type_name}_deriv", args, [dx], names, ["dxc"])
+        self.update_p = ca.Function(f"{block.type_name}_update", args, [xn], names, ["xd_next"])
+        nu = uvec.numel()
         self.n_u, self.n_y = nu, yexpr.numel()
         self.n_cont, self.n_disc = block.n_cont, block.n_disc
-        self.input_slices = {}
-        k = 0
-        for n, p in block.inputs.items():
-            self.input_slices[n] = slice(k, k + p.size)
-            k += p.size
-        self.output_slices = {}
-        k = 0
-        for n, p in block.outputs.items():
-            self.output_slices[n] = slice(k, k + p.size)
-            k += p.size
+        self.input_slices = self._slices(block.inputs)
+        self.output_slices = self._slices(block.outputs)
         # direct feedthrough: declared (default all) intersected with symbolic dependence
         self.feedthrough = {}
-        for n, p in block.outputs.items():
-            declared = set(block.inputs) if p.feedthrough is None else set(p.feedthrough)
+        for n, port in block.outputs.items():
+            declared = set(block.inputs) if port.feedthrough is None else set(port.feedthrough)
             e = yexpr[self.output_slices[n]]
             real = {i for i in block.inputs if ca.depends_on(e, u[i])} if e.numel() and nu else set()
             self.feedthrough[n] = tuple(i for i in block.inputs if i in declared and i in real)
-        self.uses_theta = bool(ca.depends_on(ca.vertcat(yexpr, dx, xn), theta)) if (yexpr.numel() + dx.numel() + xn.numel()) else False
-        self.time_varying = bool(ca.depends_on(ca.vertcat(yexpr, dx, xn), t)) if (yexpr.numel() + dx.numel() + xn.numel()) else False
+        allexpr = ca.vertcat(yexpr, dx, xn)
+        self.uses_theta = bool(ca.depends_on(allexpr, theta)) if allexpr.numel() else False
+        self.time_varying = bool(ca.depends_on(allexpr, t)) if allexpr.numel() else False
         # exact Jacobians (for the linearizer), as functions of the operating point
         z = ca.vertcat(xc, xd, uvec)
-        self.jac_fn = ca.Function(f"{block.type_name}_jac", args,
-                                  [ca.jacobian(dx, xc), ca.jacobian(dx, xd), ca.jacobian(dx, uvec),
-                                   ca.jacobian(xn, xc), ca.jacobian(xn, xd), ca.jacobian(xn, uvec),
-                                   ca.jacobian(yexpr, xc), ca.jacobian(yexpr, xd), ca.jacobian(yexpr, uvec)])
-        allexpr = ca.vertcat(yexpr, dx, xn)
-        if allexpr.numel():
-            J = ca.jacobian(allexpr, z)
-            # affine for each fixed mode θ (channels scale signals by θ)
-            self.is_affine = bool(not ca.depends_on(J, ca.vertcat(z, t))) if z.numel() else True
+        self.jac_p = ca.Function(f"{block.type_name}_jac", args,
+                                 [ca.jacobian(dx, xc), ca.jacobian(dx, xd), ca.jacobian(dx, uvec),
+                                  ca.jacobian(xn, xc), ca.jacobian(xn, xd), ca.jacobian(xn, uvec),
+                                  ca.jacobian(yexpr, xc), ca.jacobian(yexpr, xd), ca.jacobian(yexpr, uvec)])
+        if allexpr.numel() and z.numel():
+            # affine for each fixed mode θ (channels scale signals by θ); p is a constant of the block
+            self.is_affine = bool(not ca.depends_on(ca.jacobian(allexpr, z), ca.vertcat(z, t)))
         else:
             self.is_affine = True
-        self._affine_cache: dict[int, dict[str, np.ndarray]] = {}
+        self._affine_cache: dict[tuple, dict] = {}
+
+    @staticmethod
+    def _slices(ports) -> dict[str, slice]:
+        out, k = {}, 0
+        for n, port in ports.items():
+            out[n] = slice(k, k + port.size)
+            k += port.size
+        return out
+
+    def affine(self, theta: int, p: np.ndarray) -> dict[str, np.ndarray]:
+        """Matrices of an affine block at mode θ and parameters ``p``: dxc = Acc xc + Acd xd + Bc u + f0, etc.
+
+        Only valid when :attr:`is_affine` (for a given θ).  At most 256 (θ, p) are kept (the oldest go first).
+        """
+        key = (int(theta), np.asarray(p, float).tobytes())
+        mats = self._affine_cache.get(key)
+        if mats is not None:
+            return mats
+        zc, zd, zu = np.zeros(self.n_cont), np.zeros(self.n_disc), np.zeros(self.n_u)
+        args = (0.0, zc, zd, zu, theta, p)
+        J = [np.array(m, dtype=float).reshape(m.shape) for m in self.jac_p(*args)]
+        mats = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8],
+                    f0=np.asarray(self.deriv_p(*args), float).reshape(-1),
+                    g0=np.asarray(self.update_p(*args), float).reshape(-1),
+                    y0=np.asarray(self.out_p(*args), float).reshape(-1))
+        cache = self._affine_cache
+        cache[key] = mats
+        if len(cache) > 256:
+            cache.pop(next(iter(cache)), None)      # insertion order: the oldest; a race only drops an entry
+        return mats
+
+
+class _BoundFunction:
+    """A compiled function with its last input (the parameter vector) fixed: ``f(t, xc, xd, u, theta)``."""
+
+    __slots__ = ("f", "p")
+
+    def __init__(self, f: ca.Function, p: np.ndarray):
+        self.f, self.p = f, p
+
+    def __call__(self, *args):
+        return self.f(*args, self.p)
+
+    def map(self, n: int) -> "_BoundFunction":
+        """``n`` evaluations at once (casadi ``map``); the parameters are repeated for each."""
+        return _BoundFunction(self.f.map(n), self.p)
+
+
+class BoundCompiled:
+    """One block's view of a shared :class:`CompiledBlock`: the functions at the block's parameter values.
+
+    ``out_fn``, ``deriv_fn``, ``update_fn``, ``jac_fn`` are called as
+    ``(t, xc, xd, u, theta)`` (numbers or casadi symbols) and have ``map(n)``;
+    every structural attribute (sizes, slices, feedthrough, ``is_affine`` …)
+    is the shared set's.  A batch of blocks of one structure evaluates
+    ``structure.out_p`` etc. with their vectors ``p`` stacked as columns.
+
+    Parameters
+    ----------
+    structure : CompiledBlock
+        The shared compiled set.
+    p : numpy.ndarray
+        The block's values of ``structure.data``, in order.
+    """
+
+    def __init__(self, structure: CompiledBlock, p: np.ndarray):
+        self.structure = structure
+        self.p = np.asarray(p, float).reshape(-1)
+        pc = self.p.reshape(-1, 1)
+        self.out_fn = _BoundFunction(structure.out_p, pc)
+        self.deriv_fn = _BoundFunction(structure.deriv_p, pc)
+        self.update_fn = _BoundFunction(structure.update_p, pc)
+        self.jac_fn = _BoundFunction(structure.jac_p, pc)
+
+    def __getattr__(self, name: str):
+        if name == "structure":          # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.structure, name)
 
     def affine(self, theta: int = 0) -> dict[str, np.ndarray]:
-        """Matrices of an affine block at mode θ: dxc = Ac xc + Ad xd + Bc u + c0, etc.
-
-        Only valid when :attr:`is_affine` (for a given θ).
-        """
-        if theta in self._affine_cache:
-            return self._affine_cache[theta]
-        zc, zd, zu = np.zeros(self.n_cont), np.zeros(self.n_disc), np.zeros(self.n_u)
-        J = [np.array(m, dtype=float).reshape(m.shape) for m in self.jac_fn(0.0, zc, zd, zu, theta)]
-        f0 = np.asarray(self.deriv_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
-        g0 = np.asarray(self.update_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
-        y0 = np.asarray(self.out_fn(0.0, zc, zd, zu, theta), float).reshape(-1)
-        mats = dict(Acc=J[0], Acd=J[1], Bc=J[2], Adc=J[3], Add=J[4], Bd=J[5], Cc=J[6], Cd=J[7], D=J[8],
-                    f0=f0, g0=g0, y0=y0)
-        self._affine_cache[theta] = mats
-        return mats
+        """Matrices of an affine block at mode θ at this block's parameters (see :meth:`CompiledBlock.affine`)."""
+        return self.structure.affine(theta, self.p)

@@ -3,10 +3,12 @@
 Every failure is a :class:`~meshflight.components.errors.ParameterError`
 naming the parameter and the block; a huge integer or a long value is
 described in a short repr (:func:`_short`), never converted to decimal.
+:class:`FrozenParams` holds the checked values of a block, read-only.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -107,3 +109,50 @@ def _validate_value(block: str, btype: str, p: Any, value: Any) -> Any:
             raise ParameterError(f"{where} has {arr.size} entries (limit max_size = {limits().max_size})", block=block)
         return arr
     raise ParameterError(f"{where} has an unknown kind {kind!r}", block=block)
+
+
+class FrozenParams(Mapping):
+    """A block's parameter values, read-only (a block is a description: nothing changes it after setup).
+
+    A mapping of parameter name to its validated value; numpy arrays are
+    stored as read-only copies, so ``block.params["A"][0, 0] = 1`` fails like
+    ``block.params["A"] = 1`` does.  Picklable (process sweeps ship blocks).
+
+    Parameters
+    ----------
+    values : mapping
+        Validated values by parameter name (see :func:`_validate_value`).
+    """
+
+    __slots__ = ("_values",)
+
+    def __init__(self, values: Mapping[str, Any]):
+        frozen = {}
+        for k, v in values.items():
+            if isinstance(v, np.ndarray) and v.flags.writeable:
+                v = v.copy()
+                v.flags.writeable = False
+            frozen[k] = v
+        object.__setattr__(self, "_values", frozen)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._values[key]
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a block's parameters are read-only; build another block (or a parameter context)")
+
+    def __reduce__(self):
+        return (FrozenParams, (self._values,))
+
+    def __repr__(self) -> str:
+        return f"FrozenParams({self._values!r})"
+
+    def replaced(self, **changes: Any) -> "FrozenParams":
+        """A copy with ``changes`` applied (the values are not validated again)."""
+        return FrozenParams({**self._values, **changes})

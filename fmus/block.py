@@ -243,11 +243,13 @@ class FmuBlock(Block):
     def __init__(self, name: str, **params: Any):
         known = {p.name for p in self.parameters}
         self._starts_given = {k: v for k, v in params.items() if k not in known}
-        super().__init__(name, **{k: v for k, v in params.items() if k in known})
+        given = {k: v for k, v in params.items() if k in known}
+        if isinstance(given.get("path"), str):      # absolute once, before the parameters are frozen
+            given["path"] = os.path.abspath(given["path"])
+        super().__init__(name, **given)
 
     def setup(self) -> None:
-        path = os.path.abspath(self.params["path"])
-        self.params["path"] = path
+        path = self.params["path"]
         try:
             info = FmuInfo(path)
         except FMUError as e:

@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from meshflight.components.errors import FMUError
+from meshflight.components.parameter_data import data_parameters
 
 from .values import element_units
 
@@ -91,23 +92,14 @@ class BlockModel:
         for n, p in b.inputs.items():
             u[n] = uvec[k:k + p.size]
             k += p.size
-        candidates = [p for p in b.parameters if p.kind == "float" and not p.initial
-                      and isinstance(b.params.get(p.name), float)]
-        saved = dict(b.params)
+        # the data parameters (components.parameter_data) become symbols, so they stay parameters of the FMU;
+        # the block is not changed: its dynamics are evaluated on a view reading the symbols
+        data = set(data_parameters(b))
+        candidates = [p for p in b.parameters if p.name in data]
         syms = {p.name: ca.SX.sym(p.name) for p in candidates}
         # a channel's mode θ is the last casadi parameter; the C core draws it (mf_core.c, mf_draw)
         theta = ca.SX.sym("theta") if self.n_modes > 1 else 0
-        try:
-            b.params.update(syms)
-            exprs = self._expressions(t, xc, xd, u, theta)
-        except Exception:  # noqa: BLE001 - a block may branch on a parameter's value: keep it numeric
-            b.params.clear()
-            b.params.update(saved)
-            syms, candidates = {}, []
-            exprs = self._expressions(t, xc, xd, u, theta)
-        finally:
-            b.params.clear()
-            b.params.update(saved)
+        exprs = self._expressions(b.bound(syms) if syms else b, t, xc, xd, u, theta)
         dx, y, xn = exprs
         # an output of discrete states alone (no time, continuous state or input: a DiscreteStateSpace with
         # D = 0) changes only when they update, once per step: declared variability="discrete"
@@ -133,8 +125,7 @@ class BlockModel:
         self.lti = bool(cb.is_affine and not cb.time_varying)
         self.p0 = np.array([b.params[p.name] for p in self.params] + ([0.0] if self.n_modes > 1 else []), float)
 
-    def _expressions(self, t, xc, xd, u, theta=0):
-        b = self.block
+    def _expressions(self, b, t, xc, xd, u, theta=0):
         yd = b.output(t, xc, xd, u, theta)
         parts = []
         for n, p in b.outputs.items():

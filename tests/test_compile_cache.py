@@ -1,4 +1,4 @@
-"""The compile cache of components/base.py is bounded (LRU) and shared by identical blocks (issue 12, item 8)."""
+"""The compile cache of components/base.py is bounded (LRU), keyed on structure and shared (issue 12, item 8)."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,6 +6,7 @@ import pytest
 
 import meshflight as mf
 from meshflight.components import base
+from meshflight.components.controllers import TransferFunction
 from meshflight.components.vehicles import LagVehicle
 
 
@@ -20,24 +21,37 @@ def _lag(tau):
     return LagVehicle("v", tau=float(tau))
 
 
-def test_a_tau_sweep_keeps_at_most_maxsize_compiled_blocks(small_cache):
+def _tf(pole):
+    # num/den are vectors, folded into the realization by setup: structural, one compiled set per value
+    return TransferFunction("k", num=[1.0], den=[1.0, float(pole)])
+
+
+def test_a_tau_sweep_compiles_once(small_cache):
     taus = np.linspace(0.05, 0.5, 40)
     for tau in taus:
         cb = _lag(tau).compiled()
         # the compiled dynamics are this τ's: ẋ3 = (u − x3)/τ (Eq 2.6) at x3 = 0, u = 1
         dx = np.asarray(cb.deriv_fn(0.0, np.zeros(3), np.zeros(0), np.array([1.0, 0.0]), 0)).ravel()
         assert dx[-1] == pytest.approx(1.0 / tau, rel=1e-12)
-    # every τ is another signature (parameters are not yet function inputs): 40 compiles, 8 kept
+    # τ is a data parameter (an input of the compiled functions): one compile for the sweep
+    assert small_cache.misses == 1 and len(small_cache) == 1
+
+
+def test_a_structural_sweep_keeps_at_most_maxsize_compiled_blocks(small_cache):
+    for pole in np.linspace(0.5, 5.0, 40):
+        cb = _tf(pole).compiled()
+        # 1/(s + a): ẋ = −a x + u
+        assert float(cb.deriv_fn(0.0, [1.0], [], [0.0], 0)) == pytest.approx(-pole, rel=1e-12)
     assert small_cache.misses == 40 and len(small_cache) == 8
 
 
 def test_identical_blocks_compile_once(small_cache):
-    a, b = _lag(0.1), _lag(0.1)
-    assert a.compiled() is b.compiled()
+    a, b = _tf(1.0), _tf(1.0)
+    assert a.compiled().structure is b.compiled().structure
     assert (small_cache.misses, small_cache.hits) == (1, 1)
-    for tau in np.linspace(0.2, 0.3, 8):       # pushes τ = 0.1 out (least recently used)
-        _lag(tau).compiled()
-    assert a.compiled() is not _lag(0.1).compiled()
+    for pole in np.linspace(2.0, 3.0, 8):       # pushes a = 1 out (least recently used)
+        _tf(pole).compiled()
+    assert a.compiled().structure is not _tf(1.0).compiled().structure
     assert small_cache.misses == 10 and len(small_cache) == 8
 
 

@@ -1,0 +1,153 @@
+"""Parameter values as data passed to evaluation: :class:`ParameterContext` and batched evaluation.
+
+Drake's model: a system declares, a context holds its values.  A
+:class:`~meshflight.components.base.Block` is a description whose own values
+are read-only; a :class:`ParameterContext` is a frozen mapping of parameter
+values per block that evaluation reads instead.  Its changes are limited to
+data parameters (:mod:`.parameter_data`): those are inputs ``p`` of the shared
+compiled functions, so evaluating another value needs no rebuilt block and no
+new compiled function.  A structural parameter (a size, a transfer function's
+coefficients) changes the functions themselves; changing it means building
+another block.
+
+:class:`BatchCompiled` evaluates a batch of blocks of one structure, their
+vectors ``p`` stacked as columns, so blocks that differ only in data values
+(vehicles of different τ) are one casadi ``map``.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .compiled import BoundCompiled, _BoundFunction
+from .errors import MeshflightError, ParameterError
+from .parameter_data import data_parameters
+from .values import FrozenParams, _validate_value
+
+__all__ = ["BatchCompiled", "ParameterContext"]
+
+
+class ParameterContext(Mapping):
+    """Frozen parameter values of named blocks, read by evaluation instead of the blocks' own.
+
+    A mapping of block name to that block's values (:class:`~.values.FrozenParams`).
+    Immutable: :meth:`with_values` returns a new context.
+
+    Parameters
+    ----------
+    blocks : iterable of Block
+        The blocks it describes (their own values are the starting point).
+    """
+
+    __slots__ = ("_blocks", "_values")
+
+    def __init__(self, blocks, _values: Mapping[str, FrozenParams] | None = None):
+        blocks = {b.name: b for b in blocks}
+        object.__setattr__(self, "_blocks", blocks)
+        object.__setattr__(self, "_values", dict(_values) if _values is not None
+                           else {n: b.params for n, b in blocks.items()})
+
+    def __getitem__(self, name: str) -> FrozenParams:
+        return self._values[name]
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __setattr__(self, key, value):
+        raise AttributeError("a ParameterContext is immutable; with_values returns a new one")
+
+    def with_values(self, block: str, **changes: Any) -> "ParameterContext":
+        """A new context in which block ``block`` reads ``changes`` (data parameters only, validated).
+
+        Raises
+        ------
+        ParameterError
+            For an unknown block or parameter, a value its kind refuses, or a
+            structural parameter (it shapes the compiled functions: build another block).
+        """
+        if block not in self._blocks:
+            raise ParameterError(f"no block {block!r} in this parameter context", block=str(block))
+        b = self._blocks[block]
+        spec = {p.name: p for p in b.parameters}
+        data = set(b.compiled().data)
+        checked = {}
+        for name, value in changes.items():
+            if name not in spec:
+                raise ParameterError(f"block {block!r} ({b.type_name}) has no parameter {name!r}", block=block)
+            if name not in data:
+                why = ("it is 0 in the block, a constant of its compiled functions" if name in data_parameters(b)
+                       else "it shapes the compiled functions")
+                raise ParameterError(f"parameter {name!r} of block {block!r} ({b.type_name}) is structural "
+                                     f"({why}): build another block", block=block)
+            checked[name] = _validate_value(block, b.type_name, spec[name], value)
+        return ParameterContext(self._blocks.values(), {**self._values, block: self._values[block].replaced(**checked)})
+
+    def vector(self, block) -> np.ndarray:
+        """The parameter vector ``p`` of ``block`` (a Block or its name) under this context."""
+        b = self._blocks[block] if isinstance(block, str) else block
+        return b.parameter_vector(self._values[b.name])
+
+    def bind(self, block) -> BoundCompiled:
+        """The compiled functions of ``block`` (a Block or its name) at this context's values."""
+        b = self._blocks[block] if isinstance(block, str) else block
+        return BoundCompiled(b.compiled().structure, self.vector(b))
+
+
+class BatchCompiled:
+    """The compiled functions of blocks of one structure, evaluated as one batch with stacked parameters.
+
+    ``out_map``, ``update_map`` are ``(t, Xc, Xd, U, theta)`` with one column
+    per block (as ``out_fn.map(nb)``), ``p`` of block j in column j of
+    :attr:`P`.  :meth:`integrator` is the CVODES step of the continuous states.
+
+    Parameters
+    ----------
+    blocks : list of Block
+        Blocks of one :meth:`~meshflight.components.base.Block.structure`.
+    context : ParameterContext, optional
+        Values to evaluate at (default: the blocks' own).
+
+    Raises
+    ------
+    MeshflightError
+        If the blocks do not share one compiled set.
+    """
+
+    def __init__(self, blocks, context: ParameterContext | None = None):
+        bound = [b.compiled() for b in blocks]
+        self.structure = s = bound[0].structure
+        other = next((b for b, c in zip(blocks, bound) if c.structure is not s), None)
+        if other is not None:
+            raise MeshflightError(f"block {other.name!r} ({other.type_name}) has another structure than "
+                                  f"{blocks[0].name!r}: it cannot share its batch", block=other.name)
+        self.nb = nb = len(blocks)
+        cols = [context.vector(b) if context is not None else c.p for b, c in zip(blocks, bound)]
+        self.P = np.column_stack(cols) if s.n_p else np.zeros((0, nb))
+        self.out_map = _BoundFunction(s.out_p.map(nb), self.P)
+        self.update_map = _BoundFunction(s.update_p.map(nb), self.P)
+
+    def integrator(self, h: float):
+        """``step(x0, p)``: the continuous states after one step h, CVODES at 1e-10, xd, u, θ held.
+
+        ``p`` stacks (xd, u, θ, t0) per column, as the master's one-block
+        integrator takes them; the parameters are appended here.
+        """
+        s = self.structure
+        xc = ca.SX.sym("xc", s.n_cont)
+        q = ca.SX.sym("p", s.n_disc + s.n_u + 2 + s.n_p)
+        tau = ca.SX.sym("tau")
+        xd, u = q[:s.n_disc], q[s.n_disc:s.n_disc + s.n_u]
+        th, t0, par = q[s.n_disc + s.n_u], q[s.n_disc + s.n_u + 1], q[s.n_disc + s.n_u + 2:]
+        dae = {"x": xc, "p": q, "t": tau, "ode": s.deriv_p(t0 + tau, xc, xd, u, th, par)}
+        F = ca.integrator("step", "cvodes", dae, 0.0, h, {"abstol": 1e-10, "reltol": 1e-10}).map(self.nb)
+        P = self.P
+
+        def step(x0, p):
+            return F(x0=x0, p=np.vstack([p, P]))["xf"]
+        return step
