@@ -6,12 +6,15 @@
    Python).  Setup (instantiating the FMUs) is excluded: the cost is the difference between a long
    and a short run, divided by the extra steps.
 2. The archive of issue 13: ``topologies/thesis/ch2_predecessor.toml`` exported as SSP (17 FMI 2 CS
-   FMUs), 40 s at 100 Hz, run by meshflight as black-box FMUs and by libcosim (if libcosimpy is
-   installed), best of three each, whole runs including setup.
+   FMUs), 40 s at 100 Hz, run by meshflight as black-box FMUs (the whole run in C, fmus/_fastrun.py;
+   also the per-step path and the Python loop) and by libcosim (if libcosimpy is installed).  Both
+   are timed over the same phases, from the archive file to the end of the run (meshflight
+   ``load_ssp`` + ``simulate``, libcosim ``from_ssp_file`` + ``step(4000)``), interleaved, best of
+   three whole runs each; stepping alone is reported beside it.
 
 Prints the figures and writes benchmarks/results/fmu_stepping.json.
 
-Run: ``python benchmarks/bench_fmu_stepping.py``
+Run: ``python benchmarks/bench_fmu_stepping.py`` (``--archive``: the side-by-side alone, not written)
 """
 from __future__ import annotations
 
@@ -59,8 +62,44 @@ def _loop(value: str | None):
         os.environ["MESHFLIGHT_FMU_LOOP"] = value
 
 
+def _meshflight_whole(ssp: str) -> dict:
+    """One meshflight run from the archive file to the results: load_ssp (SSD, bindings, model descriptions),
+    then simulate (instantiation, initialization, 4000 steps, the recorded signals)."""
+    from meshflight.fmus.ssp import load_ssp
+    t0 = time.perf_counter()
+    n = load_ssp(ssp, native=False, coupling="after_step")
+    t1 = time.perf_counter()
+    simulate(n, 40.0)
+    t2 = time.perf_counter()
+    return {"whole": t2 - t0, "load": t1 - t0, "run": t2 - t1}
+
+
+def _libcosim_whole(ssp: str, cosim) -> dict:
+    """One libcosim run from the archive file: from_ssp_file (SSD, unpacking, loading and instantiating the
+    FMUs), then 4000 steps (the first one initializes); no observer, so no results are kept."""
+    t0 = time.perf_counter()
+    ex = cosim.CosimExecution.from_ssp_file(ssp, step_size=10_000_000)
+    t1 = time.perf_counter()
+    ex.step(1)
+    t2 = time.perf_counter()
+    ex.step(3999)
+    t3 = time.perf_counter()
+    del ex
+    return {"whole": t3 - t0, "load": t1 - t0, "first_step": t2 - t1, "steps": t3 - t2}
+
+
+def _best(runs: list[dict]) -> dict:
+    return min(runs, key=lambda r: r["whole"])
+
+
 def archive_runs() -> dict:
-    """Issue 13's side-by-side: the exported ch2 platoon, meshflight black-box FMUs against libcosim."""
+    """Issue 13's side-by-side: the exported ch2 platoon, meshflight black-box FMUs against libcosim.
+
+    Both sides are timed over the same phases, from the archive file to the end of the run: meshflight's
+    load_ssp + simulate against libcosim's from_ssp_file + step(4000), interleaved run by run (so the
+    machine's load falls on both), best of three whole runs each.  meshflight also records every output
+    (29 signals × 4001 steps); libcosim keeps none.
+    """
     import meshflight as mf
     from meshflight.fmus.ssp import export_ssp, load_ssp
     out = {}
@@ -69,25 +108,39 @@ def archive_runs() -> dict:
                          os.path.join(tmp, "p.ssp"))
         n = load_ssp(ssp, native=False, coupling="after_step")
         out["fmus_in_archive"] = sum(1 for b in n.blocks.values() if getattr(b, "is_fmu", False))
-        out["meshflight_fmu_s"] = min(_run(n, 40.0) for _ in range(3))
-        _loop("python")
-        out["meshflight_fmu_python_loop_s"] = min(_run(n, 40.0) for _ in range(3))
-        _loop(None)
+        _run(n, 40.0)                              # compiles the helper C once, unpacks the archive once
         try:
             import libcosimpy.CosimExecution as cosim
             from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-        except ImportError:
-            out["libcosim_s"] = None
-        else:
             log_output_level(CosimLogLevel.ERROR)
-            runs = []
-            for _ in range(3):
-                t0 = time.perf_counter()
-                ex = cosim.CosimExecution.from_ssp_file(ssp, step_size=10_000_000)
-                ex.step(4000)
-                runs.append(time.perf_counter() - t0)
-            out["libcosim_s"] = min(runs)
-            out["ratio_meshflight_to_libcosim"] = out["meshflight_fmu_s"] / out["libcosim_s"]
+        except ImportError:
+            cosim = None
+        mine, theirs = [], []
+        for _ in range(3):
+            mine.append(_meshflight_whole(ssp))
+            if cosim is not None:
+                theirs.append(_libcosim_whole(ssp, cosim))
+        best = _best(mine)
+        out["meshflight_fmu_s"] = best["whole"]
+        out["meshflight_load_ssp_s"], out["meshflight_simulate_s"] = best["load"], best["run"]
+        out["meshflight_fmu_runs_s"] = [r["whole"] for r in mine]
+        # stepping alone (instantiation excluded): a 40 s run minus a one-step run, best of three
+        out["meshflight_stepping_s"] = min(_run(n, 40.0) for _ in range(3)) - min(_run(n, 0.01) for _ in range(3))
+        _loop("per-step")
+        out["meshflight_fmu_per_step_s"] = min(_run(n, 40.0) for _ in range(3))
+        _loop("python")
+        out["meshflight_fmu_python_loop_s"] = min(_run(n, 40.0) for _ in range(3))
+        _loop(None)
+        if cosim is None:
+            out["libcosim_s"] = None
+            return out
+        lbest = _best(theirs)
+        out["libcosim_s"] = lbest["whole"]
+        out["libcosim_from_ssp_file_s"], out["libcosim_steps_s"] = lbest["load"], lbest["first_step"] + lbest["steps"]
+        out["libcosim_runs_s"] = [r["whole"] for r in theirs]
+        out["libcosim_stepping_s"] = min(r["steps"] for r in theirs)          # steps 2 … 4000
+        out["ratio_meshflight_to_libcosim"] = out["meshflight_fmu_s"] / out["libcosim_s"]
+        out["ratio_stepping_meshflight_to_libcosim"] = out["meshflight_stepping_s"] / out["libcosim_stepping_s"]
     return out
 
 
@@ -109,8 +162,12 @@ def main() -> dict:
            "ratio_me_to_native": fmu_me / native}
     out.update(archive_runs())
     out["setup"] = ("LagVehicle, h = 0.01 s, stepping only (long minus short run, best of 3): native 1000 cars, "
-                    "FMI2 CS 50 cars, FMI3 ME 4 cars; archive: ch2_predecessor as SSP, 40 s at 100 Hz, "
-                    "whole runs, best of 3")
+                    "FMI2 CS 50 cars, FMI3 ME 4 cars; archive: ch2_predecessor as SSP (17 FMI2 CS FMUs), 40 s at "
+                    "100 Hz, coupling after_step; the same phases on both sides, from the archive file to the end "
+                    "of the run: meshflight load_ssp + simulate (instantiation, initialization, 4000 steps, every "
+                    "output recorded) vs libcosim from_ssp_file + step(4000) (no observer), interleaved, best of 3 "
+                    "whole runs each; stepping alone: meshflight 40 s run minus 1-step run, libcosim steps 2-4000; "
+                    f"load average {os.getloadavg()[0]:.1f} at the end")
     for k, v in out.items():
         print(f"{k:40s} {v:.4g}" if isinstance(v, float) else f"{k:40s} {v}")
     res = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
@@ -121,4 +178,9 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    if "--archive" in sys.argv:         # the side-by-side alone, printed, no results file
+        for key, val in archive_runs().items():
+            print(f"{key:40s} {val}")
+    else:
+        main()
