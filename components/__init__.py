@@ -12,9 +12,12 @@ from .sources import Constant, LeadAcceleration, PiecewiseLinear, Ramp, Step, Tr
 from .uav import MeshSpacingError, ReferenceFilter, ShimController, YamahaR50
 from .uav_nonlinear import YamahaR50Nonlinear
 from .mimo import CoupledVehicle, DiagonalTransferFunction, TransferFunctionMatrix, tfm_realization
+from .context import BatchCompiled, ParameterContext
+from .values import FrozenParams
 
 __all__ = ["Block", "Parameter", "Port", "State", "REGISTRY", "REQUIRED", "block_type", "describe_port",
            "register", "LagVehicle", "PointMass", "TransferFunction", "Gain", "Sum", "SpacingError",
            "tf_realization", "DiscreteStateSpace", "BernoulliChannel", "DelayChannel", "GilbertElliottChannel", "SampleHold", "MJLSController", "Mux", "Demux", "Constant", "LeadAcceleration", "PiecewiseLinear", "Ramp", "Step", "Trapezoid",
            "MeshSpacingError", "ReferenceFilter", "ShimController", "YamahaR50", "YamahaR50Nonlinear",
-           "CoupledVehicle", "DiagonalTransferFunction", "TransferFunctionMatrix", "tfm_realization"]
+           "CoupledVehicle", "DiagonalTransferFunction", "TransferFunctionMatrix", "tfm_realization",
+           "BatchCompiled", "ParameterContext", "FrozenParams"]

@@ -133,10 +133,10 @@ class BatchCompiled:
         self.update_map = _BoundFunction(s.update_p.map(nb), self.P)
 
     def integrator(self, h: float):
-        """``step(x0, p)``: the continuous states after one step h, CVODES at 1e-10, xd, u, θ held.
+        """``step(x0=X, p=Q)["xf"]``: the continuous states after one step h, CVODES at 1e-10, xd, u, θ held.
 
-        ``p`` stacks (xd, u, θ, t0) per column, as the master's one-block
-        integrator takes them; the parameters are appended here.
+        Called as the master's mapped one-block integrator: ``Q`` stacks
+        (xd, u, θ, t0) per column; the parameters are appended here.
         """
         s = self.structure
         xc = ca.SX.sym("xc", s.n_cont)
@@ -149,5 +149,5 @@ class BatchCompiled:
         P = self.P
 
         def step(x0, p):
-            return F(x0=x0, p=np.vstack([p, P]))["xf"]
+            return {"xf": F(x0=x0, p=np.vstack([p, P]))["xf"]}
         return step

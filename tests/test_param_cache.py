@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 import meshflight as mf
 from meshflight.components import base
@@ -109,13 +110,12 @@ def test_a_batch_of_different_tau_is_one_map_equal_to_each_block():
     rng = np.random.default_rng(3)
     Xc, U = rng.normal(size=(3, 3)), rng.normal(size=(2, 3))
     Y = np.asarray(batch.out_map(0.0, Xc, np.zeros((0, 3)), U, np.zeros((1, 3))))
-    X1 = np.asarray(batch.integrator(0.01)(Xc, np.vstack([U, np.zeros((1, 3)), np.zeros((1, 3))])))
+    X1 = np.asarray(batch.integrator(0.01)(x0=Xc, p=np.vstack([U, np.zeros((1, 3)), np.zeros((1, 3))]))["xf"])
     for j, b in enumerate(blocks):
         cb = b.compiled()
         assert np.array_equal(Y[:, j], np.asarray(cb.out_fn(0.0, Xc[:, j], [], U[:, j], 0)).ravel())
         # one CVODES step against the exact ZOH step of the same LTI block
         M = cb.affine(0)
-        import scipy.linalg
         E = scipy.linalg.expm(np.block([[M["Acc"], M["Bc"]], [np.zeros((2, 5))]]) * 0.01)
         np.testing.assert_allclose(X1[:, j], E[:3, :3] @ Xc[:, j] + E[:3, 3:] @ U[:, j], rtol=0, atol=1e-9)
 
