@@ -389,6 +389,15 @@ class Block:
         A shallow copy: the block itself is not changed.  Compilation binds
         the data parameters to casadi symbols this way; a parameter context
         binds numbers.
+
+        Parameters
+        ----------
+        values : mapping
+            Parameter name → value (numbers or casadi symbols), not validated.
+
+        Returns
+        -------
+        Block
         """
         view = copy.copy(self)
         view._params = FrozenParams({**self._params, **dict(values)})
