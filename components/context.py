@@ -126,11 +126,32 @@ class BatchCompiled:
         if other is not None:
             raise MeshflightError(f"block {other.name!r} ({other.type_name}) has another structure than "
                                   f"{blocks[0].name!r}: it cannot share its batch", block=other.name)
-        self.nb = nb = len(blocks)
+        nb = len(blocks)
         cols = [context.vector(b) if context is not None else c.p for b, c in zip(blocks, bound)]
-        self.P = np.column_stack(cols) if s.n_p else np.zeros((0, nb))
-        self.out_map = _BoundFunction(s.out_p.map(nb), self.P)
-        self.update_map = _BoundFunction(s.update_p.map(nb), self.P)
+        self._set(np.column_stack(cols) if s.n_p else np.zeros((0, nb)))
+
+    def _set(self, P: np.ndarray) -> None:
+        s = self.structure
+        self.P, self.nb = P, P.shape[1]
+        self.out_map = _BoundFunction(s.out_p.map(self.nb), P)
+        self.update_map = _BoundFunction(s.update_p.map(self.nb), P)
+
+    def tiled(self, runs: int) -> "BatchCompiled":
+        """The batch repeated ``runs`` times (run-major columns: block j of run r is column r·nb + j).
+
+        Parameters
+        ----------
+        runs : int
+            Realizations evaluated at once (the ensembles' axis).
+
+        Returns
+        -------
+        BatchCompiled
+        """
+        out = object.__new__(BatchCompiled)
+        out.structure = self.structure
+        out._set(np.tile(self.P, (1, int(runs))))
+        return out
 
     def integrator(self, h: float):
         """``step(x0=X, p=Q)["xf"]``: the continuous states after one step h, CVODES at 1e-10, xd, u, θ held.

@@ -120,6 +120,17 @@ def test_a_batch_of_different_tau_is_one_map_equal_to_each_block():
         np.testing.assert_allclose(X1[:, j], E[:3, :3] @ Xc[:, j] + E[:3, 3:] @ U[:, j], rtol=0, atol=1e-9)
 
 
+def test_a_tiled_batch_repeats_the_columns_run_major():
+    blocks = [LagVehicle("a", tau=0.1), LagVehicle("b", tau=0.3)]
+    batch = BatchCompiled(blocks)
+    twice = batch.tiled(2)
+    assert twice.nb == 4 and np.array_equal(twice.P, [[0.1, 0.3, 0.1, 0.3]])
+    U = np.array([[1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    dx = np.asarray(twice.structure.deriv_p.map(4)(0.0, np.zeros((3, 4)), np.zeros((0, 4)), U, np.zeros((1, 4)),
+                                                   twice.P))
+    np.testing.assert_allclose(dx[2], [10.0, 1 / 0.3, 10.0, 1 / 0.3], rtol=1e-15)     # (u − a)/τ at a = 0
+
+
 def test_a_parameter_context_evaluates_other_values_without_building_blocks(cache):
     v = LagVehicle("v", tau=0.1)
     ctx = ParameterContext([v]).with_values("v", tau=0.4)
