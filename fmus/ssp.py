@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import shutil
 import tempfile
 import warnings
@@ -27,35 +26,16 @@ import zipfile
 from meshflight.components.errors import FMUError, MeshflightError
 
 from . import archive
+from .ssp_units import base_unit
 from .values import element_units
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
 ANNOTATION = "org.meshflight.topology"
-_BASE = {"m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "A": {"A": 1}, "K": {"K": 1}, "mol": {"mol": 1},
-         "cd": {"cd": 1}, "rad": {"rad": 1}, "N": {"kg": 1, "m": 1, "s": -2}, "Hz": {"s": -1},
-         "W": {"kg": 1, "m": 2, "s": -3}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "1": {}}
 
 ET.register_namespace("ssd", NS["ssd"])
 ET.register_namespace("ssc", NS["ssc"])
 ET.register_namespace("ssv", "http://ssp-standard.org/SSP1/SystemStructureParameterValues")
-
-
-def base_unit(unit: str) -> dict[str, int] | None:
-    """SI exponents of a unit string such as ``m/s2`` or ``kg*m/s2``; None if unknown."""
-    if not unit:
-        return None
-    num, *den = unit.replace(" ", "").split("/")
-    out: dict[str, int] = {}
-    for sign, part in [(1, num)] + [(-1, d) for d in den]:
-        for tok in re.split(r"[*.]", part):
-            m = re.fullmatch(r"([A-Za-z]+|1)(-?\d+)?", tok)
-            if not m or m.group(1) not in _BASE:
-                return None
-            k = int(m.group(2) or 1) * sign
-            for b, e in _BASE[m.group(1)].items():
-                out[b] = out.get(b, 0) + e * k
-    return {b: e for b, e in out.items() if e}
 
 
 def _schema_validate(root_xml: bytes, source: str) -> None:

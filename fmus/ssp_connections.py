@@ -14,10 +14,16 @@ direction).  Element types are checked before any routing
 (:mod:`meshflight.components.signal_types`), and the selection blocks carry the
 types of the elements they route.
 
+Units (:mod:`.ssp_units`): an output and an input in different but compatible units
+(``ft`` → ``m``) are joined through an exact conversion ``y = k u + b``: the
+``Gain`` (k; the selection's own gain when elements are routed), and for units with
+an offset a ``Sum`` with a ``Constant`` b.  Incompatible units are refused.
+
 Refused, naming the SSD line and connector: an input element connected twice, a
 vector input of which only some elements are connected, a whole vector output
 connected to one element, an output joined to an output (or input to input),
-elements of types that do not connect, and connections carrying a transformation.
+elements of types that do not connect, connections carrying a transformation,
+and units that do not convert.
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ from meshflight.components.errors import MeshflightError
 from meshflight.components.signal_types import element_problem, element_types
 
 from .ssp_types import ssp_error
+from .ssp_units import UnitTable, same_unit
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
@@ -49,7 +56,7 @@ def connect_elements(d, connections: list, ssp: str) -> None:
         The archive, for messages.
     """
     from meshflight.components import block_type
-    from meshflight.topologies.diagram import _units_compatible
+    units = UnitTable(d, ssp)
     by_port: dict[tuple[str, str], dict[int | None, tuple[str, str, int | None, str]]] = {}
     where: dict[tuple[str, str], dict] = {}         # (block, input port) -> {element: connection}, for lines
     for c in connections:
@@ -71,7 +78,7 @@ def connect_elements(d, connections: list, ssp: str) -> None:
         slot[di] = (sb, sp, si, f"{sb}.{sc}")
         where.setdefault((db, dp), {})[di] = c
     for (db, dp), slot in by_port.items():
-        _route(d, db, dp, slot, where[(db, dp)], ssp, block_type, _units_compatible)
+        _route(d, db, dp, slot, where[(db, dp)], ssp, block_type, units)
 
 
 def _directed(d, start, end, label: str, ssp: str, c):
@@ -91,9 +98,10 @@ def _directed(d, start, end, label: str, ssp: str, c):
     return start, end
 
 
-def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
-    """Connect one input port from its element sources (directly, or through an exact selection);
-    ``conns`` maps each element (None: the whole port) to its ssd:Connection, for the line in errors."""
+def _route(d, db, dp, slot, conns, ssp, block_type, units):
+    """Connect one input port from its element sources (directly, or through an exact selection; through
+    a unit conversion where the units differ); ``conns`` maps each element (None: the whole port) to its
+    ssd:Connection, for the line in errors."""
     c = next(iter(conns.values()))
     sources = {(sb, sp) for sb, sp, _, _ in slot.values()}
     identity = len(sources) == 1 and all(si == di for di, (_, _, si, _) in slot.items())
@@ -109,7 +117,16 @@ def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
         # the ordinary case (or an unknown block or port, which connect() reports)
         sb, sp, _, _ = next(iter(slot.values()))
         try:
-            d.connect(f"{sb}.{sp}", f"{db}.{dp}")
+            out = d.blocks[sb].port(sp, "out") if inp is not None else None
+        except (KeyError, MeshflightError):
+            out = None
+        convert = out is not None and not same_unit(out.unit, inp.unit)
+        kb = units.conversion((sb, f"{sb}.{sp}", out.unit), (db, f"{db}.{dp}", inp.unit), c) if convert else None
+        try:
+            if convert:
+                _convert(d, f"{sb}.{sp}", db, dp, inp, out.unit, [kb] * inp.size, ssp, c, block_type)
+            else:
+                d.connect(f"{sb}.{sp}", f"{db}.{dp}")
         except MeshflightError as e:
             raise ssp_error(e.detail, ssp, c, block=e.block, port=e.port) from None
         return
@@ -125,38 +142,37 @@ def _route(d, db, dp, slot, conns, ssp, block_type, _units_compatible):
         key = slot[k][:2]
         if key not in order:
             order.append(key)
-    offsets, total, unit = _source_offsets(d, db, dp, inp, order, ssp, c, _units_compatible)
-    K = _selection(d, db, dp, inp, slot, conns, offsets, total, ssp, c)
-    _add_selection(d, db, dp, inp, order, offsets, K, unit, ssp, c, block_type)
+    offsets, total, unit, kb = _source_offsets(d, db, dp, inp, order, slot, conns, ssp, c, units)
+    K, bias = _selection(d, db, dp, inp, slot, conns, offsets, total, kb, ssp, c)
+    _add_selection(d, db, dp, inp, order, offsets, K, bias, unit, ssp, c, block_type)
 
 
-def _source_offsets(d, db, dp, inp, order, ssp, c, _units_compatible):
-    """Column offset and size of each source output in the stacked source vector, its total size and the
-    common unit; refuses a missing output and units that do not match the input or each other."""
-    offsets, total, unit = {}, 0, ""
+def _source_offsets(d, db, dp, inp, order, slot, conns, ssp, c, units):
+    """Column offset and size of each source output in the stacked source vector, its total size, the
+    sources' common unit ("" when they differ) and each source's conversion ``(k, b)`` into the input's
+    unit; refuses a missing output and units that do not convert."""
+    offsets, total, kb = {}, 0, {}
     for sb, sp in order:
         try:
             out = d.blocks[sb].port(sp, "out")
         except (KeyError, MeshflightError):
             raise ssp_error(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", ssp, c,
                             block=sb, port=sp) from None
-        if not _units_compatible(out.unit, inp.unit):
-            raise ssp_error(f"mismatched units connecting {sb}.{sp} ({out.unit}) to {db}.{dp} ({inp.unit})", ssp,
-                            c, block=db, port=dp)
-        if unit and out.unit and not _units_compatible(out.unit, unit):
-            raise ssp_error(f"input {db}.{dp} is fed from outputs of different units ({unit}, {out.unit})", ssp,
-                            c, block=db, port=dp)
-        unit = unit or out.unit
+        k = next(k for k in range(1, inp.size + 1) if slot[k][:2] == (sb, sp))
+        kb[(sb, sp)] = units.conversion((sb, f"{sb}.{sp}", out.unit), (db, f"{db}.{dp}", inp.unit),
+                                        conns.get(k, c))
         offsets[(sb, sp)] = (total, out.size)
         total += out.size
-    return offsets, total, unit
+    src_units = {d.blocks[sb].outputs[sp].unit for sb, sp in order}
+    return offsets, total, src_units.pop() if len(src_units) == 1 else "", kb
 
 
-def _selection(d, db, dp, inp, slot, conns, offsets, total, ssp, c) -> np.ndarray:
-    """The 0/1 matrix K (one 1 per row) with ``input = K · stacked sources``; refuses an element out of
-    range, a vector output feeding one element and element types that do not connect."""
+def _selection(d, db, dp, inp, slot, conns, offsets, total, kb, ssp, c) -> tuple[np.ndarray, np.ndarray]:
+    """The matrix K (one nonzero per row: 1, or the unit factor) and bias b with ``input = K · stacked
+    sources + b``; refuses an element out of range, a vector output feeding one element and element types
+    that do not connect."""
     n = inp.size
-    K = np.zeros((n, total))
+    K, bias = np.zeros((n, total)), np.zeros(n)
     dst_types = element_types(inp)
     for k in range(1, n + 1):
         sb, sp, si, label = slot[k]
@@ -173,20 +189,21 @@ def _selection(d, db, dp, inp, slot, conns, offsets, total, ssp, c) -> np.ndarra
         if why is not None:
             raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp,
                             conns.get(k, c), block=db, port=dp)
-        K[k - 1, off + j - 1] = 1.0
-    return K
+        K[k - 1, off + j - 1], bias[k - 1] = kb[(sb, sp)]
+    return K, bias
 
 
-def _add_selection(d, db, dp, inp, order, offsets, K, unit, ssp, c, block_type) -> None:
-    """Add the selection ``Gain`` (fed by a ``Mux`` when there are several sources) and connect it."""
+def _add_selection(d, db, dp, inp, order, offsets, K, bias, unit, ssp, c, block_type) -> None:
+    """Add the selection ``Gain`` (fed by a ``Mux`` when there are several sources, followed by the offset
+    of a unit conversion when there is one) and connect it."""
     n = inp.size
     stem = f"{db}_{dp}_ssp"
     gain = f"{stem}_select"
     if gain in d.blocks or f"{stem}_mux" in d.blocks:
         raise ssp_error(f"cannot route the elements of {db}.{dp}: a component is named {gain!r}", ssp, c)
     src_types = [t for sb, sp in order for t in element_types(d.blocks[sb].outputs[sp])]
-    _typed(d.add(block_type("Gain")(gain, k=K, input_unit=unit or inp.unit, output_unit=inp.unit)),
-           src_types, [src_types[int(np.argmax(K[k]))] for k in range(n)])
+    _typed(d.add(block_type("Gain")(gain, k=K, input_unit=unit, output_unit=inp.unit)),
+           src_types, [src_types[int(np.argmax(K[k] != 0))] for k in range(n)])
     if len(order) == 1:
         sb, sp = order[0]
         d.connect(f"{sb}.{sp}", f"{gain}.u")
@@ -199,7 +216,32 @@ def _add_selection(d, db, dp, inp, order, offsets, K, unit, ssp, c, block_type) 
         for i, (sb, sp) in enumerate(order):
             d.connect(f"{sb}.{sp}", f"{mux}.u{i + 1}")
         d.connect(f"{mux}.y", f"{gain}.u")
-    d.connect(f"{gain}.y", f"{db}.{dp}")
+    _offset(d, f"{gain}.y", db, dp, inp, bias, ssp, c, block_type)
+
+
+def _convert(d, src: str, db: str, dp: str, inp, unit: str, kb: list, ssp: str, c, block_type) -> None:
+    """Join ``src`` (in ``unit``) to input ``db.dp`` through ``y = k u + b`` (one ``(k, b)`` per element)."""
+    gain = f"{db}_{dp}_ssp_unit"
+    if gain in d.blocks:
+        raise ssp_error(f"cannot convert the unit of {db}.{dp}: a component is named {gain!r}", ssp, c)
+    d.add(block_type("Gain")(gain, k=np.diag([k for k, _ in kb]), input_unit=unit, output_unit=inp.unit))
+    d.connect(src, f"{gain}.u")
+    _offset(d, f"{gain}.y", db, dp, inp, np.array([b for _, b in kb]), ssp, c, block_type)
+
+
+def _offset(d, src: str, db: str, dp: str, inp, bias: np.ndarray, ssp: str, c, block_type) -> None:
+    """Connect ``src`` to ``db.dp``, adding ``bias`` on the way (a Constant and a Sum) when it is not zero."""
+    if not np.any(bias):
+        d.connect(src, f"{db}.{dp}")
+        return
+    stem = f"{db}_{dp}_ssp_offset"
+    if stem in d.blocks or f"{stem}_value" in d.blocks:
+        raise ssp_error(f"cannot convert the unit of {db}.{dp}: a component is named {stem!r}", ssp, c)
+    d.add(block_type("Constant")(f"{stem}_value", value=1.0, direction=[float(b) for b in bias], unit=inp.unit))
+    d.add(block_type("Sum")(stem, weights=[1.0, 1.0], size=inp.size, unit=inp.unit))
+    d.connect(src, f"{stem}.u1")
+    d.connect(f"{stem}_value.y", f"{stem}.u2")
+    d.connect(f"{stem}.y", f"{db}.{dp}")
 
 
 def _retag(ports: dict, name: str, types: list[tuple[str, str]]) -> None:

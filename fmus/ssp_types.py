@@ -15,7 +15,8 @@ refuses, naming the SSD line, component and connector:
   variable; SSP 1.0's Real covers Float64 and Float32, its Integer every FMI 3
   integer width), an enumeration type name other than the variable's declared
   type, String and Binary connectors;
-* a unit other than the variable's (no unit conversion is made).
+* a unit other than the variable's (a connector has its variable's unit; conversions are made
+  between connectors of different units, :mod:`.ssp_units`).
 
 Connection type checks between the connected variables are those of
 :mod:`meshflight.components.signal_types` (made by ``Diagram.connect`` and, element
@@ -144,6 +145,6 @@ def check_connectors(block: str, component: ET.Element, info, ssp: str) -> dict[
                 raise err(f"declared enumeration {typed[0].get('name')!r}, but the FMU variable's type is {want!r}")
             unit, vunit = typed[0].get("unit"), var.unit or (getattr(dt, "unit", None) if dt is not None else None)
             if ctype == "Real" and unit and vunit and unit.replace(" ", "") != vunit.replace(" ", ""):
-                raise err(f"unit {unit!r}, but the FMU variable is in {vunit!r}; meshflight does not convert units")
+                raise err(f"unit {unit!r}, but the FMU variable is in {vunit!r}; a connector has its variable's unit")
         kinds[name] = kind
     return kinds
