@@ -133,7 +133,37 @@ def test_cached_function_tables_equal_fmpys_own(parts, tmp_path):
     ref = FMU2Slave(**kw)
     first, second = _fastinst.FMU2Slave(**kw), _fastinst.FMU2Slave(**kw)    # the second from the table
     for fmu in (first, second):
-        assert fmu._functions.keys() == ref._functions.keys()
         for name, f in ref._functions.items():
             g = fmu._functions[name]
             assert (g.argnames, g.argtypes, g.restype) == (f.argnames, f.argtypes, f.restype), name
+    assert set(second._functions) == set(ref._functions)                      # every one was asked for above
+    vrs = [v.valueReference for v in md.modelVariables if v.type == "Real"]
+    accel = next(v.valueReference for v in md.modelVariables if v.name == "accel")
+    values = []
+    for fmu in (ref, second):                                                 # the same calls, the same numbers
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal([accel], [0.5])
+        for k in range(10):
+            fmu.doStep(k * H, H)
+        values.append(fmu.getReal(vrs))
+        fmu.terminate()
+        fmu.freeInstance()
+    assert values[0] == values[1] and any(values[0])
+
+
+def test_a_library_missing_an_fmi_function_is_refused_at_load_as_by_fmpy(parts, tmp_path, monkeypatch):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(parts["car"])
+    kw = dict(guid=md.guid, unzipDirectory=extract(parts["car"], str(tmp_path / "x")),
+              modelIdentifier=md.coSimulation.modelIdentifier)
+    _fastinst.FMU2Slave(**kw)                                                  # the table exists
+    table = dict(_fastinst._TABLES[_fastinst.FMU2Slave])
+    table["fmi2NoSuchFunction"] = table["fmi2DoStep"]
+    monkeypatch.setitem(_fastinst._TABLES, _fastinst.FMU2Slave, table)
+    with pytest.raises(AttributeError, match="fmi2NoSuchFunction"):
+        _fastinst.FMU2Slave(**kw)
+    assert FMU2Slave is not _fastinst.FMU2Slave
