@@ -36,6 +36,7 @@ from meshflight.components.signal_types import element_problem, element_types
 
 from .ssp_types import ssp_error
 from .ssp_units import UnitTable, same_unit
+from .values import element_units
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
@@ -120,11 +121,11 @@ def _route(d, db, dp, slot, conns, ssp, block_type, units):
             out = d.blocks[sb].port(sp, "out") if inp is not None else None
         except (KeyError, MeshflightError):
             out = None
-        convert = out is not None and not same_unit(out.unit, inp.unit)
-        kb = units.conversion((sb, f"{sb}.{sp}", out.unit), (db, f"{db}.{dp}", inp.unit), c) if convert else None
+        convert = out is not None and out.size == inp.size and not same_unit(out.unit, inp.unit)
+        kb = _port_conversion(units, (sb, sp, out), (db, dp, inp), c) if convert else None
         try:
             if convert:
-                _convert(d, f"{sb}.{sp}", db, dp, inp, out.unit, [kb] * inp.size, ssp, c, block_type)
+                _convert(d, f"{sb}.{sp}", db, dp, inp, out.unit, kb, ssp, c, block_type)
             else:
                 d.connect(f"{sb}.{sp}", f"{db}.{dp}")
         except MeshflightError as e:
@@ -142,37 +143,45 @@ def _route(d, db, dp, slot, conns, ssp, block_type, units):
         key = slot[k][:2]
         if key not in order:
             order.append(key)
-    offsets, total, unit, kb = _source_offsets(d, db, dp, inp, order, slot, conns, ssp, c, units)
-    K, bias = _selection(d, db, dp, inp, slot, conns, offsets, total, kb, ssp, c)
+    offsets, total, unit = _source_offsets(d, db, dp, inp, order, ssp, c)
+    K, bias = _selection(d, db, dp, inp, slot, conns, offsets, total, units, ssp, c)
     _add_selection(d, db, dp, inp, order, offsets, K, bias, unit, ssp, c, block_type)
 
 
-def _source_offsets(d, db, dp, inp, order, slot, conns, ssp, c, units):
-    """Column offset and size of each source output in the stacked source vector, its total size, the
-    sources' common unit ("" when they differ) and each source's conversion ``(k, b)`` into the input's
-    unit; refuses a missing output and units that do not convert."""
-    offsets, total, kb = {}, 0, {}
+def _port_conversion(units, src, dst, c) -> list[tuple[float, float]]:
+    """``(k, b)`` per element from output ``src`` to input ``dst`` (``(block, port name, Port)`` each, of one
+    size), element by element when a port's units are listed per element (``"ft,ft,ft,rad"``)."""
+    (sb, sp, out), (db, dp, inp) = src, dst
+    n = inp.size
+    su, du = element_units(out.unit, n), element_units(inp.unit, n)
+    name = (lambda b, p, i: f"{b}.{p}[{i + 1}]") if n > 1 and (len(set(su)) > 1 or len(set(du)) > 1) \
+        else (lambda b, p, i: f"{b}.{p}")
+    return [units.conversion((sb, name(sb, sp, i), su[i]), (db, name(db, dp, i), du[i]), c) for i in range(n)]
+
+
+def _source_offsets(d, db, dp, inp, order, ssp, c):
+    """Column offset and size of each source output in the stacked source vector, its total size and the
+    sources' common unit ("" when they differ); refuses a missing output."""
+    offsets, total = {}, 0
     for sb, sp in order:
         try:
             out = d.blocks[sb].port(sp, "out")
         except (KeyError, MeshflightError):
             raise ssp_error(f"connection to {db}.{dp}: no output {sp!r} on component {sb!r}", ssp, c,
                             block=sb, port=sp) from None
-        k = next(k for k in range(1, inp.size + 1) if slot[k][:2] == (sb, sp))
-        kb[(sb, sp)] = units.conversion((sb, f"{sb}.{sp}", out.unit), (db, f"{db}.{dp}", inp.unit),
-                                        conns.get(k, c))
         offsets[(sb, sp)] = (total, out.size)
         total += out.size
     src_units = {d.blocks[sb].outputs[sp].unit for sb, sp in order}
-    return offsets, total, src_units.pop() if len(src_units) == 1 else "", kb
+    return offsets, total, src_units.pop() if len(src_units) == 1 else ""
 
 
-def _selection(d, db, dp, inp, slot, conns, offsets, total, kb, ssp, c) -> tuple[np.ndarray, np.ndarray]:
+def _selection(d, db, dp, inp, slot, conns, offsets, total, units, ssp, c) -> tuple[np.ndarray, np.ndarray]:
     """The matrix K (one nonzero per row: 1, or the unit factor) and bias b with ``input = K · stacked
-    sources + b``; refuses an element out of range, a vector output feeding one element and element types
-    that do not connect."""
+    sources + b``; refuses an element out of range, a vector output feeding one element, element types
+    that do not connect and units that do not convert (:mod:`.ssp_units`)."""
     n = inp.size
     K, bias = np.zeros((n, total)), np.zeros(n)
+    dst_units = element_units(inp.unit, n)
     dst_types = element_types(inp)
     for k in range(1, n + 1):
         sb, sp, si, label = slot[k]
@@ -189,7 +198,9 @@ def _selection(d, db, dp, inp, slot, conns, offsets, total, kb, ssp, c) -> tuple
         if why is not None:
             raise ssp_error(f"mismatched types in connection {label} -> {db}.{dp}[{k}]: {why}", ssp,
                             conns.get(k, c), block=db, port=dp)
-        K[k - 1, off + j - 1], bias[k - 1] = kb[(sb, sp)]
+        src_unit = element_units(d.blocks[sb].outputs[sp].unit, size)[j - 1]
+        K[k - 1, off + j - 1], bias[k - 1] = units.conversion(
+            (sb, f"{sb}.{sp}", src_unit), (db, f"{db}.{dp}", dst_units[k - 1]), conns.get(k, c))
     return K, bias
 
 

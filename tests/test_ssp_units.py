@@ -28,13 +28,15 @@ FT = 0.3048                    # m per ft (exact, by definition)
 
 
 def units_diagram() -> Diagram:
-    """Three chains, each with an explicit native ``Gain`` converting a unit (the edits remove them):
+    """Four chains, each with an explicit native ``Gain`` converting a unit (the edits remove them):
 
-    * c (2 ft/s²) → g0 (ft/s² → m/s², k = 0.3048) → a.accel;
-    * a.position (m) → g1 (m → s, k = 1) → g2 (s → m/s², k = 0), g2.y unused;
-    * c2 (20 degC) → g3 (degC → K: k = 1, the archive's explicit gain ignores the offset) → g4 (K → m/s²,
-      k = 0.01) → b.accel;
-    * c3 ((36, 72) km/h) → g5 (km/h → m/s, k = 1/3.6 I) → s (Demux into two m/s signals, unused).
+    * c (2 ft/s²) → g0 (ft/s² → m/s², k = 0.3048) → a.accel (a LagVehicle);
+    * a.position (m) → g1 (m → s, k = 1) → g2 (s → m/s², k = 0);
+    * c2 (20 degC) → g3 (degC → K: k = 1, the explicit gain ignores the offset) → g4 (K → m/s², k = 0.01);
+    * c4 ((1, 2, π) in "ft,ft,rad", units per element) → g6 (diag(0.3048, 0.3048, 180/π)) → g7 (identity in
+      "m,m,deg").
+
+    The outputs of g2, g4 and g7 feed nothing.
     """
     d = Diagram(sample_time=H, t_final=T_FINAL, name="units")
     gain = block_type("Gain")
@@ -46,12 +48,11 @@ def units_diagram() -> Diagram:
     d.add(Constant("c2", value=20.0, unit="degC"))
     d.add(gain("g3", k=1.0, input_unit="degC", output_unit="K"))
     d.add(gain("g4", k=0.01, input_unit="K", output_unit="m/s2"))
-    d.add(LagVehicle("b", tau=TAU))
-    d.add(Constant("c3", value=36.0, direction=[1.0, 2.0], unit="km/h"))
-    d.add(gain("g5", k=np.eye(2) / 3.6, input_unit="km/h", output_unit="m/s"))
-    d.add(block_type("Demux")("s", sizes=[1, 1], unit="m/s"))
-    for src, dst in (("c3.y", "g5.u"), ("g5.y", "s.u"), ("c.y", "g0.u"), ("g0.y", "a.accel"), ("a.position", "g1.u"), ("g1.y", "g2.u"),
-                     ("c2.y", "g3.u"), ("g3.y", "g4.u"), ("g4.y", "b.accel")):
+    d.add(Constant("c4", value=1.0, direction=[1.0, 2.0, np.pi], unit="ft,ft,rad"))
+    d.add(gain("g6", k=np.diag([FT, FT, 180 / np.pi]), input_unit="ft,ft,rad", output_unit="m,m,deg"))
+    d.add(gain("g7", k=np.eye(3), input_unit="m,m,deg", output_unit="m,m,deg"))
+    for src, dst in (("c.y", "g0.u"), ("g0.y", "a.accel"), ("a.position", "g1.u"), ("g1.y", "g2.u"),
+                     ("c2.y", "g3.u"), ("g3.y", "g4.u"), ("c4.y", "g6.u"), ("g6.y", "g7.u")):
         d.connect(src, dst)
     return d.build()
 
@@ -85,8 +86,8 @@ def _bypass(gain: str, src: str, units: str = ""):
         ssd = re.sub(rf'\s*<ssd:Connection startElement="[^"]*" startConnector="[^"]*" endElement="{gain}"[^>]*/>',
                      "", ssd)
         sb, sc = src.split(".")
-        ssd = ssd.replace(f'<ssd:Connection startElement="{gain}" startConnector="y"',
-                          f'<ssd:Connection startElement="{sb}" startConnector="{sc}"')
+        ssd = ssd.replace(f'<ssd:Connection startElement="{gain}" startConnector="y',     # y, or y[i]
+                          f'<ssd:Connection startElement="{sb}" startConnector="{sc}')
         return ssd.replace("<ssd:Units>", "<ssd:Units>" + units, 1)
     return edit
 
@@ -151,27 +152,36 @@ def test_m_to_s_is_refused_with_one_error(ft_ssp, work):
 
 
 def test_offset_units_convert_with_factor_and_offset(ft_ssp, work):
-    # 20 degC straight into g4's input in K: 293.15 K, × 0.01 to m/s² for car b
+    # 20 degC straight into g4's input in K: 293.15 K, × 0.01
     d = load_ssp(_rewrite(ft_ssp, str(work / "deg_direct.ssp"),
                           _bypass("g3", "c2.y", _unit("degC", K=1, offset=273.15))))
     assert {"g4_u_ssp_unit", "g4_u_ssp_offset", "g4_u_ssp_offset_value"} <= set(d.blocks)
-    np.testing.assert_allclose(simulate(d)["b.position"], _native(0.01 * 293.15), atol=1e-12)
+    np.testing.assert_allclose(simulate(d)["g4.y"], 0.01 * 293.15, rtol=1e-14)
+
+
+PER_ELEMENT = _unit("ft", m=1, factor=FT) + _unit("deg", rad=1, factor=np.pi / 180)
+
+
+def test_units_listed_per_element_convert_element_by_element(ft_ssp, work):
+    d = load_ssp(_rewrite(ft_ssp, str(work / "per_element.ssp"), _bypass("g6", "c4.y", PER_ELEMENT)))
+    np.testing.assert_allclose(np.diag(d.blocks["g7_u_ssp_unit"].K), [FT, FT, 180 / np.pi], rtol=1e-15)
+    y = simulate(d)["g7.y"]
+    np.testing.assert_allclose(y, np.tile([FT, 2 * FT, 180.0], (len(y), 1)), rtol=1e-14)
 
 
 def test_swapped_elements_convert_through_the_selection(ft_ssp, work):
-    # c3.y[2] → s.u[1], c3.y[1] → s.u[2], km/h → m/s: s.y1 = 72 / 3.6 = 20, s.y2 = 36 / 3.6 = 10
+    # c4.y[2] → g7.u[1] and c4.y[1] → g7.u[2] (ft → m), c4.y[3] → g7.u[3] (rad → deg)
     def edit(ssd: str) -> str:
-        ssd = re.sub(r'\s*<ssd:Component name="g5".*?</ssd:Component>', "", ssd, flags=re.S)
-        ssd = re.sub(r'\s*<ssd:Connection [^>]*Element="g5"[^>]*/>', "", ssd)
-        swap = ('<ssd:Connection startElement="c3" startConnector="y[2]" endElement="s" endConnector="u[1]" />'
-                '<ssd:Connection startElement="c3" startConnector="y[1]" endElement="s" endConnector="u[2]" />')
-        ssd = ssd.replace("</ssd:Connections>", swap + "</ssd:Connections>", 1)
-        return ssd.replace("<ssd:Units>", "<ssd:Units>" + _unit("km/h", m=1, s=-1, factor=1 / 3.6), 1)
-    d = load_ssp(_rewrite(ft_ssp, str(work / "kmh_swapped.ssp"), edit))
-    np.testing.assert_allclose(d.blocks["s_u_ssp_select"].K, [[0, 1 / 3.6], [1 / 3.6, 0]], rtol=1e-15)
-    r = simulate(d)
-    np.testing.assert_allclose(r["s.y1"], 20.0, rtol=1e-14)
-    np.testing.assert_allclose(r["s.y2"], 10.0, rtol=1e-14)
+        ssd = _bypass("g6", "c4.y", PER_ELEMENT)(ssd)
+        a = 'startElement="c4" startConnector="y[1]" endElement="g7" endConnector="u[1]"'
+        b = 'startElement="c4" startConnector="y[2]" endElement="g7" endConnector="u[2]"'
+        assert a in ssd and b in ssd
+        return ssd.replace(a, a.replace("u[1]", "u[2]")).replace(b, b.replace("u[2]", "u[1]"))
+    d = load_ssp(_rewrite(ft_ssp, str(work / "swapped.ssp"), edit))
+    np.testing.assert_allclose(d.blocks["g7_u_ssp_select"].K, [[0, FT, 0], [FT, 0, 0], [0, 0, 180 / np.pi]],
+                               rtol=1e-15)
+    y = simulate(d)["g7.y"]
+    np.testing.assert_allclose(y, np.tile([2 * FT, FT, 180.0], (len(y), 1)), rtol=1e-14)
 
 
 def _fmu_units(definition: str):
