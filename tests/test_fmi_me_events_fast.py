@@ -8,6 +8,7 @@ impact; optional kick at t_kick announced by nextEventTime; optional step events
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -107,5 +108,23 @@ def test_sign_change_across_a_communication_point_is_an_event_at_its_start(bball
             inst.do_step(H, H)
             assert inst.events == [(pytest.approx(H, abs=1e-15), "state")]
             assert abs(inst.get_outputs(2 * H)[0] - (1 - G * (2 * H) ** 2 / 2)) < 1e-12   # the ball flies on
+        finally:
+            inst.free()
+
+
+def test_a_failing_call_inside_the_c_loop_is_named(tmp_path, monkeypatch):
+    # the ball's XML declares 2 event indicators, its C returns fmi2Error for any count but 1
+    path = build_fmu("bball", tmp_path, fmu_name="bball_nz2",
+                     xml_edit=lambda x: x.replace('numberOfEventIndicators="1"', 'numberOfEventIndicators="2"'))
+    from meshflight.errors import FMUError
+    for loop, what in ((None, "failed at t = 0 s (compiled integrator)"), ("python", "returned Error at t = 0 s")):
+        if loop:
+            monkeypatch.setenv("MESHFLIGHT_FMU_LOOP", loop)
+        else:
+            monkeypatch.delenv("MESHFLIGHT_FMU_LOOP", raising=False)
+        inst = FmuInstance(FmuBlock("ball", path=path))
+        try:
+            with pytest.raises(FMUError, match=re.escape(f"block 'ball': fmi2GetEventIndicators {what}")):
+                inst.do_step(0.0, H)
         finally:
             inst.free()
