@@ -394,9 +394,12 @@ def _bound_starts(bound: dict, info, comp: str, path: str, native: bool) -> dict
             raise FMUError(f"component {comp!r}: parameter binding {name!r} targets a {var.type} variable; only "
                            "numeric variables can be bound", file=path, block=comp)
         var_unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
-        if unit and var_unit and unit != var_unit:
+        if unit and var_unit and not isinstance(value, bool) and var.type in _REAL:
+            from .ssp_units import binding_value
+            value = binding_value(value, unit, var_unit, info, path, f"component {comp!r}: parameter binding {name!r}")
+        elif unit and var_unit and unit != var_unit:
             raise FMUError(f"component {comp!r}: parameter binding {name!r} is given in {unit!r} but the variable "
-                           f"is in {var_unit!r}; unit conversion of bindings is not supported", file=path, block=comp)
+                           f"is in {var_unit!r}; only Real values convert units", file=path, block=comp)
         if not native:
             out[name] = value
         elif name in aliases:

@@ -8,11 +8,12 @@ binding's ``prefix`` is prepended to every name before mapping; later bindings
 of one element win over earlier ones; bindings on the system (hierarchical
 names ``component.variable``) win over bindings on a component.
 
-Supported: Real, Integer and Boolean values (start values of variables of those types), units equal
-to the variable's, mapping entries with or without a ``LinearTransformation``.
+Supported: Real, Integer and Boolean values (start values of variables of those types), Real values
+in another unit than the variable's when it converts (:func:`.ssp_units.binding_value`), mapping
+entries with or without a ``LinearTransformation``.
 Refused, naming the parameter: String, Enumeration and Binary values,
 other transformations, parameter sets inside the FMU (``sourceBase="component"``),
-other MIME types, a source outside the archive, a unit other than the variable's.
+other MIME types, a source outside the archive, a unit that does not convert to the variable's.
 Names that match no variable are ignored, as the standard says, with a warning.
 """
 from __future__ import annotations

@@ -15,7 +15,8 @@ An FMU and the SSD that define one unit name differently are refused (both
 definitions named).  Two units with the same exponents convert exactly by
 ``y = (f_a / f_b) · x + (o_a − o_b) / f_b``; different exponents, or a unit defined
 nowhere, are refused with one error naming the SSD file and line, the connection
-and both units.  Units that are equal as written are never looked up.
+and both units.  Units that are equal as written are never looked up.  Parameter bindings given
+in another unit than their variable's are converted by the same rules (:func:`binding_value`).
 """
 from __future__ import annotations
 
@@ -142,8 +143,9 @@ class UnitTable:
         self.d, self.ssp = d, ssp
         self._ssd: dict[str, UnitDef] | None = None
 
-    def _fmu_unit(self, block: str, unit: str) -> UnitDef | None:
-        info = getattr(self.d.blocks.get(block), "info", None)
+    def _fmu_unit(self, block, unit: str) -> UnitDef | None:
+        """``unit`` as the FMU of ``block`` (a block name, or an FmuInfo) defines it, or None."""
+        info = block if hasattr(block, "md") else getattr(self.d.blocks.get(block), "info", None)
         md = getattr(info, "md", None)
         for u in getattr(md, "unitDefinitions", None) or []:
             if u.name == unit and u.baseUnit is not None:
@@ -151,11 +153,9 @@ class UnitTable:
                 return _from_attrs(unit, u.baseUnit, f"the FMU {os.path.basename(info.path)}")
         return None
 
-    def resolve(self, block: str, unit: str, err) -> UnitDef | None:
-        """The definition of ``unit`` on a port of ``block``; None if defined nowhere.
-
-        ``err(message)`` makes the error for an FMU and the SSD that define it differently.
-        """
+    def resolve(self, block, unit: str, err) -> UnitDef | None:
+        """The definition of ``unit`` on a port of ``block`` (its name, or its FMU's FmuInfo); None if defined
+        nowhere.  ``err(message)`` makes the error for an FMU and the SSD that define it differently."""
         if self._ssd is None:
             self._ssd = ssd_units(self.ssp)
         fmu, ssd = self._fmu_unit(block, unit), self._ssd.get(unit)
@@ -199,3 +199,38 @@ class UnitTable:
             raise err(f"{su!r} is {a.describe()} and {du!r} is {b.describe()}; their SI base units differ, so "
                       "they do not convert")
         return a.factor / b.factor, (a.offset - b.offset) / b.factor
+
+
+def binding_value(value: float, unit: str, var_unit: str, info, ssp: str, what: str) -> float:
+    """A parameter binding's value given in ``unit``, in its variable's ``var_unit`` (same rules as connections).
+
+    Parameters
+    ----------
+    value : float
+    unit, var_unit : str
+        The binding's and the variable's unit.
+    info : FmuInfo
+        The component's FMU (its ``UnitDefinitions``).
+    ssp : str
+        The ``.ssd`` / ``.ssp`` (its ``ssd:Units``; the file of errors).
+    what : str
+        ``"component 'a': parameter binding 'tau'"``, for messages.
+
+    Raises
+    ------
+    FMUError
+        Units that do not convert (named), a unit defined nowhere, conflicting definitions.
+    """
+    if same_unit(unit, var_unit):
+        return value
+    from meshflight.components.errors import FMUError
+    table = UnitTable(None, ssp)
+    head = f"{what} is given in {unit!r} but the variable is in {var_unit!r}"
+    err = lambda msg: FMUError(f"{head}: {msg}", file=ssp)  # noqa: E731
+    a, b = table.resolve(info, unit, err), table.resolve(info, var_unit, err)
+    for u, ud in ((unit, a), (var_unit, b)):
+        if ud is None:
+            raise err(f"{u!r} is defined neither by the FMU nor in the SSD's Units, so it cannot be converted")
+    if a.exponents != b.exponents:
+        raise err(f"{unit!r} is {a.describe()} and {var_unit!r} is {b.describe()}; their SI base units differ")
+    return (a.factor * value + a.offset - b.offset) / b.factor

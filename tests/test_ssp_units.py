@@ -214,6 +214,28 @@ def test_fmu_unit_definitions_are_used_and_conflicts_refused(ft_ssp, work):
         load_ssp(bad, native=False)
 
 
+def _tau_in(value: str, unit: str, units: str = ""):
+    """SSD edit: car a's exported binding tau = 0.1 becomes ``value`` in ``unit`` (and g0 is kept)."""
+    def edit(ssd: str) -> str:
+        ssd, n = re.subn(r'(<ssv:Parameter name="tau">\s*<ssv:Real value=")0\.1(")', rf'\g<1>{value}\2 unit="{unit}"',
+                         ssd)
+        assert n == 1
+        return ssd.replace("<ssd:Units>", "<ssd:Units>" + units, 1)
+    return edit
+
+
+def test_parameter_binding_in_another_unit_is_converted_or_refused(ft_ssp, work):
+    d = load_ssp(_rewrite(ft_ssp, str(work / "tau_ms.ssp"), _tau_in("300", "ms", _unit("ms", s=1, factor=1e-3))))
+    ref = Diagram(sample_time=H, t_final=T_FINAL, name="ref")          # 300 ms = 0.3 s, by hand
+    ref.add(Constant("c", value=2.0 * FT, unit="m/s2"))
+    ref.add(LagVehicle("a", tau=0.3))
+    ref.connect("c.y", "a.accel")
+    np.testing.assert_allclose(simulate(d)["a.position"], simulate(ref.build())["a.position"], atol=1e-12)
+    with pytest.raises(FMUError, match=r"component 'a': parameter binding 'tau' is given in 'm' but the variable is "
+                                       r"in 's': 'm' is m and 's' is s; their SI base units differ"):
+        load_ssp(_rewrite(ft_ssp, str(work / "tau_m.ssp"), _tau_in("3", "m")))
+
+
 def test_unit_definitions_describe_and_si_names():
     assert base_unit("km") is None and base_unit("kg*m/s2") == {"kg": 1, "m": 1, "s": -2}
     assert UnitDef("deg", (0,) * 7 + (1,), np.pi / 180).describe() == f"rad × {np.pi / 180:g}"
