@@ -197,9 +197,6 @@ class Block:
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     #: channels set this to the number of modes θ can take
     n_modes: ClassVar[int] = 1
-    #: True for blocks evaluated only at the communication instants (their
-    #: outputs are held over each step), even without discrete states
-    sampled: ClassVar[bool] = False
     #: a sampled block is evaluated at the communication steps and its outputs
     #: are held over each step even without discrete states (a sampled static
     #: gain, e.g. a controller with zero-order-held output)
