@@ -435,12 +435,20 @@ class Block:
         return f"{self.type_name}({self.name!r})"
 
     # -- testing a block alone (bdsim style) --------------------------------------------------
-    def evaluate(self, t: float = 0.0, xc=None, xd=None, u: dict | None = None, theta: int = 0) -> dict:
+    def evaluate(self, t: float = 0.0, xc=None, xd=None, u: dict | None = None, theta: int = 0,
+                 params: dict | None = None) -> dict:
         """Evaluate the block numerically, without a diagram.
 
-        Returns a dict with ``"y"`` (outputs by port), ``"dxc"`` and ``"xd_next"``.
+        ``params`` evaluates at other values of data parameters (through a
+        :class:`~meshflight.components.context.ParameterContext`: validated, no
+        new block, no compile).  Returns a dict with ``"y"`` (outputs by
+        port), ``"dxc"`` and ``"xd_next"``.
         """
-        cb = self.compiled()
+        if params:
+            from .context import ParameterContext
+            cb = ParameterContext([self]).with_values(self.name, **params).bind(self)
+        else:
+            cb = self.compiled()
         xc = self.initial_continuous if xc is None else np.asarray(xc, float)
         xd = self.initial_discrete if xd is None else np.asarray(xd, float)
         u = u or {}

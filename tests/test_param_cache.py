@@ -146,6 +146,18 @@ def test_a_parameter_context_evaluates_other_values_without_building_blocks(cach
         ctx.with_values("v", tua=0.2)
 
 
+def test_evaluate_at_other_values_equals_a_block_built_with_them(cache):
+    v = LagVehicle("v", tau=0.1)
+    v.compiled()
+    misses = cache.misses
+    got = v.evaluate(xc=[0.0, 1.0, 0.5], u={"accel": 2.0}, params={"tau": 0.25})
+    assert cache.misses == misses
+    # Eq 2.6: ȧ = (u − a)/τ = (2 − 0.5)/0.25
+    assert got["dxc"][2] == (2.0 - 0.5) / 0.25
+    ref = LagVehicle("w", tau=0.25).evaluate(xc=[0.0, 1.0, 0.5], u={"accel": 2.0})
+    assert np.array_equal(got["dxc"], ref["dxc"])
+
+
 def test_parameters_are_read_only():
     v = LagVehicle("v", tau=0.1)
     with pytest.raises(TypeError):
