@@ -52,6 +52,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, dm, register
+from .stepping import SelfStepping, SteppedGroup
 from .uav import DELTA_UNIT, G_FT, MEASUREMENT_UNIT, POSE_UNIT, declare_r50_states, r50_matrices
 
 #: state layout, the same as YamahaR50's x̄ = [u v p q φ θ a b w r r_fb x y z ψ]
@@ -84,7 +85,7 @@ def rotation(phi, theta, psi):
 
 
 @register
-class YamahaR50Nonlinear(Block):
+class YamahaR50Nonlinear(Block, SelfStepping):
     """Rigid-body Yamaha R-50 with the identified terms of Eqs 6.1–6.2 (issue 16).
 
     Same state layout, ports, units and parameters as
@@ -170,10 +171,26 @@ class YamahaR50Nonlinear(Block):
                 "heading": xc[PSI], "angular_rate": ca.vertcat(xc[P], xc[Q], xc[R]), "flapping": xc[A_FLAP:B_FLAP + 1],
                 "pose": pose, "measurement": ca.vertcat(pose, rate)}
 
-    def numeric_group(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray):
-        """The co-simulation master's hook for blocks that step themselves: ``rk4`` only (None: CVODES)."""
-        if self.params["integrator"] != "rk4":
-            return None
+    def steps_itself(self) -> bool:
+        """True with ``integrator = "rk4"`` (the batched :class:`RK4Group`); with ``cvodes`` the master integrates."""
+        return self.params["integrator"] == "rk4"
+
+    def stepped_group(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray) -> "RK4Group":
+        """The batched RK4 that steps these blocks (asked only when :meth:`steps_itself`).
+
+        Parameters
+        ----------
+        blocks : list of YamahaR50Nonlinear
+            The batch (equal signature, hence equal parameters).
+        h : float
+            Communication step (s).
+        in_idx, out_idx : ndarray
+            Positions of each block's inputs and outputs in the master's signal vector.
+
+        Returns
+        -------
+        RK4Group
+        """
         return RK4Group(blocks, h, in_idx, out_idx)
 
     def validity_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +214,7 @@ def earth_state(xf: np.ndarray, chi: float, center) -> np.ndarray:
     return x
 
 
-class RK4Group:
+class RK4Group(SteppedGroup):
     """Identical YamahaR50Nonlinear blocks stepped by one batched, fixed-step classical RK4 (casadi ``map``).
 
     ceil(h / 5 ms) substeps per communication step with the inputs held (the master's zero-order hold);
@@ -232,9 +249,11 @@ class RK4Group:
         self._nod, self._th = np.zeros((0, self.nb)), np.zeros((1, self.nb))
 
     def outputs(self, t: float, sig: np.ndarray, theta) -> None:
+        """The outputs at t from the block's casadi output function, mapped over the batch."""
         U = sig[self.in_idx].T
         Y = np.asarray(self.out(t, self.Xc, self._nod, U, self._th))
         sig[self.out_idx] = Y.reshape(self.cb.n_y, self.nb).T
 
     def advance(self, t: float, sig: np.ndarray, theta) -> None:
+        """ceil(h / 5 ms) RK4 substeps with the inputs of t held."""
         self.Xc = np.asarray(self.step(self.Xc, sig[self.in_idx].T, t)).reshape(self.cb.n_cont, self.nb)

@@ -3,9 +3,12 @@
 Ports come from the modelDescription (causality input/output; ``y[1]``…
 ``y[n]`` scalars or FMI 3 arrays form one port of size n; units carried
 over), direct feedthrough from ModelStructure/Outputs (no dependency list
-means "all inputs", the conservative default).  The co-simulation master
-steps a group of FmuBlocks through :meth:`FmuBlock.numeric_group` (see
-:mod:`.stepping`), the linearizer calls :meth:`FmuBlock.linearize_block`.
+means "all inputs", the conservative default).  An FmuBlock is a
+:class:`~meshflight.components.stepping.BlackBox`: the co-simulation master
+steps a group of them through :meth:`FmuBlock.stepped_group` (an
+:class:`~.stepping.FmuGroup`), the linearizer and the trim call
+:meth:`FmuBlock.linearize_block`, and ``compiled()`` gives its
+:class:`~meshflight.components.stepping.BlackBoxLayout` only.
 
 In a topology file::
 
@@ -33,6 +36,7 @@ import numpy as np
 
 from meshflight.components.base import Block, Parameter, REQUIRED
 from meshflight.components.errors import FMUError
+from meshflight.components.stepping import BlackBox, BlackBoxLayout, SteppedGroup
 
 from . import archive
 from .values import FLOATS, INT_RANGE, ValueTypeError, check_signal_type, start_value, to_fmi
@@ -168,35 +172,7 @@ def _declared(v) -> str:
     return f"{dt.name}({items})" if items else str(dt.name)
 
 
-class _FmuCompiled:
-    """Stand-in for :class:`~meshflight.components.base.CompiledBlock`: structure only.
-
-    An FMU is a black box: it is neither affine nor batched through casadi;
-    the master steps it through :meth:`FmuBlock.numeric_group`.
-    """
-
-    is_affine = False
-    time_varying = False
-    uses_theta = False
-    out_fn = deriv_fn = update_fn = jac_fn = None
-
-    def __init__(self, block: "FmuBlock"):
-        self.feedthrough = dict(block._feedthrough)
-        self.n_u = sum(p.size for p in block.inputs.values())
-        self.n_y = sum(p.size for p in block.outputs.values())
-        self.n_cont, self.n_disc = block.n_cont, block.n_disc
-        self.input_slices, self.output_slices = {}, {}
-        k = 0
-        for n, p in block.inputs.items():
-            self.input_slices[n] = slice(k, k + p.size)
-            k += p.size
-        k = 0
-        for n, p in block.outputs.items():
-            self.output_slices[n] = slice(k, k + p.size)
-            k += p.size
-
-
-class FmuBlock(Block):
+class FmuBlock(Block, BlackBox):
     """A block whose dynamics live in an FMU, stepped through fmpy.
 
     Parameters
@@ -396,9 +372,10 @@ class FmuBlock(Block):
                     self.info.bounded, ports(self.input_ports), ports(self.output_ports), self.n_cont, self.n_disc)
         return (type(self), self.params["path"], self.interface, self.params["coupling"])
 
-    def compiled(self) -> _FmuCompiled:
+    def compiled(self) -> BlackBoxLayout:
+        """Ports, states and feedthrough (an FMU has no casadi functions; the master steps it as a BlackBox)."""
         if self._compiled is None:
-            self._compiled = _FmuCompiled(self)
+            self._compiled = BlackBoxLayout(self, self._feedthrough)
         return self._compiled
 
     def derivatives(self, t, xc, xd, u, theta):
@@ -435,8 +412,23 @@ class FmuBlock(Block):
         parts = [np.broadcast_to(np.asarray(u.get(n, p.default), float), (p.size,)) for n, p in self.inputs.items()]
         return np.concatenate(parts) if parts else np.zeros(0)
 
-    def numeric_group(self, blocks: list["FmuBlock"], h: float, in_idx: np.ndarray, out_idx: np.ndarray):
-        """Stepper the co-simulation master uses for a group of FmuBlocks (see :mod:`.stepping`)."""
+    def stepped_group(self, blocks: list["FmuBlock"], h: float, in_idx: np.ndarray,
+                      out_idx: np.ndarray) -> SteppedGroup:
+        """The :class:`~.stepping.FmuGroup` that steps a batch of FmuBlocks (see :mod:`.stepping`).
+
+        Parameters
+        ----------
+        blocks : list of FmuBlock
+            The batch (equal :meth:`signature`).
+        h : float
+            Communication step (s).
+        in_idx, out_idx : ndarray
+            Positions of each block's inputs and outputs in the master's signal vector.
+
+        Returns
+        -------
+        FmuGroup
+        """
         from .stepping import FmuGroup
         return FmuGroup(blocks, h, in_idx, out_idx)
 

@@ -1,7 +1,8 @@
 """The co-simulation master's stepper for FmuBlocks, and where their archives are unpacked.
 
 :class:`FmuGroup` is what the co-simulation master's batch delegates to for
-FmuBlocks (``_Group`` calls ``block.numeric_group``).  Per communication
+FmuBlocks (an FmuBlock is a :class:`~meshflight.components.stepping.BlackBox`; the master's
+``ExternalGroup`` calls ``block.stepped_group``).  Per communication
 step [t_k, t_k + h]:
 
 * ``outputs(t_k)``: set the inputs of t_k, read the outputs (coupling
@@ -21,6 +22,7 @@ import weakref
 import numpy as np
 
 from meshflight.components.errors import FMUError
+from meshflight.components.stepping import SteppedGroup
 
 from . import archive, fastgroup, watchdog
 from .instance import FmuInstance
@@ -33,8 +35,9 @@ def unzip(path: str) -> str:
     return archive.unpacked(path)
 
 
-class FmuGroup:
-    """The master's stepper for FmuBlocks of one batch (see module docstring)."""
+class FmuGroup(SteppedGroup):
+    """The master's stepper for FmuBlocks of one batch (see module docstring): a
+    :class:`~meshflight.components.stepping.SteppedGroup`."""
 
     def __init__(self, blocks, h: float, in_idx: np.ndarray, out_idx: np.ndarray):
         self.blocks, self.h = blocks, h

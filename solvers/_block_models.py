@@ -10,10 +10,14 @@ import math
 import numpy as np
 
 from meshflight.components.errors import AnalysisError
+from meshflight.components.stepping import BlackBox
 
 
 def _operating_point(diagram):
-    """States from the initial condition, inputs from one evaluation of the outputs at t = 0."""
+    """States from the initial condition, inputs from one evaluation of the outputs at t = 0.
+
+    The evaluation is the master's own (its feedthrough passes, :mod:`._step_order`).
+    """
     from .cosim import _Engine
     eng = _Engine(diagram, record=[], method="blockwise")
     sig = eng.sig0.copy()
@@ -78,8 +82,10 @@ def block_model(diagram, b, th: int, op=None, modes=None) -> tuple[dict, str, di
     """Linear model of one block at mode ``th``: (matrices, Jacobian method, operating point used).
 
     ``modes`` (channel name → mode) sets the inputs read from channels' flags (:func:`flag_inputs`).
+    A :class:`~meshflight.components.stepping.BlackBox` (an FMU) linearizes itself; every other
+    block from its casadi Jacobians (exactly, and without an operating point when affine).
     """
-    if hasattr(b, "linearize_block"):
+    if isinstance(b, BlackBox):
         if op is None or b.name not in op:   # blocks missing from a given op sit at the initial condition
             op = {**_operating_point(diagram), **(op or {})}
         xc, xd, u = op[b.name]

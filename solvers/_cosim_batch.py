@@ -59,7 +59,7 @@ class _Batch:
         g, cb, R = self.g, self.g.cb, self.R
         if cb.n_y == 0:
             return
-        table = getattr(g, "table", None)
+        table = g.table
         if table is not None and k < table.shape[0]:
             sig[:, g.out_idx] = table[k]
             return

@@ -114,7 +114,7 @@ def linear_step(eng, steps: int, runs: int | None = None, exact_limit: int | Non
         runs = 1
     affine, sources = [], []
     for g in eng.groups:
-        if g.stepper is None and getattr(g, "table", None) is not None and g.table.shape[0] >= steps + 2:
+        if g.stepper is None and g.table is not None and g.table.shape[0] >= steps + 2:
             sources.append(g)
         elif g.stepper is None and g.affine and (g.n_modes == 1 or g.theta_idx is not None):
             affine.append(g)

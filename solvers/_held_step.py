@@ -1,7 +1,8 @@
 """How one communication step is discretized for the linearizer: the co-simulation master's hold semantics.
 
-The exact LTI set (``method="exact"``, or ``"auto"`` up to
-:data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states) is split into
+The exact LTI set — the master's, from :func:`._step_order.step_order`
+(``method="exact"``, or ``"auto"`` up to
+:data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states) — is split into
 groups that no connection couples and each group is advanced as one system
 with the outside signals held (:func:`_lti_rows`); every other continuous
 block is advanced alone with its inputs held (:func:`_alone_rows`).  Matrix
@@ -15,21 +16,13 @@ import scipy.sparse as sp
 
 from meshflight.components.discretize import zoh_matrices
 
-from .interconnect import EXACT_STATE_LIMIT, is_lti_continuous, layout, routing, solve_outputs, stacked
+from ._step_order import step_order
+from .interconnect import layout, routing, solve_outputs, stacked
 
 
 def _times_sparse(G: np.ndarray, S) -> np.ndarray:
     """G @ S for a small dense G and a sparse S, as a dense array."""
     return np.asarray((S.T @ G.T).T) if G.size else np.zeros((G.shape[0], S.shape[1]))
-
-
-def _exact_set(blocks, method: str) -> set[str]:
-    """The blocks advanced as one exact LTI set: the co-simulation master's choice (cosim._Engine)."""
-    lti = [b for b in blocks if is_lti_continuous(b)]
-    n_lti = sum(b.n_cont for b in lti)
-    if n_lti and (method == "exact" or (method == "auto" and n_lti <= EXACT_STATE_LIMIT)):
-        return {b.name for b in lti}
-    return set()
 
 
 def _components(diagram, cset) -> list[list]:
@@ -205,7 +198,7 @@ def held_step(diagram, blocks, lay, mats, S, full, UX, Uw, method: str, cache, s
     n = lay.n_xc + lay.n_xd
     nw = Uw.shape[1]
     pieces = []
-    lti_names = _exact_set(blocks, method)
+    lti_names = set(step_order(diagram, method).exact)    # the master's exact set (one definition)
     for cset in _components(diagram, [b for b in blocks if b.name in lti_names]):
         if any(b.n_cont for b in cset):
             pieces.append(_lti_rows(diagram, cset, lay, mats, full, h, n, nw, cache))

@@ -238,11 +238,11 @@ def _whole_run(eng: _Engine, steps: int, sig: np.ndarray, rec: np.ndarray, bar) 
     """Rows recorded when every batch is a black-box stepper that runs the whole loop itself (FMU groups:
     meshflight.fmus._fastrun, the same calls in the same order), else None (step here)."""
     steppers = [g.stepper for g in eng.groups]
-    run = getattr(steppers[0], "run_whole", None) if steppers and all(s is not None for s in steppers) else None
-    if run is None or eng.exact is not None:
+    if not steppers or any(s is None for s in steppers) or eng.exact is not None:
         return None
-    return run([g.stepper for g in eng.passes], [g.stepper for g in eng.advancing], sig, steps, rec,
-               eng.record_idx, bar.update)
+    # SteppedGroup.run_whole: declines (None) unless the group can drive every batch itself
+    return steppers[0].run_whole([g.stepper for g in eng.passes], [g.stepper for g in eng.advancing], sig, steps,
+                                 rec, eng.record_idx, bar.update)
 
 
 def _raise_nonfinite(eng: _Engine, sig: np.ndarray, t: float, d) -> None:

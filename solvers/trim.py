@@ -35,6 +35,7 @@ import numpy as np
 
 from meshflight.components.channels import mode_semantics
 from meshflight.components.errors import AnalysisError
+from meshflight.components.stepping import BlackBox
 
 #: drift states: (block type, state) → how its rate follows the motion (velocity V [x y z], heading rate)
 _DRIFT = {
@@ -316,7 +317,7 @@ def trim(diagram, motion: str = "hover", *, speed: float = 0.0, direction=(1.0, 
             raise AnalysisError(f"trim: free signal {ref!r} must name an output port 'block.port'", file=d.source)
     vel, omega = _motion(d, motion, speed, direction, yaw_rate, fi)
     for b in d.blocks.values():
-        if hasattr(b, "linearize_block"):
+        if isinstance(b, BlackBox):
             raise AnalysisError(f"trim: block {b.name!r} ({b.type_name}) is a black box without symbolic "
                                 f"dynamics; it cannot be trimmed", file=d.source, block=b.name)
 
