@@ -28,10 +28,10 @@ class _Batch:
         self.Xd = np.tile(g.Xd, (R, 1))
         n = R * g.nb
         if not g.affine:
-            self.out_map = cb.out_fn.map(n)
-            self.upd_map = cb.update_fn.map(n)
+            batch = g.batch.tiled(R)            # the group's stacked parameters, once per run
+            self.out_map, self.upd_map = batch.out_map, batch.update_map
             if cb.n_cont:
-                self.integrator = make_integrator(cb).map(n)
+                self.integrator = make_integrator(batch)
 
     def _theta(self, theta):
         g = self.g
@@ -107,7 +107,8 @@ class _Batch:
 def step_generic(eng, steps: int, theta: np.ndarray, make_integrator):
     """Records (steps + 1, n_rec, R) of R runs with the modes ``theta`` (steps + 1, n_ch, R), or None (FMUs).
 
-    ``make_integrator(cb)`` gives the one-step casadi integrator of a nonlinear continuous block.
+    ``make_integrator(batch)`` gives the one-step integrator of a :class:`~meshflight.components.context.BatchCompiled`
+    (nonlinear continuous blocks, R runs of the batch).
     """
     if any(g.stepper is not None for g in eng.groups):
         return None

@@ -16,7 +16,7 @@ import numpy as np
 
 from meshflight.components.errors import SimulationError
 
-from ._cosim_groups import _Group, _integrator, make_group  # noqa: F401  (_Group, _integrator: re-exported)
+from ._cosim_groups import _Group, make_group  # noqa: F401  (_Group: re-exported)
 from ._exact_lti import ExactLTI
 from ._step_order import METHODS, step_order
 

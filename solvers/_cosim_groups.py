@@ -13,16 +13,19 @@ it happens to have:
   zero-order-hold matrices per mode (:attr:`AffineGroup.mats`, which the
   sparse step and the ensembles read too);
 * :class:`CasadiGroup` — anything else: the block's casadi functions mapped
-  over the batch, continuous states by CVODES.
+  over the batch, continuous states by CVODES.  Its blocks share one
+  structure (:func:`._step_order.batch_key`), not necessarily their data
+  parameters: their parameter vectors are stacked
+  (:class:`~meshflight.components.context.BatchCompiled`).
 
 All three share the layout of :class:`_Group` (signal positions, states,
 the channel each block reads).
 """
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
+from meshflight.components.context import BatchCompiled
 from meshflight.components.discretize import zoh_matrices
 from meshflight.components.errors import SimulationError
 from meshflight.components.stepping import SteppedGroup
@@ -210,11 +213,11 @@ class CasadiGroup(_Group):
 
     def __init__(self, blocks, engine):
         super().__init__(blocks, engine)
-        cb = self.cb
-        self.out_map = cb.out_fn.map(self.nb)
-        self.upd_map = cb.update_fn.map(self.nb)
-        if cb.n_cont:
-            self.integrator = _integrator(cb, engine.h).map(self.nb)
+        # blocks of one structure, their parameter vectors stacked (columns of batch.P)
+        self.batch = batch = BatchCompiled(blocks)
+        self.out_map, self.upd_map = batch.out_map, batch.update_map
+        if self.cb.n_cont:
+            self.integrator = batch.integrator(engine.h)
 
     def tabulate(self, h: float, n: int) -> None:
         """Evaluate a pure time source on the whole grid t_k = k h, k < n, once (casadi calls are costly)."""
@@ -264,15 +267,3 @@ def make_group(blocks, engine) -> _Group:
     if cb.is_affine and not cb.time_varying:
         return AffineGroup(blocks, engine)
     return CasadiGroup(blocks, engine)
-
-
-def _integrator(cb, h: float) -> ca.Function:
-    """CVODES over one communication step with xd, u, θ held; t0 passed as a parameter."""
-    xc = ca.SX.sym("xc", cb.n_cont)
-    p = ca.SX.sym("p", cb.n_disc + cb.n_u + 2)
-    tau = ca.SX.sym("tau")
-    xd, u = p[:cb.n_disc], p[cb.n_disc:cb.n_disc + cb.n_u]
-    th, t0 = p[cb.n_disc + cb.n_u], p[cb.n_disc + cb.n_u + 1]
-    ode = cb.deriv_fn(t0 + tau, xc, xd, u, th)
-    dae = {"x": xc, "p": p, "t": tau, "ode": ode}
-    return ca.integrator("step", "cvodes", dae, 0.0, h, {"abstol": 1e-10, "reltol": 1e-10})

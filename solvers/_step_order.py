@@ -5,7 +5,7 @@ Monte Carlo co-simulation of the same diagram agree":
 
 * **Feedthrough order** (:attr:`StepOrder.passes`): the outputs at t_k are
   evaluated level by level of direct feedthrough (``Diagram.levels``,
-  Gauss–Seidel), the identical blocks of a level (equal ``signature()``) as
+  Gauss–Seidel), the identical blocks of a level (equal :func:`batch_key`) as
   one batch.  The co-simulation master steps these passes; the linearizer's
   operating point is one evaluation of them (``_block_models._operating_point``),
   and its algebraic output solve is the same elimination written as one
@@ -71,9 +71,37 @@ class StepOrder:
             for names in level:
                 by_sig: dict[tuple, list[str]] = {}
                 for n in names:
-                    by_sig.setdefault(d.blocks[n].signature(), []).append(n)
+                    by_sig.setdefault(batch_key(d.blocks[n]), []).append(n)
                 out.extend(tuple(batch) for batch in by_sig.values())
         return tuple(out)
+
+
+def batch_key(block) -> tuple:
+    """The key under which the master batches ``block`` with others of its level.
+
+    Blocks evaluated through casadi maps (neither stepping themselves, nor
+    affine and time invariant, nor a time-only source) batch by
+    :meth:`~meshflight.components.base.Block.structure`: they share one compiled
+    set and their parameter vectors are stacked.  The others batch by
+    ``signature()`` (every dynamics parameter's value), since their batch shares
+    one set of matrices or one external stepper.
+
+    Parameters
+    ----------
+    block : Block
+
+    Returns
+    -------
+    tuple
+    """
+    if steps_itself(block):
+        return block.signature()
+    cb = block.compiled()
+    if cb.is_affine and not cb.time_varying:
+        return block.signature()
+    if cb.time_varying and not (cb.n_u or cb.n_cont or cb.n_disc) and block.n_modes == 1 and block.mode_of is None:
+        return block.signature()            # tabulated once per batch (the sparse step shares its values)
+    return ("structure",) + block.structure()
 
 
 def steps_itself(block) -> bool:

@@ -33,7 +33,7 @@ from meshflight.components.errors import MeshflightError, SimulationError
 from meshflight.components.limits import limits
 
 from ._cosim_batch import step_generic
-from ._cosim_engine import _Engine, _Group, _integrator  # noqa: F401  (re-exported: linearize, tests)
+from ._cosim_engine import _Engine, _Group  # noqa: F401  (re-exported: linearize, tests)
 from ._cosim_linear import linear_step
 from .progress import Progress
 from .simulation_result import SimulationResult
@@ -329,7 +329,7 @@ def _ensemble_piece(job, eng=None, progress=None):
     if out is not None:
         return seeds, out[0], out[1], "sparse"
     theta = ens.draw_modes(eng, steps, seeds)
-    rec = step_generic(eng, steps, theta, lambda cb: _integrator(cb, eng.h))
+    rec = step_generic(eng, steps, theta, lambda batch: batch.integrator(eng.h))
     if rec is not None:
         return seeds, rec, theta, "generic"
     # FMUs step themselves: realization by realization, the same seeds and the same numbers
