@@ -167,3 +167,21 @@ def test_a_library_missing_an_fmi_function_is_refused_at_load_as_by_fmpy(parts, 
     with pytest.raises(AttributeError, match="fmi2NoSuchFunction"):
         _fastinst.FMU2Slave(**kw)
     assert FMU2Slave is not _fastinst.FMU2Slave
+
+
+def test_fmu_declarations_are_read_once_per_file_version(parts, tmp_path):
+    import shutil
+
+    from meshflight.fmus import _fastinfo
+    from meshflight.fmus.block import FmuInfo
+    f = tmp_path / "car.fmu"
+    shutil.copy(parts["car"], f)
+    first = _fastinfo.fmu_info(str(f), FmuInfo)
+    assert _fastinfo.fmu_info(str(f), FmuInfo) is first                 # the SSP import and the block share it
+    shutil.copy(parts["bad"], f)                                           # another FMU at the same path
+    again = _fastinfo.fmu_info(str(f), FmuInfo)
+    assert again is not first and "u" in again.by_name and "accel" not in again.by_name
+    f.write_bytes(b"not a zip")
+    for _ in range(2):                                                      # refused every time, never kept
+        with pytest.raises(Exception, match="not a zip"):
+            _fastinfo.fmu_info(str(f), FmuInfo)
