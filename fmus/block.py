@@ -39,6 +39,7 @@ from meshflight.components.errors import FMUError
 from meshflight.components.stepping import BlackBox, BlackBoxLayout, SteppedGroup
 
 from . import archive
+from ._fastinfo import fmu_info
 from .values import FLOATS, INT_RANGE, ValueTypeError, check_signal_type, start_value, to_fmi
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
@@ -227,7 +228,7 @@ class FmuBlock(Block, BlackBox):
     def setup(self) -> None:
         path = self.params["path"]
         try:
-            info = FmuInfo(path)
+            info = fmu_info(path, FmuInfo)     # read once per file version (the SSP import read it already)
         except FMUError as e:
             # the loader puts an error naming parameter 'path' on that key's line; the detail keeps the FMU's name
             raise FMUError(f"block {self.name!r}: parameter 'path': cannot load the FMU {os.path.basename(path)!r}: "

@@ -26,6 +26,7 @@ import zipfile
 from meshflight.components.errors import FMUError, MeshflightError
 
 from . import archive
+from ._fastinfo import fmu_info
 from .ssp_units import base_unit
 from .values import element_units
 
@@ -213,7 +214,7 @@ def _native_parameters(fmu: str) -> dict[str, float]:
     which the native block does not have), with their exported values."""
     from .block import FmuInfo
     from .values import start_value
-    info = FmuInfo(fmu)
+    info = fmu_info(fmu, FmuInfo)
     native = info.meta.get("params", {})
     return {v.name: start_value(v) for v in info.md.modelVariables
             if v.causality == "parameter" and v.name in native and v.type in ("Real", "Float64")}
@@ -333,7 +334,7 @@ def _component_block(name: str, c, base: str, path: str, native: bool, coupling:
         raise FMUError(f"component {name!r} is of type {c.get('type')}; only FMUs are supported", file=path)
     from .ssp_types import check_connectors
     fmu = resolve_inside(base, c.get("source"), f"component {name!r}", path)
-    info = FmuInfo(fmu)
+    info = fmu_info(fmu, FmuInfo)
     check_connectors(name, c, info, path)      # kinds, types and units of its connectors against the FMU
     bound = binding_values(c, base, path, f"component {name!r}")
     bound.update(system_bound)
