@@ -65,7 +65,9 @@ def _loop(value: str | None):
 def _meshflight_whole(ssp: str) -> dict:
     """One meshflight run from the archive file to the results: load_ssp (SSD, bindings, model descriptions),
     then simulate (instantiation, initialization, 4000 steps, the recorded signals)."""
+    from meshflight.fmus import _fastinfo
     from meshflight.fmus.ssp import load_ssp
+    _fastinfo.clear()           # each FMU's declarations read afresh, as in a new process
     t0 = time.perf_counter()
     n = load_ssp(ssp, native=False, coupling="after_step")
     t1 = time.perf_counter()
@@ -165,7 +167,8 @@ def main() -> dict:
                     "FMI2 CS 50 cars, FMI3 ME 4 cars; archive: ch2_predecessor as SSP (17 FMI2 CS FMUs), 40 s at "
                     "100 Hz, coupling after_step; the same phases on both sides, from the archive file to the end "
                     "of the run: meshflight load_ssp + simulate (instantiation, initialization, 4000 steps, every "
-                    "output recorded) vs libcosim from_ssp_file + step(4000) (no observer), interleaved, best of 3 "
+                    "output recorded; the archive unpacked in meshflight's cache, FMU declarations read afresh) vs "
+                    "libcosim from_ssp_file + step(4000) (no observer), interleaved, best of 3 "
                     "whole runs each; stepping alone: meshflight 40 s run minus 1-step run, libcosim steps 2-4000; "
                     f"load average {os.getloadavg()[0]:.1f} at the end")
     for k, v in out.items():
