@@ -152,7 +152,7 @@ def main() -> dict:
         me = export_fmu(LagVehicle("v"), os.path.join(tmp, "me.fmu"), fmi_version=3, interface="me", sample_time=H)
         native = per_vehicle_step(diagram(1000), 1.0, 5.0, 1000)
         d = diagram(50, cs)
-        fmu_cs = per_vehicle_step(d, 0.5, 4.0, 50)
+        fmu_cs = per_vehicle_step(d, 0.5, 20.0, 50)      # long enough to stand out of the setup's noise
         _loop("python")
         fmu_cs_python = per_vehicle_step(d, 0.5, 4.0, 50)
         _loop(None)
