@@ -56,6 +56,11 @@ def check_zip(path: str) -> list[zipfile.ZipInfo]:
             infos = zf.infolist()
     except (zipfile.BadZipFile, OSError, ValueError) as e:
         raise FMUError(f"not a valid zip archive ({e})", file=path) from None
+    return _checked(infos, path)
+
+
+def _checked(infos: list[zipfile.ZipInfo], path: str) -> list[zipfile.ZipInfo]:
+    """The entries of :func:`check_zip`, checked (its errors)."""
     if len(infos) > MAX_ENTRIES:
         raise FMUError(f"the archive has {len(infos)} entries (limit {MAX_ENTRIES})", file=path)
     total = 0
@@ -78,18 +83,50 @@ def check_zip(path: str) -> list[zipfile.ZipInfo]:
 
 def read_member(path: str, member: str, limit: int | None = None) -> bytes:
     """One member of a checked archive, refused above ``limit`` bytes (default ``MAX_XML_BYTES``), before reading."""
-    limit = MAX_XML_BYTES if limit is None else limit
-    infos = {zi.filename: zi for zi in check_zip(path)}
-    zi = infos.get(member)
-    if zi is None:
-        raise FMUError(f"the archive has no {member}", file=path)
-    if zi.file_size > limit:
-        raise FMUError(f"{member} is {zi.file_size:,} bytes (limit {limit:,})", file=path)
-    with zipfile.ZipFile(path) as zf, zf.open(zi) as fh:
-        data = fh.read(limit + 1)
-    if len(data) > limit:
-        raise FMUError(f"{member} is larger than {limit:,} bytes", file=path)
-    return data
+    return read_members(path, {member: limit})[member]
+
+
+def read_members(path: str, limits: dict, optional: tuple[str, ...] = ()) -> dict[str, bytes]:
+    """Members of a checked archive (:func:`check_zip`), each refused above its limit before reading.
+
+    One opening of the archive checks every entry and reads every member (an FMU's modelDescription.xml
+    and resources/meshflight.json were six).
+
+    Parameters
+    ----------
+    path : str
+        The ``.fmu`` or ``.ssp`` file.
+    limits : dict
+        Member name → byte limit (None: ``MAX_XML_BYTES``).
+    optional : tuple of str
+        Members that may be missing (then absent from the result); a missing other one is an error.
+
+    Returns
+    -------
+    dict of str to bytes
+    """
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise FMUError(f"not a valid zip archive ({e})", file=path) from None
+    out = {}
+    with zf:
+        infos = {zi.filename: zi for zi in _checked(zf.infolist(), path)}
+        for member, limit in limits.items():
+            limit = MAX_XML_BYTES if limit is None else limit
+            zi = infos.get(member)
+            if zi is None:
+                if member in optional:
+                    continue
+                raise FMUError(f"the archive has no {member}", file=path)
+            if zi.file_size > limit:
+                raise FMUError(f"{member} is {zi.file_size:,} bytes (limit {limit:,})", file=path)
+            with zf.open(zi) as fh:
+                data = fh.read(limit + 1)
+            if len(data) > limit:
+                raise FMUError(f"{member} is larger than {limit:,} bytes", file=path)
+            out[member] = data
+    return out
 
 
 def parse_xml(data: bytes, file: str, member: str | None = None) -> ET.Element:

@@ -61,7 +61,9 @@ class FmuInfo:
         if not zipfile.is_zipfile(path):
             raise FMUError("not an FMU (the file is not a zip archive)", file=path)
         # entries and XML checked here, before fmpy reads or extracts anything (zip bombs, traversal, entities)
-        root = archive.parse_xml(archive.read_member(path, "modelDescription.xml"), path, "modelDescription.xml")
+        members = archive.read_members(path, {"modelDescription.xml": None, "resources/meshflight.json": 1024 ** 2},
+                                       optional=("resources/meshflight.json",))
+        root = archive.parse_xml(members["modelDescription.xml"], path, "modelDescription.xml")
         version = root.get("fmiVersion", "?")
         if version != "2.0" and not version.startswith("3."):
             raise FMUError(f"FMI version {version} is not supported (FMI 2.0 and 3.0 are)", file=path)
@@ -76,22 +78,21 @@ class FmuInfo:
         self.by_name = {v.name: v for v in md.modelVariables}
         self.meta = {}
         self._directional, self._get_set = {}, {}
-        with zipfile.ZipFile(path) as zf:
-            if "resources/meshflight.json" in zf.namelist():
-                try:
-                    self.meta = json.loads(archive.read_member(path, "resources/meshflight.json", 1024 ** 2))
-                except ValueError as e:
-                    raise FMUError(f"resources/meshflight.json is not valid JSON ({e})", file=path) from None
-                if not isinstance(self.meta, dict):
-                    raise FMUError("resources/meshflight.json must hold a JSON object", file=path)
-            # fmpy does not read FMI 3's providesDirectionalDerivatives; take it from the XML
-            for tag, key in (("CoSimulation", "cs"), ("ModelExchange", "me")):
-                el = root.find(tag)
-                if el is not None:
-                    flag = el.get("providesDirectionalDerivative") or el.get("providesDirectionalDerivatives")
-                    self._directional[key] = flag in ("true", "1")
-                    flag = el.get("canGetAndSetFMUstate") or el.get("canGetAndSetFMUState")
-                    self._get_set[key] = flag in ("true", "1")
+        if "resources/meshflight.json" in members:
+            try:
+                self.meta = json.loads(members["resources/meshflight.json"])
+            except ValueError as e:
+                raise FMUError(f"resources/meshflight.json is not valid JSON ({e})", file=path) from None
+            if not isinstance(self.meta, dict):
+                raise FMUError("resources/meshflight.json must hold a JSON object", file=path)
+        # fmpy does not read FMI 3's providesDirectionalDerivatives; take it from the XML
+        for tag, key in (("CoSimulation", "cs"), ("ModelExchange", "me")):
+            el = root.find(tag)
+            if el is not None:
+                flag = el.get("providesDirectionalDerivative") or el.get("providesDirectionalDerivatives")
+                self._directional[key] = flag in ("true", "1")
+                flag = el.get("canGetAndSetFMUstate") or el.get("canGetAndSetFMUState")
+                self._get_set[key] = flag in ("true", "1")
         self.states = []
         for d in md.derivatives:
             s = d.variable.derivative
