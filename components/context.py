@@ -62,6 +62,9 @@ class ParameterContext(Mapping):
     def __setattr__(self, key, value):
         raise AttributeError("a ParameterContext is immutable; with_values returns a new one")
 
+    def __reduce__(self):
+        return (ParameterContext, (list(self._blocks.values()), self._values))
+
     def with_values(self, block: str, **changes: Any) -> "ParameterContext":
         """A new context in which block ``block`` reads ``changes`` (data parameters only, validated).
 
@@ -87,6 +90,68 @@ class ParameterContext(Mapping):
                                      f"({why}): build another block", block=block)
             checked[name] = _validate_value(block, b.type_name, spec[name], value)
         return ParameterContext(self._blocks.values(), {**self._values, block: self._values[block].replaced(**checked)})
+
+    @classmethod
+    def of(cls, diagram) -> "ParameterContext":
+        """The context of a diagram's blocks at their own values (the start of a parameter sweep).
+
+        Parameters
+        ----------
+        diagram : Diagram
+
+        Returns
+        -------
+        ParameterContext
+        """
+        return cls(diagram.blocks.values())
+
+    def with_changes(self, changes: Mapping[str, Any]) -> "ParameterContext":
+        """A new context with ``{"block.parameter": value, ...}`` applied (:meth:`with_values` per block).
+
+        Raises
+        ------
+        ParameterError
+            For a key that is not ``block.parameter``, and as :meth:`with_values`.
+        """
+        by_block: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            if not isinstance(key, str) or key.count(".") != 1:
+                raise ParameterError(f"a parameter change is named 'block.parameter', got {key!r}"[:200])
+            b, name = key.split(".")
+            by_block.setdefault(b, {})[name] = value
+        ctx = self
+        for b, values in by_block.items():
+            ctx = ctx.with_values(b, **values)
+        return ctx
+
+    def view(self, block):
+        """``block`` reading this context's values: a view sharing its compiled functions, ``p`` from here.
+
+        No ``setup`` runs and nothing compiles: the view's :meth:`compiled` is
+        the block's shared :class:`~.compiled.CompiledBlock` bound to
+        :meth:`vector`, and its ``params`` (read by channels' ``transition``,
+        the batch signatures, FMU blocks) are this context's.  A block this
+        context does not change is returned as it is.
+
+        Raises
+        ------
+        ParameterError
+            If ``block`` is not the one this context describes under its name
+            (another structure: it came from another diagram).
+        """
+        own = self._blocks.get(block.name)
+        if own is None:
+            raise ParameterError(f"no block {block.name!r} in this parameter context", block=block.name)
+        values = self._values[block.name]
+        if values is own.params and block is own:
+            return block
+        shared = block.compiled().structure
+        if own is not block and own.compiled().structure is not shared:
+            raise ParameterError(f"block {block.name!r} ({block.type_name}) is not the block this parameter "
+                                 "context describes (another structure)", block=block.name)
+        view = block.bound(values)
+        view._compiled = BoundCompiled(shared, block.parameter_vector(values))   # the view's own cache, set once
+        return view
 
     def vector(self, block) -> np.ndarray:
         """The parameter vector ``p`` of ``block`` (a Block or its name) under this context."""

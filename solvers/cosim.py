@@ -42,7 +42,7 @@ from .simulation_result import SimulationResult
 def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log: str | None = None,
              record: Iterable[str] | None = None, theta: dict[str, Any] | None = None,
              progress: bool | None = None, method: str = "auto", runs: int | None = None,
-             log_runs: Iterable[int] = (0,), executor: Any = None):
+             log_runs: Iterable[int] = (0,), executor: Any = None, params=None):
     """Co-simulate a diagram at its communication step (one run, or an ensemble of ``runs``).
 
     Parameters
@@ -79,12 +79,15 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
         With ``runs``: step the runs in pieces on an executor
         (:func:`~meshflight.solvers.sweep.map_jobs`: ``"processes"``, an int, a
         ``concurrent.futures.Executor`` or a ``dask.distributed.Client``); same numbers as local.
+    params : ParameterContext, optional
+        Evaluate the blocks at these values (:meth:`Diagram.in_context
+        <meshflight.topologies.diagram.Diagram.in_context>`: no rebuilt block, no compile).
 
     Returns
     -------
     SimulationResult, or EnsembleResult with ``runs``
     """
-    d, t_final, log = _checked_arguments(diagram, t_final, seed, method, log)
+    d, t_final, log = _checked_arguments(diagram, t_final, seed, method, log, params)
     if runs is not None:
         return _ensemble(diagram, d, t_final, seed, runs, record, method, log, log_runs, progress, executor, theta)
     eng = _Engine(d, record, method)
@@ -113,11 +116,12 @@ def simulate(diagram, t_final: float | None = None, *, seed: int | None = 0, log
     return _result(eng, d, rec, thetas, steps, seed)
 
 
-def _checked_arguments(diagram, t_final, seed, method, log):
-    """The built diagram, t_final (s) and log path of a :func:`simulate` call; SimulationError if unusable."""
+def _checked_arguments(diagram, t_final, seed, method, log, params=None):
+    """The built diagram (at ``params``' values), t_final (s) and log path of a :func:`simulate` call;
+    SimulationError if unusable."""
     if not hasattr(diagram, "build"):
         raise SimulationError(f"simulate needs a Diagram (from meshflight.load), got {type(diagram).__name__}")
-    d = diagram.build()
+    d = diagram.build() if params is None else diagram.in_context(params)
     t_final = d.t_final if t_final is None else t_final
     if t_final is not None and (isinstance(t_final, bool) or not isinstance(t_final, (int, float, np.integer,
                                                                                       np.floating))):

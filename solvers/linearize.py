@@ -243,7 +243,8 @@ def _check_enumerable(d, chans) -> None:
 
 
 def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = None, op=None,
-              prune: bool = True, reduce: bool = True, moment: bool | None = None, method: str = "auto"):
+              prune: bool = True, reduce: bool = True, moment: bool | None = None, method: str = "auto",
+              params=None):
     """Linearize a diagram into a (one- or many-mode) :class:`~meshflight.solvers.mjls.MJLS`.
 
     Parameters
@@ -286,6 +287,9 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         advances the LTI continuous blocks as one system, ``blockwise`` each
         block alone with its inputs held; ``auto`` is exact up to
         :data:`~meshflight.solvers.interconnect.EXACT_STATE_LIMIT` states.
+    params : ParameterContext, optional
+        Evaluate the blocks at these values (:meth:`Diagram.in_context
+        <meshflight.topologies.diagram.Diagram.in_context>`: no rebuilt block, no compile).
 
     Returns
     -------
@@ -295,12 +299,8 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
         ``jacobian_method`` describe it.
     """
     from .mjls import MJLS
-    d = diagram.build()
-    if method not in ("auto", "exact", "blockwise"):
-        raise AnalysisError(f"method must be 'auto', 'exact' or 'blockwise', got {method!r}"[:200], file=d.source)
+    d, op = _prepared(diagram, method, op, params)
     cache: dict = {}
-    if op is not None:
-        op = _check_op(d, op)
     sig = _resolve(d, inputs, outputs)
     is_disc = d.is_discrete if discrete is None else bool(discrete)
     names, idx = _kept_states(d, sig, is_disc, prune)
@@ -321,6 +321,14 @@ def linearize(diagram, *, inputs=None, outputs=None, discrete: bool | None = Non
     if reduce and sig.outputs and m.n_states:
         m = reduce_unobservable(m)
     return m
+
+
+def _prepared(diagram, method: str, op, params):
+    """The built diagram (at ``params``' values) and the checked operating point of a :func:`linearize` call."""
+    d = diagram.build() if params is None else diagram.in_context(params)
+    if method not in ("auto", "exact", "blockwise"):
+        raise AnalysisError(f"method must be 'auto', 'exact' or 'blockwise', got {method!r}"[:200], file=d.source)
+    return d, (None if op is None else _check_op(d, op))
 
 
 def _kept_states(d, sig, is_disc: bool, prune: bool):

@@ -2,13 +2,17 @@
 
 :func:`run` (from :mod:`meshflight.solvers.executors`, re-exported here) is
 the one engine every sweep goes through (``analyze --loss``, ``synthesize``,
-the UAV study): the points are cut into contiguous pieces that depend on the
-points only (:func:`_pieces`, :data:`PIECE`), each piece is swept serially with
+the UAV study, :func:`parameter_sweep` over block parameters): the points
+are cut into contiguous pieces that depend on the points only (:func:`_pieces`, :data:`PIECE`), each piece is swept serially with
 warm starts by a *chunk* function, and the pieces run serially, in local
 processes or on a Dask cluster through :func:`map_jobs`, with one progress
 callback ``progress(done, total, row)``.  The warm-start policies
 (:func:`_guess`, :func:`_bracket_hint`) live here; :func:`crossover` reads the
 resulting curves.
+
+:func:`parameter_sweep` varies block parameters (τ, λ, a channel's p) in a
+:class:`~meshflight.components.context.ParameterContext`; the linearizer and
+the simulator evaluate with it (``params=``), so no block is built again.
 
 :func:`loss_sweep` is the sweep of ``analyze``: a diagram is linearized once;
 only the transition matrix depends on the loss probability p
@@ -191,6 +195,75 @@ def loss_sweep(m, ps: Sequence[float], *, channel: str | None = None, method: st
     for r in rows:
         r["normalized"] = (r["gamma"] / g0) if (math.isfinite(r["gamma"]) and g0 and math.isfinite(g0)) else math.inf
     return rows[1:] if need0 else rows
+
+
+def parameter_points(keys: Sequence[str], values: Sequence[Any]) -> list[dict]:
+    """Points of a :func:`parameter_sweep` that give every ``"block.parameter"`` of ``keys`` one value.
+
+    >>> parameter_points(["v1.tau", "v2.tau"], [0.1, 0.2])
+    [{'v1.tau': 0.1, 'v2.tau': 0.1}, {'v1.tau': 0.2, 'v2.tau': 0.2}]
+    """
+    return [{k: v for k in keys} for v in values]
+
+
+def _parameter_chunk(piece, context, on_row) -> list:
+    """One piece of :func:`parameter_sweep`: each point's context from the base one, then ``evaluate``."""
+    d, base, evaluate = context
+    rows = []
+    for changes in piece:
+        rows.append(evaluate(d, base.with_changes(changes)))
+        on_row(rows[-1])
+    return rows
+
+
+def parameter_sweep(diagram, points: Sequence[dict], evaluate: Callable[[Any, Any], Any], *,
+                    executor: Any = None, progress: bool | Callable[[int, int, Any], None] | None = None) -> list:
+    """``evaluate(diagram, context)`` at each point of a sweep over block parameters, no block rebuilt.
+
+    The diagram's blocks stay as they are; each point is a
+    :class:`~meshflight.components.context.ParameterContext` with the
+    point's values (data parameters only: τ of a vehicle, λ of a controller,
+    a channel's p, a source's times), which ``evaluate`` hands on as
+    ``linearize(d, params=context)`` or ``simulate(d, params=context)``:
+    nothing is built again and nothing compiles after the first point.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    points : sequence of dict
+        ``{"block.parameter": value, ...}`` per point (:func:`parameter_points`).
+    evaluate : callable
+        ``evaluate(diagram, context) -> row``; a module-level function for
+        process pools and Dask.
+    executor, progress
+        As :func:`run` (a bool progress shows a text bar on stderr).
+
+    Returns
+    -------
+    list
+        The rows, in the order of ``points``.
+
+    Raises
+    ------
+    ParameterError
+        Before any point runs, for a change no context accepts (an unknown
+        block or parameter, a structural parameter, a value its kind refuses).
+    """
+    from meshflight.components.context import ParameterContext
+    d = diagram.build()
+    base = ParameterContext.of(d)
+    points = [dict(p) for p in points]
+    for p in points:
+        base.with_changes(p)
+    bar = None
+    if not callable(progress):
+        bar = Progress("parameter sweep", len(points), enabled=progress)
+        progress = lambda done, total, r: bar.update(done)  # noqa: E731
+    try:
+        return run(_parameter_chunk, points, (d, base, evaluate), executor=executor, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def crossover(rows: list[dict], level: float, key: str = "normalized") -> float | None:

@@ -7,6 +7,7 @@ linearizer alike.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -247,6 +248,30 @@ class Diagram:
                     members = sorted((names[v] for v in comps[c]), key=idx.get)
                     passes.extend([[m] for m in members] * len(members))
             self.levels.append(passes)
+
+    def in_context(self, context) -> "Diagram":
+        """This diagram evaluated at a :class:`~meshflight.components.context.ParameterContext`'s values.
+
+        A shallow copy of the built diagram (connections, order, analysis
+        shared) whose blocks are the context's views
+        (:meth:`ParameterContext.view <meshflight.components.context.ParameterContext.view>`):
+        no block is built again, nothing compiles, this diagram is unchanged.
+        :func:`~meshflight.solvers.linearize.linearize` and
+        :func:`~meshflight.solvers.cosim.simulate` take ``params=context``.
+
+        Parameters
+        ----------
+        context : ParameterContext
+            Of this diagram's blocks (:meth:`ParameterContext.of`).
+
+        Returns
+        -------
+        Diagram
+        """
+        d = self.build()
+        view = copy.copy(d)
+        view.blocks = {n: context.view(b) for n, b in d.blocks.items()}
+        return view
 
     # -- conveniences ------------------------------------------------------------------
     @property
