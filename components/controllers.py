@@ -98,7 +98,8 @@ class TransferFunction(_LTIRealization):
 
     def setup(self):
         p = self.params
-        self.A, self.B, self.C, self.D = tf_realization(p["num"] * p["gain"], p["den"], self.name)
+        self.A, self.B, _, _ = tf_realization(p["num"] * p["gain"], p["den"], self.name)   # checks num·gain too
+        self._num, self._den = _trim(np.asarray(p["num"], float)), _trim(np.asarray(p["den"], float))
         self.declare_input("u", 1, p["input_unit"])
         self.declare_output("y", 1, p["output_unit"])
         n = self.A.shape[0]
@@ -108,6 +109,46 @@ class TransferFunction(_LTIRealization):
                                  f"(the order of den), got {len(x0)}", block=self.name)
         if n:
             self.declare_continuous_state("x", n, x0)
+
+    # C and D carry the gain, A and B do not: computed from the parameters when read, so that
+    # ``gain`` is a data parameter (λ of §3.5 swept without a compile) and setup stores nothing of it
+    @property
+    def C(self):
+        """Output matrix of the realization of gain · num / den (numbers; :meth:`output` reads the same)."""
+        return tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[2]
+
+    @property
+    def D(self):
+        """Feedthrough of the realization of gain · num / den."""
+        return tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[3]
+
+    def output(self, t, xc, xd, u, theta):
+        g = self.params["gain"]
+        if isinstance(g, float):         # numbers (a zero gain, or every parameter a constant): as before
+            return super().output(t, xc, xd, u, theta)
+        C, D = _gained_output(self._num, self._den, g)
+        y = D @ u["u"]
+        if self.n_cont:
+            y = y + C @ xc
+        return {"y": y}
+
+
+def _gained_output(num: np.ndarray, den: np.ndarray, g):
+    """C, D of :func:`tf_realization` ``(num · g, den)`` for a symbolic g, in the same operations and order.
+
+    ``num``, ``den`` trimmed.  Each coefficient is (num_i · g) / den_0, then
+    b = num[1:] − d · a[1:] with d the first, exactly as the numbers are
+    computed there, so the compiled functions give the same bits for any g.
+    """
+    n = len(den) - 1
+    if n == 0:
+        return ca.SX(1, 0), ca.SX((num[-1] * g) / den[-1])
+    pad = [ca.SX(0.0 / den[0])] * (n + 1 - len(num))
+    coef = pad + [(c * g) / den[0] for c in num]
+    a = den / den[0]
+    d = coef[0]
+    C = ca.horzcat(*[coef[i] - d * a[i] for i in range(1, n + 1)])
+    return C, ca.SX(d)
 
 
 @register

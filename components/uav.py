@@ -203,7 +203,6 @@ class ShimController(Block):
         if p["fallback"] and not p["leader"]:
             raise ParameterError(f"block {self.name!r} (ShimController): fallback needs leader = true",
                                  block=self.name)
-        self.gains = shim_gains({k: p[k] for k in SHIM_GAINS})
         self.declare_input("error", 4, POSE_UNIT)
         self.declare_input("error_rate", 4, POSE_RATE_UNIT)
         self.declare_input("attitude", 2, "rad")
@@ -214,15 +213,40 @@ class ShimController(Block):
             self.declare_input("received", 1, "1")
         self.declare_output("delta", 4, DELTA_UNIT)
 
+    @property
+    def gains(self) -> dict[str, np.ndarray]:
+        """The matrices K_a, K_p, K_d of Eqs 6.3–6.4 at this block's gains (:func:`shim_gains`)."""
+        return shim_gains({k: float(self.params[k]) for k in SHIM_GAINS})
+
     def output(self, t, xc, xd, u, theta):
-        p, k = self.params, self.gains
+        p = self.params
+        k = _gain_matrices({n: p[n] for n in SHIM_GAINS})
         e, de = u["error"], u["error_rate"]
         if p["leader"]:
             w = (1.0 - p["lam"]) * (u["received"] if p["fallback"] else 1.0)
             e = e + w * (u["leader_error"] - e)
             de = de + w * (u["leader_error_rate"] - de)
-        delta = -dm(k["K_a"]) @ u["attitude"] + dm(k["K_p"]) @ e + dm(k["K_d"]) @ de
+        delta = -k["K_a"] @ u["attitude"] + k["K_p"] @ e + k["K_d"] @ de
         return {"delta": delta}
+
+
+def _gain_matrices(gains: dict) -> dict:
+    """:func:`shim_gains` as casadi matrices when some gain is a symbol (a data parameter), else as DM.
+
+    The matrices are dense with the same entries either way (a zero of
+    Eqs 6.3–6.4 a constant 0), so casadi builds the same products and every
+    number is the same as with the gains as constants.
+    """
+    if all(isinstance(v, float) for v in gains.values()):
+        return {n: dm(M) for n, M in shim_gains(gains).items()}
+    g = dict(SHIM_GAINS, **gains)
+    z = ca.SX(0.0)
+
+    def sx(rows):
+        return ca.vertcat(*[ca.horzcat(*[ca.SX(v) if isinstance(v, float) else v for v in r]) for r in rows])
+    return {"K_a": sx([[g["K_phi"], z], [z, g["K_theta"]], [z, z], [z, z]]),
+            "K_p": sx([[g["K_y"], z, z, z], [z, g["K_x"], z, z], [z, z, g["K_z"], z], [z, z, z, g["K_psi"]]]),
+            "K_d": sx([[g["K_v"], z, z, z], [z, g["K_u"], z, z], [z, z, g["K_w"], z], [z, z, z, z]])}
 
 
 @register

@@ -99,9 +99,13 @@ def test_which_parameters_are_data():
     assert LagVehicle("v", tau=0.2).compiled().data == ("tau",)            # leak = 0 stays a constant
     a = mf.components.TransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], gain=1.0)
     b = mf.components.TransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], gain=2.0)
-    # the gain is folded into the realization by setup: the fingerprint keeps the two apart
-    assert a.structure() != b.structure()
+    # the gain is data (C and D read it symbolically, setup stores num and den only): one structure
+    assert a.compiled().data == ("gain",) and a.structure() == b.structure()
+    assert a.compiled().structure is b.compiled().structure
     assert not np.array_equal(a.compiled().affine(0)["Cc"], b.compiled().affine(0)["Cc"])
+    # the same bits as the realization of 2·num built as numbers (tf_realization, the former setup)
+    C, D = (mf.components.tf_realization(np.array([4.0, 2.0]), np.array([0.05, 1.0]))[k] for k in (2, 3))
+    assert np.array_equal(b.compiled().affine(0)["Cc"], C) and np.array_equal(b.compiled().affine(0)["D"], D)
 
 
 def test_a_batch_of_different_tau_is_one_map_equal_to_each_block():

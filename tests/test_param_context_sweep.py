@@ -115,3 +115,35 @@ def test_a_context_of_another_structure_is_refused(platoon):
     ctx = ParameterContext.of(other).with_changes({"v1.tau": 0.2})     # k1 of other has another numerator
     with pytest.raises(ParameterError, match="another structure"):
         platoon.in_context(ctx)
+
+
+def test_a_controller_gain_sweep_compiles_nothing_and_equals_the_rebuilt_diagrams(platoon):
+    keys = [f"{n}.gain" for n, b in platoon.blocks.items() if type(b).__name__ == "TransferFunction"]
+    assert len(keys) == 5
+    gains = [0.5, 1.5]
+
+    def model(d, ctx):
+        return mf.linearize(d, params=ctx)
+    parameter_sweep(platoon, parameter_points(keys, gains[:1]), model)
+    misses = base.COMPILE_CACHE.misses
+    rows = parameter_sweep(platoon, parameter_points(keys, gains), model)
+    assert base.COMPILE_CACHE.misses == misses
+    for g, m in zip(gains, rows):
+        assert _same_model(m, mf.linearize(mf.load(PLATOON, overrides={"controller.gain": g}))), g
+
+
+def test_shim_controller_gains_are_data_with_the_numbers_of_a_block_built_with_them():
+    from meshflight.components.uav import ShimController
+    a = ShimController("c", leader=True, lam=0.6)
+    b = ShimController("c", leader=True, lam=0.6, K_x=-0.03, K_phi=-0.5)
+    assert a.compiled().structure is b.compiled().structure
+    rng = np.random.default_rng(5)
+    u = {"error": rng.normal(size=4), "error_rate": rng.normal(size=4), "attitude": rng.normal(size=2),
+         "leader_error": rng.normal(size=4), "leader_error_rate": rng.normal(size=4)}
+    via = a.evaluate(u=u, params={"K_x": -0.03, "K_phi": -0.5})["y"]["delta"]
+    assert np.array_equal(via, b.evaluate(u=u)["y"]["delta"])
+    # Eq 6.3 by hand (numpy): −K_a [φ θ] + K_p ê + K_d ê̇ with ê = e + (1 − λ)(e_l − e)
+    g = b.gains
+    e = u["error"] + 0.4 * (u["leader_error"] - u["error"])
+    de = u["error_rate"] + 0.4 * (u["leader_error_rate"] - u["error_rate"])
+    np.testing.assert_allclose(via, -g["K_a"] @ u["attitude"] + g["K_p"] @ e + g["K_d"] @ de, rtol=1e-14, atol=1e-15)
