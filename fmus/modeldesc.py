@@ -8,13 +8,16 @@ Choices that keep :func:`fmpy.validation.validate_fmu` silent:
 * states start ``exact`` (their start values are the block's initial
   state), so InitialUnknowns lists exactly the outputs and the derivatives;
 * Outputs and derivatives list their dependencies from the casadi Jacobian
-  sparsity, which is how an importer finds the direct feedthrough.
+  sparsity, which is how an importer finds the direct feedthrough;
+* every ``<Unit>`` meshflight knows carries its ``<BaseUnit>`` (SI exponents, and
+  the factor of scaled units such as ``ft``), so an importer can convert it.
 """
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
 from .codegen import BlockModel
+from .ssp_units import export_definition
 
 _FMI3_VAR = {
     "time": dict(causality="independent", variability="continuous"),
@@ -50,7 +53,10 @@ def _units_and_experiment(root, model, stop_time) -> None:
     if units:
         ud = ET.SubElement(root, "UnitDefinitions")
         for u in units:
-            ET.SubElement(ud, "Unit", name=u)
+            unit = ET.SubElement(ud, "Unit", name=u)
+            base = export_definition(u)
+            if base is not None:    # SI exponents, factor and offset: what lets another tool convert it
+                ET.SubElement(unit, "BaseUnit", base)
     ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time),
                   stepSize=_fmt(model.sample_time))
 

@@ -27,7 +27,7 @@ from meshflight.components.errors import FMUError, MeshflightError
 
 from . import archive
 from ._fastinfo import fmu_info
-from .ssp_units import base_unit
+from .ssp_units import base_unit, export_definition  # noqa: F401 - base_unit re-exported (it lived here)
 from .values import element_units
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -105,7 +105,7 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
                                                  types, element_units(p.unit, p.size)):
                     c = ET.SubElement(conns, q("ssd", "Connector"), name=s, kind=kind)
                     attrs = dict(extra)
-                    if ctype == "Real" and base_unit(eu) is not None:
+                    if ctype == "Real" and export_definition(eu) is not None:
                         attrs["unit"] = eu
                         units.add(eu)
                     ET.SubElement(c, q("ssc", ctype), attrs)
@@ -146,7 +146,7 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
         ue = ET.SubElement(root, q("ssd", "Units"))
         for u in sorted(units):
             unit = ET.SubElement(ue, q("ssc", "Unit"), name=u)
-            ET.SubElement(unit, q("ssc", "BaseUnit"), {k: str(v) for k, v in base_unit(u).items()})
+            ET.SubElement(unit, q("ssc", "BaseUnit"), export_definition(u))
     ET.SubElement(root, q("ssd", "DefaultExperiment"), startTime="0.0", stopTime=repr(float(d.t_final or 10.0)))
     ann = ET.SubElement(ET.SubElement(root, q("ssd", "Annotations")), q("ssc", "Annotation"), type=ANNOTATION)
     f = d.formation
@@ -335,7 +335,8 @@ def _component_block(name: str, c, base: str, path: str, native: bool, coupling:
     from .ssp_types import check_connectors
     fmu = resolve_inside(base, c.get("source"), f"component {name!r}", path)
     info = fmu_info(fmu, FmuInfo)
-    check_connectors(name, c, info, path)      # kinds, types and units of its connectors against the FMU
+    from .ssp_units import check_connector_unit
+    check_connectors(name, c, info, path, check_connector_unit)   # kinds, types and units against the FMU
     bound = binding_values(c, base, path, f"component {name!r}")
     bound.update(system_bound)
     use_native = bool(native and info.meta.get("type"))

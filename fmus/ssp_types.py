@@ -15,8 +15,10 @@ refuses, naming the SSD line, component and connector:
   variable; SSP 1.0's Real covers Float64 and Float32, its Integer every FMI 3
   integer width), an enumeration type name other than the variable's declared
   type, String and Binary connectors;
-* a unit other than the variable's (a connector has its variable's unit; conversions are made
-  between connectors of different units, :mod:`.ssp_units`).
+* a unit that does not convert to the variable's (other SI base units, or a unit defined
+  nowhere); a connector in a compatible unit (``ft`` on a variable in ``m``) is accepted: the
+  conversions connector → connector → variable compose to the one between the two variables'
+  units, which the connection applies (:mod:`.ssp_units`).
 
 Connection type checks between the connected variables are those of
 :mod:`meshflight.components.signal_types` (made by ``Diagram.connect`` and, element
@@ -99,7 +101,7 @@ def _variable(info, name: str):
     return v
 
 
-def check_connectors(block: str, component: ET.Element, info, ssp: str) -> dict[str, str]:
+def check_connectors(block: str, component: ET.Element, info, ssp: str, unit_check=None) -> dict[str, str]:
     """Check every connector of one component against its FMU; return ``{connector: kind}``.
 
     Parameters
@@ -112,6 +114,10 @@ def check_connectors(block: str, component: ET.Element, info, ssp: str) -> dict[
         Its FMU.
     ssp : str
         The archive, for messages.
+    unit_check : callable, optional
+        ``unit_check(unit, variable_unit, info, ssp, err)`` for a Real connector declaring a unit other than
+        its variable's (:func:`.ssp_units.check_connector_unit`: converts, or raises ``err(message)``);
+        without it such a connector is refused.
 
     Raises
     ------
@@ -145,6 +151,9 @@ def check_connectors(block: str, component: ET.Element, info, ssp: str) -> dict[
                 raise err(f"declared enumeration {typed[0].get('name')!r}, but the FMU variable's type is {want!r}")
             unit, vunit = typed[0].get("unit"), var.unit or (getattr(dt, "unit", None) if dt is not None else None)
             if ctype == "Real" and unit and vunit and unit.replace(" ", "") != vunit.replace(" ", ""):
-                raise err(f"unit {unit!r}, but the FMU variable is in {vunit!r}; a connector has its variable's unit")
+                if unit_check is None:
+                    raise err(f"unit {unit!r}, but the FMU variable is in {vunit!r}")
+                unit_check(unit, vunit, info, ssp, err)
         kinds[name] = kind
     return kinds
+

@@ -16,7 +16,10 @@ definitions named).  Two units with the same exponents convert exactly by
 ``y = (f_a / f_b) · x + (o_a − o_b) / f_b``; different exponents, or a unit defined
 nowhere, are refused with one error naming the SSD file and line, the connection
 and both units.  Units that are equal as written are never looked up.  Parameter bindings given
-in another unit than their variable's are converted by the same rules (:func:`binding_value`).
+in another unit than their variable's are converted by the same rules (:func:`binding_value`), and a
+connector may declare another unit than its FMU variable's when they convert
+(:func:`check_connector_unit`).  :func:`export_definition` gives the ``BaseUnit`` meshflight writes for
+the units of its own FMUs and SSDs (scaled ones such as ``ft`` with their factor).
 """
 from __future__ import annotations
 
@@ -34,6 +37,37 @@ _BASE = {"m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "A": {"A": 1}, "K": {"K"
          "W": {"kg": 1, "m": 2, "s": -3}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1}, "1": {}}
 
 
+#: scaled units meshflight's blocks declare (the thesis' UAVs are in feet) or that are common in SSP files:
+#: name -> (SI exponents, factor); they are *written* with their definition (:func:`export_definition`) but
+#: not assumed when reading a unit nobody defined (an importer must be told what ``ft`` is)
+_SCALED = {"ft": ({"m": 1}, 0.3048), "in": ({"m": 1}, 0.0254), "km": ({"m": 1}, 1000.0),
+           "cm": ({"m": 1}, 0.01), "mm": ({"m": 1}, 0.001), "ms": ({"s": 1}, 0.001),
+           "min": ({"s": 1}, 60.0), "h": ({"s": 1}, 3600.0), "g": ({"kg": 1}, 0.001),
+           "deg": ({"rad": 1}, math.pi / 180.0)}
+#: units with an offset, only on their own: name -> (SI exponents, factor, offset)
+_AFFINE = {"degC": ({"K": 1}, 1.0, 273.15), "degF": ({"K": 1}, 5.0 / 9.0, 273.15 - 32.0 * 5.0 / 9.0)}
+
+
+def _parse(unit: str, table: dict) -> tuple[dict[str, int], float] | None:
+    """SI exponents and factor of a product/quotient of the names in ``table`` (name -> (exponents, factor))."""
+    if not unit:
+        return None
+    num, *den = unit.replace(" ", "").split("/")
+    out: dict[str, int] = {}
+    factor = 1.0
+    for sign, part in [(1, num)] + [(-1, d) for d in den]:
+        for tok in re.split(r"[*.]", part):
+            m = re.fullmatch(r"([A-Za-z]+|1)(-?\d+)?", tok)
+            if not m or m.group(1) not in table:
+                return None
+            k = int(m.group(2) or 1) * sign
+            exps, f = table[m.group(1)]
+            factor *= f ** k
+            for b, e in exps.items():
+                out[b] = out.get(b, 0) + e * k
+    return {b: e for b, e in out.items() if e}, factor
+
+
 def base_unit(unit: str) -> dict[str, int] | None:
     """SI exponents of a unit string such as ``m/s2`` or ``kg*m/s2``; None if unknown.
 
@@ -46,19 +80,43 @@ def base_unit(unit: str) -> dict[str, int] | None:
     dict or None
         ``{base unit: exponent}`` without zero exponents.
     """
-    if not unit:
-        return None
-    num, *den = unit.replace(" ", "").split("/")
-    out: dict[str, int] = {}
-    for sign, part in [(1, num)] + [(-1, d) for d in den]:
-        for tok in re.split(r"[*.]", part):
-            m = re.fullmatch(r"([A-Za-z]+|1)(-?\d+)?", tok)
-            if not m or m.group(1) not in _BASE:
-                return None
-            k = int(m.group(2) or 1) * sign
-            for b, e in _BASE[m.group(1)].items():
-                out[b] = out.get(b, 0) + e * k
-    return {b: e for b, e in out.items() if e}
+    parsed = _parse(unit, {k: (v, 1.0) for k, v in _BASE.items()})
+    return None if parsed is None else parsed[0]
+
+
+def export_definition(unit: str) -> dict[str, str] | None:
+    """The ``BaseUnit`` attributes meshflight writes for ``unit`` (FMI ``UnitDefinitions``, SSP ``ssc:BaseUnit``).
+
+    SI names (:func:`base_unit`) have factor 1; scaled names (``ft`` = 0.3048 m, ``deg`` = π/180 rad,
+    ``km/h`` …) carry their factor, ``degC`` / ``degF`` their offset, so another tool, or meshflight's own
+    import (:class:`UnitTable`), can convert them.
+
+    Parameters
+    ----------
+    unit : str
+        ``"m/s2"``, ``"ft/s"``, ``"1/s"``, ``"degC"`` …
+
+    Returns
+    -------
+    dict or None
+        ``{"m": "1", "s": "-2", "factor": "0.3048"}`` style attributes (zero exponents, factor 1 and
+        offset 0 left out); None for a unit meshflight does not know (written without a BaseUnit).
+    """
+    if unit in _AFFINE:
+        exps, factor, offset = _AFFINE[unit]
+    else:
+        table = {k: (v, 1.0) for k, v in _BASE.items()}
+        table.update(_SCALED)
+        parsed = _parse(unit, table)
+        if parsed is None:
+            return None
+        (exps, factor), offset = parsed, 0.0
+    attrs = {b: str(exps[b]) for b in SI if exps.get(b)}
+    if not math.isclose(factor, 1.0, rel_tol=1e-15):
+        attrs["factor"] = repr(factor)
+    if offset:
+        attrs["offset"] = repr(offset)
+    return attrs
 
 
 def same_unit(a: str, b: str) -> bool:
@@ -234,3 +292,41 @@ def binding_value(value: float, unit: str, var_unit: str, info, ssp: str, what: 
     if a.exponents != b.exponents:
         raise err(f"{unit!r} is {a.describe()} and {var_unit!r} is {b.describe()}; their SI base units differ")
     return (a.factor * value + a.offset - b.offset) / b.factor
+
+
+def check_connector_unit(unit: str, vunit: str, info, ssp: str, err) -> None:
+    """A connector in another unit than its variable's must convert to it (SSP 1.0 converts between them).
+
+    The values then travel in the connector's unit, and a connection converts from one connector's unit to
+    the other's: composed, that is the conversion between the two variables' own units, which is what the
+    connection applies (:mod:`.ssp_units`).  So a compatible connector unit changes no value; one that does
+    not convert (other SI base units, or defined nowhere) is refused here, at the connector.
+
+    Parameters
+    ----------
+    unit, vunit : str
+        The connector's and its FMU variable's unit.
+    info : FmuInfo
+        The component's FMU (its ``UnitDefinitions``).
+    ssp : str
+        The ``.ssd`` / ``.ssp`` (its ``ssd:Units``).
+    err : callable
+        ``err(message) -> FMUError`` at the connector's line.
+
+    Raises
+    ------
+    FMUError
+        Units that do not convert, or a unit defined nowhere.
+    """
+    if same_unit(unit, vunit):
+        return
+    table = UnitTable(None, ssp)
+    a, b = table.resolve(info, unit, err), table.resolve(info, vunit, err)
+    head = f"unit {unit!r}, but the FMU variable is in {vunit!r}"
+    for u, ud in ((unit, a), (vunit, b)):
+        if ud is None:
+            raise err(f"{head}, and {u!r} is defined neither by the FMU nor in the SSD's Units (an ssc:Unit with "
+                      "a BaseUnit), so it cannot be converted")
+    if a.exponents != b.exponents:
+        raise err(f"{head}: {unit!r} is {a.describe()} and {vunit!r} is {b.describe()}; their SI base units "
+                  "differ, so they do not convert")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import re
 import zipfile
 
 import numpy as np
@@ -165,13 +166,16 @@ def test_ssp_unit_mismatch_is_an_fmu_error(tmp_path, ssp_file):
                     for it in zi.infolist():
                         d = zi.read(it.filename)
                         if it.filename == "modelDescription.xml":
-                            d = d.replace(b'unit="m"', b'unit="km"').replace(b'<Unit name="m"', b'<Unit name="km"')
+                            d = d.replace(b'unit="m"', b'unit="km"')
+                            # km without a definition (the export's BaseUnit of m would define it wrongly)
+                            d = re.sub(rb'<Unit name="m"\s*(/>|>.*?</Unit>)', b'<Unit name="km" />', d, flags=re.S)
                         if it.filename == "resources/meshflight.json":
                             continue      # make it a foreign FMU, imported as FmuBlock
                         zf.writestr(it, d)
                 data = fixed.read_bytes()
             zo.writestr(item, data)
-    # the SSD still declares e1's connectors in m: that connector no longer matches its FMU variable
+    # the SSD still declares e1's connectors in m: a connector in a unit that does not convert to its FMU
+    # variable's (km is defined nowhere now) is refused; a compatible one is converted (test_fmi_audit_units.py)
     with pytest.raises(FMUError, match=r"SystemStructure.ssd line \d+: connector 'ahead' of component 'e1': unit "
                        r"'m', but the FMU variable is in 'km'"):
         load_ssp(str(dst))

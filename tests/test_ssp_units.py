@@ -88,6 +88,8 @@ def _bypass(gain: str, src: str, units: str = ""):
         sb, sc = src.split(".")
         ssd = ssd.replace(f'<ssd:Connection startElement="{gain}" startConnector="y',     # y, or y[i]
                           f'<ssd:Connection startElement="{sb}" startConnector="{sc}')
+        for name in re.findall(r'<ssc:Unit name="([^"]+)"', units):     # replaces the export's own definition
+            ssd = re.sub(rf'\s*<ssc:Unit name="{re.escape(name)}">.*?</ssc:Unit>', "", ssd, flags=re.S)
         return ssd.replace("<ssd:Units>", "<ssd:Units>" + units, 1)
     return edit
 
@@ -134,7 +136,9 @@ def test_ft_to_m_connection_is_converted_like_the_hand_conversion(ft_ssp, work):
 
 
 def test_undefined_unit_is_refused_naming_both_units_and_the_line(ft_ssp, work):
-    path = _rewrite(ft_ssp, str(work / "ft_undefined.ssp"), _bypass("g0", "c.y"))
+    # the export defines the units it writes (ft/s2 with factor 0.3048): remove that definition too
+    undefine = lambda ssd: re.sub(r'\s*<ssc:Unit name="ft/s2">.*?</ssc:Unit>', "", ssd, flags=re.S)  # noqa: E731
+    path = _rewrite(ft_ssp, str(work / "ft_undefined.ssp"), lambda ssd: undefine(_bypass("g0", "c.y")(ssd)))
     line = _line(path, 'startElement="c" startConnector="y" endElement="a"')
     with pytest.raises(FMUError) as e:
         load_ssp(path)
@@ -194,7 +198,7 @@ def _fmu_units(definition: str):
             for item in zi.infolist():
                 b = zi.read(item.filename)
                 if item.filename == "modelDescription.xml":
-                    b = re.sub(rb'<Unit name="ft/s2"\s*/>', definition.encode(), b)
+                    b = re.sub(rb'<Unit name="ft/s2"\s*(/>|>.*?</Unit>)', definition.encode(), b, flags=re.S)
                     assert definition.encode() in b
                 zo.writestr(item, b)
         return out.getvalue()
