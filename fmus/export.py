@@ -69,7 +69,8 @@ def _sources_digest() -> str:
     h = hashlib.sha256()
     here = os.path.dirname(os.path.abspath(__file__))
     files = [os.path.join(C_DIR, f) for f in sorted(os.listdir(C_DIR))]
-    for f in files + [os.path.join(here, "codegen.py"), os.path.join(here, "modeldesc.py")]:
+    # (ssp_units.py: the BaseUnit definitions written into UnitDefinitions)
+    for f in files + [os.path.join(here, n) for n in ("codegen.py", "modeldesc.py", "ssp_units.py")]:
         with open(f, "rb") as fh:
             h.update(fh.read())
     return h.hexdigest()[:16]
