@@ -57,7 +57,9 @@ class CompiledMe:
     ----------
     lib : ctypes.CDLL
     inst : FmuInstance
-        A model-exchange instance with continuous states.
+        A model-exchange instance with continuous states or event indicators (without states each segment
+        is one step: the indicators read at its end, a crossing located in time, CompletedIntegratorStep
+        called after it).
 
     Attributes
     ----------
@@ -87,8 +89,9 @@ class CompiledMe:
 
     @classmethod
     def build(cls, inst):
-        """The integrator for this instance, or None (not model exchange, no states, no compiler, or opted out)."""
-        if os.environ.get("MESHFLIGHT_FMU_LOOP") == "python" or inst.interface != "me" or not inst.nx:
+        """The integrator for this instance, or None (not model exchange, neither states nor event indicators,
+        no compiler, or opted out)."""
+        if os.environ.get("MESHFLIGHT_FMU_LOOP") == "python" or inst.interface != "me" or not (inst.nx or inst.nz):
             return None
         lib = _library()
         return cls(lib, inst) if lib is not None else None

@@ -17,7 +17,7 @@ class MeIntegration:
 
     def _advance_me(self, t0: float, t1: float) -> None:
         """Integrate over one communication step: in C (:meth:`_integrate_fast`), else :meth:`_integrate`."""
-        if self.nx and self._compiled_me() is not None:
+        if (self.nx or self.nz) and self._compiled_me() is not None:
             self._integrate_fast(t0, t1)
         else:
             self._integrate(t0, t1)
@@ -26,8 +26,8 @@ class MeIntegration:
         """Integrate the model-exchange FMU from t0 to t1 with inputs held, handling every event.
 
         DOP853 (rtol 1e-10, atol 1e-12), step by step: the scipy path, taken without a C compiler, with
-        ``MESHFLIGHT_FMU_LOOP=python`` and for FMUs without continuous states (else
-        :meth:`_integrate_fast`).  After each accepted step: a sign change of an event indicator is a
+        ``MESHFLIGHT_FMU_LOOP=python`` and for FMUs with neither continuous states nor event indicators
+        (else :meth:`_integrate_fast`); without states each segment is one step (:meth:`_scan_stateless`).  After each accepted step: a sign change of an event indicator is a
         *state event*, located by bisection on the step's dense output to
         ``EVENT_TOL``; the FMU then sees the first time at which the indicator has changed sign.  A
         ``nextEventTime`` ends the integration there (*time event*).  ``completedIntegratorStep``
@@ -74,13 +74,19 @@ class MeIntegration:
 
     def _scan_stateless(self, t: float, x: np.ndarray, t_end: float, sign: np.ndarray):
         """No states, but indicators may depend on time: ``(t, sign, event)`` after a crossing over
-        [t, t_end] (located, event ``"state"``) or at t_end without one (event None)."""
+        [t, t_end] (located, event ``"state"``), at t_end after a step event (``completedIntegratorStep``,
+        called after the step as after any integrator step, asked for event mode) or at t_end (event None)."""
         zn = self.get_indicators(t_end, x)
         crossed = (sign != 0) & (zn * sign <= 0)
         if crossed.any():
             _, tb = self._locate(lambda tt: x, t, t_end, crossed, sign)
             return tb, sign, "state"
-        return t_end, np.where(sign == 0, np.sign(zn), sign), None
+        enter, terminate = self._call("CompletedIntegratorStep", lambda: self.fmu.completedIntegratorStep())[:2]
+        if terminate:
+            self.t = t_end
+            raise FMUError(f"block {self.block.name!r}: the FMU asked to terminate the simulation at "
+                           f"t = {t_end:.12g} s (completedIntegratorStep)", file=self.path, block=self.block.name)
+        return t_end, np.where(sign == 0, np.sign(zn), sign), ("step" if enter else None)
 
     def _integrate_dop853(self, t: float, x: np.ndarray, t_end: float, sign: np.ndarray):
         """DOP853 from t towards t_end, step by step: ``(t, x, sign, event)`` at the first state event

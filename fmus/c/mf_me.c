@@ -14,6 +14,10 @@
  * start is an event at the start (flags[5] = 1, nothing integrated).  On return sign[] holds the signs
  * the next step must compare against.
  *
+ * Without continuous states (n = 0; the indicators depend on time or on the held inputs) each segment is one
+ * step to t_end: no state is set or read, the indicators are compared at its end and a crossing is located
+ * by the same bisection in time, and CompletedIntegratorStep is called after it as after any step.
+ *
  * Returns early after the accepted step at which the FMU asks for event mode (flags[0] = 1) or termination
  * (flags[1] = 1).  Returns 0, -1 for a failed FMI call (flags[2] = which: 0 SetTime, 1 SetContinuousStates,
  * 2 GetDerivatives, 3 CompletedIntegratorStep, 4 GetEventIndicators, 5 GetContinuousStates;
@@ -44,14 +48,14 @@ typedef struct {
 static int at(const mf_me *m, double t, const double *x, long n, int *flags) {
     int st;
     if ((st = m->set_time(m->c, t)) > 1) FAIL(0, st);
-    if ((st = m->set_x(m->c, x, (size_t)n)) > 1) FAIL(1, st);
+    if (n > 0 && (st = m->set_x(m->c, x, (size_t)n)) > 1) FAIL(1, st);
     return 0;
 }
 
 static int f(const mf_me *m, double t, const double *x, double *dx, long n, int *flags) {
     int st;
     if (at(m, t, x, n, flags)) return -1;
-    if ((st = m->get_dx(m->c, dx, (size_t)n)) > 1) FAIL(2, st);
+    if (n > 0 && (st = m->get_dx(m->c, dx, (size_t)n)) > 1) FAIL(2, st);
     return 0;
 }
 
@@ -118,7 +122,7 @@ static int attempt(const mf_me *m, long n, const double *x, double tt, double h,
         double sc = atol + rtol * (fabs(x[i]) > fabs(xn[i]) ? fabs(x[i]) : fabs(xn[i]));
         err += (e / sc) * (e / sc);
     }
-    *err_out = sqrt(err / n);
+    *err_out = n > 0 ? sqrt(err / n) : 0.0;
     return 0;
 }
 
@@ -167,7 +171,7 @@ MF_EXPORT int mf_me_integrate(const mf_me *m, long n, long nz, double *x, double
     double h = *h_io, tt = *t;
     int st;
     for (int j = 0; j < 6; j++) flags[j] = 0;
-    if (read_x && (st = m->get_x(m->c, x, (size_t)n)) > 1) FAIL(5, st);
+    if (read_x && n > 0 && (st = m->get_x(m->c, x, (size_t)n)) > 1) FAIL(5, st);
     if (f(m, tt, x, k[0], n, flags)) return -1;
     if (nz > 0) {
         if (indicators(m, z, nz, flags)) return -1;
@@ -177,7 +181,8 @@ MF_EXPORT int mf_me_integrate(const mf_me *m, long n, long nz, double *x, double
         }
         for (long i = 0; i < nz; i++) sign[i] = sgn(z[i]);
     }
-    if (h <= 0.0) {                       /* first step: Hairer's guess from |x| and |f| */
+    if (n == 0) h = t_end - tt;           /* no states: one step per segment, the indicators read at its end */
+    else if (h <= 0.0) {                  /* first step: Hairer's guess from |x| and |f| */
         double d0 = 0.0, d1 = 0.0;
         for (long i = 0; i < n; i++) {
             double sc = atol + rtol * fabs(x[i]);
