@@ -155,11 +155,6 @@ def _refuse_flavour(block, model: BlockModel, fmi_version: int, interface: str) 
     if interface == "me" and model.n_modes > 1:
         raise FMUError(f"block {block.name!r} ({block.type_name}) is a channel: its mode process steps once per "
                        "communication step, so it exports as co-simulation only (--interface cs)", block=block.name)
-    if interface == "me" and model.nxd and fmi_version == 2:
-        # FMI 3 model exchange keeps the sampling with time events (fmi3.c); FMI 2's event loop is not written
-        raise FMUError(f"block {block.name!r} ({block.type_name}) has discrete states; export it as "
-                       "co-simulation (--interface cs) or as FMI 3 model exchange (--fmi-version 3)",
-                       block=block.name)
     if any(v.ftype != "Real" for v in model.variables) and (fmi_version != 2 or interface != "cs"):
         # fmi2.c reads and writes Integer and Boolean variables; fmi3.c has Float64 only
         raise FMUError(f"block {block.name!r} ({block.type_name}) has Integer or Boolean ports; it exports as an "

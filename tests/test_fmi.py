@@ -212,9 +212,8 @@ def test_unsupported_exports(vehicle, tmp_path):
         export_fmu(vehicle, str(tmp_path / "a.fmu"), fmi_version=1)
     with pytest.raises(FMUError, match="interface must be"):
         export_fmu(vehicle, str(tmp_path / "a.fmu"), interface="se")
-    # FMI 3 model exchange keeps the sampling with time events (tests/test_fmi_me_sampled.py); FMI 2 ME does not
-    with pytest.raises(FMUError, match="discrete states"):
-        export_fmu(DelayChannel("z", steps=2), str(tmp_path / "z.fmu"), interface="me", fmi_version=2)
+    # model exchange keeps the sampling with time events, FMI 3 and FMI 2 (tests/test_fmi_me_sampled.py,
+    # tests/test_fmi_audit_me.py): a DelayChannel exports as ME
     # a channel exports as co-simulation only (its mode process steps per communication step;
     # tests/test_fmi_channels.py tests the CS export)
     with pytest.raises(FMUError, match="is a channel: .* co-simulation only"):

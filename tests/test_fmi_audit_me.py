@@ -79,3 +79,65 @@ def test_stateless_event_fmu_in_a_diagram_switches_at_the_first_point_after_t_sw
     r = simulate(d.build(), STEPS * H)
     k = int(np.ceil(T_SW / H))            # 13: y is recorded 0 up to t = 0.12, 1 from t = 0.13
     np.testing.assert_array_equal(r["sw.y"], (np.arange(STEPS + 1) >= k).astype(float))
+
+
+# -- FMI 2 model exchange of a sampled block (was refused; FMI 3 in tests/test_fmi_me_sampled.py) --------------
+def _sampled_fmu(tmp_path, monkeypatch, block, name):
+    from meshflight.fmus.export import export_fmu
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    return export_fmu(block, str(tmp_path / f"{name}.fmu"), fmi_version=2, interface="me", sample_time=0.1)
+
+
+def test_fmi2_me_export_of_a_sampled_block_follows_the_recursion_and_fmpy(tmp_path, monkeypatch):
+    from fmpy.validation import validate_fmu
+    from meshflight.components import block_type
+    from test_fmi_me_sampled import B, C, D, X0, A, _controller
+    monkeypatch.delenv("MESHFLIGHT_FMU_LOOP", raising=False)
+    path = _sampled_fmu(tmp_path, monkeypatch, _controller(), "k2")
+    assert validate_fmu(path) == []
+    d = Diagram(sample_time=0.1, name="open")
+    d.add(block_type("Constant")("c", value=1.0))
+    d.add(FmuBlock("k", path=path))
+    d.connect("c.y", "k.u")
+    r = simulate(d.build(), 1.0)
+    x, want = np.array(X0), []
+    for _ in r.time:                      # y(k) = C xd(k) + D u, xd(k+1) = A xd(k) + B u, u = 1 (closed form)
+        want.append(float((C @ x)[0]) + D)
+        x = A @ x + B[:, 0]
+    np.testing.assert_allclose(r["k.y"], want, atol=1e-12)
+    res = fmpy.simulate_fmu(path, stop_time=1.0, output_interval=0.1, start_values={"u": 1.0}, output=["y"])
+    after = {round(float(t) / 0.1): float(y) for t, y in zip(res["time"], res["y"])}   # the value after each event
+    np.testing.assert_allclose([after[k] for k in range(len(r.time))], want, atol=1e-12)
+    b = FmuBlock("k", path=path)
+    assert b.self_sampled and b.n_disc == 0          # refused by the linearizer, as the FMI 3 export
+    from meshflight.errors import FMUError
+    with pytest.raises(FMUError, match="samples its discrete states itself"):
+        b.linearize_block(np.zeros(0), np.zeros(0), np.zeros(1), 0)
+
+
+def test_fmi2_me_sampled_loop_and_delay_equal_the_native_diagram(tmp_path, monkeypatch):
+    from meshflight.components import block_type
+    from test_fmi_me_sampled import _controller
+    path = _sampled_fmu(tmp_path, monkeypatch, _controller(), "k2")
+
+    def loop(ctrl):
+        d = Diagram(sample_time=0.1, name="loop")
+        d.add(block_type("LagVehicle")("car", tau=0.5, x0=1.0))
+        d.add(ctrl)
+        d.connect("car.position", "k.u")
+        d.connect("k.y", "car.accel")
+        return d.build()
+    native = simulate(loop(_controller()), 3.0, method="blockwise")
+    fmu = simulate(loop(FmuBlock("k", path=path)), 3.0)
+    for name in ("car.position", "car.velocity", "k.y"):
+        np.testing.assert_allclose(fmu[name], native[name], atol=1e-9, err_msg=name)
+    zp = _sampled_fmu(tmp_path, monkeypatch, block_type("DelayChannel")("z", steps=2), "z2")
+
+    def delay(block):
+        d = Diagram(sample_time=0.1, name="delay")
+        d.add(block_type("Ramp")("r"))
+        d.add(block)
+        d.connect("r.y", "z.u")
+        return d.build()
+    out = simulate(delay(FmuBlock("z", path=zp)), 1.0)
+    np.testing.assert_allclose(out["z.y"], np.maximum(out.time - 0.2, 0.0), atol=1e-12)     # y(t_k) = r(t_{k-2})

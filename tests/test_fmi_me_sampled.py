@@ -1,5 +1,7 @@
 """A sampled block exported as FMI 3 model exchange keeps its sampling (issue 13, item 6).
 
+(FMI 2 model exchange does the same with ``fmi2NewDiscreteStates``: tests/test_fmi_audit_me.py.)
+
 The FMU announces a time event every h (``nextEventTime``); at the event t_k its discrete state takes
 the value computed at t_{k-1} and the next one is computed from the values at t_k — the order of the
 co-simulation step.  References: the closed form of the DiscreteStateSpace recursion (computed here),
@@ -76,12 +78,6 @@ def test_self_sampled_me_fmu_is_not_linearized_as_continuous(me_fmu):
     assert b.self_sampled and b.n_disc == 0
     with pytest.raises(FMUError, match="samples its discrete states itself .* use its co-simulation export"):
         b.linearize_block(np.zeros(0), np.zeros(0), np.zeros(1), 0)
-
-
-def test_fmi2_me_export_of_a_sampled_block_is_refused(tmp_path):
-    with pytest.raises(FMUError, match="has discrete states; export it as co-simulation .* or as FMI 3 model "
-                                       "exchange"):
-        export_fmu(_controller(), str(tmp_path / "k2.fmu"), fmi_version=2, interface="me", sample_time=H)
 
 
 def test_delay_channel_exported_as_me_delays_by_its_steps(tmp_path):

@@ -13,6 +13,8 @@ typedef struct {
     int logging;
     fmi2Type type;
     double last_time;
+    long sample_k;     /* model exchange with discrete states: samples taken so far (next at t0 + k h) */
+    double t0;
 } mf2;
 
 static void mf2_log(mf2 *s, fmi2Status st, const char *fmt, ...) {
@@ -68,6 +70,8 @@ FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, 
                                            fmi2Boolean stopDef, fmi2Real stop) {
     (void)tolDef; (void)tol; (void)stopDef; (void)stop;
     ((mf2 *)c)->core.v[0] = start;
+    ((mf2 *)c)->t0 = start;
+    ((mf2 *)c)->sample_k = 0;
     return fmi2OK;
 }
 
@@ -161,17 +165,21 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
 
 /* FMU state: the variable array (time, inputs, parameters, states…) and the two flags; the rest of
  * mf_core is scratch space recomputed by every call */
-typedef struct { double v[MF_NV]; unsigned long long rng; int exact_steps, initialized; double last_time; } mf2_state;
+typedef struct { double v[MF_NV]; double xd_next[MF_NXD_ALLOC]; unsigned long long rng; int exact_steps, initialized;
+                 double last_time; long sample_k; double t0; } mf2_state;
 
 FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *st) {
     mf2 *s = (mf2 *)c;
     mf2_state *p = *st ? (mf2_state *)*st : (mf2_state *)malloc(sizeof(mf2_state));
     if (!p) return fmi2Error;
     memcpy(p->v, s->core.v, sizeof(p->v));
+    memcpy(p->xd_next, s->core.xd_next, sizeof(p->xd_next));
     p->rng = s->core.rng;
     p->exact_steps = s->core.exact_steps;
     p->initialized = s->core.initialized;
     p->last_time = s->last_time;
+    p->sample_k = s->sample_k;
+    p->t0 = s->t0;
     *st = p;
     return fmi2OK;
 }
@@ -180,10 +188,13 @@ FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) {
     const mf2_state *p = (const mf2_state *)st;
     if (!p) return fmi2Error;
     memcpy(s->core.v, p->v, sizeof(p->v));
+    memcpy(s->core.xd_next, p->xd_next, sizeof(p->xd_next));
     s->core.rng = p->rng;
     s->core.exact_steps = p->exact_steps;
     s->core.initialized = p->initialized;
     s->last_time = p->last_time;
+    s->sample_k = p->sample_k;
+    s->t0 = p->t0;
     return fmi2OK;
 }
 FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *st) {
@@ -215,10 +226,27 @@ FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2V
 /* ---- model exchange ---- */
 FMI2_Export fmi2Status fmi2EnterEventMode(fmi2Component c) { (void)c; return fmi2OK; }
 FMI2_Export fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *e) {
-    (void)c;
+    mf2 *s = (mf2 *)c;
     e->newDiscreteStatesNeeded = fmi2False; e->terminateSimulation = fmi2False;
     e->nominalsOfContinuousStatesChanged = fmi2False; e->valuesOfContinuousStatesChanged = fmi2False;
     e->nextEventTimeDefined = fmi2False; e->nextEventTime = 0.0;
+    if (MF_NXD > 0 && s->type == fmi2ModelExchange) {
+        /* a sampled block keeps its sampling, as in fmi3UpdateDiscreteStates: a time event at every
+         * t0 + k h; at t_k the discrete state takes the value computed at t_{k-1}, and the next one is
+         * computed from the values at t_k (the co-simulation step's order) */
+        double t = s->core.v[0], tk = s->t0 + (double)s->sample_k * MF_H;
+        double tl = s->t0 + (double)(s->sample_k - 1) * MF_H;
+        if (s->sample_k > 0 && fabs(t - tl) <= 1e-9 * (fabs(tl) > 1.0 ? fabs(tl) : 1.0)) {
+            /* event mode again at the sample time (inputs set anew there): the sample takes the latest values */
+            if (mf_core_sample(&s->core)) return fmi2Error;
+        } else if (t >= tk - 1e-9 * (fabs(tk) > 1.0 ? fabs(tk) : 1.0)) {
+            if (s->sample_k > 0) memcpy(&s->core.v[MF_VR_XD], s->core.xd_next, sizeof(double) * MF_NXD);
+            if (mf_core_sample(&s->core)) return fmi2Error;
+            s->sample_k++;
+        }
+        e->nextEventTimeDefined = fmi2True;
+        e->nextEventTime = s->t0 + (double)s->sample_k * MF_H;
+    }
     return fmi2OK;
 }
 FMI2_Export fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { (void)c; return fmi2OK; }
