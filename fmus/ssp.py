@@ -79,11 +79,12 @@ def _connector_types(b, kind: str, port: str, size: int) -> list[tuple[str, dict
 
 
 def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = None,
-                     parameters: dict[str, dict[str, float]] | None = None) -> bytes:
+                     parameters: dict[str, dict[str, float]] | None = None, blocks: dict | None = None) -> bytes:
     """The ``SystemStructure.ssd`` text of a built diagram whose blocks are ``resources/<name>.fmu``.
 
     ``parameters`` gives, per native block, the FMU parameters to bind (their values): the SSD
     then holds the block's parameters, so an SSP tool can change them where the archive says.
+    ``blocks``: the blocks as packed (a model-exchange meshflight FmuBlock is packed as its native block).
     """
     d = diagram
     q = lambda ns, tag: f"{{{NS[ns]}}}{tag}"
@@ -91,7 +92,7 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
     system = ET.SubElement(root, q("ssd", "System"), name=d.name)
     elements = ET.SubElement(system, q("ssd", "Elements"))
     units: set[str] = set()
-    for name, b in d.blocks.items():
+    for name, b in (blocks or d.blocks).items():
         comp = ET.SubElement(elements, q("ssd", "Component"), name=name, type="application/x-fmu-sharedlibrary",
                              source=f"resources/{fmu_names[name]}")
         conns = ET.SubElement(comp, q("ssd", "Connectors"))
@@ -179,25 +180,27 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
     Raises
     ------
     FMUError
-        If a block cannot be exported (an FmuBlock without co-simulation) or the SSD fails the schema.
+        If a block cannot be exported (an FmuBlock without co-simulation that is not a meshflight export: a
+        meshflight model-exchange FMU is exported again as co-simulation from its block) or the SSD fails
+        the schema.
     """
     from .export import cached_fmu
     d = diagram.build()
-    fmus, names, params = {}, {}, {}
+    fmus, names, params, packed = {}, {}, {}, {}
     for name, b in d.blocks.items():
+        if getattr(b, "is_fmu", False) and "cs" not in b.info.interfaces():
+            # SSP masters (libcosim, fmpy.ssp) step co-simulation FMUs only: a meshflight export is exported
+            # again as co-simulation from the block it came from; packing any other would give an archive
+            # they cannot run
+            b = _native_for_cs(name, b)
+        packed[name] = b
         if getattr(b, "is_fmu", False):
-            if "cs" not in b.info.interfaces():
-                # SSP masters (libcosim, fmpy.ssp) step co-simulation FMUs only; packing this one would
-                # give an archive they cannot run
-                raise FMUError(f"block {name!r}: its FMU is model exchange only; an SSP archive needs "
-                               "co-simulation FMUs (export the model as a co-simulation FMU, or wrap it in one)",
-                               file=b.params["path"], block=name)
             fmus[name] = b.params["path"]
         else:
             fmus[name] = cached_fmu(b, sample_time=d.sample_time, fmi_version=2, interface="cs")
             params[name] = _native_parameters(fmus[name])
         names[name] = f"{name}.fmu"
-    ssd = system_structure(d, names, notes, params)
+    ssd = system_structure(d, names, notes, params, packed)
     _schema_validate(ssd, path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + ".part"
@@ -207,6 +210,23 @@ def export_ssp(diagram, path: str, notes: dict | None = None) -> str:
             zf.write(f, f"resources/{names[name]}")
     os.replace(tmp, path)
     return path
+
+
+def _native_for_cs(name: str, b):
+    """The native block a model-exchange-only meshflight FMU was exported from, with the FmuBlock's start
+    values as its parameters (``x.position`` -> ``x0``), to be exported as co-simulation; refused for any
+    other model-exchange-only FMU."""
+    meta = b.info.meta
+    if not meta.get("type"):
+        raise FMUError(f"block {name!r}: its FMU is model exchange only; an SSP archive needs co-simulation FMUs "
+                       "(export the model as a co-simulation FMU, or wrap it in one)", file=b.params["path"],
+                       block=name)
+    given = _bound_starts({k: (v, None) for k, v in b.start_values.items()}, b.info, name, b.params["path"], True)
+    try:
+        return _native_type(meta["type"])(name, **{**dict(meta["params"]), **given})
+    except MeshflightError as e:
+        raise FMUError(f"block {name!r}: its model-exchange FMU cannot be exported again as co-simulation: "
+                       f"{e.detail}", file=b.params["path"], block=name) from None
 
 
 def _native_parameters(fmu: str) -> dict[str, float]:

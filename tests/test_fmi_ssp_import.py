@@ -235,10 +235,21 @@ def test_fmu_source_outside_the_archive_is_refused(pair_ssp, work, source):
         load_ssp(f)
 
 
+def _foreign(path: str) -> str:
+    """The FMU without resources/meshflight.json: not a meshflight export any more (a model-exchange-only
+    meshflight export is exported again as co-simulation from its block, tests/test_fmi_audit_ssp.py)."""
+    out = path[:-4] + "_foreign.fmu"
+    with zipfile.ZipFile(path) as zi, zipfile.ZipFile(out, "w") as zo:
+        for item in zi.infolist():
+            if item.filename != "resources/meshflight.json":
+                zo.writestr(item, zi.read(item.filename))
+    return out
+
+
 def test_export_ssp_refuses_a_model_exchange_only_fmu(work):
     from meshflight.fmus.export import export_fmu
-    me = export_fmu(LagVehicle("v", tau=TAU), str(work / "v_me.fmu"), fmi_version=3, interface="me",
-                    sample_time=H)
+    me = _foreign(export_fmu(LagVehicle("v", tau=TAU), str(work / "v_me.fmu"), fmi_version=3, interface="me",
+                             sample_time=H))
     d = Diagram(sample_time=H, name="me_only")
     d.add(Constant("u", value=1.0, unit="m/s2"))
     d.add(FmuBlock("v", path=me))
@@ -268,7 +279,8 @@ def test_cli_export_ssp_of_a_model_exchange_only_fmu_exits_2(work):
     import subprocess
     import sys
     from meshflight.fmus.export import export_fmu
-    export_fmu(LagVehicle("v", tau=TAU), str(work / "cli_me.fmu"), fmi_version=2, interface="me", sample_time=H)
+    os.replace(_foreign(export_fmu(LagVehicle("v", tau=TAU), str(work / "cli_me.fmu"), fmi_version=2,
+                                   interface="me", sample_time=H)), str(work / "cli_me.fmu"))
     topo = work / "me_topo.toml"
     topo.write_text('name = "me_topo"\nsample_time = 0.01\n\n[[blocks]]\nname = "u"\ntype = "Constant"\n'
                     'params = { value = 1.0, unit = "m/s2" }\n\n[[blocks]]\nname = "v"\ntype = "FMU"\n'
