@@ -74,25 +74,17 @@ def fig55_curve(T: float, ps=FIG55_P) -> tuple[list, bool]:
 
 def knee(ps, normalized, level: float = 2.0) -> float:
     """Loss probability where the normalized curve first crosses ``level``
-    (linear interpolation; 1.0 if it never does)."""
-    for k in range(1, len(ps)):
-        a, b = normalized[k - 1], normalized[k]
-        if b >= level:
-            if not np.isfinite(b):
-                return float(ps[k - 1])
-            return float(ps[k - 1] + (level - a) / (b - a) * (ps[k] - ps[k - 1]))
-    return 1.0
+    (:func:`meshflight.solvers.sweep.crossover`, linear interpolation; 1.0 if it never does)."""
+    from meshflight.solvers.sweep import crossover
+    p = crossover([{"p": float(q), "normalized": float(v)} for q, v in zip(ps, normalized)], level)
+    return 1.0 if p is None else float(p)
 
 
 def t55():
-    # the four curves are independent: one process each (2 cores: ≈ 1 min)
-    from concurrent.futures import ProcessPoolExecutor
+    # the four curves are independent: one process each (2 cores: ≈ 1 min), on the sweeps' one executor path
+    from meshflight.solvers.executors import map_jobs
     workers = max(1, min(len(FIG55_T), os.cpu_count() or 1))
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            res = list(ex.map(fig55_curve, FIG55_T))
-    else:
-        res = [fig55_curve(T) for T in FIG55_T]
+    res = map_jobs(fig55_curve, list(FIG55_T), workers) if workers > 1 else [fig55_curve(T) for T in FIG55_T]
     curves = {T: c for T, (c, _) in zip(FIG55_T, res)}
     verified = all(v for _, v in res)
     knees = {T: knee(FIG55_P, c) for T, c in curves.items()}
