@@ -17,7 +17,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register, dm
-from .controllers import _LTIRealization, tf_realization
+from .controllers import _LTIRealization, _gained_output, _trim, tf_realization
 
 #: H̃(s) of Eq 3.15: H(s) = (1/s²) [[1/(0.1s+1), 0.1/(s+1)], [0.2/(2s+1), 1/(0.2s+1)]]
 EQ_3_15_NUM = [[[1.0], [0.1]], [[0.2], [1.0]]]
@@ -157,17 +157,46 @@ class DiagonalTransferFunction(Block):
         if p["size"] < 1:
             raise ParameterError(f"parameter 'size' of block {self.name!r} (DiagonalTransferFunction) must be ≥ 1",
                                  block=self.name)
-        a, b, c, d = tf_realization(p["num"] * p["gain"], p["den"], self.name)
+        a, b, _, _ = tf_realization(p["num"] * p["gain"], p["den"], self.name)   # checks num·gain too
         n = p["size"]
         eye = np.eye(n)
-        self.A, self.B, self.C, self.D = np.kron(eye, a), np.kron(eye, b), np.kron(eye, c), np.kron(eye, d)
+        self.A, self.B = np.kron(eye, a), np.kron(eye, b)
+        self._num, self._den = _trim(np.asarray(p["num"], float)), _trim(np.asarray(p["den"], float))
         self.declare_input("u", n, p["input_unit"])
         self.declare_output("y", n, p["output_unit"])
         if self.A.shape[0]:
             self.declare_continuous_state("x", self.A.shape[0])
 
+    # as TransferFunction: C and D carry the gain (a data parameter, λ of §3.5), A and B do not
+    @property
+    def C(self):
+        """Output matrix I ⊗ c of the realization of gain · num / den (numbers)."""
+        c = tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[2]
+        return np.kron(np.eye(self.params["size"]), c)
+
+    @property
+    def D(self):
+        """Feedthrough I ⊗ d of the realization of gain · num / den."""
+        d = tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[3]
+        return np.kron(np.eye(self.params["size"]), d)
+
     derivatives = TransferFunctionMatrix.derivatives
-    output = TransferFunctionMatrix.output
+
+    def output(self, t, xc, xd, u, theta):
+        g = self.params["gain"]
+        if isinstance(g, float):         # numbers: as before
+            return TransferFunctionMatrix.output(self, t, xc, xd, u, theta)
+        c, d = _gained_output(self._num, self._den, g)
+        n, ns = self.params["size"], c.shape[1]
+        z = ca.SX(0.0)
+        # dense, zeros constant, as the numeric I ⊗ c: the same products in the same order
+        C = ca.vertcat(*[ca.horzcat(*[c[0, j] if k == i else z for k in range(n) for j in range(ns)])
+                         for i in range(n)]) if ns else ca.SX(n, 0)
+        D = ca.vertcat(*[ca.horzcat(*[d if k == i else z for k in range(n)]) for i in range(n)])
+        y = D @ u["u"]
+        if self.n_cont:
+            y = y + C @ xc
+        return {"y": y}
 
 
 @register

@@ -147,3 +147,19 @@ def test_shim_controller_gains_are_data_with_the_numbers_of_a_block_built_with_t
     e = u["error"] + 0.4 * (u["leader_error"] - u["error"])
     de = u["error_rate"] + 0.4 * (u["leader_error_rate"] - u["error_rate"])
     np.testing.assert_allclose(via, -g["K_a"] @ u["attitude"] + g["K_p"] @ e + g["K_d"] @ de, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("gain", [0.688, 0.312, -1.5])
+def test_a_diagonal_controller_gain_is_data_with_the_numbers_of_a_block_built_with_it(gain):
+    from meshflight.components import DiagonalTransferFunction
+    a = DiagonalTransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], size=4)
+    b = DiagonalTransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], size=4, gain=gain)
+    assert a.compiled().structure is b.compiled().structure
+    rng = np.random.default_rng(7)
+    x, u = rng.normal(size=4), {"u": rng.normal(size=4)}
+    via = a.evaluate(xc=x, u=u, params={"gain": gain})
+    own = b.evaluate(xc=x, u=u)
+    assert np.array_equal(via["y"]["y"], own["y"]["y"]) and np.array_equal(via["dxc"], own["dxc"])
+    # by hand, K = gain (2s + 1)/(0.05 s + 1) = gain (40 s + 20)/(s + 20) in controllable canonical form:
+    # d = 40 gain, c = gain (20 − 40·20) = −780 gain, so y = c x + d u channel by channel
+    np.testing.assert_allclose(own["y"]["y"], -780 * gain * x + 40 * gain * u["u"], rtol=1e-13)
