@@ -79,3 +79,31 @@ def test_libcosim_runs_the_archive_with_the_me_block_as_co_simulation(archive):
     np.testing.assert_allclose(rows, ref[1:], atol=1e-9)
     t = (np.arange(STEPS) + 1) * H            # from rest at x0, command 1: x0 + t²/2 − τt + τ²(1 − e^(−t/τ))
     np.testing.assert_allclose(rows, X0 + t * t / 2 - TAU * t + TAU ** 2 * (1 - np.exp(-t / TAU)), atol=1e-9)
+
+
+@pytest.mark.slow     # ~50 s: compiles the lossy platoon's 36 FMUs
+def test_lossy_platoon_archive_runs_in_fmpy_ssp_with_the_same_losses(tmp_path, monkeypatch):
+    # issue 13 item 8: the exported lossy platoon runs in fmpy.ssp too (libcosim: tests/test_fmi_channels.py).
+    # fmpy.ssp is a Jacobi master that starts every connector at 0 and labels row k with the step's start time,
+    # so its row k is meshflight's after_step value at t_{k+1}; the leader and the channel's output (its input
+    # is the leader's position, its losses drawn by the same channel FMU with the same seed) agree to rounding,
+    # held where a packet was lost.  The followers start from different connector values and differ
+    # (docs/fmi.md, "Not predicted: losses under a Jacobi master").
+    import os
+    from fmpy.ssp.simulation import simulate_ssp
+    import meshflight as mf
+    monkeypatch.setenv("MESHFLIGHT_CACHE", str(tmp_path / "cache"))
+    topo = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "topologies", "examples",
+                        "platoon_leader_lossy.toml")
+    ssp = export_ssp(mf.load(topo), str(tmp_path / "lossy.ssp"))
+    res = simulate_ssp(ssp, stop_time=20.0, step_size=0.1)
+    d = load_ssp(ssp, native=False, coupling="after_step")
+    src = "{}.{}".format(*d.connections[("ch", "u")])          # what the channel transmits (the leader's position)
+    ours = simulate(d, 20.0, record=sorted({"v0.position", src, "ch.y"}))
+    n = len(res)
+    for name in ("v0.position", "ch.y"):
+        np.testing.assert_allclose(np.asarray(res[name]), np.ravel(ours[name])[1:n + 1], atol=1e-9, err_msg=name)
+    u, y = np.ravel(ours[src]), np.ravel(ours["ch.y"])
+    lost = (np.diff(y) == 0) & (np.diff(u) != 0)          # the input moved but the output held: a lost packet
+    assert 0 < lost.sum() < len(lost)
+    assert all(np.isfinite(np.asarray(res[f"v{i}.position"])).all() for i in range(6))
