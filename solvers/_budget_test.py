@@ -58,6 +58,12 @@ def _witness_from_above(game, m, fail_level: float, steps: int, max_tests: int =
     return cert.lower_witness(game, m, fail_level, K, steps), True
 
 
+def _sinusoid(m):
+    """The deterministic-sinusoid witness of an i.i.d. MJLS (:mod:`._hinf_sinusoid`): two Stein solves."""
+    from . import _hinf_sinusoid as sin
+    return sin.sinusoid_witness(sin.Spread.of_modes(m))
+
+
 def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -> dict | None:
     """The verdict from certificates at the level alone, or None when they decide nothing."""
     from . import _hinf_certificate as cert
@@ -77,7 +83,7 @@ def _cheap_test(m, level: float, fail_level: float, witness_steps: int | None) -
         up = cert.check_upper_pencil(m, level) if one else cert.upper_certificate(game, m, level)
         if up is not None and up.passed:
             return dict(verdict=MEETS, how=f"{up.kind} certificate at γ = {level:.6g}", gamma_bracket=[0.0, level])
-        low = cert.frequency_witness(m) if one else None
+        low = cert.frequency_witness(m) if one else _sinusoid(m) if game.iid else None
         if low is None or not low.passed or low.gamma <= fail_level:
             r = ric.newton_test(game, fail_level)
             if r["feasible"] is False and r.get("policy") is not None:

@@ -44,7 +44,7 @@ class UpperCertificate:
 
 @dataclass(frozen=True)
 class LowerCertificate:
-    """‖S‖∞ ≥ ``gamma``: the disturbance w(0) = ``w0``, then w(k) = K x(k).
+    """‖S‖∞ ≥ ``gamma``: the disturbance w(0) = ``w0``, then w(k) = K x(k) (or a sinusoid, see ``kind``).
 
     Attributes
     ----------
@@ -67,6 +67,12 @@ class LowerCertificate:
     amplification : float
         λmax of (I − L_K)⁻¹(I): about 1/(1 − ρ) of the tail's closed loop, the
         number of steps a disturbance needs to build up its energy.
+    kind : str
+        ``"policy"`` (the above), ``"frequency"`` (one mode: a sinusoid at
+        ω = ``w0[0]``) or ``"sinusoid"`` (i.i.d. modes: w(k) = Re(a e^{iωk})
+        with a = ``w0`` and ω = ``frequency``, :mod:`._hinf_sinusoid`).
+    frequency : float
+        ω of a ``"sinusoid"`` witness.
     """
     gamma: float
     K: tuple = field(repr=False)
@@ -78,6 +84,8 @@ class LowerCertificate:
     passed: bool
     schedule: tuple = field(default=(), repr=False)
     amplification: float = math.nan
+    kind: str = "policy"
+    frequency: float = math.nan
 
 
 @dataclass(frozen=True)

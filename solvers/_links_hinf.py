@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from . import _hinf_certificate as _cert
+from . import _hinf_sinusoid as _sin
 from . import _mjls_riccati as _ric
 from ._links_game import MomentGame, MomentStein, Moments, d_bound, mean_lower_bound
 
@@ -250,8 +251,9 @@ def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
     Upper: G = P₀ + εX with P₀ − L(P₀) = E[CᵀC] and X − L(X) = I (L the
     open loop's second-moment operator), so G − Hxx(G) = εI; Λ ≻ 0 then holds
     for γ² > λmax(Hww + Hwx (εI)⁻¹ Hxw), minimized over ε on a grid, and the
-    γ found (times 1 + tol) is checked by :func:`check_upper`.  Lower:
-    :func:`mean_witness`.  Returns a :class:`~._hinf_certificate.HinfCertificate`;
+    γ found (times 1 + tol) is checked by :func:`check_upper`.  Lower: the
+    best deterministic sinusoid (:mod:`._hinf_sinusoid`, from the same two
+    solves), or :func:`mean_witness` when that is higher.  Returns a :class:`~._hinf_certificate.HinfCertificate`;
     the bracket is loose (an open-loop G), never claimed as the norm.
     """
     game = MomentGame(mf) if game is None else game
@@ -277,7 +279,11 @@ def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
     up = None
     if best[1] is not None:
         up = check_upper(mf, P0 + best[1] * X, math.sqrt(best[0]) * (1 + tol), best[1])
-    return _cert.HinfCertificate(up, mean_witness(mf, mom))
+    low = _sin.sinusoid_witness(_sin.Spread.of_moments(mf, game), solved=(P0, X))   # the same two solves
+    mean = mean_witness(mf, mom)
+    if low is None or not low.passed or low.gamma < mean.gamma:
+        low = mean
+    return _cert.HinfCertificate(up, low)
 
 
 def verify(mf, certificate) -> tuple[bool, bool]:
@@ -285,7 +291,9 @@ def verify(mf, certificate) -> tuple[bool, bool]:
     up, lo = certificate.upper, certificate.lower
     up_ok = bool(up is not None and check_upper(mf, up.G[0], up.gamma, up.eps).passed)
     lo_ok = False
-    if lo is not None and not lo.K and lo.w0.size == 1:          # the mean system's frequency witness
+    if lo is not None and lo.kind == "sinusoid":                 # a deterministic sinusoid, exact mean square
+        lo_ok = _sin.check_sinusoid(_sin.Spread.of_moments(mf), lo)
+    elif lo is not None and not lo.K and lo.w0.size == 1:        # the mean system's frequency witness
         lo_ok = bool(_mean_gain(Moments(mf), float(lo.w0[0])) >= lo.gamma)
     elif lo is not None:
         again = check_lower(mf, lo.K, lo.schedule)
@@ -309,10 +317,13 @@ def _certify(mf, game, lo, hi, tol, G_hi, K_hi, witness_steps, approach):
             break
     top = up.gamma if up is not None and up.passed else hi
     need, floor = top / (1 + tol), top / (1 + 0.98 * tol)
+    low = _sin.sinusoid_witness(_sin.Spread.of_moments(mf, game))       # two Stein solves, no search
+    if low is not None and low.passed and low.gamma >= need:
+        return _verdict(up, low, tol)
     K_near = approach(game, lo, hi, K_hi, G_hi, tol, max_tests=16 if game.n <= 100 else 6)
     if K_near is not None:
         c = check_lower(mf, K_near, (), game.mom)
-        if c.passed:
+        if c.passed and (low is None or not low.passed or c.gamma > low.gamma):
             low = c
     small = game.n <= 100 or witness_steps is not None
     steps = _cert.witness_steps(game) if witness_steps is None else int(witness_steps)

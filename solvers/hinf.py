@@ -21,6 +21,7 @@ import numpy as np
 from meshflight.components.errors import MeshflightError
 
 from . import _hinf_certificate as _cert
+from . import _hinf_sinusoid as _sin
 from ._hinf_lower import mean_lower_bound as _mean_lower_bound
 from . import _mjls_riccati as _ric
 from . import _sms
@@ -130,7 +131,9 @@ def verify_certificate(m, certificate) -> tuple[bool, bool]:
     else:
         up_ok = _cert.check_upper(m, up.G, up.gamma, up.eps).passed
     lo_ok = False
-    if lo is not None and not lo.K and lo.w0.size == 1:           # frequency witness (one mode)
+    if lo is not None and lo.kind == "sinusoid":                  # i.i.d. modes: a deterministic sinusoid
+        lo_ok = _sin.check_sinusoid(_sin.Spread.of_modes(m), lo)
+    elif lo is not None and not lo.K and lo.w0.size == 1:         # frequency witness (one mode)
         md = _cert._Modes(m)
         w = float(lo.w0[0])
         G = md.C[0] @ np.linalg.solve(np.exp(1j * w) * np.eye(md.n) - md.A[0], md.B[0]) + md.D[0]
@@ -221,7 +224,8 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None, h
     Upper: the strict inequality a little above hi, at offsets up to 0.45 tol
     (the closer the harder: the margin shrinks with the distance to the
     norm); one mode: the pencil test.  Lower, cheapest first: one mode, the
-    frequency response at its peak; the stationary worst-case gain of a
+    frequency response at its peak; i.i.d. modes, the best deterministic
+    sinusoid (:mod:`._hinf_sinusoid`); the stationary worst-case gain of a
     stabilizing solution close to the norm; value iteration at targets
     between lo and hi (then lower), skipped when the worst disturbance needs
     far more steps than the budget allows (the stationary witness' closed
@@ -248,8 +252,10 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None, h
         # like the square root of the distance), pulse w₀ then w = Kx.
         if game.N == 1 and game.iid:
             low = _cert.frequency_witness(m)
-            if low is not None and low.gamma >= need:
-                return _verdict(up, low, tol)
+        elif game.iid:       # a deterministic sinusoid, its mean-square gain exact: two Stein solves
+            low = _sin.sinusoid_witness(_sin.Spread.of_modes(m))
+        if low is not None and low.passed and low.gamma >= need:
+            return _verdict(up, low, tol)
         # (On the 9-UAV MJLS six bisections raise the stationary witness from
         # 16 to 82 at p = 0.5, where the norm is 111.8; more do not help.)
         K_near = _approach(game, lo, hi, K_hi, G_hint, tol, max_tests=16 if game.n <= 100 else 6)

@@ -295,19 +295,21 @@ def test_non_numeric_hint_is_an_error(platoon):
         hinf_norm(mp, gamma0="x")
 
 
-def test_witness_steps_certify_a_large_loop_the_default_budget_cannot():
-    """A random 150-state packet-loss loop (benchmarks/bench_mjls_hinf.py): the lower end needs ~2 400
-    value-iteration steps, beyond the default budget (~130 at this size)."""
+def test_large_loop_is_certified_by_the_sinusoid_without_value_iteration():
+    """A random 150-state packet-loss loop (benchmarks/bench_mjls_hinf.py).  The pulse-then-feedback
+    disturbance needed ~2 400 value-iteration steps here (beyond the default ~130 at this size, so the
+    default was numerical_trouble); the deterministic sinusoid certifies the lower end with two Stein
+    solves, and a larger witness budget changes nothing."""
     import sys
     sys.path.insert(0, __import__("os").path.join(__import__("os").path.dirname(__file__), "..", "benchmarks"))
     from bench_mjls_hinf import packet_loss
     m = packet_loss(150, 0.5, seed=150)
-    with pytest.warns(H.HinfWarning):
-        default = hinf_norm(m)
-    assert default.status == "numerical_trouble" and default.bracket[1] / default.bracket[0] - 1 > 1e-4
+    default = hinf_norm(m)
+    _assert_certified(m, default)
+    assert default.certificate.lower.kind == "sinusoid"
     r = hinf_norm(m, witness_steps=5000)
     _assert_certified(m, r)
-    assert float(r) == float(default)                      # same search, now proven both ways
+    assert float(r) == float(default) and r.bracket == default.bracket
 
 
 @pytest.mark.parametrize("bad", [-1, 2.5, "x", True])

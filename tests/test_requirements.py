@@ -128,7 +128,8 @@ def test_platoon_p_max_matches_a_direct_lmi_bisection(lossy):
     assert p_lo == row["p_max"] and p_hi - p_lo <= 5e-4
     models = _Models(m, None)
     level = 2.0 * _lmi_gamma(models, 0.0)
-    a, b = p_lo - 5e-4, p_hi + 5e-4
+    # rounded to 1e-5: Clarabel fails outright on the SDP at p_hi + 5e-4 = 0.78214062 (and solves 0.78214)
+    a, b = round(p_lo - 5e-4, 5), round(p_hi + 5e-4, 5)
     assert _lmi_gamma(models, a) < level < _lmi_gamma(models, b)
     assert max(row["p_max"] - a, b - row["p_max"]) <= 1e-3
     lo, hi = row["gamma_ref_bracket"]
