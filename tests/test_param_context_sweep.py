@@ -163,3 +163,14 @@ def test_a_diagonal_controller_gain_is_data_with_the_numbers_of_a_block_built_wi
     # by hand, K = gain (2s + 1)/(0.05 s + 1) = gain (40 s + 20)/(s + 20) in controllable canonical form:
     # d = 40 gain, c = gain (20 − 40·20) = −780 gain, so y = c x + d u channel by channel
     np.testing.assert_allclose(own["y"]["y"], -780 * gain * x + 40 * gain * u["u"], rtol=1e-13)
+
+
+def _state_matrices(d, ctx):
+    return [a.copy() for a in mf.linearize(d, params=ctx).A]
+
+
+def test_a_parameter_sweep_gives_the_same_rows_in_a_process_pool(platoon):
+    pts = parameter_points(_vehicle_taus(platoon), [0.05, 0.2, 0.5])
+    serial = parameter_sweep(platoon, pts, _state_matrices)
+    pooled = parameter_sweep(platoon, pts, _state_matrices, executor=2)
+    assert all(np.array_equal(x, y) for a, b in zip(serial, pooled) for x, y in zip(a, b))
