@@ -18,8 +18,8 @@ Measured in one run, so the ratios hold on any machine:
   starts) through the uncertified H∞ code of ``UNCERTIFIED_REV``, imported from
   git beside the current one; and the certificates' own share of the time.
 
-Usage: ``python benchmarks/bench_uav_sweep.py [--quick]`` (quick: 11 points, no serial
-sweeps, no baseline).  Times are wall clock; ``load_average`` before and
+Usage: ``python benchmarks/bench_uav_sweep.py [--quick | --certificates-only]`` (quick: 11
+points, no serial sweeps, no baseline; certificates-only: the certificate cost alone).  Times are wall clock; ``load_average`` before and
 after shows how shared the two cores were.
 Writes ``benchmarks/results/uav_sweep.json``.
 """
@@ -131,11 +131,40 @@ def _per_point_sweep(m, ps, tol):
         ric.WALK_GROWTH = saved
 
 
+def _report_cost(cc):
+    print(f"certified sweep {cc['certified_s']:.1f} s against uncertified {cc['uncertified_s']:.1f} s "
+          f"(×{cc['ratio']:.2f}; certificates {cc['certificate_seconds']:.1f} s = "
+          f"{100 * cc['certificate_share']:.0f} %), all certified: {cc['all_success']}, "
+          f"γ within {cc['max_rel_diff']:.1e} of the uncertified code")
+
+
+def _certificates_only(output) -> dict:
+    """Re-measure ``certificate_cost`` alone (the rest of the JSON is kept as it was)."""
+    load = os.getloadavg()
+    m = mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml")))
+    cc = _certificate_cost(m, np.linspace(0.0, 1.0, 51), 1e-3)
+    cc["load_average"] = [load, os.getloadavg()]
+    _report_cost(cc)
+    out = {}
+    if os.path.exists(output):
+        with open(output, encoding="utf-8") as fh:
+            out = json.load(fh)
+    out["certificate_cost"] = cc
+    with open(output, "w", encoding="utf-8") as fh:
+        json.dump(out, fh, indent=2)
+    print(f"wrote {output} (certificate_cost)")
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="11 sweep points, parallel sweep only")
     ap.add_argument("--output", default=os.path.join(HERE, "results", "uav_sweep.json"))
+    ap.add_argument("--certificates-only", action="store_true",
+                    help="only the 51-point certified-vs-uncertified comparison; updates that key of --output")
     args = ap.parse_args(argv)
+    if args.certificates_only:
+        return _certificates_only(args.output)
     out: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                              "load_average": os.getloadavg()}, "quick": args.quick}
 
@@ -188,10 +217,7 @@ def main(argv=None) -> dict:
 
     cc = _certificate_cost(m, ps, 1e-3)
     out["certificate_cost"] = cc
-    print(f"certified sweep {cc['certified_s']:.1f} s against uncertified {cc['uncertified_s']:.1f} s "
-          f"(×{cc['ratio']:.2f}; certificates {cc['certificate_seconds']:.1f} s = "
-          f"{100 * cc['certificate_share']:.0f} %), all certified: {cc['all_success']}, "
-          f"γ within {cc['max_rel_diff']:.1e} of the uncertified code")
+    _report_cost(cc)
 
     t0 = time.perf_counter()
     full = hinf_norm(_at(m, 0.3), method="riccati", tol=1e-4, return_info=True)

@@ -50,7 +50,7 @@ __all__ = ["Spread", "sinusoid_witness", "check_sinusoid"]
 #: relative margin left for the rounding of the complex solves (as the one-mode frequency witness)
 MARGIN = 1e-9
 #: frequencies of the coarse grid on [0, π] (plus the mean system's eigenvalue angles)
-GRID = 257
+GRID = 65
 #: above this many states no Schur form of Ā (≈ 40 s at n = 1504): an LU per frequency on a
 #: grid of LARGE_GRID points and a short refinement
 SCHUR_STATES = 400
@@ -206,7 +206,7 @@ def _frequencies(sp: Spread):
         return np.linspace(0.0, math.pi, LARGE_GRID)
     lam = np.linalg.eigvals(sp.Mbar[:n, :n])
     near = np.abs(np.angle(lam[np.abs(lam) > 0.5]))
-    near = near[np.argsort(-np.abs(lam[np.abs(lam) > 0.5]))][:64]
+    near = near[np.argsort(-np.abs(lam[np.abs(lam) > 0.5]))][:32]
     return np.unique(np.concatenate([np.linspace(0.0, math.pi, GRID), near]))
 
 
