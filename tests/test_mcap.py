@@ -59,6 +59,7 @@ def test_read_log_returns_the_same_result(logged):
     assert back.followers() == r.followers()
 
 
+@pytest.mark.slow   # suite budget: 10 min on 2 cores
 def test_killed_run_leaves_a_readable_log(tmp_path):
     # a run killed outright (SIGKILL) cannot move its log into place: it stays at <log>.partial
     # (issue 18: only a finished or interrupted run's log reaches <log>)

@@ -276,6 +276,7 @@ def packet_loss_mjls(seed, n, p=0.4, rank=1, N=2, m=2, q=3):
     return MJLS(As, Bs, [C] * N, [D] * N, pv, 0.1)
 
 
+@pytest.mark.slow   # suite budget: 10 min on 2 cores
 @pytest.mark.parametrize("seed, n, rank, N", [(0, 20, 1, 2), (1, 24, 2, 2), (2, 20, 1, 3)])
 def test_lowrank_path_matches_lmi_and_generic(seed, n, rank, N, monkeypatch):
     m = packet_loss_mjls(seed, n, rank=rank, N=N)

@@ -73,6 +73,7 @@ def test_map_jobs_reports_each_finished_job_once():
     assert out == [1, 2, 3] and sorted(seen) == [(0, 1), (1, 2), (2, 3)]
 
 
+@pytest.mark.slow   # suite budget: 10 min on 2 cores
 def test_loss_curve_goes_through_the_engine(scalar_mjls):
     """uav_analysis.loss_curve: serial and 2 processes give the same rows bit for bit, each γ within
     tol of a cold hinf_norm (independent search), and the crossover is sweep.crossover's at γ(1)."""

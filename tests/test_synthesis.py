@@ -141,6 +141,7 @@ def test_every_controller_verified(sweep_571):
         assert r.closed_loop_gamma <= r.gamma * (1 + 1e-4)    # LMI certifies ‖·‖∞ < γ
 
 
+@pytest.mark.slow   # suite budget: 10 min on 2 cores
 def test_controller_structure_at_p_012():
     # targets 5.4 / thesis §5.7.1 Eq 5.18 at p = 0.12: B_c0 = 0, C_c0 ≈ C_c1,
     # A_c0 ≈ A − B₂C_c0, A_c1 ≈ A + B_c1C₂ − B₂C_c1 (mode 0 = packet dropped).
@@ -252,6 +253,7 @@ def test_vehicle_following_methods_agree():
     assert a.gamma_lmi == pytest.approx(b.gamma_lmi, rel=3e-4)
 
 
+@pytest.mark.slow   # suite budget: 10 min on 2 cores
 def test_vehicle_following_T01_shape():
     # ≈ 15 s: each §5.7.2 point is a 48×48 LMI solved 4–8 times
     # targets 5.5 / thesis Fig 5.5 at T = 0.1 s: normalized γ ≥ 1, increasing, knee
