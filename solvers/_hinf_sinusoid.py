@@ -124,24 +124,14 @@ class Spread:
 
 
 def _open_loop_stein(A, p):
-    """X ↦ the solution of X − Σ p_j A_jᵀ X A_j = Q, as the SMS test solves it (:func:`._mjls_riccati.lyapunov_solution`).
+    """X ↦ the solution of X − Σ p_j A_jᵀ X A_j = Q (:func:`._mjls_riccati.open_loop_solver`).
 
-    The low-rank deviation solver where the deviations are low rank (exact
-    Woodbury reference, then preconditioned GMRES), else the Stein solver;
-    a lost-packet mode with ρ = 1 makes plain GMRES crawl (~20 000 iterations
-    on the lossy platoon), so the factors are used whenever they exist and
-    plain GMRES gets MAX_RESTARTS restarts.
+    The low-rank factors are used whenever they exist; plain GMRES gets
+    MAX_RESTARTS restarts (the witness is optional: a crawling solve is abandoned).
     """
-    from . import _mjls_lowrank as _lr
     from . import _mjls_riccati as _ric
-    n = A[0].shape[0]
-    opts = _ric.DEFAULT_OPTIONS
-    factors = _lr.deviation_factors(list(A), p) if n * n > opts.dense_unknowns else None
-    if factors is not None:
-        solver = _lr.ClosedLoopSolver(list(A), [np.zeros((n, 0))] * len(A), p, factors)
-        return lambda Q: solver.solve(None, Q, rtol=1e-11)[0]
-    st = _ric.Stein(list(A), np.tile(p, (len(A), 1)), p, True, opts)
-    return lambda Q: st.solve([Q], rtol=1e-11, maxiter=MAX_RESTARTS)[0]
+    solve = _ric.open_loop_solver(list(A), np.tile(p, (len(A), 1)), p, True, maxiter=MAX_RESTARTS)
+    return lambda Q: solve([Q], rtol=1e-11)[0]
 
 
 class _Witness:

@@ -175,15 +175,30 @@ def lyapunov_solution(A, P, p, iid, options: KernelOptions | None = None):
     opts = DEFAULT_OPTIONS if options is None else options
     n = A[0].shape[0]
     try:
-        if iid and n * n > opts.dense_unknowns and opts.lowrank:
-            factors = _lr.deviation_factors(list(A), p)
-            if factors is not None:
-                solver = _lr.ClosedLoopSolver(list(A), [np.zeros((n, 0))] * len(A), p, factors)
-                return [solver.solve(None, np.eye(n), rtol=1e-10)[0]]
-        st = Stein(list(A), P, p, iid, opts)
-        return st.solve([np.eye(n)] * st.nu, rtol=1e-9)
+        solve = open_loop_solver(A, P, p, iid, opts, lowrank=opts.lowrank)
+        return solve([np.eye(n)] * (1 if iid else len(A)), rtol=1e-9)
     except (np.linalg.LinAlgError, ValueError):
         return None
+
+
+def open_loop_solver(A, P, p, iid, options: KernelOptions | None = None, lowrank: bool = True, maxiter=400):
+    """``solve(R, rtol) -> X`` for X − L(X) = R of the open loop (lists, as :meth:`Stein.solve`).
+
+    i.i.d. modes whose deviations are low rank get the low-rank solver
+    (exact Woodbury reference, then preconditioned GMRES; its rtol is at
+    most 1e-10), everything else :class:`Stein`.  A lost-packet mode with
+    ρ = 1 makes plain GMRES crawl (~20 000 iterations on the lossy platoon),
+    which is why callers that can do without a solve pass a small ``maxiter``.
+    """
+    opts = DEFAULT_OPTIONS if options is None else options
+    n = A[0].shape[0]
+    if iid and lowrank and n * n > opts.dense_unknowns:
+        factors = _lr.deviation_factors(list(A), p)
+        if factors is not None:
+            solver = _lr.ClosedLoopSolver(list(A), [np.zeros((n, 0))] * len(A), p, factors)
+            return lambda R, rtol=1e-10: [solver.solve(None, R[0], rtol=min(rtol, 1e-10))[0]]
+    st = Stein(list(A), P, p, iid, opts)
+    return lambda R, rtol=1e-9: st.solve(R, rtol=rtol, maxiter=maxiter)
 
 
 # ---------------------------------------------------------------------------
