@@ -26,11 +26,17 @@ class MeshflightError(Exception):
         Name of the block at fault.
     port : str, optional
         Name of the port at fault.
+    where : tuple of (str, str), optional
+        The ``(table, key)`` of a topology document the fault is about, e.g.
+        ``("pattern", "lambda")``, for code that knows the key but not the
+        line: the loader, which keeps a key-to-line map of the file, fills
+        ``line`` from it.
     """
 
     def __init__(self, message: str, *, file: str | None = None, line: int | None = None,
-                 block: str | None = None, port: str | None = None):
+                 block: str | None = None, port: str | None = None, where: tuple[str, str] | None = None):
         self.file, self.line, self.block, self.port = file, line, block, port
+        self.where = where
         self.detail = message
         super().__init__(self._compose())
 

@@ -59,42 +59,25 @@ def _note(order, k, row, executor) -> str:
     return last
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        return repr(float(v))
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, np.ndarray):
-        return _toml_value(v.tolist())
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
 def controller_topology(diagram, result, path: str, design_p: float) -> str:
-    """Write the diagram with its open slot closed by the synthesized ``MJLSController``."""
-    doc = dict(diagram.meta.get("document", {}))
-    syn = diagram.synthesis
+    """Write the diagram with its open slot closed by the synthesized ``MJLSController``.
+
+    The document is the one the loader recorded (:func:`meshflight.topologies.writer.closed_document`);
+    the file is replaced atomically.
+    """
+    from meshflight.topologies.writer import closed_document, toml_text
     chans = [c.name for c in diagram.channels]
     if len(chans) != 1:
         raise AnalysisError(f"the controller reads one channel's mode; the diagram has {len(chans)} channels",
                             file=diagram.source)
     c = result.controller
-    blocks = [dict(b) for b in doc.get("blocks", [])]
-    for b in blocks:   # the channel runs at the loss probability the controller was designed for
-        if b.get("name") == chans[0] and "p" in getattr(diagram.blocks[chans[0]], "params", {}):
-            b["params"] = dict(b.get("params", {}), p=float(design_p))
-    conns = [dict(x) for x in doc.get("connections", [])]
-    blocks.append({"name": "controller", "type": "MJLSController",
-                   "params": {"Ac": [a.tolist() for a in c.Ac], "Bc": [b.tolist() for b in c.Bc],
-                              "Cc": [m.tolist() for m in c.Cc], "channel": chans[0]}})
-    meas, ctrl = list(syn["measurements"]), list(syn["controls"])
+    # the channel runs at the loss probability the controller was designed for
+    params = {chans[0]: {"p": float(design_p)}} if "p" in getattr(diagram.blocks[chans[0]], "params", {}) else {}
+    blocks = [{"name": "controller", "type": "MJLSController",
+               "params": {"Ac": [a.tolist() for a in c.Ac], "Bc": [b.tolist() for b in c.Bc],
+                          "Cc": [m.tolist() for m in c.Cc], "channel": chans[0]}}]
+    conns = []
+    meas, ctrl = list(diagram.synthesis.measurements), list(diagram.synthesis.controls)
     size = lambda ref: diagram.blocks[ref.split(".")[0]].port(ref.split(".")[1]).size
     if len(meas) == 1:
         conns.append({"from": meas[0], "to": "controller.y"})
@@ -108,23 +91,13 @@ def controller_topology(diagram, result, path: str, design_p: float) -> str:
         blocks.append({"name": "controller_out", "type": "Demux", "params": {"sizes": [size(r) for r in ctrl]}})
         conns.append({"from": "controller.u", "to": "controller_out.u"})
         conns += [{"from": f"controller_out.y{k + 1}", "to": r} for k, r in enumerate(ctrl)]
-    lines = [f"# {os.path.basename(diagram.source or diagram.name)} with the controller of Theorem 5.4",
-             f"# (gamma = {result.gamma:.6g}, closed-loop check {result.closed_loop_gamma:.6g}), written by "
-             "meshflight synthesize", ""]
-    for k in ("name", "description", "sample_time", "t_final"):
-        if k in doc:
-            lines.append(f"{k} = {_toml_value(doc[k])}")
-    for b in blocks:
-        lines += ["", "[[blocks]]", f"name = {_toml_value(b['name'])}", f"type = {_toml_value(b['type'])}"]
-        if b.get("params"):
-            lines.append(f"params = {_toml_value(b['params'])}")
-    for x in conns:
-        lines += ["", "[[connections]]", f"from = {_toml_value(x['from'])}", f"to = {_toml_value(x['to'])}"]
-    if diagram.analysis:
-        lines += ["", "[analysis]"] + [f"{k} = {_toml_value(v)}" for k, v in diagram.analysis.items()]
+    doc = closed_document(diagram, params=params, blocks=blocks, connections=conns)
+    text = toml_text(doc, [f"{os.path.basename(diagram.source or diagram.name)} with the controller of Theorem 5.4",
+                           f"(gamma = {result.gamma:.6g}, closed-loop check {result.closed_loop_gamma:.6g}), "
+                           "written by meshflight synthesize"])
     tmp = path + ".tmp"
     with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines) + "\n")
+        fh.write(text)
     os.replace(tmp, path)
     return path
 

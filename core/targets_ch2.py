@@ -83,10 +83,10 @@ def _t26():
 
 
 def _kf0(d) -> float:
-    doc = d.meta["document"]
-    t = doc.get("follower_controller", doc["controller"])
-    num, den = np.atleast_1d(t["num"]), np.atleast_1d(t.get("den", [1.0]))
-    return float(num[-1] / den[-1]) * float(t.get("gain", 1.0))
+    """K_f(0) of the bidirectional string: the DC gain of block ``kf1`` (the pattern's K_f of follower 1)."""
+    t = d.blocks["kf1"].params
+    num, den = np.atleast_1d(t["num"]), np.atleast_1d(t["den"])
+    return float(num[-1] / den[-1]) * float(t["gain"])
 
 
 def _t27():

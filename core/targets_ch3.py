@@ -58,8 +58,11 @@ def _t34():
 def _t35():
     from meshflight.solvers.stability import closed_loop_poles, design_lambda, propagation
     p = _prop(PRED)
-    doc = _diagram(PRED).meta["document"]["controller"]
-    des = design_lambda((list(doc["num"]), list(doc.get("den", [1.0]))), p["sigma_peak"])
+    # K of step 1: the controller block of the first follower (predecessor following, u = K e)
+    pred = _diagram(PRED)
+    k = pred.blocks[pred.formation.followers[0]["control"].split(".")[0]].params
+    des = design_lambda(([float(k["gain"]) * float(x) for x in np.atleast_1d(k["num"])],
+                         [float(x) for x in np.atleast_1d(k["den"])]), p["sigma_peak"])
     d = _diagram(LEAD, (("pattern.lambda", des.lam),))
     closed_loop_poles(d)                                         # raises if the mesh is not stable
     To = propagation(_diagram(PRED)).T

@@ -151,7 +151,7 @@ def system_structure(diagram, fmu_names: dict[str, str], notes: dict | None = No
     ET.SubElement(root, q("ssd", "DefaultExperiment"), startTime="0.0", stopTime=repr(float(d.t_final or 10.0)))
     ann = ET.SubElement(ET.SubElement(root, q("ssd", "Annotations")), q("ssc", "Annotation"), type=ANNOTATION)
     f = d.formation
-    info = {"sample_time": d.sample_time, "t_final": d.t_final, "analysis": d.analysis,
+    info = {"sample_time": d.sample_time, "t_final": d.t_final, "analysis": d.analysis.as_table(),
             "formation": {"kind": f.kind, "pattern": f.pattern, "leader": f.leader, "followers": f.followers,
                           "info": f.info}}
     info.update(notes or {})
@@ -336,7 +336,8 @@ def load_ssp(path: str, overrides: dict | None = None, *, native: bool | None = 
     if fm:
         d.formation = Formation(kind=fm.get("kind", "none"), pattern=fm.get("pattern", ""), leader=fm.get("leader", {}),
                                 followers=fm.get("followers", []), info=fm.get("info", {}))
-    d.analysis = dict(meta.get("analysis") or {})
+    from meshflight.topologies.sections import analysis_spec
+    d.analysis = analysis_spec(meta.get("analysis") or {}, d, path)
     d.meta = {"ssp": path, "native": native, "coupling": coupling}
     try:
         return d.build()

@@ -18,9 +18,9 @@ def rebuild_string(diagram, followers: int):
     """The same string pattern with ``followers`` followers (``pattern.followers`` changed).
 
     Goes through the pattern's generator (:func:`meshflight.topologies.rebuild.rebuild`)
-    with the loaded document, so the ``--set`` overrides of the user are kept
-    (vehicle, controllers, leader, ``pattern.spacing``, ``pattern.lambda``,
-    ``pattern.leader_speed_gain``) and no file is read.
+    with the document the loader recorded (``diagram.origin``), so the ``--set``
+    overrides of the user are kept (vehicle, controllers, leader, every
+    ``pattern.*`` key) and no file is read.
 
     Parameters
     ----------
@@ -40,7 +40,7 @@ def rebuild_string(diagram, followers: int):
     """
     from meshflight.topologies.rebuild import rebuild
     f = _formation(diagram)
-    if f.kind != "string" or not f.pattern or not isinstance(diagram.meta.get("document"), dict):
+    if f.kind != "string" or not f.pattern or getattr(diagram, "origin", None) is None:
         raise AnalysisError("disturbance-to-error gains for several N need a string [pattern] topology",
                             file=diagram.source)
     return rebuild(diagram, followers=int(followers))

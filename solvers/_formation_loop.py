@@ -65,10 +65,10 @@ def _linearize(diagram, inputs, outputs):
     import inspect
     from .linearize import linearize
     kw = {k: False for k in ("prune", "reduce") if k in inspect.signature(linearize).parameters}
-    model = (getattr(diagram, "analysis", None) or {}).get("propagation_model", "diagram")
+    model = diagram.analysis.propagation_model         # checked by the loader (topologies.sections)
     if model not in ("diagram", "continuous"):
-        raise AnalysisError(f"[analysis] propagation_model must be \"diagram\" or \"continuous\", got {model!r}",
-                            file=diagram.source)
+        raise diagram.analysis.error(AnalysisError, "propagation_model", "[analysis] propagation_model must be "
+                                     f"\"diagram\" or \"continuous\", got {model!r}", file=diagram.source)
     if model == "continuous":
         kw["discrete"] = False
     return linearize(diagram, inputs=inputs, outputs=outputs, **kw)

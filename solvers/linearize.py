@@ -53,23 +53,23 @@ class Signals:
 
 
 def _resolve(diagram, inputs, outputs) -> Signals:
-    a = diagram.analysis or {}
-    inputs = list(a.get("inputs", [])) if inputs is None else list(inputs)
-    outputs = list(a.get("outputs", [])) if outputs is None else list(outputs)
+    """The inputs, outputs and weights: those given, else the diagram's :class:`~meshflight.topologies.specs.AnalysisSpec`.
+
+    A fault in a signal of the spec names the file and the line of its ``[analysis]`` key.
+    """
+    spec = diagram.analysis
+    ins_given = [(ref, spec.line("inputs")) for ref in spec.inputs] if inputs is None else \
+        [(ref, None) for ref in inputs]
+    outs_given = [(o.signal, 1.0 if o.weight is None else o.weight, spec.line("outputs")) for o in spec.outputs] \
+        if outputs is None else [(*_output_arg(diagram, o), None) for o in outputs]
     ins, outs, weights = [], [], []
-    for ref in inputs:
+    for ref, line in ins_given:
         if not isinstance(ref, str):
             raise AnalysisError(f"[analysis] input {ref!r} must be a 'block.port' string", file=diagram.source)
-        _check_ref(diagram, ref, "input")
+        _check_ref(diagram, ref, "input", line)
         ins.append(ref)
-    for o in outputs:
-        if isinstance(o, dict):
-            ref, w = o.get("signal"), o.get("weight", 1.0)
-        else:
-            ref, w = o, 1.0
-        if not isinstance(ref, str):
-            raise AnalysisError(f"[analysis] output {o!r} needs a 'signal'", file=diagram.source)
-        _check_ref(diagram, ref, "output")
+    for ref, w, line in outs_given:
+        _check_ref(diagram, ref, "output", line)
         b, p = ref.split(".")
         port = diagram.blocks[b].port(p)
         try:
@@ -78,30 +78,38 @@ def _resolve(diagram, inputs, outputs) -> Signals:
             w = np.broadcast_to(np.asarray(w, float), (port.size,)).copy()
         except (TypeError, ValueError, OverflowError):
             raise AnalysisError(f"[analysis] weight of output {ref!r} must be a number or {port.size} numbers, "
-                                f"got {w!r}"[:300], file=diagram.source, block=b, port=p) from None
+                                f"got {w!r}"[:300], file=diagram.source, line=line, block=b, port=p) from None
         if not np.all(np.isfinite(w)):
             raise AnalysisError(f"[analysis] weight of output {ref!r} must be finite", file=diagram.source,
-                                block=b, port=p)
+                                line=line, block=b, port=p)
         outs.append(ref)
         weights.append(w)
     return Signals(ins, outs, weights)
 
 
-def _check_ref(diagram, ref: str, what: str) -> None:
+def _output_arg(diagram, o) -> tuple[str, object]:
+    """``(signal, weight)`` of an ``outputs=`` argument: ``"block.port"`` or ``{"signal", "weight"}``."""
+    ref, w = (o.get("signal"), o.get("weight", 1.0)) if isinstance(o, dict) else (o, 1.0)
+    if not isinstance(ref, str):
+        raise AnalysisError(f"[analysis] output {o!r} needs a 'signal'", file=diagram.source)
+    return ref, w
+
+
+def _check_ref(diagram, ref: str, what: str, line: int | None = None) -> None:
     if ref.count(".") != 1:
-        raise AnalysisError(f"[analysis] {what} {ref!r} must read 'block.port'", file=diagram.source)
+        raise AnalysisError(f"[analysis] {what} {ref!r} must read 'block.port'", file=diagram.source, line=line)
     b, p = ref.split(".")
     if b not in diagram.blocks:
         raise AnalysisError(f"[analysis] {what} {ref!r}: no block {b!r} in the diagram", file=diagram.source,
-                            block=b, port=p)
+                            line=line, block=b, port=p)
     blk = diagram.blocks[b]
     if p not in blk.outputs and p not in blk.inputs:
         raise AnalysisError(f"[analysis] {what} {ref!r}: block {b!r} ({blk.type_name}) has no port {p!r} "
                             f"(outputs: {', '.join(blk.outputs) or 'none'}; inputs: {', '.join(blk.inputs) or 'none'})",
-                            file=diagram.source, block=b, port=p)
+                            file=diagram.source, line=line, block=b, port=p)
     if what == "output" and p not in blk.outputs:
         raise AnalysisError(f"[analysis] output {ref!r} is an input port; name the output that drives it",
-                            file=diagram.source, block=b, port=p)
+                            file=diagram.source, line=line, block=b, port=p)
 
 
 def _mode_model(diagram, sig: Signals, modes: dict[str, int], discrete: bool, op=None, added=(), extras=None,

@@ -44,11 +44,12 @@ def generalized_plant(diagram, p: float | None = None, *, channel: str | None = 
     """
     from .synthesis import GeneralizedPlant
     d = diagram.build()
-    syn = getattr(d, "synthesis", None) or {}
-    controls, meas = list(syn.get("controls", [])), list(syn.get("measurements", []))
+    syn = d.synthesis
+    controls, meas = list(syn.controls), list(syn.measurements)
     if not controls or not meas:
-        raise AnalysisError("synthesis needs a [synthesis] table with 'controls' (the open input ports the "
-                            "controller drives) and 'measurements' (the signals it reads)", file=d.source)
+        raise syn.error(AnalysisError, "controls" if not controls else "measurements",
+                        "synthesis needs a [synthesis] table with 'controls' (the open input ports the "
+                        "controller drives) and 'measurements' (the signals it reads)", file=d.source)
     sig = _resolve(d, None, None)
     if not sig.inputs or not sig.outputs:
         raise AnalysisError("synthesis needs [analysis] inputs (w) and outputs (z)", file=d.source)

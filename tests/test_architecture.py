@@ -253,6 +253,94 @@ def test_import_module_with_a_literal_counts_as_an_import():
     assert edges == [("meshflight.solvers.mjls", 4)]
 
 
+# -- solvers never read files (issue 12, item 5) ---------------------------------------------------
+#: modules that parse TOML; a solver reads the typed specs and the Diagram, never the text
+TOML_MODULES = {"tomllib", "tomli", "toml"}
+#: the loader's file readers, which a solver must not call on a diagram's topology
+LOADER_NAMES = {"load", "read_toml", "parse_toml"}
+#: accessors of the raw document the loader keeps for the topology layer (topologies.rebuild, .writer)
+DOCUMENT_ACCESSORS = {"explicit", "patterned", "pattern", "block_overrides"}
+
+
+def _names_a_topology(call: ast.Call) -> bool:
+    """Whether a call's arguments or receiver mention a topology: ``x.source``, a ``*topolog*``/``*toml*``
+    name, or a ``"….toml"`` literal."""
+    for sub in ast.walk(call):
+        if isinstance(sub, ast.Attribute) and sub.attr == "source":
+            return True
+        if isinstance(sub, ast.Name) and ("topolog" in sub.id.lower() or "toml" in sub.id.lower()):
+            return True
+        if isinstance(sub, ast.Constant) and isinstance(sub.value, str) and sub.value.lower().endswith(".toml"):
+            return True
+    return False
+
+
+def topology_reads(source: str, *, files: bool = True) -> list[str]:
+    """``line: what`` for each place ``source`` reads a topology file or the raw TOML document.
+
+    With ``files``: an import of a TOML parser, an import of the loader's file readers, ``open()`` /
+    ``read_text()`` / ``read_bytes()`` on something naming a topology.  Always: ``x.origin.explicit()``
+    (and the other accessors of :class:`meshflight.topologies.specs.Origin`) and ``x["document"]``.
+    """
+    bad = []
+    for node in ast.walk(ast.parse(source)):
+        if files and isinstance(node, ast.Import):
+            bad += [f"{node.lineno}: imports {a.name}" for a in node.names if a.name.split(".")[0] in TOML_MODULES]
+        elif files and isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if mod.split(".")[0] in TOML_MODULES:
+                bad.append(f"{node.lineno}: imports from {mod}")
+            elif "topologies" in mod or (node.level and mod in ("loader", "")):
+                bad += [f"{node.lineno}: imports {a.name} from {mod}" for a in node.names if a.name in LOADER_NAMES]
+        elif isinstance(node, ast.Call) and isinstance(node.func, (ast.Name, ast.Attribute)):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr
+            if files and name in ("open", "read_text", "read_bytes") and _names_a_topology(node):
+                bad.append(f"{node.lineno}: {name}() on a topology")
+            if (isinstance(f, ast.Attribute) and name in DOCUMENT_ACCESSORS and isinstance(f.value, ast.Attribute)
+                    and f.value.attr == "origin"):
+                bad.append(f"{node.lineno}: reads the raw document (.origin.{name}())")
+        elif isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant) and node.slice.value == "document":
+            bad.append(f"{node.lineno}: reads the raw document ([\"document\"])")
+    return sorted(bad, key=lambda b: int(b.split(":")[0]))        # ast.walk is breadth-first
+
+
+def test_no_solver_reads_a_topology_file_and_no_solver_or_core_module_the_raw_document():
+    dirs = package_dirs(ROOT)
+    found = []
+    for pkg, folder in dirs.items():
+        lyr = layer(pkg)
+        if lyr not in ("solvers", "core"):
+            continue
+        for f in sorted(folder.glob("*.py")):
+            found += [f"{f.relative_to(ROOT)}:{b}" for b in topology_reads(f.read_text(), files=lyr == "solvers")]
+    assert not found, "solvers/core reading a topology or the raw TOML document:\n" + "\n".join(found)
+
+
+def test_topology_read_checker_flags_planted_reads():
+    planted = textwrap.dedent("""\
+        import tomllib
+        from meshflight.topologies.loader import read_toml
+        from ..topologies import load
+
+        def again(diagram):
+            with open(diagram.source, "rb") as fh:
+                doc = tomllib.load(fh)
+            text = pathlib.Path("topologies/thesis/ch2_predecessor.toml").read_text()
+            tables = diagram.origin.explicit()
+            return diagram.meta["document"]["blocks"], doc, text, tables
+        """)
+    assert topology_reads(planted) == [
+        "1: imports tomllib", "2: imports read_toml from meshflight.topologies.loader", "3: imports load from topologies",
+        "6: open() on a topology", "8: read_text() on a topology", "9: reads the raw document (.origin.explicit())",
+        "10: reads the raw document ([\"document\"])"]
+    assert topology_reads(planted, files=False) == ["9: reads the raw document (.origin.explicit())",
+                                                     "10: reads the raw document ([\"document\"])"]
+    # a log file is not a topology, and the typed specs are what a solver reads
+    clean = "def f(path, d):\n    with open(path + '.partial', 'wb') as fh:\n        return d.analysis.inputs, fh\n"
+    assert topology_reads(clean) == []
+
+
 # -- what the layering buys ------------------------------------------------------------------------
 def _loaded_after(statement: str) -> list[str]:
     code = f"import sys\n{statement}\nprint('\\n'.join(sorted(m for m in sys.modules if m.startswith('meshflight'))))"

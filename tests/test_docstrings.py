@@ -23,7 +23,7 @@ import meshflight
 SECTION = re.compile(r"^(\s*)(Parameters|Attributes|Other Parameters)\s*\n\1-{3,}\s*$", re.M)
 #: modules whose __all__ is checked besides the packages' (modules that declare one)
 MODULES = ["meshflight.solvers.stability", "meshflight.solvers.synthesis", "meshflight.solvers.executors",
-           "meshflight.topologies.rebuild"]
+           "meshflight.topologies.rebuild", "meshflight.topologies.specs", "meshflight.topologies.writer"]
 
 
 def documented(doc: str) -> set[str]:

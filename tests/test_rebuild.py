@@ -19,7 +19,7 @@ OVER = {"pattern.spacing": 7.0, "pattern.lambda": 0.3, "pattern.leader_speed_gai
 
 
 def _params(d, name):
-    return next(b for b in d.meta["document"]["blocks"] if b["name"] == name)["params"]
+    return next(b for b in d.origin.explicit()["blocks"] if b["name"] == name)["params"]
 
 
 def test_overrides_survive_a_rebuild_for_another_n():
@@ -46,10 +46,10 @@ def test_rebuild_reads_no_file(monkeypatch):
 
 def test_rebuild_with_the_file_n_gives_the_loaded_diagram():
     d = mf.load(LOSSY, overrides=OVER)
-    r = rebuild(d, followers=5).meta["document"]
+    r = rebuild(d, followers=5).origin.explicit()
     # the [analysis] table is the generator's (a user's table may name signals of the old N)
     assert {k: v for k, v in r.items() if k != "analysis"} == \
-        {k: v for k, v in d.meta["document"].items() if k != "analysis"}
+        {k: v for k, v in d.origin.explicit().items() if k != "analysis"}
 
 
 def test_disturbance_gains_follow_the_overridden_vehicle():
@@ -74,3 +74,45 @@ def test_no_pattern_is_refused():
         rebuild(d, followers=2)
     with pytest.raises(AnalysisError, match="formation|pattern"):
         rebuild_string(d, 2)
+
+
+MESH = os.path.join(HERE, "..", "topologies", "thesis", "ch3_mesh_predecessor.toml")
+INDEPENDENT = os.path.join(HERE, "..", "topologies", "examples", "platoon_independent_links.toml")
+
+
+def test_a_mesh_rebuilt_for_other_rows_keeps_its_pattern_overrides():
+    # the [pattern] table is recorded as loaded, so every pattern.* key survives, not only those formation.info
+    # lists (row_spacing is not in it); reference: the same file loaded with rows = 2 and the same overrides
+    over = {"pattern.row_spacing": [-7.0, 0.0]}
+    d = mf.load(MESH, overrides=over)
+    r = rebuild(d, rows=2)
+    ref = mf.load(MESH, overrides=dict(over, **{"pattern.rows": 2}))
+    assert pattern_table(r) == pattern_table(ref) and pattern_table(r)["row_spacing"] == [-7.0, 0.0]
+    assert r.blocks["eR_2_2"].params["spacing"].tolist() == [-7.0, 0.0]
+    assert r.origin.explicit() == ref.origin.explicit()
+    assert len(r.formation.followers) == 2 * 3 - 1
+
+
+def test_block_overrides_are_applied_again_or_refused():
+    # --set ch_v3.p=0.9 names a block the pattern generates: re-applied when it exists in the re-built string,
+    # an error (not dropped) when it does not (N = 2 has no ch_v3)
+    d = mf.load(INDEPENDENT, overrides={"ch_v3.p": 0.9})
+    assert d.blocks["ch_v3"].params["p"] == 0.9
+    r = rebuild(d, followers=4)
+    assert r.blocks["ch_v3"].params["p"] == 0.9 and r.blocks["ch_v2"].params["p"] == d.blocks["ch_v2"].params["p"]
+    with pytest.raises(TopologyError, match="ch_v3"):
+        rebuild(d, followers=2)
+
+
+def test_a_resampled_diagram_rebuilds_at_its_new_sample_time():
+    from meshflight.topologies.rebuild import with_sample_time
+    d = with_sample_time(mf.load(LOSSY, overrides=OVER), 0.05)
+    r = rebuild(d, followers=2)
+    assert d.sample_time == r.sample_time == 0.05 and r.formation.info["spacing"] == 7.0
+
+
+def test_the_origin_hands_out_copies():
+    d = mf.load(LOSSY, overrides=OVER)
+    d.origin.explicit()["blocks"].clear()
+    d.origin.pattern()["followers"] = 99
+    assert rebuild(d, followers=2).formation.info["N"] == 2 and pattern_table(d)["followers"] == 5

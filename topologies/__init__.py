@@ -13,6 +13,7 @@ import os
 
 from .diagram import Diagram, Formation
 from .loader import load, parse_overrides, apply_overrides
+from .specs import AnalysisSpec, OutputSpec, SynthesisSpec
 # Importing the package registers every pattern generator, as importing meshflight.components
 # registers every block: the mesh (Chapter 3) and UAV (Chapter 6) patterns build on the helpers
 # of patterns.py, which therefore cannot import them itself without an import cycle.
@@ -136,5 +137,5 @@ def path(rel: str) -> str:
     return found
 
 
-__all__ = ["Diagram", "Formation", "load", "parse_overrides", "apply_overrides", "path", "resolve", "shipped",
-           "HERE"]
+__all__ = ["Diagram", "Formation", "AnalysisSpec", "OutputSpec", "SynthesisSpec", "load", "parse_overrides",
+           "apply_overrides", "path", "resolve", "shipped", "HERE"]

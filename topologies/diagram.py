@@ -17,6 +17,8 @@ from meshflight.components import Block, describe_port
 from meshflight.components.errors import AlgebraicLoopError, ConnectionError_, MeshflightError, TopologyError
 from meshflight.components.signal_types import connection_problem
 
+from .specs import AnalysisSpec, Origin, SynthesisSpec
+
 
 def _units_compatible(a: str, b: str) -> bool:
     norm = lambda u: u.replace(" ", "").replace("^", "").replace("**", "")
@@ -70,12 +72,16 @@ class Diagram:
         self.blocks: dict[str, Block] = {}
         self.connections: dict[tuple[str, str], tuple[str, str]] = {}
         self.lines: dict[Any, int] = {}
-        self.analysis: dict = {}
+        #: the ``[analysis]`` table, typed (inputs w, outputs z with weights; the line of each key)
+        self.analysis = AnalysisSpec(source=source)
         self.formation = Formation()
         self.meta: dict = {}
         #: inputs deliberately left open (a controller slot for synthesis); they read 0 in a run
         self.open_inputs: set[tuple[str, str]] = set()
-        self.synthesis: dict = {}
+        #: the ``[synthesis]`` table, typed (controls u, measurements y)
+        self.synthesis = SynthesisSpec(source=source)
+        #: what the loader built the diagram from (for :mod:`.rebuild`); None for a diagram built in code
+        self.origin: Origin | None = None
         self._built = False
 
     # -- construction ------------------------------------------------------------

@@ -12,7 +12,6 @@ Topology files are data: nothing in them is evaluated.
 """
 from __future__ import annotations
 
-import copy
 import math
 import os
 import re
@@ -25,6 +24,7 @@ from meshflight.components.errors import MeshflightError, TopologyError
 from meshflight.components.limits import limits
 
 from .diagram import Diagram
+from .specs import Origin
 from .overrides import apply_overrides, parse_overrides, parse_value  # noqa: F401  (re-exported)
 from .sections import ANALYSIS_KEYS, FORMATION_KEYS, _analysis, _formation, _synthesis  # noqa: F401
 from .schema import check_depth, check_values, expect, kind_name, short, unknown_key
@@ -108,6 +108,13 @@ class _Lines:
                 return i + 1
         return start
 
+    def table_line(self, table: str) -> int | None:
+        """The line of the ``[table]`` header (or of its first dotted ``table.key``), None if the text has neither."""
+        for i, ln in enumerate(self.text, 1):
+            if re.match(r"^\s*\[\s*" + re.escape(table) + r"\s*\]", ln) or re.match(r"^\s*" + re.escape(table) + r"\.", ln):
+                return i
+        return None
+
     def table_key(self, table: str, key: str) -> int | None:
         start = None
         for i, ln in enumerate(self.text, 1):
@@ -135,7 +142,7 @@ def parse_toml(text: str, source: str | None) -> dict:
         raise TopologyError(f"topology text has {len(text)} characters (limit max_file_bytes = {cap})", file=source)
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
+    except tomllib.TOMLDecodeError as e:   # the parser's own message ("... (at line 3, column 7)")
         m = re.search(r"line (\d+)", str(e))
         raise TopologyError(f"TOML syntax error: {e}", file=source, line=int(m.group(1)) if m else None) from None
     except ValueError as e:  # an integer beyond Python's digit limit for str -> int
@@ -212,15 +219,12 @@ def load(path: str | os.PathLike | None = None, overrides: dict[str, Any] | None
     try:
         check_depth(doc, source)
         check_depth(overrides or {}, source)
-        doc = _expanded(doc, overrides or {}, source, lines)
-        d = build_explicit(doc, source, lines)
-        if isinstance(doc.get("pattern"), dict):     # for rebuilding the formation (topologies.rebuild)
-            d.meta["pattern"] = copy.deepcopy(doc["pattern"])
+        patterned, explicit, later = _expanded(doc, overrides or {}, source, lines)
+        # the origin is kept for re-building the diagram (topologies.rebuild)
+        d = build_explicit(explicit, source, lines, origin=Origin.of(explicit, patterned, later))
     except MeshflightError as e:
-        if e.line is None:  # "[pattern] lambda ...": the line of that key
-            m = re.match(r"\[(\w+)\]:? (?:unknown key ')?(\w+)", e.detail)
-            if m:
-                e.line = lines.table_key(m.group(1), m.group(2))
+        if e.line is None and e.where is not None:  # ("pattern", "lambda"): the line of that key
+            e.line = lines.table_key(*e.where)
         raise e.with_file(source) from None
     except RecursionError:
         raise TopologyError("the document is nested too deeply", file=source) from None
@@ -258,8 +262,12 @@ def _load_with(file_loader: Callable[..., Diagram], source: str, overrides) -> D
                             file=source, line=getattr(e, "lineno", None)) from None
 
 
-def _expanded(doc: dict, overrides: dict, source: str, lines: "_Lines") -> dict:
-    """The document with its overrides applied, checked, and its [pattern] expanded to the explicit form."""
+def _expanded(doc: dict, overrides: dict, source: str, lines: "_Lines") -> tuple[dict | None, dict, dict]:
+    """The document with its overrides applied, checked, and its [pattern] expanded to the explicit form.
+
+    Returns the patterned document (None without a [pattern]), the explicit one, and the overrides of
+    blocks the pattern generated (applied to the explicit document after expansion).
+    """
     # in a patterned file, ``NAME.param`` may set a parameter of a block the pattern generates
     # (``--set ch_v3.p=0.5``): those keys wait until the pattern is expanded
     later = ({k: v for k, v in overrides.items()
@@ -275,13 +283,12 @@ def _expanded(doc: dict, overrides: dict, source: str, lines: "_Lines") -> dict:
                             line=lines.table_key(unknown[0], unknown[0]))
     if "pattern" in doc:
         from .patterns import expand
-        doc = expand(doc, source)
-        return apply_overrides(doc, later, source)
+        return doc, apply_overrides(expand(doc, source), later, source), later
     stray = [k for k in PATTERN_TABLES if k in doc]
     if stray:
         raise TopologyError(f"[{stray[0]}] is only read by a [pattern]; an explicit file lists its blocks "
                             "in [[blocks]]", line=lines.table_key(stray[0], stray[0]))
-    return doc
+    return None, doc, {}
 
 
 def _number(doc: dict, key: str, default, source, lines) -> float | None:
@@ -299,8 +306,11 @@ def _number(doc: dict, key: str, default, source, lines) -> float | None:
     return float(v)
 
 
-def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -> Diagram:
-    """Build a Diagram from the explicit form (``[[blocks]]`` + ``[[connections]]``)."""
+def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None, origin: Origin | None = None) -> Diagram:
+    """Build a Diagram from the explicit form (``[[blocks]]`` + ``[[connections]]``).
+
+    ``origin`` is what the diagram records as built from (default: ``doc`` alone).
+    """
     lines = lines or _Lines("")
     d = Diagram(sample_time=_number(doc, "sample_time", 0.01, source, lines),
                 t_final=_number(doc, "t_final", None, source, lines),
@@ -326,9 +336,9 @@ def build_explicit(doc: dict, source: str | None, lines: _Lines | None = None) -
     d.analysis = _analysis(doc.get("analysis", {}), d, source, lines)
     syn = doc.get("synthesis")
     if syn is not None:
-        _synthesis(syn, d, source, lines)
+        d.synthesis = _synthesis(syn, d, source, lines)
     d.meta = {k: doc[k] for k in ("description",) if k in doc}
-    d.meta["document"] = doc
+    d.origin = origin if origin is not None else Origin.of(doc)
     f = doc.get("formation")
     if f is not None:
         d.formation = _formation(f, d, source, lines)

@@ -57,14 +57,15 @@ def expand(doc: dict, source: str | None) -> dict:
     from .schema import suggest
     pat = doc.get("pattern")
     if not isinstance(pat, dict) or "kind" not in pat:
-        raise TopologyError("[pattern] needs a 'kind' (one of: " + ", ".join(sorted(PATTERNS)) + ")", file=source)
+        raise TopologyError("[pattern] needs a 'kind' (one of: " + ", ".join(sorted(PATTERNS)) + ")", file=source,
+                            where=("pattern", "kind"))
     kind = pat["kind"]
     if not isinstance(kind, str):
         raise TopologyError(f"[pattern] kind must be a string (one of: {', '.join(sorted(PATTERNS))}), "
-                            f"got {kind!r}"[:300], file=source)
+                            f"got {kind!r}"[:300], file=source, where=("pattern", "kind"))
     if kind not in PATTERNS:
         raise TopologyError(f"unknown pattern kind {kind!r}{suggest(kind, PATTERNS)} "
-                            f"(known: {', '.join(sorted(PATTERNS))})", file=source)
+                            f"(known: {', '.join(sorted(PATTERNS))})", file=source, where=("pattern", "kind"))
     if doc.get("blocks") or "connections" in doc:
         raise TopologyError("a file with [pattern] must not also list [[blocks]] or [[connections]]", file=source)
     doc = dict(doc)
@@ -74,7 +75,8 @@ def expand(doc: dict, source: str | None) -> dict:
     if unread:
         used = sorted(tracked.read & set(pat) | {"kind"})
         raise TopologyError(f"[pattern]: unknown key {unread[0]!r}{suggest(unread[0], tracked.read)} (kind {kind!r} "
-                            f"does not read it; keys used: {', '.join(used)})", file=source)
+                            f"does not read it; keys used: {', '.join(used)})", file=source,
+                            where=("pattern", unread[0]))
     return out
 
 
@@ -86,11 +88,11 @@ def spec(doc: dict, table: str, default_type: str | None, source: str | None) ->
             raise TopologyError(f"the pattern needs a [{table}] table", file=source)
         return default_type, {}
     if not isinstance(t, dict):
-        raise TopologyError(f"[{table}] must be a table", file=source)
+        raise TopologyError(f"[{table}] must be a table", file=source, where=(table, table))
     t = dict(t)
     typ = t.pop("type", default_type)
     if typ is None:
-        raise TopologyError(f"[{table}] needs a 'type'", file=source)
+        raise TopologyError(f"[{table}] needs a 'type'", file=source, where=(table, "type"))
     return typ, t
 
 
@@ -109,7 +111,7 @@ def channel_spec(doc: dict, source: str | None) -> tuple[str, dict, str]:
     links = params.pop("links", "shared")
     if links not in LINK_MODES:
         raise TopologyError(f"[channel] links must be one of {', '.join(map(repr, LINK_MODES))}, got {links!r}"[:300],
-                            file=source)
+                            file=source, where=("channel", "links"))
     return typ, params, links
 
 
@@ -118,32 +120,33 @@ def get(pat: dict, key: str, default: Any, kind: type | tuple, source: str | Non
     from meshflight.components.limits import limits
     v = pat.get(key, default)
     if v is None:
-        raise TopologyError(f"[pattern] needs {key!r}", file=source)
+        raise TopologyError(f"[pattern] needs {key!r}", file=source, where=("pattern", key))
     if isinstance(v, bool) or not isinstance(v, kind):
         raise TopologyError(f"[pattern] {key} must be {getattr(kind, '__name__', 'a number')}, got {v!r}"[:300],
-                            file=source)
+                            file=source, where=("pattern", key))
     if positive and v <= 0:
-        raise TopologyError(f"[pattern] {key} must be positive, got {v!r}", file=source)
+        raise TopologyError(f"[pattern] {key} must be positive, got {v!r}", file=source, where=("pattern", key))
     if kind is int and v > limits().max_blocks:
         raise TopologyError(f"[pattern] {key} = {v} exceeds the limit max_blocks = {limits().max_blocks} (raise it "
-                            "with --max-blocks or MESHFLIGHT_MAX_BLOCKS)", file=source)
+                            "with --max-blocks or MESHFLIGHT_MAX_BLOCKS)", file=source, where=("pattern", key))
     return v
 
 
-def bound_blocks(count: int, what: str, source: str | None) -> None:
+def bound_blocks(count: int, what: str, source: str | None, key: str = "rows") -> None:
     """Refuse a pattern that would expand to more than ``max_blocks`` vehicles."""
     from meshflight.components.limits import limits
     if count > limits().max_blocks:
         raise TopologyError(f"[pattern] {what} = {count} vehicles exceeds the limit max_blocks = "
                             f"{limits().max_blocks} (raise it with --max-blocks or MESHFLIGHT_MAX_BLOCKS)",
-                            file=source)
+                            file=source, where=("pattern", key))
 
 
 def number_in(pat: dict, key: str, default: float, lo: float, hi: float, source: str | None) -> float:
     """``[pattern] key`` as a number in [lo, hi] (booleans and strings are errors)."""
     v = pat.get(key, default)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-        raise TopologyError(f"[pattern] {key} must be a number in [{lo:g}, {hi:g}], got {v!r}"[:300], file=source)
+        raise TopologyError(f"[pattern] {key} must be a number in [{lo:g}, {hi:g}], got {v!r}"[:300], file=source,
+                            where=("pattern", key))
     return float(v)
 
 
@@ -170,7 +173,7 @@ class Builder:
         analysis = dict(analysis_defaults)
         given = self.doc.get("analysis", {})
         if not isinstance(given, dict):
-            raise TopologyError(f"[analysis] must be a table, got {given!r}"[:200])
+            raise TopologyError(f"[analysis] must be a table, got {given!r}"[:200], where=("analysis", "analysis"))
         analysis.update(given)
         out["analysis"] = analysis
         return out
@@ -181,7 +184,8 @@ def _controller(b: Builder, name: str, typ: str, params: dict, gain: float = 1.0
     if gain != 1.0:
         g = p.get("gain", 1.0)
         if isinstance(g, bool) or not isinstance(g, (int, float)):
-            raise TopologyError(f"[controller] gain must be a number, got {g!r}"[:300], block=name)
+            raise TopologyError(f"[controller] gain must be a number, got {g!r}"[:300], block=name,
+                                where=("controller", "gain"))
         p["gain"] = g * gain
     return b.block(name, typ, **p)
 
@@ -191,11 +195,12 @@ def _leader_links(b: Builder, doc: dict, source: str | None, kind: str, n: int):
     if "channel" not in doc:
         return lambda i: "v0.position"
     if kind != "leader_predecessor":
-        raise TopologyError("[channel] (the leader broadcast) needs kind = \"leader_predecessor\"", file=source)
+        raise TopologyError("[channel] (the leader broadcast) needs kind = \"leader_predecessor\"", file=source,
+                            where=("channel", "channel"))
     chtype, chparams, links = channel_spec(doc, source)
     if chparams.get("policy") == "flag":
         raise TopologyError("[channel] policy 'flag' needs a controller that reads the flag; string patterns "
-                            "use 'hold' or 'zero'", file=source)
+                            "use 'hold' or 'zero'", file=source, where=("channel", "policy"))
     names = ["ch"] if links == "shared" else [f"ch_v{i}" for i in range(1, n + 1)]
     for name in names:
         b.block(name, chtype, **dict(chparams, unit="m"))
@@ -213,7 +218,8 @@ def _leader_source(b: Builder, kv, ltype: str, lparams: dict, source: str | None
         b.wire("lead.y", "v0.accel")
         return
     if isinstance(kv, bool) or not isinstance(kv, (int, float)) or kv <= 0:
-        raise TopologyError(f"[pattern] leader_speed_gain must be a positive number, got {kv!r}", file=source)
+        raise TopologyError(f"[pattern] leader_speed_gain must be a positive number, got {kv!r}", file=source,
+                            where=("pattern", "leader_speed_gain"))
     lparams.setdefault("unit", "m/s")
     b.block("lead", ltype, **lparams)
     b.block("vc", "Sum", weights=[1.0, -1.0], unit="m/s")
@@ -284,7 +290,8 @@ def _string(doc: dict, source: str | None, kind: str) -> dict:
     ltype, lparams = spec(doc, "leader", "LeadAcceleration", source)
     for forbidden in ("x0",):
         if forbidden in vparams:
-            raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (x_i(0) = -i·spacing)", file=source)
+            raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (x_i(0) = -i·spacing)", file=source,
+                                where=("vehicle", forbidden))
     b = Builder(doc)
     kv = pat.get("leader_speed_gain")
     for i in range(n + 1):

@@ -40,7 +40,7 @@ def _vector(pat: dict, key: str, default, source: str | None) -> list[float]:
     if (not isinstance(v, list) or not v
             or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)):
         raise TopologyError(f"[pattern] {key} must be a list of numbers (a spacing vector), got {v!r}",
-                            file=source)
+                            file=source, where=("pattern", key))
     return [float(x) for x in v]
 
 
@@ -59,7 +59,8 @@ def _leader_term(doc: dict, pat: dict, kind: str, ctype: str, cparams: dict, sou
         return lam, (kltype, klparams, 1.0, 1.0)
     lam = 0.5 if lam is None else lam
     if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0:
-        raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source)
+        raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source,
+                            where=("pattern", "lambda"))
     lam = float(lam)
     return lam, (ctype, cparams, lam, 1.0 - lam)
 
@@ -117,23 +118,24 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     bound_blocks(rows * cols, "rows × cols", source)
     if rows * cols < 2:
         raise TopologyError(f"[pattern] a mesh needs at least one follower (rows × cols ≥ 2), got {rows}×{cols}",
-                            file=source)
+                            file=source, where=("pattern", "rows"))
     dR = _vector(pat, "row_spacing", [-5.0, 0.0], source)
     dC = _vector(pat, "column_spacing", [0.0, 5.0], source)
     if len(dR) != len(dC):
         raise TopologyError(f"[pattern] row_spacing has {len(dR)} entries but column_spacing {len(dC)}",
-                            file=source)
+                            file=source, where=("pattern", "row_spacing"))
     n = len(dR)
     vtype, vparams = spec(doc, "vehicle", "CoupledVehicle", source)
     ctype, cparams = spec(doc, "controller", None, source)
     ltype, lparams = spec(doc, "leader", "LeadAcceleration", source)
     if "p0" in vparams:
-        raise TopologyError("[vehicle] p0 is set by the pattern (p_ij(0) = -(i-1)·δ^C - (j-1)·δ^R)", file=source)
+        raise TopologyError("[vehicle] p0 is set by the pattern (p_ij(0) = -(i-1)·δ^C - (j-1)·δ^R)", file=source,
+                            where=("vehicle", "p0"))
     lparams.setdefault("unit", "m/s2")
     lparams.setdefault("direction", [1.0] + [0.0] * (n - 1))
     if not isinstance(lparams["direction"], list) or len(lparams["direction"]) != n:
         raise TopologyError(f"[leader] direction must have {n} entries (the size of the spacing vectors), "
-                            f"got {lparams['direction']!r}", file=source)
+                            f"got {lparams['direction']!r}", file=source, where=("leader", "direction"))
     lam, leader = _leader_term(doc, pat, kind, ctype, cparams, source)
     b = Builder(doc)
     b.block("lead", ltype, **lparams)

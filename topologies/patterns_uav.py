@@ -40,7 +40,8 @@ def _vec4(pat: dict, key: str, default: list, source):
     v = pat.get(key, default)
     if not isinstance(v, list) or len(v) != 4 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                                          for x in v):
-        raise TopologyError(f"[pattern] {key} must be 4 numbers [y, x, z, psi], got {v!r}", file=source)
+        raise TopologyError(f"[pattern] {key} must be 4 numbers [y, x, z, psi], got {v!r}", file=source,
+                            where=("pattern", key))
     return [float(x) for x in v]
 
 
@@ -76,14 +77,15 @@ def _reference(doc: dict, source: str | None) -> dict:
     given = doc.get("reference", {})
     if not isinstance(given, dict):
         raise TopologyError(f"[reference] must be a table (pole, times, values, direction), got {given!r}"[:300],
-                            file=source)
+                            file=source, where=("reference", "reference"))
     ref.update(given)
     if isinstance(ref["pole"], bool) or not isinstance(ref["pole"], (int, float)):
-        raise TopologyError(f"[reference] pole must be a number, got {ref['pole']!r}"[:200], file=source)
+        raise TopologyError(f"[reference] pole must be a number, got {ref['pole']!r}"[:200], file=source,
+                            where=("reference", "pole"))
     unknown = sorted(set(ref) - set(DEFAULT_REFERENCE))
     if unknown:
         raise TopologyError(f"[reference] has unknown key {unknown[0]!r} (keys: pole, times, values, direction)",
-                            file=source)
+                            file=source, where=("reference", unknown[0]))
     return ref
 
 
@@ -147,27 +149,31 @@ def _mesh(doc: dict, source: str | None, kind: str) -> dict:
     cols = get(pat, "cols", 3, int, source, positive=True)
     bound_blocks(rows * cols, "rows × cols", source)
     if rows * cols < 2:
-        raise TopologyError("[pattern] a formation needs at least two vehicles (rows × cols ≥ 2)", file=source)
+        raise TopologyError("[pattern] a formation needs at least two vehicles (rows × cols ≥ 2)", file=source,
+                            where=("pattern", "rows"))
     dR = _vec4(pat, "spacing_row", [-10.0, 0.0, 0.0, 0.0], source)     # δ^R
     dC = _vec4(pat, "spacing_col", [0.0, 10.0, 0.0, 0.0], source)      # δ^C
     vtype, vparams = spec(doc, "vehicle", "YamahaR50", source)
     ctype, cparams = spec(doc, "controller", "ShimController", source)
     for forbidden in ("x0", "y0", "z0", "psi0"):
         if forbidden in vparams:
-            raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (the formation's places)", file=source)
+            raise TopologyError(f"[vehicle] {forbidden} is set by the pattern (the formation's places)", file=source,
+                                where=("vehicle", forbidden))
     for forbidden in ("lam", "leader", "fallback"):
         if forbidden in cparams:
             raise TopologyError(f"[controller] {forbidden} is set by the pattern (use [pattern] lambda and "
-                                f"[channel] policy)", file=source)
+                                f"[channel] policy)", file=source, where=("controller", forbidden))
     ref = _reference(doc, source)
     lam = 1.0
     if kind == "uav_mesh_leader":
         lam = pat.get("lambda", 0.4)
         if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0:
-            raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source)
+            raise TopologyError(f"[pattern] lambda must be a number in [0, 1], got {lam!r}", file=source,
+                                where=("pattern", "lambda"))
         lam = float(lam)
     elif "channel" in doc:
-        raise TopologyError("[channel] (the leader broadcast) needs kind = \"uav_mesh_leader\"", file=source)
+        raise TopologyError("[channel] (the leader broadcast) needs kind = \"uav_mesh_leader\"", file=source,
+                            where=("channel", "channel"))
 
     b = Builder(doc)
     b.block("cmd", "PiecewiseLinear", times=ref["times"], values=ref["values"], direction=ref["direction"],
