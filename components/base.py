@@ -235,14 +235,14 @@ class Block:
             close = difflib.get_close_matches(unknown[0], list(spec), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ParameterError(f"unknown parameter {unknown[0]!r} for block {self.name!r} ({self.type_name})"
-                                 f"{hint}; its parameters are: {known}", block=self.name)
+                                 f"{hint}; its parameters are: {known}", block=self.name, where=("params", unknown[0]))
         out = {}
         for p in self.parameters:
             if p.name in given:
                 out[p.name] = _validate_value(self.name, self.type_name, p, given[p.name])
             elif p.default is REQUIRED:
                 raise ParameterError(f"missing parameter {p.name!r} for block {self.name!r} ({self.type_name})",
-                                     block=self.name)
+                                     block=self.name, where=("params", p.name))
             else:
                 out[p.name] = (_validate_value(self.name, self.type_name, p, p.default)
                                if p.default is not None else None)

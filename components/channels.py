@@ -77,9 +77,11 @@ class _Lossy(Block):
         p = self.params
         if p["policy"] not in POLICIES:
             raise ParameterError(f"parameter 'policy' of block {self.name!r} ({self.type_name}) must be one of "
-                                 f"{', '.join(POLICIES)}, got {p['policy']!r}", block=self.name)
+                                 f"{', '.join(POLICIES)}, got {p['policy']!r}", block=self.name,
+                                 where=("params", "policy"))
         if p["size"] < 1:
-            raise ParameterError(f"parameter 'size' of block {self.name!r} must be ≥ 1", block=self.name)
+            raise ParameterError(f"parameter 'size' of block {self.name!r} must be ≥ 1", block=self.name,
+                                 where=("params", "size"))
         self._check_probabilities()
         self.declare_input("u", p["size"], p["unit"])
         self.declare_output("y", p["size"], p["unit"])
@@ -93,7 +95,8 @@ class _Lossy(Block):
             v = self.params[name]
             if not 0.0 <= v <= 1.0:
                 raise ParameterError(f"parameter {name!r} of block {self.name!r} ({self.type_name}) is a "
-                                     f"probability and must lie in [0, 1], got {v}", block=self.name)
+                                     f"probability and must lie in [0, 1], got {v}", block=self.name,
+                                     where=("params", name))
 
     @classmethod
     def transition(cls, params) -> np.ndarray:
@@ -260,11 +263,11 @@ class DelayChannel(Block):
         if d > lim.max_delay_steps:
             raise ParameterError(f"parameter 'steps' of block {self.name!r} (DelayChannel): a delay of {d} steps "
                                  f"exceeds the limit max_delay_steps = {lim.max_delay_steps} (raise it with "
-                                 "MESHFLIGHT_MAX_DELAY_STEPS)", block=self.name)
+                                 "MESHFLIGHT_MAX_DELAY_STEPS)", block=self.name, where=("params", "steps"))
         if d * n > lim.max_size:
             raise ParameterError(f"parameter 'steps' of block {self.name!r} (DelayChannel): a delay of {d} steps "
                                  f"× size {n} exceeds the limit max_size = {lim.max_size} buffered values (raise it "
-                                 "with MESHFLIGHT_MAX_SIZE)", block=self.name)
+                                 "with MESHFLIGHT_MAX_SIZE)", block=self.name, where=("params", "steps"))
         self.declare_input("u", n, self.params["unit"])
         self.declare_output("y", n, self.params["unit"], feedthrough=() if d else None)
         if d:

@@ -87,7 +87,7 @@ class ParameterContext(Mapping):
                 why = ("it is 0 in the block, a constant of its compiled functions" if name in data_parameters(b)
                        else "it shapes the compiled functions")
                 raise ParameterError(f"parameter {name!r} of block {block!r} ({b.type_name}) is structural "
-                                     f"({why}): build another block", block=block)
+                                     f"({why}): build another block", block=block, where=("params", name))
             checked[name] = _validate_value(block, b.type_name, spec[name], value)
         return ParameterContext(self._blocks.values(), {**self._values, block: self._values[block].replaced(**checked)})
 

@@ -51,7 +51,8 @@ def tf_realization(num, den, block: str = "?"):
         b = num[1:] - d * a[1:]
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.isfinite(d)):
         raise ParameterError(f"parameter 'den' of block {block!r} (TransferFunction): the leading coefficient "
-                             f"{float(den[0])!r} is too small for the others (normalizing by it overflows)", block=block)
+                             f"{float(den[0])!r} is too small for the others (normalizing by it overflows)", block=block,
+                             where=("params", "den"))
     A = np.zeros((n, n))
     A[0, :] = -a[1:]
     A[1:, :-1] = np.eye(n - 1)
@@ -106,7 +107,7 @@ class TransferFunction(_LTIRealization):
         x0 = np.zeros(n) if p["x0"] is None else p["x0"]
         if len(x0) != n:
             raise ParameterError(f"parameter 'x0' of block {self.name!r} (TransferFunction) needs {n} values "
-                                 f"(the order of den), got {len(x0)}", block=self.name)
+                                 f"(the order of den), got {len(x0)}", block=self.name, where=("params", "x0"))
         if n:
             self.declare_continuous_state("x", n, x0)
 
@@ -186,7 +187,8 @@ class Sum(Block):
 
     def setup(self):
         if self.params["size"] < 1:
-            raise ParameterError(f"parameter 'size' of block {self.name!r} (Sum) must be ≥ 1", block=self.name)
+            raise ParameterError(f"parameter 'size' of block {self.name!r} (Sum) must be ≥ 1", block=self.name,
+                                 where=("params", "size"))
         for k in range(len(self.params["weights"])):
             self.declare_input(f"u{k + 1}", self.params["size"], self.params["unit"])
         self.declare_output("y", self.params["size"], self.params["unit"])
@@ -245,7 +247,8 @@ class DiscreteStateSpace(Block):
         self.D = D
         x0 = np.zeros(n) if p["x0"] is None else p["x0"]
         if len(x0) != n:
-            raise ParameterError(f"parameter 'x0' of block {self.name!r} needs {n} values", block=self.name)
+            raise ParameterError(f"parameter 'x0' of block {self.name!r} needs {n} values", block=self.name,
+                                 where=("params", "x0"))
         self.declare_input("u", m, p["input_unit"])
         self.declare_output("y", q, p["output_unit"], feedthrough=None if np.any(D) else ())
         self.declare_discrete_state("x", n, x0)

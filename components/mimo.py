@@ -29,7 +29,7 @@ def _entries(name: str, btype: str, table, what: str) -> list[list[np.ndarray]]:
     where = f"parameter {what!r} of block {name!r} ({btype})"
     if not isinstance(table, (list, tuple)) or not table or not all(isinstance(r, (list, tuple)) for r in table):
         raise ParameterError(f"{where} must be a list of rows of coefficient lists, e.g. [[[1.0], [0.1]], ...]",
-                             block=name)
+                             block=name, where=("params", what))
     out = []
     for i, row in enumerate(table):
         cells = []
@@ -39,14 +39,15 @@ def _entries(name: str, btype: str, table, what: str) -> list[list[np.ndarray]]:
                 arr = np.atleast_1d(np.asarray(c, dtype=float))
             except (TypeError, ValueError):
                 raise ParameterError(f"{where}: entry ({i + 1}, {j + 1}) must be a list of numbers, got {c!r}",
-                                     block=name) from None
+                                     block=name, where=("params", what)) from None
             if arr.ndim != 1 or not np.all(np.isfinite(arr)):
                 raise ParameterError(f"{where}: entry ({i + 1}, {j + 1}) must be a finite list of numbers, "
-                                     f"got {c!r}", block=name)
+                                     f"got {c!r}", block=name, where=("params", what))
             cells.append(arr)
         out.append(cells)
     if len({len(r) for r in out}) != 1:
-        raise ParameterError(f"{where}: rows have different lengths ({[len(r) for r in out]})", block=name)
+        raise ParameterError(f"{where}: rows have different lengths ({[len(r) for r in out]})", block=name,
+                             where=("params", what))
     return out
 
 
@@ -156,7 +157,7 @@ class DiagonalTransferFunction(Block):
         p = self.params
         if p["size"] < 1:
             raise ParameterError(f"parameter 'size' of block {self.name!r} (DiagonalTransferFunction) must be ≥ 1",
-                                 block=self.name)
+                                 block=self.name, where=("params", "size"))
         a, b, _, _ = tf_realization(p["num"] * p["gain"], p["den"], self.name)   # checks num·gain too
         n = p["size"]
         eye = np.eye(n)
@@ -234,7 +235,7 @@ class CoupledVehicle(Block):
         for key in ("p0", "v0"):
             if p[key] is not None and len(p[key]) != n:
                 raise ParameterError(f"parameter {key!r} of block {self.name!r} (CoupledVehicle) must have {n} "
-                                     f"entries, got {len(p[key])}", block=self.name)
+                                     f"entries, got {len(p[key])}", block=self.name, where=("params", key))
         p0 = np.zeros(n) if p["p0"] is None else p["p0"]
         v0 = np.zeros(n) if p["v0"] is None else p["v0"]
         self.declare_input("accel", n, "m/s2")

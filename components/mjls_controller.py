@@ -14,15 +14,15 @@ def _modes(block: str, name: str, value, rows: int | None = None, cols: int | No
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ParameterError(f"parameter {name!r} of block {block!r} (MJLSController) must be a list of "
-                             f"matrices, one per mode", block=block) from None
+                             f"matrices, one per mode", block=block, where=("params", name)) from None
     if arr.ndim == 2:
         arr = arr[None]
     if arr.ndim != 3 or not np.all(np.isfinite(arr)):
         raise ParameterError(f"parameter {name!r} of block {block!r} (MJLSController) must be a finite list of "
-                             f"matrices (one per mode), got shape {arr.shape}", block=block)
+                             f"matrices (one per mode), got shape {arr.shape}", block=block, where=("params", name))
     if (rows is not None and arr.shape[1] != rows) or (cols is not None and arr.shape[2] != cols):
         raise ParameterError(f"parameter {name!r} of block {block!r} (MJLSController): each matrix must be "
-                             f"{rows}×{cols}, got {arr.shape[1]}×{arr.shape[2]}", block=block)
+                             f"{rows}×{cols}, got {arr.shape[1]}×{arr.shape[2]}", block=block, where=("params", name))
     return [a for a in arr]
 
 

@@ -199,7 +199,7 @@ class ShimController(Block):
         p = self.params
         if not 0.0 <= p["lam"] <= 1.0:
             raise ParameterError(f"parameter 'lam' of block {self.name!r} (ShimController) must lie in [0, 1], "
-                                 f"got {p['lam']}", block=self.name)
+                                 f"got {p['lam']}", block=self.name, where=("params", "lam"))
         if p["fallback"] and not p["leader"]:
             raise ParameterError(f"block {self.name!r} (ShimController): fallback needs leader = true",
                                  block=self.name)
@@ -267,7 +267,8 @@ class MeshSpacingError(Block):
         S = self.params["spacing"]
         if S.shape[1] != 4 or S.shape[0] < 1:
             raise ParameterError(f"parameter 'spacing' of block {self.name!r} (MeshSpacingError) must have rows "
-                                 f"of 4 numbers [y x z psi], got shape {S.shape}", block=self.name)
+                                 f"of 4 numbers [y x z psi], got shape {S.shape}", block=self.name,
+                                 where=("params", "spacing"))
         for k in range(S.shape[0]):
             self.declare_input(f"ahead{k + 1}", 8, MEASUREMENT_UNIT)
         self.declare_input("own", 8, MEASUREMENT_UNIT)
@@ -300,7 +301,7 @@ class ReferenceFilter(Block):
     def setup(self):
         if self.params["pole"] < 0:
             raise ParameterError(f"parameter 'pole' of block {self.name!r} (ReferenceFilter) must be ≥ 0",
-                                 block=self.name)
+                                 block=self.name, where=("params", "pole"))
         self.declare_input("command", 4, POSE_RATE_UNIT)
         self.declare_continuous_state("r", 4, 0.0, POSE_UNIT)
         self.declare_output("reference", 8, MEASUREMENT_UNIT)

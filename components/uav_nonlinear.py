@@ -119,14 +119,16 @@ class YamahaR50Nonlinear(Block, SelfStepping):
         p = self.params
         if p["frame_center"].shape != (2,):
             raise ParameterError(f"parameter 'frame_center' of block {self.name!r} (YamahaR50Nonlinear) must be "
-                                 f"two numbers [x_c, y_c], got {p['frame_center'].tolist()}", block=self.name)
+                                 f"two numbers [x_c, y_c], got {p['frame_center'].tolist()}", block=self.name,
+                                 where=("params", "frame_center"))
         if p["integrator"] not in ("cvodes", "rk4"):
             raise ParameterError(f"parameter 'integrator' of block {self.name!r} (YamahaR50Nonlinear) must be "
-                                 f"'cvodes' or 'rk4', got {p['integrator']!r}", block=self.name)
+                                 f"'cvodes' or 'rk4', got {p['integrator']!r}", block=self.name,
+                                 where=("params", "integrator"))
         for k in ("max_tilt", "max_speed"):
             if not p[k] > 0:
                 raise ParameterError(f"parameter {k!r} of block {self.name!r} (YamahaR50Nonlinear) must be > 0, "
-                                     f"got {p[k]}", block=self.name)
+                                     f"got {p[k]}", block=self.name, where=("params", k))
         self.A_id, self.B_id = identified_matrices(p["g"])
         self.declare_input("delta", 4, DELTA_UNIT)
         self.declare_input("disturbance", 4, DELTA_UNIT, optional=True)

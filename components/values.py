@@ -56,7 +56,7 @@ def _validate_value(block: str, btype: str, p: Any, value: Any) -> Any:
 
     def finite(x: float) -> float:
         if not math.isfinite(x):
-            raise ParameterError(f"{where} must be finite, got {x!r}", block=block)
+            raise ParameterError(f"{where} must be finite, got {x!r}", block=block, where=("params", p.name))
         return x
 
     kind = p.kind
@@ -64,51 +64,57 @@ def _validate_value(block: str, btype: str, p: Any, value: Any) -> Any:
         return value
     if kind == "bool":
         if not isinstance(value, bool):
-            raise ParameterError(f"{where} must be true or false, got {value!r}", block=block)
+            raise ParameterError(f"{where} must be true or false, got {value!r}", block=block, where=("params", p.name))
         return value
     if kind == "str":
         if not isinstance(value, str):
-            raise ParameterError(f"{where} must be a string, got {value!r}", block=block)
+            raise ParameterError(f"{where} must be a string, got {value!r}", block=block, where=("params", p.name))
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ParameterError(f"{where} must be an integer, got {_short(value)}", block=block)
+            raise ParameterError(f"{where} must be an integer, got {_short(value)}", block=block,
+                                 where=("params", p.name))
         if abs(int(value)) > limits().max_size:  # every integer parameter counts something (a size, steps)
             raise ParameterError(f"{where} = {_short(int(value))} exceeds the limit max_size = {limits().max_size}",
-                                 block=block)
+                                 block=block, where=("params", p.name))
         return int(value)
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{where} must be a number, got {_short(value)}", block=block)
+            raise ParameterError(f"{where} must be a number, got {_short(value)}", block=block,
+                                 where=("params", p.name))
         try:
             return finite(float(value))
         except OverflowError:
-            raise ParameterError(f"{where} is out of range for a float", block=block) from None
+            raise ParameterError(f"{where} is out of range for a float", block=block,
+                                 where=("params", p.name)) from None
     if kind in ("vector", "matrix"):
         if _has_bool(value):
             raise ParameterError(f"{where} must be numeric; booleans are not numbers, got {_short(value)}",
-                                 block=block)
+                                 block=block, where=("params", p.name))
         try:
             arr = np.array(value, dtype=float)
         except (TypeError, ValueError, OverflowError):
             raise ParameterError(f"{where} must be a numeric {'list' if kind == 'vector' else 'list of lists'}, "
-                                 f"got {_short(value)}", block=block) from None
+                                 f"got {_short(value)}", block=block, where=("params", p.name)) from None
         if isinstance(value, (bool, str)) or arr.dtype == object:
-            raise ParameterError(f"{where} must be numeric, got {value!r}", block=block)
+            raise ParameterError(f"{where} must be numeric, got {value!r}", block=block, where=("params", p.name))
         if kind == "vector":
             arr = np.atleast_1d(arr)
             if arr.ndim != 1:
-                raise ParameterError(f"{where} must be a flat list of numbers, got {value!r}", block=block)
+                raise ParameterError(f"{where} must be a flat list of numbers, got {value!r}", block=block,
+                                     where=("params", p.name))
         else:
             arr = np.atleast_2d(arr)
             if arr.ndim != 2:
-                raise ParameterError(f"{where} must be a list of rows, got {value!r}", block=block)
+                raise ParameterError(f"{where} must be a list of rows, got {value!r}", block=block,
+                                     where=("params", p.name))
         if not np.all(np.isfinite(arr)):
-            raise ParameterError(f"{where} must be finite, got {_short(value)}", block=block)
+            raise ParameterError(f"{where} must be finite, got {_short(value)}", block=block, where=("params", p.name))
         if arr.size > limits().max_size:
-            raise ParameterError(f"{where} has {arr.size} entries (limit max_size = {limits().max_size})", block=block)
+            raise ParameterError(f"{where} has {arr.size} entries (limit max_size = {limits().max_size})", block=block,
+                                 where=("params", p.name))
         return arr
-    raise ParameterError(f"{where} has an unknown kind {kind!r}", block=block)
+    raise ParameterError(f"{where} has an unknown kind {kind!r}", block=block, where=("params", p.name))
 
 
 class FrozenParams(Mapping):

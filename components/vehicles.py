@@ -30,11 +30,12 @@ class LagVehicle(Block):
     def setup(self):
         if self.params["leak"] < 0:
             from meshflight.components.errors import ParameterError
-            raise ParameterError(f"parameter 'leak' of block {self.name!r} (LagVehicle) must be ≥ 0", block=self.name)
+            raise ParameterError(f"parameter 'leak' of block {self.name!r} (LagVehicle) must be ≥ 0", block=self.name,
+                                 where=("params", "leak"))
         if self.params["tau"] <= 0:
             from meshflight.components.errors import ParameterError
             raise ParameterError(f"parameter 'tau' of block {self.name!r} (LagVehicle) must be positive, "
-                                 f"got {self.params['tau']}", block=self.name)
+                                 f"got {self.params['tau']}", block=self.name, where=("params", "tau"))
         self.declare_input("accel", 1, "m/s2")
         self.declare_input("disturbance", 1, "m/s2", optional=True)
         self.declare_continuous_state("position", 1, self.params["x0"], "m")

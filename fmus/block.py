@@ -231,9 +231,9 @@ class FmuBlock(Block, BlackBox):
         try:
             info = fmu_info(path, FmuInfo)     # read once per file version (the SSP import read it already)
         except FMUError as e:
-            # the loader puts an error naming parameter 'path' on that key's line; the detail keeps the FMU's name
+            # where = ("params", "path"): the loader puts the error on that key's line; the detail keeps the FMU's name
             raise FMUError(f"block {self.name!r}: parameter 'path': cannot load the FMU {os.path.basename(path)!r}: "
-                           f"{e.detail}", file=path, block=self.name) from None
+                           f"{e.detail}", file=path, block=self.name, where=("params", "path")) from None
         self.info = info
         want = self._choose_interface(info, path)
         self.interface = want

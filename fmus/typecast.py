@@ -51,7 +51,8 @@ class TypeCast(Block):
         for key in ("input_type", "output_type"):
             if p[key] not in SIGNAL_TYPES:
                 raise ParameterError(f"parameter {key!r} of block {self.name!r} (TypeCast) must be one of "
-                                     f"{', '.join(SIGNAL_TYPES)}, got {p[key]!r}", block=self.name)
+                                     f"{', '.join(SIGNAL_TYPES)}, got {p[key]!r}", block=self.name,
+                                     where=("params", key))
         enum = "Enumeration" in (p["input_type"], p["output_type"])
         if enum and not p["declared_type"]:
             raise ParameterError(f"block {self.name!r} (TypeCast): an Enumeration side needs 'declared_type' (the "

@@ -169,3 +169,38 @@ def test_solvers_read_no_file_while_analysing(monkeypatch):
     monkeypatch.setattr(builtins, "open", lambda f, *a, **k: opened.append(os.fspath(f)) or real(f, *a, **k))
     mf.linearize(rebuild_string(d, 2))
     assert [f for f in opened if f.endswith(".toml")] == []
+
+
+@pytest.mark.parametrize("old, new, fragment", [
+    ('params = { p = 0.1, policy = "zero" }', 'params = { p = 1.5, policy = "zero" }', "parameter 'p'"),
+    ('params = { k = 1.0 }', 'params = { k = 1.0, kk = 2 }', "unknown parameter 'kk'"),
+])
+def test_a_block_parameter_fault_is_put_on_the_line_of_its_key(old, new, fragment):
+    # the block says which parameter (where = ("params", name)); the loader finds that key's line in the item,
+    # which here is not the [[blocks]] header (the fallback when no key is named)
+    text = open(SECOND).read().replace(old, new)
+    with pytest.raises(TopologyError, match=fragment) as info:
+        mf.load("/x/t.toml", text=text)
+    want = line_of(text, new)
+    header = max(i for i, ln in enumerate(text.splitlines()[:want], 1) if ln.startswith("[[blocks]]"))
+    assert info.value.line == want != header and info.value.where == ("params", fragment.split("'")[1])
+
+
+def test_every_parameter_fault_of_a_block_names_its_parameter():
+    """Each ``ParameterError`` of a block whose message starts by naming a parameter (``parameter 'tau' ...``,
+    ``unknown parameter ...``, ``f"{where} ..."`` with ``where = f"parameter ..."``) passes ``where=("params",
+    name)``, so the loader finds the key's line without reading the message."""
+    missing = []
+    for f in sorted((ROOT / "components").glob("*.py")) + [ROOT / "fmus" / "typecast.py"]:
+        for node in ast.walk(ast.parse(f.read_text())):
+            if not (isinstance(node, ast.Call) and getattr(node.func, "id", None) == "ParameterError" and node.args):
+                continue
+            first = node.args[0]
+            lead = _leading_text(first)
+            aliased = (isinstance(first, ast.JoinedStr) and first.values
+                       and isinstance(first.values[0], ast.FormattedValue)
+                       and getattr(first.values[0].value, "id", None) == "where")
+            if (lead.startswith(("parameter ", "unknown parameter", "missing parameter")) or aliased) \
+                    and not any(k.arg == "where" for k in node.keywords):
+                missing.append(f"{f.name}:{node.lineno}")
+    assert not missing, missing

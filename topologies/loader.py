@@ -379,10 +379,9 @@ def _add_block(d: Diagram, i: int, b: Any, source: str | None, lines: _Lines) ->
             if isinstance(params.get("path"), str):
                 _check_archive(params["path"], b["name"])
         blk = cls(b["name"], **params)
-    except MeshflightError as e:
-        bad = re.search(r"parameter '([^']+)'", e.detail)
-        ln = lines.key_in_item("blocks", i, bad.group(1)) if bad else None
-        raise TopologyError(e.detail, file=source, line=ln or line, block=b["name"]) from None
+    except MeshflightError as e:     # a fault in a parameter says which (where = ("params", name))
+        ln = lines.key_in_item("blocks", i, e.where[1]) if e.where and e.where[0] == "params" else None
+        raise TopologyError(e.detail, file=source, line=ln or line, block=b["name"], where=e.where) from None
     except TypeError as e:
         raise TopologyError(f"block {b['name']!r}: {e}", file=source, line=line, block=b["name"]) from None
     except Exception as e:  # a damaged FMU archive is the user's file, not our bug: one line, exit 2
