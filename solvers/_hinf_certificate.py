@@ -46,6 +46,32 @@ LD = np.longdouble
 EPS_LD = float(np.finfo(LD).eps)      # 1.1e-19 on x86-64 (80-bit), 1.9e-34 where long double is quad
 
 
+#: below this fraction of nonzero entries a long-double product goes entry by entry (the 9-UAV
+#: mesh's [A B] is 13–15 % nonzero: ~6× fewer long-double multiplications than the dense product)
+SPARSE_DENSITY = 0.3
+
+
+def ld_product(X, Y):
+    """X @ Y in the dtype of ``X`` (long double), using the zeros of ``Y`` when it is sparse.
+
+    Each entry is a sum of the products X[i, k]·Y[k, j] over the nonzero
+    Y[k, j], each product rounded once and summed in X's precision: the same
+    rounding bound as the dense product (a sum of at most ``k`` terms, in any
+    order), so :func:`check_upper`'s threshold covers both.  For long double,
+    where numpy has no BLAS, this is the cost of the check.
+    """
+    Y = np.asarray(Y)
+    if Y.size == 0 or np.count_nonzero(Y) > SPARSE_DENSITY * Y.size:
+        return X @ np.asarray(Y, dtype=X.dtype)
+    XT = np.ascontiguousarray(X.T)
+    out = np.zeros((Y.shape[1], X.shape[0]), dtype=X.dtype)
+    for j in range(Y.shape[1]):                   # column j of X @ Y from the rows of Xᵀ it needs
+        r = np.flatnonzero(Y[:, j])
+        if r.size:
+            out[j] = np.asarray(Y[r, j], dtype=X.dtype) @ XT[r]
+    return out.T
+
+
 def lmi_matrices(md: _Modes, G, gamma, dtype=float):
     """The assembled Λ (one per unknown) of the strict Theorem 5.3 inequality.
 
@@ -56,8 +82,8 @@ def lmi_matrices(md: _Modes, G, gamma, dtype=float):
     twice, so the rounding bound of :func:`check_upper` covers it.
     """
     m, n = md.m, md.n
-    AB = [np.asarray(np.hstack([a, b]), dtype=dtype) for a, b in zip(md.A, md.B)]
-    CD = [np.asarray(np.hstack([c, d]), dtype=dtype) for c, d in zip(md.C, md.D)]
+    AB = [np.hstack([a, b]) for a, b in zip(md.A, md.B)]          # exact in double; products in dtype
+    CD = [np.hstack([c, d]) for c, d in zip(md.C, md.D)]
     G = [np.asarray(g, dtype=dtype) for g in G]
     E = md.expect(G)
     g2 = np.asarray(gamma, dtype=dtype) ** 2
@@ -69,7 +95,8 @@ def lmi_matrices(md: _Modes, G, gamma, dtype=float):
         return out
 
     def quad(ab, cd, e):
-        return ab.T @ (e @ ab) + cd.T @ cd
+        Y = ld_product(e, ab)                                   # E [A B], n × (n + m)
+        return ld_product(np.ascontiguousarray(Y.T), ab).T + ld_product(np.asarray(cd.T, dtype=dtype), cd)
     if md.iid:
         L = diag_part(G[0])
         for pj, ab, cd in zip(md.p, AB, CD):

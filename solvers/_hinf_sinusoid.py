@@ -152,17 +152,21 @@ class _Witness:
             W = L[:n].T @ V @ L[:n] + L[n:].T @ L[n:]
             self.S.append(v * 0.5 * (W + W.T))
             self.E.append(v * (L[:n].T @ X @ L[:n]))
-        A = sp.Mbar[:n, :n]
         self.schur = n <= SCHUR_STATES
-        if self.schur:
-            self.T, self.U = sla.schur(A.astype(complex), output="complex")
-            self.UB = self.U.conj().T @ sp.Mbar[:n, n:]
+        self.T = self.U = self.UB = None          # the Schur form of Ā, made for a grid (use_schur)
+
+    def use_schur(self):
+        """Factor Ā once (complex Schur form) for many frequencies; below SCHUR_STATES only."""
+        if self.schur and self.T is None:
+            sp = self.sp
+            self.T, self.U = sla.schur(sp.Mbar[:sp.n, :sp.n].astype(complex), output="complex")
+            self.UB = self.U.conj().T @ sp.Mbar[:sp.n, sp.n:]
 
     def forms(self, w):
         """(N(ω), its error form) as m × m Hermitian matrices."""
         sp = self.sp
         n = sp.n
-        if self.schur:
+        if self.T is not None:
             X = self.U @ sla.solve_triangular(np.exp(1j * w) * np.eye(n) - self.T, self.UB)
         else:
             X = np.linalg.solve(np.exp(1j * w) * np.eye(n) - sp.Mbar[:n, :n], sp.Mbar[:n, n:])
@@ -209,11 +213,15 @@ def _amplitude(N, w):
     return vec[:, -1]
 
 
-def sinusoid_witness(sp: Spread | None, solved=None) -> LowerCertificate | None:
+def sinusoid_witness(sp: Spread | None, solved=None, frequency=None, need=None) -> LowerCertificate | None:
     """The certified gain of the best sinusoid over a refined frequency grid (module docstring).
 
     ``solved``: (V, X_I) when the caller has already solved the open loop's
     Stein equations for E[C_θᵀC_θ] and I (their residuals are computed here).
+    ``frequency``: an ω to try first (the peak at a neighbouring sweep point);
+    when its certified gain reaches ``need`` the grid is skipped (on the
+    9-UAV sweep one frequency instead of ~100).  A hint changes the cost,
+    never the validity: the witness is certified at whatever ω it names.
     Returns a :class:`~._hinf_base.LowerCertificate` with ``kind="sinusoid"``,
     ``frequency`` = ω and ``w0`` = the unit amplitude a, or None (Markov P,
     no states, or the open loop's Stein solve failed).
@@ -226,6 +234,11 @@ def sinusoid_witness(sp: Spread | None, solved=None) -> LowerCertificate | None:
         return None
     if not wit.ok:
         return None
+    if frequency is not None and need is not None and 0.0 <= frequency <= math.pi:
+        hinted = _at(wit, float(frequency))
+        if hinted.gamma >= need:
+            return hinted
+    wit.use_schur()
     ws = _frequencies(sp)
     vals = np.array([wit.peak(w) for w in ws])
     k = int(np.argmax(vals))
@@ -237,9 +250,14 @@ def sinusoid_witness(sp: Spread | None, solved=None) -> LowerCertificate | None:
                             options={"xatol": 1e-12, "maxiter": 500 if wit.schur else 12})
         if -r.fun > vals[k]:
             best_w = float(r.x)
-    a = _amplitude(wit.forms(best_w)[0], best_w)
-    g, num, err = wit.certified(best_w, a)
-    return LowerCertificate(g, (), a, None, num, 1.0, err, g > 0, (), math.nan, "sinusoid", best_w)
+    return _at(wit, best_w)
+
+
+def _at(wit: _Witness, w: float) -> LowerCertificate:
+    """The certified witness of the best amplitude at ω."""
+    a = _amplitude(wit.forms(w)[0], w)
+    g, num, err = wit.certified(w, a)
+    return LowerCertificate(g, (), a, None, num, 1.0, err, g > 0, (), math.nan, "sinusoid", w)
 
 
 def check_sinusoid(sp: Spread, certificate: LowerCertificate) -> bool:

@@ -253,7 +253,7 @@ def _certify(m, game, lo, hi, tol, G_hint=None, K_hi=None, witness_steps=None, h
         if game.N == 1 and game.iid:
             low = _cert.frequency_witness(m)
         elif game.iid:       # a deterministic sinusoid, its mean-square gain exact: two Stein solves
-            low = _sin.sinusoid_witness(_sin.Spread.of_modes(m))
+            low = _sin.sinusoid_witness(_sin.Spread.of_modes(m), frequency=(hints or {}).get("omega"), need=need)
         if low is not None and low.passed and low.gamma >= need:
             return _verdict(up, low, tol)
         # (On the 9-UAV MJLS six bisections raise the stationary witness from
@@ -297,9 +297,13 @@ HOPELESS = 1000.0
 
 
 def _hints_of(cert) -> dict:
-    """What a neighbouring sweep point can reuse: the ε that passed the upper check."""
+    """What a neighbouring sweep point can reuse: the ε that passed the upper check, the sinusoid's ω."""
     up = None if cert is None else cert.upper
-    return {"eps": up.eps} if up is not None and up.passed and up.kind == "lmi" else {}
+    low = None if cert is None else cert.lower
+    out = {"eps": up.eps} if up is not None and up.passed and up.kind == "lmi" else {}
+    if low is not None and low.passed and low.kind == "sinusoid":
+        out["omega"] = float(low.frequency)
+    return out
 
 
 _verdict = _cert.verdict       # the one rule, shared with the other H∞ route
@@ -341,8 +345,9 @@ def hinf_norm(m, method: str = "auto", tol: float = 1e-4, return_info=None, *, h
         9-UAV mesh would need ~1e6.
     hints : dict, optional
         ``result.detail["hints"]`` of a neighbouring sweep point (the ε of
-        the perturbed Riccati solve whose solution passed the upper check):
-        tried first, never trusted; the certificate is checked as always.
+        the perturbed Riccati solve whose solution passed the upper check,
+        the frequency of the sinusoid witness): tried first, never trusted;
+        the certificate is checked as always.
     progress : callable or bool, optional
         ``progress(stage, i, n, note)`` (:mod:`meshflight.solvers.progress`) after
         each test of the γ search and at the LMI solve and the certificate;

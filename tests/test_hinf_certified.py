@@ -348,3 +348,24 @@ def test_warm_started_upper_certificate_passes_the_independent_check(platoon):
     assert not H._cert.check_upper(mp, bad, warm.gamma, warm.eps).passed
     lmi = H._lmi(mp)[0]                                     # independent: Theorem 5.3 LMI (Clarabel)
     assert warm.gamma == pytest.approx(lmi, rel=1e-3) and warm.gamma >= lmi * (1 - 1e-3)
+
+
+def test_sparse_long_double_product_is_within_the_dense_rounding_bound():
+    """ld_product (the check's cost on sparse [A B]) against exact rational arithmetic."""
+    from fractions import Fraction
+
+    from meshflight.solvers import _hinf_certificate as C
+    rng = np.random.default_rng(7)
+    X = rng.standard_normal((9, 11)) * 10.0 ** rng.integers(-3, 4, (9, 11))
+    Y = rng.standard_normal((11, 8)) * (rng.random((11, 8)) < 0.2)
+    Y[:, 3] = 0.0                                             # an empty column
+    got = C.ld_product(X.astype(C.LD), Y)
+    exact = [[sum((Fraction(float(X[i, k])) * Fraction(float(Y[k, j])) for k in range(11)), Fraction(0))
+              for j in range(8)] for i in range(9)]
+    hi = got.astype(float)
+    lo = (got - hi.astype(C.LD)).astype(float)                # exact: a long double is hi + lo
+    err = np.array([[abs(Fraction(float(hi[i, j])) + Fraction(float(lo[i, j])) - exact[i][j]) for j in range(8)]
+                    for i in range(9)], dtype=float)
+    bound = 11 * C.EPS_LD * (np.abs(X) @ np.abs(Y))
+    assert np.all(err <= bound) and np.all(got[:, 3] == 0)
+    assert np.array_equal(C.ld_product(X.astype(C.LD), np.ones((11, 2))), X.astype(C.LD) @ np.ones((11, 2), C.LD))

@@ -123,6 +123,22 @@ def test_never_above_the_lmi_norm_with_marginal_modes(seed):
     assert S.check_sinusoid(S.Spread.of_modes(m), w)
 
 
+@pytest.mark.parametrize("seed", (101, 104))
+def test_a_frequency_hint_is_certified_where_it_points_or_ignored(seed):
+    """The hint only skips the grid: the witness it gives is re-checked, and a low one falls back."""
+    m = _random(seed)
+    sp = S.Spread.of_modes(m)
+    grid = S.sinusoid_witness(sp)
+    hinted = S.sinusoid_witness(sp, frequency=grid.frequency, need=0.999 * grid.gamma)
+    assert hinted.frequency == grid.frequency and hinted.gamma == pytest.approx(grid.gamma, rel=1e-12)
+    other = 0.0 if grid.frequency > 0.3 else math.pi       # a hint far from the peak
+    low = S.sinusoid_witness(sp, frequency=other, need=math.inf)   # not enough: the grid is searched
+    assert low.frequency == grid.frequency and low.gamma == grid.gamma
+    taken = S.sinusoid_witness(sp, frequency=other, need=0.0)      # enough: taken as it is
+    assert taken.frequency == other and 0 < taken.gamma < grid.gamma
+    assert S.check_sinusoid(sp, taken) and S.check_sinusoid(sp, hinted)
+
+
 @pytest.fixture(scope="module")
 def platoon():
     return mf.linearize(mf.load(path("examples/platoon_leader_lossy.toml")))
