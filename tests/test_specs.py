@@ -204,3 +204,15 @@ def test_every_parameter_fault_of_a_block_names_its_parameter():
                     and not any(k.arg == "where" for k in node.keywords):
                 missing.append(f"{f.name}:{node.lineno}")
     assert not missing, missing
+
+
+def test_a_spec_built_in_code_is_normalized_and_checked():
+    spec = AnalysisSpec(inputs=["lead.y"], outputs=["e1.e", {"signal": "k1.y", "weight": [0.5]}])
+    assert spec.inputs == ("lead.y",) and spec.outputs == (OutputSpec("e1.e"), OutputSpec("k1.y", (0.5,)))
+    assert SynthesisSpec(controls=["a.u"]).controls == ("a.u",)
+    with pytest.raises(TopologyError, match="propagation_model"):
+        AnalysisSpec(propagation_model="fast")
+    d = mf.load(PRED)
+    d.analysis = AnalysisSpec(inputs=["lead.y"], outputs=["e2.e"])
+    m = mf.linearize(d)
+    assert m.D[0].shape == (1, 1)                                      # one input w, one output z

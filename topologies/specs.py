@@ -18,7 +18,7 @@ import copy
 from dataclasses import dataclass, field
 from typing import Any
 
-from meshflight.components.errors import MeshflightError
+from meshflight.components.errors import MeshflightError, TopologyError
 
 __all__ = ["OutputSpec", "AnalysisSpec", "SynthesisSpec", "Origin", "PROPAGATION_MODELS"]
 
@@ -77,6 +77,10 @@ class OutputSpec:
     signal: str
     weight: float | tuple[float, ...] | None = None
 
+    def __post_init__(self):
+        if isinstance(self.weight, list):            # a list as read from TOML: kept immutable
+            object.__setattr__(self, "weight", tuple(self.weight))
+
     def table_entry(self) -> str | dict:
         """The entry as TOML data: the string, or ``{signal, weight}``."""
         if self.weight is None:
@@ -108,6 +112,17 @@ class AnalysisSpec(_Located):
     propagation_model: str = "diagram"
     source: str | None = None
     lines: tuple[tuple[str, int], ...] = field(default=(), compare=False)
+
+    def __post_init__(self):
+        # built in code as well as by the loader: sequences become tuples, "block.port" strings and
+        # {signal, weight} tables OutputSpecs, so a spec never holds a mutable TOML value
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        object.__setattr__(self, "outputs", tuple(
+            o if isinstance(o, OutputSpec) else OutputSpec(o["signal"], o.get("weight")) if isinstance(o, dict)
+            else OutputSpec(o) for o in self.outputs))
+        if self.propagation_model not in PROPAGATION_MODELS:
+            raise TopologyError(f"[analysis] propagation_model must be one of {', '.join(PROPAGATION_MODELS)}, "
+                                f"got {self.propagation_model!r}", file=self.source, line=self.line("propagation_model"))
 
     @property
     def empty(self) -> bool:
@@ -146,6 +161,10 @@ class SynthesisSpec(_Located):
     measurements: tuple[str, ...] = ()
     source: str | None = None
     lines: tuple[tuple[str, int], ...] = field(default=(), compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "controls", tuple(self.controls))
+        object.__setattr__(self, "measurements", tuple(self.measurements))
 
     @property
     def empty(self) -> bool:
