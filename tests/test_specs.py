@@ -216,3 +216,14 @@ def test_a_spec_built_in_code_is_normalized_and_checked():
     d.analysis = AnalysisSpec(inputs=["lead.y"], outputs=["e2.e"])
     m = mf.linearize(d)
     assert m.D[0].shape == (1, 1)                                      # one input w, one output z
+
+
+def test_a_resampled_diagram_keeps_the_lines_of_its_specs(tmp_path):
+    from meshflight.topologies.rebuild import with_sample_time
+    text = open(PRED).read() + '\n[analysis]\noutputs = ["e9.e"]\n'
+    path = tmp_path / "t.toml"
+    path.write_text(text)
+    d = with_sample_time(mf.load(str(path)), 0.05)
+    with pytest.raises(AnalysisError, match="no block 'e9'") as info:
+        mf.linearize(d)
+    assert (info.value.file, info.value.line) == (str(path), line_of(text, "outputs"))

@@ -15,6 +15,7 @@ checked exactly as a loaded file is.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from meshflight.components.errors import TopologyError
@@ -146,6 +147,10 @@ def with_sample_time(diagram: Diagram, sample_time: float) -> Diagram:
                             file=diagram.source)
     origin = origin.with_top_level(sample_time=float(sample_time))
     try:
-        return build_explicit(origin.explicit(), diagram.source, origin=origin)
+        d = build_explicit(origin.explicit(), diagram.source, origin=origin)
     except TopologyError as e:
         raise e.with_file(diagram.source) if diagram.source else e
+    # the same [analysis]/[synthesis] tables: their keys keep the lines of the loaded file
+    d.analysis = dataclasses.replace(d.analysis, lines=diagram.analysis.lines)
+    d.synthesis = dataclasses.replace(d.synthesis, lines=diagram.synthesis.lines)
+    return d
