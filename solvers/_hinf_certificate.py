@@ -178,6 +178,9 @@ def check_upper(m, G, gamma, eps=0.0) -> UpperCertificate:
 
 
 EPS_LADDER = (1e-8, 1e-6, 1e-5, 1e-10, 1e-7, 1e-9, 1e-12)
+#: geometric bisections between the largest ε whose margin was under rounding and the smallest
+#: one too large, after the ladder
+BISECTIONS = 4
 
 
 def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=None) -> UpperCertificate | None:
@@ -193,10 +196,12 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
     succeeded: 1e-8 and 1e-6 on the lossy platoon, 1e-5 on the 9-UAV mesh),
     ``eps_first`` first (the ε that passed at a neighbouring sweep point;
     0 means the unperturbed solution).  A larger E raises the perturbed
-    norm and the margin alike, so an ε without a stabilizing solution rules
-    out the larger ones and an ε whose solution fails the check the smaller
-    ones: only rungs between the two are tried (on the 9-UAV mesh 2 solves
-    instead of 8 where an offset has no certificate).  The certificate is
+    norm and the margin alike, so an ε without a stabilizing solution, or
+    whose Λ is indefinite, rules out the larger ones and an ε whose margin
+    is positive but under rounding the smaller ones: only rungs between the
+    two are tried (on the 9-UAV mesh 2 solves instead of 8 where an offset
+    has no certificate), then up to BISECTIONS geometric midpoints of that
+    window when the ladder's rungs step over it.  The certificate is
     whatever :func:`check_upper` accepts, so the hints and the pruning change
     the cost, never the verdict's validity.
 
@@ -224,7 +229,7 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
         order.remove(eps_first)
         order.insert(0, eps_first)
     plain_first = eps_first is None or eps_first == 0.0 or G_hint is None
-    last, s = None, None
+    last = None
     if plain_first:
         r0 = _stabilizing(game, gamma, K_hint)
         if not r0["feasible"]:
@@ -233,21 +238,12 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
         if last.passed:
             return last
         G_hint = r0["G"]
-    s = _weight_scale(game, G_hint)
-    below, above = 0.0, math.inf        # ε whose solution failed the check; ε without a solution
-    for eps in order:
-        if not below < eps < above:
-            continue
-        r = _stabilizing(game.perturbed(eps * s * np.eye(game.n)), gamma, K_hint)
-        if not r["feasible"]:
-            above = eps if r["feasible"] is False else above
-            continue
-        c = check_upper(m, r["G"], gamma, eps)
-        if c.passed:
-            return c
-        below = eps
-        last = c if last is None or c.min_eig - c.threshold > last.min_eig - last.threshold else last
-    if not plain_first and below == 0.0:  # the unperturbed solution, last (smaller than any failed ε)
+    lad = _Ladder(game, m, gamma, K_hint, _weight_scale(game, G_hint), last)
+    found = lad.run(order)
+    if found is not None:
+        return found
+    last = lad.last
+    if not plain_first and lad.below == 0.0:  # the unperturbed solution, last (smaller than any failed ε)
         r0 = _stabilizing(game, gamma, K_hint)
         if not r0["feasible"]:
             return last
@@ -255,6 +251,51 @@ def upper_certificate(game, m, gamma, G_hint=None, *, K_hint=None, eps_first=Non
         if c.passed or last is None or c.min_eig - c.threshold > last.min_eig - last.threshold:
             last = c
     return last
+
+
+class _Ladder:
+    """The ε search of :func:`upper_certificate`: the window (below, above) and the best failed check."""
+
+    def __init__(self, game, m, gamma, K_hint, scale, last):
+        self.game, self.m, self.gamma, self.K, self.s = game, m, gamma, K_hint, scale
+        self.below, self.above = 0.0, math.inf   # ε with a margin lost in rounding; ε too large
+        self.last = last
+
+    def attempt(self, eps) -> UpperCertificate | None:
+        r = _stabilizing(self.game.perturbed(eps * self.s * np.eye(self.game.n)), self.gamma, self.K)
+        if not r["feasible"]:
+            self.above = min(self.above, eps) if r["feasible"] is False else self.above
+            return None
+        c = check_upper(self.m, r["G"], self.gamma, eps)
+        if c.passed:
+            return c
+        # Λ indefinite beyond rounding above an ε whose margin was only lost in rounding: this ε
+        # is too large for γ.  Otherwise (a margin under rounding, or the solve's own error at a
+        # small ε, as on the lossy platoon at 1e-12) a larger ε raises the margin.
+        if c.min_eig < -c.threshold and 0.0 < self.below < eps:
+            self.above = min(self.above, eps)
+        else:
+            self.below = max(self.below, eps)
+        last = self.last
+        if last is None or c.min_eig - c.threshold > last.min_eig - last.threshold:
+            self.last = c
+        return None
+
+    def run(self, order) -> UpperCertificate | None:
+        tried = 0
+        for eps in order:
+            if self.below < eps < self.above:
+                tried += 1
+                if (c := self.attempt(eps)) is not None:
+                    return c
+        # The window may be narrower than the ladder's steps (9-UAV mesh at p = 0.02: margins
+        # under rounding up to ε = 1e-7, Λ indefinite from 5e-7; 3.2e-7 passes).
+        for _ in range(BISECTIONS if tried and 0 < self.below and self.above < math.inf else 0):
+            if self.above / self.below < 1.5:
+                break
+            if (c := self.attempt(math.sqrt(self.below * self.above))) is not None:
+                return c
+        return None
 
 
 def _weight_scale(game, G) -> float:

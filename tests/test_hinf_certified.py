@@ -280,11 +280,16 @@ def test_mjls_rejects_ragged_and_huge_matrices(bad):
         MJLS([A], [np.ones((1, 1))], [np.ones((1, 1))], [np.zeros((1, 1))], [1.0])
 
 
-@pytest.mark.parametrize("hint", [1e300, float("nan"), -5.0, 0.0])
-def test_useless_hints_are_ignored(platoon, hint):
-    """gamma0 is tested, never trusted: an absurd one gives the cold answer (issue 18: 1e300 used to fail)."""
+@pytest.fixture(scope="module")
+def cold03(platoon):
     mp = with_loss_probability(platoon["hold"], 0.3)
-    cold = hinf_norm(mp)
+    return mp, hinf_norm(mp)
+
+
+@pytest.mark.parametrize("hint", [1e300, float("nan"), -5.0, 0.0])
+def test_useless_hints_are_ignored(cold03, hint):
+    """gamma0 is tested, never trusted: an absurd one gives the cold answer (issue 18: 1e300 used to fail)."""
+    mp, cold = cold03
     r = hinf_norm(mp, gamma0=hint, bracket=(hint, hint))
     assert r.status == "success" and float(r) == float(cold)
 
@@ -369,3 +374,43 @@ def test_sparse_long_double_product_is_within_the_dense_rounding_bound():
     bound = 11 * C.EPS_LD * (np.abs(X) @ np.abs(Y))
     assert np.all(err <= bound) and np.all(got[:, 3] == 0)
     assert np.array_equal(C.ld_product(X.astype(C.LD), np.ones((11, 2))), X.astype(C.LD) @ np.ones((11, 2), C.LD))
+
+
+def test_eps_window_between_the_ladder_rungs_is_bisected(monkeypatch):
+    """The ε search: a margin under rounding raises ε, an indefinite Λ lowers it, and a window
+    narrower than the ladder's rungs is bisected (the 9-UAV mesh at p = 0.02 passes only for
+    ε in ~(1e-7, 5e-7); slow sibling: test_uav_mesh_p002_upper_end_is_certified)."""
+    C = H._cert
+    calls = []
+
+    class Game:
+        n = 2
+
+        def perturbed(self, E):
+            return E[0, 0]
+
+    def stabilizing(eps, gamma, K):
+        return {"feasible": True, "G": [eps]}
+
+    def check(m, G, gamma, eps):
+        calls.append(eps)
+        margin = -1.0 if eps >= 5e-7 else eps - 1e-8     # rounding threshold 2e-7: 1e-8 is lost in it
+        return C.UpperCertificate(gamma, (), eps, margin, 2e-7, margin > 2e-7)
+
+    monkeypatch.setattr(C, "_stabilizing", stabilizing)
+    monkeypatch.setattr(C, "check_upper", check)
+    lad = C._Ladder(Game(), None, 1.0, None, 1.0, None)
+    c = lad.run(list(C.EPS_LADDER))
+    assert c is not None and c.passed and 2e-7 < c.eps < 5e-7
+    assert calls[:3] == [1e-8, 1e-6, 1e-7]                 # 1e-5 above an indefinite 1e-6; 1e-10 … below 1e-8
+    assert lad.below == 1e-7 and lad.above == 1e-6 and len(calls) == 4
+
+
+@pytest.mark.slow
+def test_uav_mesh_p002_upper_end_is_certified():
+    """The one 9-UAV sweep point left numerical_trouble last session (p = 0.02, tol 1e-3)."""
+    from meshflight.solvers import sweep as sw
+    m = sw._Models(mf.linearize(mf.load(path("thesis/ch6_uav_mesh_leader.toml"))), None).at(0.02)
+    r = hinf_norm(m, tol=1e-3)
+    assert r.status == "success" and r.bracket[1] / r.bracket[0] - 1 <= 1e-3
+    assert H.verify_certificate(m, r.certificate) == (True, True)
