@@ -19,7 +19,11 @@ The Stein equation of one Newton step, X − L_K(X) = R with
 is solved by a Kronecker LU for small n, else by GMRES preconditioned with
 the mean closed loop's ordinary Stein solve (X − F̄ᵀXF̄ = R by one real Schur
 form, :class:`~._mjls_lowrank.SchurStein`): the neglected part is the k
-low-rank terms.  Memory is a few n² matrices (G, one Schur basis, the GMRES
+low-rank terms.  Above REUSE_STATES, when the mean open loop Ā is block
+triangular (formation meshes), the preconditioner is Ā's Stein solve from the
+structured Schur form of :mod:`._stein_structured` (0.8 s at n = 1504 instead
+of a 33 s dense reduction), shared by every gain: GMRES then also recovers the
+feedback B̄K (5 iterations at rtol 1e-9 on the 10×10 mesh at γ = 389.4).  Memory is a few n² matrices (G, one Schur basis, the GMRES
 basis of ≤ 60 n² vectors), never N·n² per mode.  Nothing here is public API.
 """
 from __future__ import annotations
@@ -28,9 +32,11 @@ import math
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sps
 
 from . import _mjls_lowrank as _lr
 from . import _mjls_riccati as _ric
+from . import _stein_structured as _ss
 
 #: n up to which the Stein equation is solved by the LU of its n²×n² Kronecker matrix
 DENSE_STATES = 24
@@ -39,6 +45,8 @@ MAX_GMRES = 120
 #: above this many states a Schur-form preconditioner is kept across gains (a Schur form at
 #: n = 1504 takes ~40 s on the two-core machine, a GMRES iteration ~1.6 s)
 REUSE_STATES = 300
+#: n above which a sparse Ā is kept for ĀᵀXĀ
+SPARSE_STATES = 300
 #: iterations with an old preconditioner above which it is rebuilt at the current gain (≈ its cost)
 REBUILD_ITERATIONS = 25
 
@@ -69,6 +77,22 @@ class Moments:
         self.R = np.vstack([R for _, _, R in self.terms]) if self.terms else np.zeros((0, n + self.m))
         self.cuts = np.cumsum([0] + [L.shape[1] for _, L, _ in self.terms])
         self.v = np.array([v for v, _, _ in self.terms])
+        A = self.Mbar[:n, :n]
+        # a sparse Ā (formation meshes: 1.7 % filled at n = 1504) makes ĀᵀXĀ n·nnz flops instead of 2n³
+        self.A_sparse = sps.csr_matrix(A) if n > SPARSE_STATES and np.count_nonzero(A) < 0.05 * A.size else None
+
+    def congruence(self, X, K=None):
+        """F̄ᵀ X F̄ for F̄ = Ā + B̄K (K None: Ā), through the sparse Ā when there is one."""
+        n = self.n
+        A, B = self.Mbar[:n, :n], self.Mbar[:n, n:]
+        if self.A_sparse is None:
+            F = A if K is None else A + B @ K
+            return F.T @ X @ F
+        XF = np.asarray(self.A_sparse.T @ X).T                  # X Ā (X symmetric)
+        if K is not None:
+            XF = XF + (X @ B) @ K
+        out = np.asarray(self.A_sparse.T @ XF)
+        return out if K is None else out + K.T @ (B.T @ XF)
 
     def inner(self, X, Iz: float = 1.0) -> np.ndarray:
         """blockdiag(v_i L_iᵀ diag(X, Iz·I) L_i), the links' r×r weights (Σr × Σr, block diagonal)."""
@@ -83,13 +107,30 @@ class Moments:
             S[a:b, a:b] = self.v[i] * 0.5 * (blk + blk.T)
         return S
 
+    def state_quad(self, X, Iz: float = 0.0) -> np.ndarray:
+        """E[A(θ)ᵀ X A(θ)] + Iz·E[C(θ)ᵀ C(θ)] (the open loop's second-moment operator and weight)."""
+        n = self.n
+        H = self.congruence(X)
+        if Iz:
+            C = self.Mbar[n:, :n]
+            H = H + Iz * (C.T @ C)
+        if self.k:
+            Rx = self.R[:, :n]
+            H = H + Rx.T @ (self.inner(X, Iz) @ Rx)
+        return _ric.sym(H)
+
     def quad(self, X, T=None, Iz: float = 1.0) -> np.ndarray:
         """E[(M(θ) T)ᵀ diag(X, Iz·I) (M(θ) T)] for a column map T ((n + m) × c; default I)."""
         n = self.n
         Mb = self.Mbar if T is None else self.Mbar @ T
         R = self.R if T is None else self.R @ T
         top = Mb[:n]
-        H = top.T @ (X @ top)
+        if T is None and self.A_sparse is not None:
+            XB = X @ top[:, n:]
+            AXB = np.asarray(self.A_sparse.T @ XB)
+            H = np.block([[self.congruence(X), AXB], [AXB.T, top[:, n:].T @ XB]])
+        else:
+            H = top.T @ (X @ top)
         if Iz:
             H = H + Iz * (Mb[n:].T @ Mb[n:])
         if self.k:
@@ -110,6 +151,7 @@ class MomentStein:
         n = mom.n
         self.mom, self.n, self.iterations = mom, n, 0
         IK = np.vstack([np.eye(n), K])
+        self.K = np.asarray(K, float)
         self.Fbar = mom.Mbar[:n] @ IK
         self.T = mom.R @ IK                      # Σr × n
         self.lu = self.pre = None                # factored on the first solve (apply alone needs neither)
@@ -125,19 +167,25 @@ class MomentStein:
             self.lu = sla.lu_factor(M)
         elif self.ref[0] is not None and n > REUSE_STATES:
             self.pre = self.ref[0]                               # (SchurStein, the F̄ it was built for)
+        elif n > REUSE_STATES and (open_loop := _ss.structured_stein(self.mom.Mbar[:n, :n])) is not None:
+            self.pre = self.ref[0] = (open_loop, None)           # Ā's structured Schur form, for every gain
         else:
             self.pre = self.ref[0] = (_lr.SchurStein(self.Fbar), self.Fbar)
 
     def apply(self, X):
         """L_K(X)."""
         mom = self.mom
-        Y = self.Fbar.T @ X @ self.Fbar
+        Y = mom.congruence(X, self.K)
         if mom.k:
             Y = Y + self.T.T @ (mom.inner(X, 0.0) @ self.T)
         return _ric.sym(Y)
 
-    def solve(self, R, x0=None, rtol=1e-11, maxiter=None):
-        """Solve X − L_K(X) = R[0]; returns [X] (the interface of :class:`~._mjls_riccati.Stein`)."""
+    def solve(self, R, x0=None, rtol=1e-11, maxiter=None, loosest=1e-9):
+        """Solve X − L_K(X) = R[0]; returns [X] (the interface of :class:`~._mjls_riccati.Stein`).
+
+        GMRES runs to min(rtol, ``loosest``) (the Newton test's increment sign
+        test needs 1e-9; an inexact Newton step passes a larger ``loosest``).
+        """
         R0 = _ric.sym(np.asarray(R[0], float))
         n = self.n
         if self.lu is None and self.pre is None:
@@ -145,11 +193,11 @@ class MomentStein:
         if self.lu is not None:
             return [_ric.sym(sla.lu_solve(self.lu, R0.reshape(-1)).reshape(n, n))]
         op = lambda Z: Z - self.apply(Z)
-        X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, 1e-9), maxiter or MAX_GMRES)
+        X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, loosest), maxiter or MAX_GMRES)
         self.iterations += its
         if (not ok or its > REBUILD_ITERATIONS) and self.pre[1] is not self.Fbar:
             self.pre = self.ref[0] = (_lr.SchurStein(self.Fbar), self.Fbar)     # a new reference at this gain
-            X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, 1e-9), maxiter or MAX_GMRES)
+            X, its, ok = _lr._gmres(op, self.pre[0].solve, R0, min(rtol, loosest), maxiter or MAX_GMRES)
             self.iterations += its
         if not ok:
             raise _lr.IterativeSolveError(f"moment-form Stein solve: GMRES did not converge in {its} iterations")

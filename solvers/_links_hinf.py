@@ -36,11 +36,15 @@ import numpy as np
 
 from . import _hinf_certificate as _cert
 from . import _hinf_sinusoid as _sin
+from . import _links_check as _chk
+from . import _links_upper as _up
 from . import _mjls_riccati as _ric
 from ._links_game import MomentGame, MomentStein, Moments, d_bound, mean_lower_bound
 
 #: Λ up to this size is assembled in long double (non-BLAS products: ~0.5 s at 400)
 LONG_DOUBLE_SIZE = 400
+#: above LONG_DOUBLE_SIZE, Λ is still assembled in long double (:mod:`._links_check`) when M₀ is this sparse
+SPARSE_FILL = 0.1
 #: the moment route is taken when the 2k-mode equivalent stores more than this many numbers
 EQUIVALENT_NUMBERS = 2_000_000
 
@@ -81,47 +85,86 @@ def _exact_parts(mf, dtype):
     return Mbar, Nbar, var, n
 
 
-def _lambda(mf, G, gamma, dtype):
-    """Λ in ``dtype`` and its entrywise absolute bound T (double)."""
-    Mbar, Nbar, var, n = _exact_parts(mf, dtype)
-    m, q = mf.n_inputs, mf.n_outputs
-    Gd = np.asarray(G, dtype=dtype)
-    aG = np.abs(np.asarray(G, float))
+def _wquad(X, M, n, Iz):
+    """Mᵀ diag(X, Iz·I) M."""
+    top = M[:n]
+    return top.T @ (X @ top) + Iz * (M[n:].T @ M[n:])
 
-    def wquad(X, M, lo, Iz):      # Mᵀ diag(X, I) M
-        top = M[:n]
-        return top.T @ (X @ top) + Iz * (M[n:].T @ M[n:])
-    g2 = dtype(gamma) ** 2
-    Lam = -wquad(Gd, Mbar, 0, dtype(1))
-    Lam[:n, :n] += Gd
-    Lam[n:, n:] += g2 * np.eye(m, dtype=dtype)
-    T = wquad(aG, Nbar, 0, 1.0)
+
+def _lambda(mf, G, gamma, dtype, sparse=False):
+    """(Λ in ``dtype``, its absolute bound T (double), the chain count c); ``sparse``: (Λ, its error bound), :mod:`._links_check`."""
+    n, m, q = mf.n_states, mf.n_inputs, mf.n_outputs
+    aG = np.abs(np.asarray(G, float))
+    if sparse:
+        Nbar = _chk.abs_mean(mf)
+        var = [(float(t.variance), np.asarray(t.L, float), np.asarray(t.R, float)) for t in mf.links
+               if t.variance > 0]
+    else:
+        Mbar, Nbar, var, n = _exact_parts(mf, dtype)
+        Gd = np.asarray(G, dtype=dtype)
+        Lam = -_wquad(Gd, Mbar, n, dtype(1))
+        Lam[:n, :n] += Gd
+        Lam[n:, n:] += dtype(gamma) ** 2 * np.eye(m, dtype=dtype)
+        for v, L, R in var:
+            S = L[:n].T @ Gd @ L[:n] + L[n:].T @ L[n:]
+            Lam -= v * (R.T @ (S @ R))
+        Lam = 0.5 * (Lam + Lam.T)
+    T = _wquad(aG, Nbar, n, 1.0)
     T[:n, :n] += aG
     T[n:, n:] += float(gamma) ** 2 * np.eye(m)
     for v, L, R in var:
-        S = L[:n].T @ Gd @ L[:n] + L[n:].T @ L[n:]
-        Lam -= v * (R.T @ (S @ R))
         aL, aR = np.abs(L.astype(float)), np.abs(R.astype(float))
         T += float(v) * (aR.T @ ((aL[:n].T @ aG @ aL[:n] + aL[n:].T @ aL[n:]) @ aR))
-    Lam = 0.5 * (Lam + Lam.T)
     # the longest chains: M̄ (every link's r-term product, k sums) then two products of inner size n or q,
     # a link term's five factors, k + 3 final sums
+    if sparse:
+        return _chk.check_parts(mf, G, gamma, T)
     r = max([t.L.shape[1] for t in mf.links], default=0)
     c = 1.01 * (2 * (n + q) + 2 * (sum(t.L.shape[1] for t in mf.links) + 2) + 4 * r + 2 * len(mf.links) + 16)
     return Lam, T, c
 
 
+def _sparse_enough(mf) -> bool:
+    """M̄ = [[Ā, B̄], [C̄, D̄]] under SPARSE_FILL filled: Λ in long double through its zero pattern."""
+    M0 = np.block([[mf.A0, mf.B0], [mf.C0, mf.D0]])
+    return np.count_nonzero(M0) < SPARSE_FILL * M0.size
+
+
 def check_upper(mf, G, gamma, eps=0.0) -> _cert.UpperCertificate:
-    """Verify ‖S‖∞ < γ from G alone for the moment form (module docstring); kind ``"moment"``."""
+    """Verify ‖S‖∞ < γ from G alone for the moment form (module docstring); kind ``"moment"``.
+
+    Λ in long double (dense, n + m + q ≤ LONG_DOUBLE_SIZE), else in
+    double-double through M₀'s zero pattern (:mod:`._links_check`) when M₀ is
+    sparse, else float64.  A sparse system whose dense long double test fails
+    is tested again in double-double (its bound is ~1e4 times smaller; both are
+    rigorous, so this only turns undecided margins into passes).
+    """
     n = mf.n_states
     G = _ric.sym(np.asarray(G, dtype=float))
     if G.shape != (n, n) or not np.all(np.isfinite(G)):
         return _cert.UpperCertificate(float(gamma), (G,), eps, -math.inf, 0.0, False, "moment")
-    dtype = np.longdouble if n + mf.n_inputs + mf.n_outputs <= LONG_DOUBLE_SIZE else np.float64
-    Lam, T, c = _lambda(mf, G, gamma, dtype)
-    e = float(np.finfo(dtype).eps)
+    small = n + mf.n_inputs + mf.n_outputs <= LONG_DOUBLE_SIZE
+    sparse = _sparse_enough(mf)
+    if small:
+        Lam, T, c = _lambda(mf, G, gamma, np.longdouble)
+        out = _decide(G, gamma, eps, Lam, c * _LD_EPS * T, c * _LD_EPS * np.abs(G))
+        if out.passed or not sparse:
+            return out
+    elif not sparse:
+        Lam, T, c = _lambda(mf, G, gamma, np.float64)
+        e = float(np.finfo(float).eps)
+        return _decide(G, gamma, eps, Lam, c * e * T, c * e * np.abs(G))
+    Lam, bound = _lambda(mf, G, gamma, np.longdouble, True)
+    return _decide(G, gamma, eps, Lam, bound, 16 * _LD_EPS * np.abs(G))
+
+
+_LD_EPS = float(np.finfo(np.longdouble).eps)
+
+
+def _decide(G, gamma, eps, Lam, bound, G_bound) -> _cert.UpperCertificate:
+    """Λ ≻ 0 and G ≻ 0 beyond their rounding bounds (:func:`._hinf_certificate._scaled_margin`)."""
     worst, thr, ok = math.inf, 0.0, True
-    for L, A in ((Lam, c * e * T), (G.astype(dtype), c * e * np.abs(G))):
+    for L, A in ((Lam, bound), (G.astype(np.longdouble), G_bound)):
         lam, b = _cert._scaled_margin(L, A)
         ok = ok and lam > b
         if lam - b < worst - thr:
@@ -245,23 +288,9 @@ def mean_witness(mf, mom: Moments | None = None) -> _cert.LowerCertificate:
     return _cert.LowerCertificate(g, (), np.array([ws[k]]), None, vals[k] ** 2, 1.0, 1e-9, g > 0, (), math.nan)
 
 
-def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
-    """A certified bracket from two Stein solves of the open loop (no γ search), for systems too large for it.
-
-    Upper: G = P₀ + εX with P₀ − L(P₀) = E[CᵀC] and X − L(X) = I (L the
-    open loop's second-moment operator), so G − Hxx(G) = εI; Λ ≻ 0 then holds
-    for γ² > λmax(Hww + Hwx (εI)⁻¹ Hxw), minimized over ε on a grid, and the
-    γ found (times 1 + tol) is checked by :func:`check_upper`.  Lower: the
-    best deterministic sinusoid (:mod:`._hinf_sinusoid`, from the same two
-    solves), or :func:`mean_witness` when that is higher.  Returns a :class:`~._hinf_certificate.HinfCertificate`;
-    the bracket is loose (an open-loop G), never claimed as the norm.
-    """
-    game = MomentGame(mf) if game is None else game
-    mom, n, m = game.mom, game.n, game.m
-    st = game.stein([np.zeros((m, n))])
-    IX = np.vstack([np.eye(n), np.zeros((m, n))])
-    P0 = st.solve([mom.quad(np.zeros((n, n)), IX)], rtol=1e-11)[0]
-    X = st.solve([np.eye(n)], rtol=1e-11)[0]
+def open_loop_upper(mf, game: MomentGame, P0, X, tol: float = 1e-3):
+    """The upper end of :func:`lyapunov_bracket` from its two open-loop solves P₀, X (checked), or None."""
+    mom, n = game.mom, game.n
     H0, H1 = mom.quad(P0), mom.quad(X, Iz=0.0)          # H(P₀ + εX) = H0 + εH1
     best = (math.inf, None)
     scale = max(1.0, float(np.abs(np.diag(P0)).max()))
@@ -276,9 +305,30 @@ def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
         g2 = float(np.linalg.eigvalsh(_ric.sym(H0[n:, n:] + eps * H1[n:, n:] + Y.T @ Y))[-1])
         if g2 < best[0]:
             best = (g2, eps)
-    up = None
-    if best[1] is not None:
-        up = check_upper(mf, P0 + best[1] * X, math.sqrt(best[0]) * (1 + tol), best[1])
+    if best[1] is None:
+        return None
+    return check_upper(mf, P0 + best[1] * X, math.sqrt(best[0]) * (1 + tol), best[1])
+
+
+def lyapunov_bracket(mf, game: MomentGame | None = None, tol: float = 1e-3):
+    """A certified bracket from two Stein solves of the open loop (no γ search), for systems too large for it.
+
+    Upper: G = P₀ + εX with P₀ − L(P₀) = E[CᵀC] and X − L(X) = I (L the
+    open loop's second-moment operator), so G − Hxx(G) = εI; Λ ≻ 0 then holds
+    for γ² > λmax(Hww + Hwx (εI)⁻¹ Hxw), minimized over ε on a grid, and the
+    γ found (times 1 + tol) is checked by :func:`check_upper`.  Lower: the
+    best deterministic sinusoid (:mod:`._hinf_sinusoid`, from the same two
+    solves), or :func:`mean_witness` when that is higher.  Returns a :class:`~._hinf_certificate.HinfCertificate`;
+    the bracket is loose (an open-loop G), never claimed as the norm.
+    :func:`._links_upper.certify_search_free` tightens the upper end.
+    """
+    game = MomentGame(mf) if game is None else game
+    mom, n, m = game.mom, game.n, game.m
+    st = game.stein([np.zeros((m, n))])
+    IX = np.vstack([np.eye(n), np.zeros((m, n))])
+    P0 = st.solve([mom.quad(np.zeros((n, n)), IX)], rtol=1e-11)[0]
+    X = st.solve([np.eye(n)], rtol=1e-11)[0]
+    up = open_loop_upper(mf, game, P0, X, tol)
     low = _sin.sinusoid_witness(_sin.Spread.of_moments(mf, game), solved=(P0, X))   # the same two solves
     mean = mean_witness(mf, mom)
     if low is None or not low.passed or low.gamma < mean.gamma:
@@ -292,7 +342,7 @@ def verify(mf, certificate) -> tuple[bool, bool]:
     up_ok = bool(up is not None and check_upper(mf, up.G[0], up.gamma, up.eps).passed)
     lo_ok = False
     if lo is not None and lo.kind == "sinusoid":                 # a deterministic sinusoid, exact mean square
-        lo_ok = _sin.check_sinusoid(_sin.Spread.of_moments(mf), lo)
+        lo_ok = _sin.check_sinusoid(_up.moment_spread(mf), lo)
     elif lo is not None and not lo.K and lo.w0.size == 1:        # the mean system's frequency witness
         lo_ok = bool(_mean_gain(Moments(mf), float(lo.w0[0])) >= lo.gamma)
     elif lo is not None:
@@ -364,6 +414,8 @@ def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=N
         return result(math.inf, "not_sms", (math.inf, math.inf), reason="not second-moment stable")
     game = MomentGame(mf)
     detail = dict(links=game.mom.k)
+    if mf.n_states > _up.SEARCH_FREE_STATES and bracket is None and gamma0 is None:
+        return _search_free(mf, game, tol, progress, result, detail)
     try:
         with _ric.blas_threads(_ric.threads_for(mf.n_states)):
             lo = d_bound(game.mom)
@@ -387,3 +439,20 @@ def hinf_norm(mf, tol, bracket=None, gamma0=None, witness_steps=None, progress=N
         return result(gamma, "success", (lo_c, hi_c), cert, out["tests"], **detail)
     best = gamma if lo_c <= gamma <= hi_c else hi_c
     return result(best, "numerical_trouble", (lo_c, hi_c), cert, out["tests"], reason=reason, **detail)
+
+
+
+def _search_free(mf, game, tol, progress, result, detail):
+    """:func:`hinf_norm` above SEARCH_FREE_STATES: :func:`._links_upper.certify_search_free` (no γ search)."""
+    try:
+        with _ric.blas_threads(_ric.threads_for(mf.n_states)):
+            cert, reason, info = _up.certify_search_free(mf, game, tol, (check_upper, mean_witness, open_loop_upper),
+                                                          progress)
+    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+        return result(math.inf, "numerical_trouble", (0.0, math.inf), reason=str(e), **detail)
+    detail.update(info)
+    lo_c = cert.lower.gamma if cert.lower is not None and cert.lower.passed else 0.0
+    hi_c = cert.upper.gamma if cert.upper is not None and cert.upper.passed else math.inf
+    if reason is None:
+        return result(hi_c, "success", (lo_c, hi_c), cert, 0, **detail)
+    return result(hi_c, "numerical_trouble", (lo_c, hi_c), cert, 0, reason=reason, **detail)

@@ -102,12 +102,16 @@ def _quasi_eigs(T):
 
 
 class SchurStein:
-    """X − FᵀXF = R for one n×n matrix F (Schur form computed once)."""
+    """X − FᵀXF = R for one n×n matrix F (Schur form computed once).
 
-    def __init__(self, F):
+    ``schur``: a real Schur form (T, Q) of F known by other means
+    (:func:`._stein_structured.structured_schur`), used instead of a dense reduction.
+    """
+
+    def __init__(self, F, schur=None):
         n = F.shape[0]
         self.n = n
-        T, Q = sla.schur(F, output="real")
+        T, Q = sla.schur(F, output="real") if schur is None else schur
         self.Q = Q
         lam = _quasi_eigs(T)
         self.rho = float(np.abs(lam).max()) if n else 0.0
