@@ -34,6 +34,7 @@ import numpy as np
 from .hinf import HinfWarning
 from .executors import PIECE, _pieces, map_jobs, run  # noqa: F401  (the engine, re-exported)
 from .linearize import with_loss_probability
+from .mjls_model import MJLS
 from .progress import Progress
 
 
@@ -52,7 +53,9 @@ class _Models:
 
     def __init__(self, m, channel):
         self.m, self.channel = m, channel
-        chans = getattr(m, "channel_info", ())          # the moment form has its own with_loss_probability
+        # an enumerated MJLS: its channels say which are Bernoulli; the moment form (IndependentLinksMJLS)
+        # keeps p in its link terms and has its own with_loss_probability, with no reduction to reuse
+        chans = m.channel_info if isinstance(m, MJLS) else ()
         self.reduced: dict = {}
         self.reuse = any(c.bernoulli and channel in (None, c.name) for c in chans)
 

@@ -15,10 +15,13 @@ checked exactly as a loaded file is.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
+import math
 from typing import Any
 
 from meshflight.components.errors import TopologyError
+from meshflight.components.limits import limits
 
 from .diagram import Diagram
 from .specs import Origin
@@ -114,21 +117,44 @@ def rebuild(diagram: Diagram, **changes: Any) -> Diagram:
         raise e.with_file(diagram.source) if diagram.source else e
 
 
-def with_sample_time(diagram: Diagram, sample_time: float) -> Diagram:
-    """The same diagram sampled every ``sample_time`` seconds.
+def _checked_sample_time(diagram: Diagram, sample_time: Any) -> float:
+    if isinstance(sample_time, bool) or not isinstance(sample_time, (int, float)) or \
+            not (math.isfinite(sample_time) and sample_time > 0):
+        raise TopologyError(f"sample time must be a positive number of seconds, got {sample_time!r}"[:200],
+                            file=diagram.source)
+    if sample_time < limits().min_sample_time:
+        raise TopologyError(f"sample time {sample_time!r} s is below the limit min_sample_time = "
+                            f"{limits().min_sample_time:g} s", file=diagram.source)
+    return float(sample_time)
 
-    The explicit document the loader keeps (overrides of patterns and of
-    single blocks included) is built again with another ``sample_time``;
-    blocks discretize themselves at the diagram's sample time, so nothing
-    else changes.  No file is read; the result can itself be re-built
-    (:func:`rebuild`) at the new sample time.
+
+def with_sample_time(diagram: Diagram, sample_time: float, *, rebuild: bool = False) -> Diagram:
+    """The same diagram sampled every ``sample_time`` seconds, its built blocks shared.
+
+    The sample time T is data of the co-simulation master, not of a block: a
+    block is constructed from its parameters alone (``Block(name, **params)``
+    never sees T), no pattern generator reads ``sample_time``, and every
+    solver reads T from ``diagram.sample_time`` when it discretizes (the
+    master's groups, :func:`~meshflight.solvers.linearize.linearize` through
+    the held step, FMU export).  So the result is a shallow copy of the
+    built diagram with another ``sample_time``: the same block objects, the
+    same compiled functions (nothing is set up or compiled again), the same
+    order and ``[analysis]``/``[synthesis]`` specs; ``origin`` records the
+    new sample time, so the result can itself be re-built (:func:`rebuild`).
+    A channel's loss probabilities and a delay's steps are per communication
+    step, on both paths.
 
     Parameters
     ----------
     diagram : Diagram
-        A loaded diagram (``diagram.origin`` set by the loader).
+        Any diagram (loaded or built in code).
     sample_time : float
         The new sample time in seconds (> 0, at least ``min_sample_time``).
+    rebuild : bool, optional
+        Build the explicit document the loader keeps again instead (every
+        block set up anew; the diagram must have been loaded).  The reference
+        the shared path is tested against (tests/test_requirements.py: the
+        same matrices to the bit).
 
     Returns
     -------
@@ -138,14 +164,19 @@ def with_sample_time(diagram: Diagram, sample_time: float) -> Diagram:
     Raises
     ------
     TopologyError
-        The diagram keeps no document, or the sample time is invalid.
+        The sample time is invalid, or ``rebuild`` and the diagram keeps no document.
     """
+    T = _checked_sample_time(diagram, sample_time)
+    if not rebuild:
+        d = diagram.build()
+        view = copy.copy(d)
+        view.sample_time = T
+        view.blocks, view.connections, view.meta = dict(d.blocks), dict(d.connections), dict(d.meta)
+        if d.origin is not None:
+            view.origin = d.origin.with_top_level(sample_time=T)
+        return view
     from .loader import build_explicit
-    origin = _origin(diagram, "re-sampled")
-    if isinstance(sample_time, bool) or not isinstance(sample_time, (int, float)) or not sample_time > 0:
-        raise TopologyError(f"sample time must be a positive number of seconds, got {sample_time!r}",
-                            file=diagram.source)
-    origin = origin.with_top_level(sample_time=float(sample_time))
+    origin = _origin(diagram, "re-sampled").with_top_level(sample_time=T)
     try:
         d = build_explicit(origin.explicit(), diagram.source, origin=origin)
     except TopologyError as e:
