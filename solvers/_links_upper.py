@@ -99,14 +99,26 @@ class _Attempt:
 
     def __init__(self, game, mf, gamma, check):
         self.game, self.mf, self.gamma, self.check = game, mf, gamma, check
-        self.last = None
+        self.last = self.X = None
         self.tries = 0
 
     def __call__(self, G, K, R):
-        game = self.game
-        st = game.stein([K])
-        X = st.solve([np.eye(game.n)], rtol=1e-4, loosest=1.0)[0]       # X − L_K(X) = I + E, ‖E‖ ≤ 1e-4‖I‖_F
-        for eps in _eps_candidates(game, G, X, self.gamma, float(np.linalg.eigvalsh(R)[-1])):
+        lam_R = float(np.linalg.eigvalsh(R)[-1])
+        fresh = self.X is None
+        if fresh:
+            self.X = self._direction(K)
+        cert = self._try(G, self.X, lam_R)
+        if cert is None and not fresh:  # the direction of an earlier gain (kept: one solve less) failed
+            self.X = self._direction(K)
+            cert = self._try(G, self.X, lam_R)
+        return cert
+
+    def _direction(self, K):
+        """X with X − L_K(X) = I + E, ‖E‖ ≤ 1e-4‖I‖_F (one loose Stein solve)."""
+        return self.game.stein([K]).solve([np.eye(self.game.n)], rtol=1e-4, loosest=1.0)[0]
+
+    def _try(self, G, X, lam_R):
+        for eps in _eps_candidates(self.game, G, X, self.gamma, lam_R):
             self.tries += 1
             c = self.check(self.mf, G + eps * X, self.gamma, eps)
             if c.passed:
