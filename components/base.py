@@ -410,14 +410,14 @@ class Block:
             Values to read instead of the block's own (a parameter context's).
         """
         src = self._params if values is None else {**self._params, **dict(values)}
-        return np.array([float(src[n]) for n in self.compiled().data], float)
+        return parameter_values(src, self.compiled().data)
 
     def compiled(self) -> "BoundCompiled":
         """Numeric casadi functions of this block at its parameter values (shared by blocks of one structure)."""
         if self._compiled is None:
             key, data = structure_key(self)
             shared = COMPILE_CACHE.get(key, lambda: CompiledBlock(self, data))
-            self._compiled = BoundCompiled(shared, np.array([float(self._params[n]) for n in data], float))
+            self._compiled = BoundCompiled(shared, parameter_values(self._params, data))
         return self._compiled
 
     def port(self, name: str, direction: str | None = None) -> Port:
@@ -475,5 +475,5 @@ def dm(M: Sequence) -> ca.DM:
 
 # The compile machinery (casadi Functions of a block, the bounded cache) lives in compiled.py;
 # imported at the end because it needs nothing of this module and Block.compiled looks both up here.
-from .compiled import COMPILE_CACHE, BoundCompiled, CompileCache, CompiledBlock  # noqa: E402,F401
+from .compiled import COMPILE_CACHE, BoundCompiled, CompileCache, CompiledBlock, parameter_values  # noqa: E402,F401
 from .parameter_data import structure_key  # noqa: E402

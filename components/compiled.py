@@ -21,7 +21,8 @@ import numpy as np
 
 from meshflight.components.errors import MeshflightError
 
-__all__ = ["BoundCompiled", "CompileCache", "COMPILE_CACHE", "CompiledBlock", "symbolic_dynamics"]
+__all__ = ["BoundCompiled", "CompileCache", "COMPILE_CACHE", "CompiledBlock", "element_of", "parameter_values",
+           "symbolic_dynamics", "symbolic_values"]
 
 
 class CompileCache:
@@ -79,6 +80,58 @@ class CompileCache:
 COMPILE_CACHE = CompileCache()
 
 
+def element_of(entry: str) -> tuple[str, int | None]:
+    """``(parameter, index)`` of an entry of ``p``: ``"tau"`` is ``("tau", None)``, ``"num[1]"`` ``("num", 1)``.
+
+    A vector parameter whose block type reads it element by element
+    (:func:`~meshflight.components.parameter_data.vector_data`) has one entry
+    per element in ``p``.
+    """
+    if entry.endswith("]") and "[" in entry:
+        name, idx = entry[:-1].split("[", 1)
+        return name, int(idx)
+    return entry, None
+
+
+def parameter_values(values, data: tuple[str, ...]) -> np.ndarray:
+    """The vector ``p``: the entries ``data`` (names or ``name[i]`` elements) read from ``values``.
+
+    Parameters
+    ----------
+    values : mapping
+        Parameter name → value (a number, or a vector for element entries).
+    data : tuple of str
+        The entries of ``p`` (:attr:`CompiledBlock.data`).
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    out = []
+    for entry in data:
+        name, i = element_of(entry)
+        out.append(float(values[name] if i is None else values[name][i]))
+    return np.array(out, float)
+
+
+def symbolic_values(params, syms: dict) -> dict:
+    """The values a block reads when the entries ``syms`` of ``p`` are casadi symbols.
+
+    A plain entry is its symbol; a vector parameter with element entries is a
+    list whose elements are the symbols where ``p`` has them and the
+    numbers (floats) elsewhere.
+    """
+    out: dict = {}
+    for entry, sym in syms.items():
+        name, i = element_of(entry)
+        if i is None:
+            out[name] = sym
+        else:
+            vec = out.setdefault(name, [float(x) for x in params[name]])
+            vec[i] = sym
+    return out
+
+
 def symbolic_dynamics(block, data: tuple[str, ...] = ()) -> dict:
     """A block's dynamics in casadi symbols, its data parameters ``data`` as symbols too.
 
@@ -106,7 +159,7 @@ def symbolic_dynamics(block, data: tuple[str, ...] = ()) -> dict:
     t, theta = ca.SX.sym("t"), ca.SX.sym("theta")
     xc, xd, uvec = ca.SX.sym("xc", block.n_cont), ca.SX.sym("xd", block.n_disc), ca.SX.sym("u", nu)
     syms = {n: ca.SX.sym(n) for n in data}
-    view = block.bound(syms) if syms else block
+    view = block.bound(symbolic_values(block.params, syms)) if syms else block
     u, k = {}, 0
     for n, p in block.inputs.items():
         u[n] = uvec[k:k + p.size]

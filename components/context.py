@@ -24,8 +24,8 @@ import numpy as np
 
 from .compiled import BoundCompiled, _BoundFunction
 from .errors import MeshflightError, ParameterError
-from .parameter_data import data_parameters
-from .values import FrozenParams, _validate_value
+from .parameter_data import check_vector_data, data_parameters, vector_data_of
+from .values import FrozenParams, _short, _validate_value
 
 __all__ = ["BatchCompiled", "ParameterContext"]
 
@@ -80,16 +80,23 @@ class ParameterContext(Mapping):
         spec = {p.name: p for p in b.parameters}
         data = set(b.compiled().data)
         checked = {}
+        vectors = vector_data_of(b)
         for name, value in changes.items():
             if name not in spec:
                 raise ParameterError(f"block {block!r} ({b.type_name}) has no parameter {name!r}", block=block)
+            if name in vectors and isinstance(b.params[name], np.ndarray):
+                checked[name] = _same_pattern(b, name, _validate_value(block, b.type_name, spec[name], value), data)
+                continue
             if name not in data:
                 why = ("it is 0 in the block, a constant of its compiled functions" if name in data_parameters(b)
                        else "it shapes the compiled functions")
                 raise ParameterError(f"parameter {name!r} of block {block!r} ({b.type_name}) is structural "
                                      f"({why}): build another block", block=block, where=("params", name))
             checked[name] = _validate_value(block, b.type_name, spec[name], value)
-        return ParameterContext(self._blocks.values(), {**self._values, block: self._values[block].replaced(**checked)})
+        values = self._values[block].replaced(**checked)
+        if any(n in vectors for n in checked):
+            check_vector_data(b, values)
+        return ParameterContext(self._blocks.values(), {**self._values, block: values})
 
     @classmethod
     def of(cls, diagram) -> "ParameterContext":
@@ -162,6 +169,25 @@ class ParameterContext(Mapping):
         """The compiled functions of ``block`` (a Block or its name) at this context's values."""
         b = self._blocks[block] if isinstance(block, str) else block
         return BoundCompiled(b.compiled().structure, self.vector(b))
+
+
+def _same_pattern(b, name: str, value: np.ndarray, data: set) -> np.ndarray:
+    """``value`` of the vector parameter ``name`` of ``b`` if it keeps the structure: length and the zero elements.
+
+    The elements that are entries of ``p`` take any nonzero value; the others
+    are constants of the compiled functions (their number fixes the order of
+    a transfer function, their zeros its dependence pattern).
+    """
+    own = b.params[name]
+    keeps = value.shape == own.shape and all(
+        (x != 0.0) if f"{name}[{i}]" in data else (x == own[i]) for i, x in enumerate(value))
+    if not keeps:
+        raise ParameterError(f"parameter {name!r} of block {b.name!r} ({b.type_name}): {_short(value.tolist())} "
+                             f"changes what is structural in it (its length {own.size} and which elements of "
+                             f"{_short(own.tolist())} are 0 fix the order and the compiled functions): build another "
+                             "block",
+                             block=b.name, where=("params", name))
+    return value
 
 
 class BatchCompiled:

@@ -7,6 +7,7 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register, dm
+from .parameter_data import vector_data
 
 
 def _trim(c: np.ndarray) -> np.ndarray:
@@ -79,13 +80,67 @@ class _LTIRealization(Block):
         return {"y": y}
 
 
+def _is_zero(c) -> bool:
+    """A coefficient that is a numeric 0 (a casadi symbol is a data coefficient, never 0 by structure)."""
+    return bool(c.is_zero()) if isinstance(c, ca.SX) else c == 0
+
+
+def _companion(num: list, den: list, g):
+    """A, B, C, D of :func:`tf_realization` ``(num · g, den)`` from coefficient lists of numbers or symbols.
+
+    The same operations in the same order as the numbers there — each
+    coefficient (num_i · g) / den_0, a = den / den_0, d the first, b = num[1:]
+    − d · a[1:] — so symbols evaluate to the same bits as the numeric
+    realization.  Leading numeric zeros are trimmed (which coefficients are 0
+    is structure, :func:`~meshflight.components.parameter_data.vector_data`).
+    """
+    coef = [c * g for c in num]
+    while len(coef) > 1 and _is_zero(coef[0]):
+        coef = coef[1:]
+    while len(den) > 1 and _is_zero(den[0]):
+        den = den[1:]
+    n = len(den) - 1
+    if n == 0:
+        return ca.SX(0, 0), ca.SX(0, 1), ca.SX(1, 0), ca.SX(coef[-1] / den[-1])
+    if len(coef) == 1 and _is_zero(coef[0]):
+        coef = []
+    pad = [0.0 / den[0]] * (n + 1 - len(coef))
+    coef = pad + [c / den[0] for c in coef]
+    a = [c / den[0] for c in den]
+    d = coef[0]
+    A = ca.SX(n, n)
+    for j in range(n):
+        A[0, j] = -a[j + 1]
+    for i in range(1, n):
+        A[i, i - 1] = 1.0
+    B = ca.SX(n, 1)
+    B[0, 0] = 1.0
+    C = ca.horzcat(*[coef[i] - d * a[i] for i in range(1, n + 1)])
+    return A, B, C, ca.SX(d)
+
+
+def _coefficients(v) -> list:
+    """A coefficient vector as a list: numbers as floats, casadi symbols (a compile's data entries) as they are."""
+    return [c if isinstance(c, ca.SX) else float(c) for c in v]
+
+
+def _check_transfer_function(block, values) -> None:
+    """What :meth:`TransferFunction.setup` refuses in ``num``, ``den``, ``gain`` (a context's new values too)."""
+    tf_realization(np.asarray(values["num"], float) * float(values["gain"]), values["den"], block.name)
+
+
+@vector_data("num", "den", check=_check_transfer_function)
 @register
-class TransferFunction(_LTIRealization):
+class TransferFunction(Block):
     """A proper SISO transfer function K(s) = num(s)/den(s), e.g. Eq 2.7.
 
     Coefficients are highest power first, as in python-control:
     ``num = [2, 1], den = [0.05, 1]`` is (2s + 1)/(0.05s + 1).  ``gain``
-    scales the whole transfer function (the λK split of §3.5).
+    scales the whole transfer function (the λK split of §3.5).  The
+    coefficients and the gain are data (:mod:`.parameter_data`): the
+    controllable canonical realization is written in them symbolically, so
+    a context changes them without a compile; their number and which of
+    them are 0 (the order, the feedthrough) are structure.
     """
 
     parameters = (
@@ -99,11 +154,10 @@ class TransferFunction(_LTIRealization):
 
     def setup(self):
         p = self.params
-        self.A, self.B, _, _ = tf_realization(p["num"] * p["gain"], p["den"], self.name)   # checks num·gain too
-        self._num, self._den = _trim(np.asarray(p["num"], float)), _trim(np.asarray(p["den"], float))
+        _check_transfer_function(self, p)                       # checks num·gain too
+        n = len(_trim(np.asarray(p["den"], float))) - 1
         self.declare_input("u", 1, p["input_unit"])
         self.declare_output("y", 1, p["output_unit"])
-        n = self.A.shape[0]
         x0 = np.zeros(n) if p["x0"] is None else p["x0"]
         if len(x0) != n:
             raise ParameterError(f"parameter 'x0' of block {self.name!r} (TransferFunction) needs {n} values "
@@ -111,45 +165,35 @@ class TransferFunction(_LTIRealization):
         if n:
             self.declare_continuous_state("x", n, x0)
 
-    # C and D carry the gain, A and B do not: computed from the parameters when read, so that
-    # ``gain`` is a data parameter (λ of §3.5 swept without a compile) and setup stores nothing of it
-    @property
-    def C(self):
-        """Output matrix of the realization of gain · num / den (numbers; :meth:`output` reads the same)."""
-        return tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[2]
+    def _realization(self):
+        p = self.params
+        g = p["gain"] if isinstance(p["gain"], ca.SX) else float(p["gain"])
+        return _companion(_coefficients(p["num"]), _coefficients(p["den"]), g)
 
-    @property
-    def D(self):
-        """Feedthrough of the realization of gain · num / den."""
-        return tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[3]
+    # the realization at the current values, as numbers (what derivatives/output compute)
+    A = property(lambda self: tf_realization(self.params["num"] * float(self.params["gain"]),
+                                             self.params["den"], self.name)[0], doc="State matrix (numbers).")
+    B = property(lambda self: tf_realization(self.params["num"] * float(self.params["gain"]),
+                                             self.params["den"], self.name)[1], doc="Input matrix (numbers).")
+    C = property(lambda self: tf_realization(self.params["num"] * float(self.params["gain"]),
+                                             self.params["den"], self.name)[2],
+                 doc="Output matrix of the realization of gain · num / den (numbers).")
+    D = property(lambda self: tf_realization(self.params["num"] * float(self.params["gain"]),
+                                             self.params["den"], self.name)[3],
+                 doc="Feedthrough of the realization of gain · num / den (numbers).")
+
+    def derivatives(self, t, xc, xd, u, theta):
+        if not self.n_cont:
+            return ca.SX(0, 1)
+        A, B, _, _ = self._realization()
+        return A @ xc + B @ u["u"]
 
     def output(self, t, xc, xd, u, theta):
-        g = self.params["gain"]
-        if isinstance(g, float):         # numbers (a zero gain, or every parameter a constant): as before
-            return super().output(t, xc, xd, u, theta)
-        C, D = _gained_output(self._num, self._den, g)
+        _, _, C, D = self._realization()
         y = D @ u["u"]
         if self.n_cont:
             y = y + C @ xc
         return {"y": y}
-
-
-def _gained_output(num: np.ndarray, den: np.ndarray, g):
-    """C, D of :func:`tf_realization` ``(num · g, den)`` for a symbolic g, in the same operations and order.
-
-    ``num``, ``den`` trimmed.  Each coefficient is (num_i · g) / den_0, then
-    b = num[1:] − d · a[1:] with d the first, exactly as the numbers are
-    computed there, so the compiled functions give the same bits for any g.
-    """
-    n = len(den) - 1
-    if n == 0:
-        return ca.SX(1, 0), ca.SX((num[-1] * g) / den[-1])
-    pad = [ca.SX(0.0 / den[0])] * (n + 1 - len(num))
-    coef = pad + [(c * g) / den[0] for c in num]
-    a = den / den[0]
-    d = coef[0]
-    C = ca.horzcat(*[coef[i] - d * a[i] for i in range(1, n + 1)])
-    return C, ca.SX(d)
 
 
 @register

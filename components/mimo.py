@@ -17,7 +17,8 @@ import numpy as np
 from meshflight.components.errors import ParameterError
 
 from .base import Block, Parameter, REQUIRED, register, dm
-from .controllers import _LTIRealization, _gained_output, _trim, tf_realization
+from .controllers import _LTIRealization, _coefficients, _companion, _trim, tf_realization
+from .parameter_data import vector_data
 
 #: H̃(s) of Eq 3.15: H(s) = (1/s²) [[1/(0.1s+1), 0.1/(s+1)], [0.2/(2s+1), 1/(0.2s+1)]]
 EQ_3_15_NUM = [[[1.0], [0.1]], [[0.2], [1.0]]]
@@ -136,12 +137,20 @@ class TransferFunctionMatrix(_LTIRealization):
             self.declare_continuous_state("x", self.A.shape[0])
 
 
+def _check_diagonal(block, values) -> None:
+    """What :meth:`DiagonalTransferFunction.setup` refuses in ``num``, ``den``, ``gain`` (a context's values too)."""
+    tf_realization(np.asarray(values["num"], float) * float(values["gain"]), values["den"], block.name)
+
+
+@vector_data("num", "den", check=_check_diagonal)
 @register
 class DiagonalTransferFunction(Block):
     """K(s) I: the same proper SISO K(s) = num/den on each of ``size`` channels (Eq 3.16).
 
     ``gain`` scales K (the split K_p = λK, K_l = (1−λ)K of §3.5).
-    Input ``u`` and output ``y`` have ``size`` entries.
+    Input ``u`` and output ``y`` have ``size`` entries.  As
+    :class:`~.controllers.TransferFunction`, the coefficients and the gain
+    are data; their number and zeros are structure.
     """
 
     parameters = (
@@ -158,46 +167,41 @@ class DiagonalTransferFunction(Block):
         if p["size"] < 1:
             raise ParameterError(f"parameter 'size' of block {self.name!r} (DiagonalTransferFunction) must be ≥ 1",
                                  block=self.name, where=("params", "size"))
-        a, b, _, _ = tf_realization(p["num"] * p["gain"], p["den"], self.name)   # checks num·gain too
+        _check_diagonal(self, p)                       # checks num·gain too
         n = p["size"]
-        eye = np.eye(n)
-        self.A, self.B = np.kron(eye, a), np.kron(eye, b)
-        self._num, self._den = _trim(np.asarray(p["num"], float)), _trim(np.asarray(p["den"], float))
         self.declare_input("u", n, p["input_unit"])
         self.declare_output("y", n, p["output_unit"])
-        if self.A.shape[0]:
-            self.declare_continuous_state("x", self.A.shape[0])
+        order = len(_trim(np.asarray(p["den"], float))) - 1
+        if order:
+            self.declare_continuous_state("x", n * order)
 
-    # as TransferFunction: C and D carry the gain (a data parameter, λ of §3.5), A and B do not
-    @property
-    def C(self):
-        """Output matrix I ⊗ c of the realization of gain · num / den (numbers)."""
-        c = tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[2]
-        return np.kron(np.eye(self.params["size"]), c)
+    def _numbers(self):
+        p = self.params
+        a, b, c, d = tf_realization(p["num"] * float(p["gain"]), p["den"], self.name)
+        eye = np.eye(p["size"])
+        return np.kron(eye, a), np.kron(eye, b), np.kron(eye, c), np.kron(eye, d)
 
-    @property
-    def D(self):
-        """Feedthrough I ⊗ d of the realization of gain · num / den."""
-        d = tf_realization(self.params["num"] * float(self.params["gain"]), self.params["den"], self.name)[3]
-        return np.kron(np.eye(self.params["size"]), d)
+    A = property(lambda self: self._numbers()[0], doc="State matrix I ⊗ a (numbers).")
+    B = property(lambda self: self._numbers()[1], doc="Input matrix I ⊗ b (numbers).")
+    C = property(lambda self: self._numbers()[2], doc="Output matrix I ⊗ c of the realization of gain · num / den.")
+    D = property(lambda self: self._numbers()[3], doc="Feedthrough I ⊗ d of the realization of gain · num / den.")
 
-    derivatives = TransferFunctionMatrix.derivatives
+    def _channels(self, xc, u):
+        """(x_k, u_k, a, b, c, d) per channel: the SISO realization (symbols or numbers) on each."""
+        p = self.params
+        g = p["gain"] if isinstance(p["gain"], ca.SX) else float(p["gain"])
+        a, b, c, d = _companion(_coefficients(p["num"]), _coefficients(p["den"]), g)
+        ns = a.shape[0]
+        return [(xc[k * ns:(k + 1) * ns], u["u"][k], a, b, c, d) for k in range(p["size"])]
+
+    def derivatives(self, t, xc, xd, u, theta):
+        if not self.n_cont:
+            return ca.SX(0, 1)
+        return ca.vertcat(*[a @ x + b @ uk for x, uk, a, b, _, _ in self._channels(xc, u)])
 
     def output(self, t, xc, xd, u, theta):
-        g = self.params["gain"]
-        if isinstance(g, float):         # numbers: as before
-            return TransferFunctionMatrix.output(self, t, xc, xd, u, theta)
-        c, d = _gained_output(self._num, self._den, g)
-        n, ns = self.params["size"], c.shape[1]
-        z = ca.SX(0.0)
-        # dense, zeros constant, as the numeric I ⊗ c: the same products in the same order
-        C = ca.vertcat(*[ca.horzcat(*[c[0, j] if k == i else z for k in range(n) for j in range(ns)])
-                         for i in range(n)]) if ns else ca.SX(n, 0)
-        D = ca.vertcat(*[ca.horzcat(*[d if k == i else z for k in range(n)]) for i in range(n)])
-        y = D @ u["u"]
-        if self.n_cont:
-            y = y + C @ xc
-        return {"y": y}
+        return {"y": ca.vertcat(*[d @ uk + (c @ x if self.n_cont else 0)
+                                  for x, uk, _, _, c, d in self._channels(xc, u)])}
 
 
 @register

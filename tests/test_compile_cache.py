@@ -6,7 +6,7 @@ import pytest
 
 import meshflight as mf
 from meshflight.components import base
-from meshflight.components.controllers import TransferFunction
+from meshflight.components.controllers import DiscreteStateSpace, TransferFunction
 from meshflight.components.vehicles import LagVehicle
 
 
@@ -22,8 +22,13 @@ def _lag(tau):
 
 
 def _tf(pole):
-    # num/den are vectors, folded into the realization by setup: structural, one compiled set per value
+    # num/den of a fixed order are data (element entries of p): one compiled set for every pole
     return TransferFunction("k", num=[1.0], den=[1.0, float(pole)])
+
+
+def _dss(pole):
+    # a state-space block's matrices are structural: one compiled set per value
+    return DiscreteStateSpace("k", A=[[float(pole)]], B=[[1.0]], C=[[1.0]])
 
 
 def test_a_tau_sweep_compiles_once(small_cache):
@@ -37,21 +42,32 @@ def test_a_tau_sweep_compiles_once(small_cache):
     assert small_cache.misses == 1 and len(small_cache) == 1
 
 
-def test_a_structural_sweep_keeps_at_most_maxsize_compiled_blocks(small_cache):
+def test_a_transfer_function_pole_sweep_compiles_once(small_cache):
     for pole in np.linspace(0.5, 5.0, 40):
         cb = _tf(pole).compiled()
         # 1/(s + a): ẋ = −a x + u
         assert float(cb.deriv_fn(0.0, [1.0], [], [0.0], 0)) == pytest.approx(-pole, rel=1e-12)
+    assert small_cache.misses == 1 and len(small_cache) == 1
+    TransferFunction("k", num=[1.0], den=[1.0, 2.0, 1.0]).compiled()      # another order: another set
+    TransferFunction("k", num=[1.0, 0.0], den=[1.0, 2.0]).compiled()     # a zero coefficient: another set
+    assert small_cache.misses == 3
+
+
+def test_a_structural_sweep_keeps_at_most_maxsize_compiled_blocks(small_cache):
+    for pole in np.linspace(0.5, 5.0, 40):
+        cb = _dss(pole).compiled()
+        # x⁺ = a x + u
+        assert float(cb.update_fn(0.0, [], [1.0], [0.0], 0)) == pytest.approx(pole, rel=1e-12)
     assert small_cache.misses == 40 and len(small_cache) == 8
 
 
 def test_identical_blocks_compile_once(small_cache):
-    a, b = _tf(1.0), _tf(1.0)
+    a, b = _dss(1.0), _dss(1.0)
     assert a.compiled().structure is b.compiled().structure
     assert (small_cache.misses, small_cache.hits) == (1, 1)
     for pole in np.linspace(2.0, 3.0, 8):       # pushes a = 1 out (least recently used)
-        _tf(pole).compiled()
-    assert a.compiled().structure is not _tf(1.0).compiled().structure
+        _dss(pole).compiled()
+    assert a.compiled().structure is not _dss(1.0).compiled().structure
     assert small_cache.misses == 10 and len(small_cache) == 8
 
 

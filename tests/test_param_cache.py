@@ -12,7 +12,7 @@ import scipy.linalg
 import meshflight as mf
 from meshflight.components import base
 from meshflight.components.base import REGISTRY
-from meshflight.components.compiled import CompiledBlock
+from meshflight.components.compiled import CompiledBlock, element_of
 from meshflight.components.context import BatchCompiled, ParameterContext
 from meshflight.components.errors import ParameterError
 from meshflight.components.sources import Constant
@@ -78,8 +78,14 @@ def _instances():
 def test_shared_functions_equal_the_numeric_ones_bit_for_bit(name, block):
     # another value of every data parameter (×0.75 keeps probabilities, time constants and gains valid)
     data = block.compiled().data
-    other = type(block)("b", **{**{k: v for k, v in block.params.items() if v is not None},
-                               **{n: 0.75 * block.params[n] for n in data}})
+    changed: dict = {}
+    for entry in data:                  # a plain entry, or an element num[i] of a vector parameter
+        name, i = element_of(entry)
+        if i is None:
+            changed[name] = 0.75 * block.params[name]
+        else:
+            changed.setdefault(name, np.array(block.params[name], float))[i] *= 0.75 ** (i + 1)
+    other = type(block)("b", **{**{k: v for k, v in block.params.items() if v is not None}, **changed})
     cb = other.compiled()
     assert cb.structure is block.compiled().structure or other.structure() != block.structure()
     old = CompiledBlock(other, ())                    # every parameter a constant: the former compile
@@ -99,8 +105,13 @@ def test_which_parameters_are_data():
     assert LagVehicle("v", tau=0.2).compiled().data == ("tau",)            # leak = 0 stays a constant
     a = mf.components.TransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], gain=1.0)
     b = mf.components.TransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], gain=2.0)
-    # the gain is data (C and D read it symbolically, setup stores num and den only): one structure
-    assert a.compiled().data == ("gain",) and a.structure() == b.structure()
+    # the gain and the coefficients are data (the realization is written in them symbolically): one structure
+    assert a.compiled().data == ("gain", "num[0]", "num[1]", "den[0]", "den[1]") and a.structure() == b.structure()
+    c = mf.components.TransferFunction("k", num=[3.0, 0.5], den=[0.2, 1.0])
+    assert c.compiled().structure is a.compiled().structure
+    # which coefficients are 0 and how many there are is structure (order, feedthrough)
+    assert mf.components.TransferFunction("k", num=[1.0], den=[0.05, 1.0]).structure() != a.structure()
+    assert mf.components.TransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0, 1.0]).structure() != a.structure()
     assert a.compiled().structure is b.compiled().structure
     assert not np.array_equal(a.compiled().affine(0)["Cc"], b.compiled().affine(0)["Cc"])
     # the same bits as the realization of 2·num built as numbers (tf_realization, the former setup)

@@ -93,7 +93,7 @@ def test_a_channel_loss_probability_through_a_context_equals_the_rebuilt_diagram
 def test_structural_and_unknown_changes_are_refused_before_any_point_runs(platoon):
     ran = []
     with pytest.raises(ParameterError, match="structural"):
-        parameter_sweep(platoon, [{"v1.tau": 0.2}, {"k1.num": [1.0, 1.0]}], lambda d, c: ran.append(1))
+        parameter_sweep(platoon, [{"v1.tau": 0.2}, {"k1.den": [1.0, 1.0, 1.0]}], lambda d, c: ran.append(1))
     with pytest.raises(ParameterError, match="no block"):
         parameter_sweep(platoon, [{"nobody.tau": 0.2}], lambda d, c: ran.append(1))
     with pytest.raises(ParameterError, match="block.parameter"):
@@ -111,8 +111,8 @@ def test_a_context_and_its_diagram_pickle_together_for_an_executor(platoon):
 
 
 def test_a_context_of_another_structure_is_refused(platoon):
-    other = mf.load(PLATOON, overrides={"controller.num": [3.0, 1.0]})
-    ctx = ParameterContext.of(other).with_changes({"v1.tau": 0.2})     # k1 of other has another numerator
+    other = mf.load(PLATOON, overrides={"controller.num": [3.0]})
+    ctx = ParameterContext.of(other).with_changes({"v1.tau": 0.2})     # k1 of other: a numerator of another degree
     with pytest.raises(ParameterError, match="another structure"):
         platoon.in_context(ctx)
 
