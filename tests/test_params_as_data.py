@@ -139,3 +139,18 @@ def test_changes_a_context_cannot_take_are_refused_before_any_point(change, why)
     with pytest.raises(ParameterError, match=why) as info:
         parameter_sweep(d, [{"v1.tau": 0.2}, change], lambda d, c: ran.append(1))
     assert ran == [] and info.value.block == "k1"
+
+
+def test_diagonal_transfer_function_coefficients_are_data_with_the_numbers_of_a_rebuilt_block():
+    from meshflight.components import DiagonalTransferFunction
+    k = DiagonalTransferFunction("k", num=[2.0, 1.0], den=[0.05, 1.0], size=2, gain=1.5)
+    other = DiagonalTransferFunction("k", num=[3.0, 1.0], den=[0.07, 1.0], size=2, gain=1.5)
+    assert other.compiled().structure is k.compiled().structure        # one compiled set for both
+    args = dict(u={"u": [1.0, 2.0]}, xc=[0.3, -0.1])
+    via = k.evaluate(**args, params={"num": [3.0, 1.0], "den": [0.07, 1.0]})
+    own = other.evaluate(**args)
+    assert np.array_equal(via["y"]["y"], own["y"]["y"]) and np.array_equal(via["dxc"], own["dxc"])
+    # closed form, channel 2 of 1.5 (3s + 1)/(0.07s + 1): d = 4.5/0.07, a = 1/0.07, c = 1.5/0.07 − d a
+    d, a = 4.5 / 0.07, 1.0 / 0.07
+    assert own["y"]["y"][1] == pytest.approx(d * 2.0 + (1.5 / 0.07 - d * a) * -0.1, rel=1e-12)
+    assert own["dxc"][1] == pytest.approx(-a * -0.1 + 2.0, rel=1e-12)
