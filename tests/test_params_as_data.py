@@ -70,6 +70,19 @@ def test_a_sample_time_sweep_shares_the_blocks_and_equals_the_rebuilt_diagrams(t
     assert not np.allclose(shared[0].A[0], m0.A[0])       # T did reach the discretization
 
 
+def test_the_requirements_frontier_resamples_without_building_a_block(monkeypatch, setups):
+    import meshflight.solvers.requirements as req
+    d = mf.load(LOSSY)
+    mf.linearize(d)
+    seen = []
+    monkeypatch.setattr(req, "frontier", lambda models, budget, **kw: seen.extend(models) or [])
+    setups.clear()
+    misses = base.COMPILE_CACHE.misses
+    req.requirements(d, 2.0, [0.05, 0.2])
+    assert setups == [] and base.COMPILE_CACHE.misses == misses
+    assert [(T, m.dt) for T, m in seen] == [(0.05, 0.05), (0.2, 0.2)]
+
+
 def test_a_resampled_run_equals_the_rebuilt_one_and_keeps_the_refusals():
     d = mf.load(LOSSY, overrides={"channel.p": 0.4})
     a = mf.simulate(with_sample_time(d, 0.05), 2.0, seed=3, progress=False)
