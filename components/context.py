@@ -6,9 +6,13 @@ are read-only; a :class:`ParameterContext` is a frozen mapping of parameter
 values per block that evaluation reads instead.  Its changes are limited to
 data parameters (:mod:`.parameter_data`): those are inputs ``p`` of the shared
 compiled functions, so evaluating another value needs no rebuilt block and no
-new compiled function.  A structural parameter (a size, a transfer function's
-coefficients) changes the functions themselves; changing it means building
-another block.
+new compiled function: τ, a gain, a channel's p, a transfer function's
+coefficients of the same order (the vector data of
+:func:`~.parameter_data.vector_data`).  A structural parameter (a size, a
+state-space matrix, a transfer function's order or its zero coefficients)
+changes the functions themselves; changing it means building another block.
+The master's sample time is no block parameter
+(:func:`meshflight.topologies.rebuild.with_sample_time`).
 
 :class:`BatchCompiled` evaluates a batch of blocks of one structure, their
 vectors ``p`` stacked as columns, so blocks that differ only in data values
@@ -68,11 +72,17 @@ class ParameterContext(Mapping):
     def with_values(self, block: str, **changes: Any) -> "ParameterContext":
         """A new context in which block ``block`` reads ``changes`` (data parameters only, validated).
 
+        A vector parameter the block's type reads element by element
+        (:func:`~.parameter_data.vector_data`, a transfer function's ``num``,
+        ``den``) takes new values of the same length and the same zero
+        elements, checked as the block's ``setup`` checks them.
+
         Raises
         ------
         ParameterError
-            For an unknown block or parameter, a value its kind refuses, or a
-            structural parameter (it shapes the compiled functions: build another block).
+            For an unknown block or parameter, a value its kind refuses, a
+            structural parameter (it shapes the compiled functions: build
+            another block), or a data vector of another length or zero pattern.
         """
         if block not in self._blocks:
             raise ParameterError(f"no block {block!r} in this parameter context", block=str(block))
