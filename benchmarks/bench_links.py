@@ -12,14 +12,14 @@ k + 1 terms):
   full 2^k-mode enumeration's time on a small formation;
 * H∞ by the moment route (:mod:`meshflight.solvers._links_hinf`) against the
   2k-mode equivalent (the baseline) on the platoon and the 9-UAV mesh, and
-  on the 10×10 mesh a certified (loose) bracket from two Stein solves and the
-  cost of one Newton step (the search to tol 1e-4 does not fit the 2-minute
-  budget and is not run).
+  on the 10×10 mesh the certified norm to tol 1e-3 by the search-free route
+  (:func:`mesh_hinf_10x10`), with the structured against the dense Schur form
+  and the open-loop bracket as same-run baselines.
 
 Formations: the 9-UAV mesh (8 links), the 10×10 UAV mesh (99 links), the
 lossy platoon at 5, 100 and 1000 followers (``--quick``: up to 100).
 
-    python benchmarks/bench_links.py [--quick]
+    python benchmarks/bench_links.py [--quick | --mesh-10x10-only]
 
 Results: benchmarks/results/links.json.
 """
@@ -127,44 +127,68 @@ def hinf_routes(label, name, **over):
 
 
 def mesh_hinf_10x10():
-    """10×10 mesh, 99 links, moment form: what is certified within the budget, and the cost of the pieces.
+    """10×10 mesh, 99 links, moment form: H∞ at p = 0.2 with its certificate, and the pieces against their baselines.
 
-    * the certified bracket of :func:`~meshflight.solvers._links_hinf.lyapunov_bracket`
-      (two open-loop Stein solves, one rigorous upper check, the mean system's
-      frequency witness), re-checked by ``verify_certificate``;
-    * one Hamiltonian E[Mᵀ diag(G, I) M] and one Stein solve at a new gain with
-      the open loop's Schur form as preconditioner (the cost of one Newton step
-      of the γ search, which is not run: ~15 tests × ~5 steps).
+    * ``hinf_norm(m, tol=1e-3)``: the search-free route (:mod:`meshflight.solvers._links_upper`):
+      sinusoid lower end, one Newton sequence at γ_lo(1 + 5e-4), a strict
+      certificate checked in double-double; then ``verify_certificate``;
+    * the real Schur form of Ā: structured (:mod:`meshflight.solvers._stein_structured`)
+      against ``scipy.linalg.schur`` (the dense reduction the Stein solves used), same run;
+    * :func:`~meshflight.solvers._links_hinf.lyapunov_bracket` (the loose open-loop bracket of the
+      previous sessions), same run.
     """
+    import warnings
+
     import numpy as np
-    from meshflight.solvers import _links_hinf, verify_certificate
+    import scipy.linalg as sla
+    from meshflight.solvers import _links_hinf, _stein_structured, verify_certificate
     from meshflight.solvers._links_game import MomentGame
-    m = mf.linearize(load(UAV, "independent", **{"pattern.rows": 10, "pattern.cols": 10}))
-    game = MomentGame(m)
+    load0 = os.getloadavg()
+    d = load(UAV, "independent", **{"pattern.rows": 10, "pattern.cols": 10})
+    m, t_lin = timed(lambda: mf.linearize(d))
     n = m.n_states
-    cert, t_b = timed(lambda: _links_hinf.lyapunov_bracket(m, game))
-    ok, t_v = timed(lambda: verify_certificate(m, cert))
-    H, t_h = timed(lambda: game.hamiltonian([np.eye(n)])[0])
-    K = np.linalg.solve(1e6 * np.eye(m.n_inputs) - H[n:, n:], H[n:, :n])     # a worst-case gain at γ = 1000
-    st = game.stein([K])
-    _, t_s = timed(lambda: st.solve([np.eye(n)], rtol=1e-10))
-    up, lo = cert.upper, cert.lower
-    row = dict(states=n, links=m.n_links, bracket_seconds=t_b, verify_seconds=t_v, verified=list(ok),
-               upper=up.gamma if up is not None and up.passed else None,
-               lower=lo.gamma if lo is not None and lo.passed else None,
-               hamiltonian_seconds=t_h, newton_step_stein_seconds=t_s, newton_step_gmres_iterations=st.iterations,
-               norm_to_tol="not run: the γ search needs ~15 Newton tests of ~5 Stein solves each")
-    lo_s, up_s = (f"{v:.6g}" if v is not None else "not certified" for v in (row["lower"], row["upper"]))
-    print(f"UAV mesh 10×10, 99 links: certified bracket [{lo_s}, {up_s}] in {t_b:.1f} s "
-          f"(re-checked {tuple(ok)} in {t_v:.1f} s); one Hamiltonian {t_h:.2f} s, one Newton-step Stein solve "
-          f"{t_s:.1f} s ({st.iterations} GMRES iterations, reused Schur form)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        h, t_h = timed(lambda: hinf_norm(m, tol=1e-3))
+    ok, t_v = timed(lambda: verify_certificate(m, h.certificate))
+    A = m.mean()[0]
+    _, t_ss = timed(lambda: _stein_structured.structured_schur(A))
+    _, t_ds = timed(lambda: sla.schur(A, output="real"))
+    cert, t_b = timed(lambda: _links_hinf.lyapunov_bracket(m, MomentGame(m)))
+    lo, hi = h.bracket
+    up = h.certificate.upper
+    row = dict(states=n, links=m.n_links, p=float(m.links[0].p), tol=1e-3, linearize_seconds=t_lin,
+               hinf_seconds=t_h, status=h.status, gamma=h.gamma, bracket=[lo, hi], bracket_ratio=hi / lo - 1,
+               verified=list(ok), verify_seconds=t_v, upper_eps=up.eps if up is not None else None,
+               upper_margin=[up.min_eig, up.threshold] if up is not None else None,
+               detail={k: v for k, v in h.detail.items() if k != "route"},
+               schur_structured_seconds=t_ss, schur_dense_seconds=t_ds, schur_ratio=t_ds / t_ss,
+               open_loop_bracket=[cert.lower.gamma, cert.upper.gamma], open_loop_bracket_seconds=t_b,
+               load_before=load0, load_after=os.getloadavg())
+    print(f"UAV mesh 10×10, 99 links: H∞ {h.status} bracket [{lo:.7g}, {hi:.7g}] (ratio {hi / lo - 1:.2e}) in "
+          f"{t_h:.1f} s, re-checked {tuple(ok)} in {t_v:.1f} s; Schur form of Ā structured {t_ss:.2f} s vs dense "
+          f"{t_ds:.1f} s (×{t_ds / t_ss:.0f}); open-loop bracket [{cert.lower.gamma:.6g}, {cert.upper.gamma:.6g}] "
+          f"in {t_b:.1f} s; load {load0[0]:.2f} → {os.getloadavg()[0]:.2f}")
     return row
+
+
+def _mesh_only(path):
+    """Re-measure the mesh_10x10_hinf key alone and update it in ``path``."""
+    out = json.load(open(path)) if os.path.exists(path) else {}
+    out["mesh_10x10_hinf"] = mesh_hinf_10x10()
+    with open(path, "w") as f:
+        json.dump(out, f, indent=1)
+    print("updated mesh_10x10_hinf in", path)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 1000-car platoon and the 10×10 mesh")
+    ap.add_argument("--mesh-10x10-only", action="store_true",
+                    help="only the 10×10 mesh's certified H∞; updates that key of the results")
     args = ap.parse_args()
+    if args.mesh_10x10_only:
+        return _mesh_only(os.path.join(HERE, "results", "links.json"))
     out = dict(machine=platform.platform(), cpus=os.cpu_count(), load_before=os.getloadavg())
     out["hinf_enumeration"] = enumeration_baseline()
     rows = [formation("platoon, 5 followers", PLATOON, hinf=True),
