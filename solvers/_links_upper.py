@@ -46,14 +46,15 @@ import numpy as np
 
 from . import _mjls_riccati as _ric
 
-__all__ = ["newton_upper", "SEARCH_FREE_STATES", "OFFSETS"]
+__all__ = ["certify_search_free", "newton_upper", "moment_spread", "open_loop_solves", "SEARCH_FREE_STATES",
+           "OFFSETS"]
 
 #: n above which :func:`._links_hinf.hinf_norm` takes this route instead of the γ search
 SEARCH_FREE_STATES = 600
 #: γ_hi = γ_lo (1 + c·tol) for c in OFFSETS, in order; the last two only when γ_lo is below the norm
 #: (then the bracket is certified but wider than tol: ``numerical_trouble``)
 OFFSETS = (0.5, 0.8, 4.0, 32.0)
-#: Newton steps before giving up (the 10×10 mesh at γ = 389.4 converges in 8)
+#: Newton steps before giving up (the 10×10 mesh at γ = 389.2156 certifies after 7)
 MAX_STEPS = 20
 #: scaled Riccati residual at which the sequence counts as converged
 CONVERGED = 1e-11
@@ -213,7 +214,10 @@ def certify_search_free(mf, game, tol, checks, progress=None):
     if low.passed:
         for c in OFFSETS:
             gamma = low.gamma * (1 + c * tol)
-            cand, why = newton_upper(game, mf, gamma, V, check_upper, progress)
+            try:
+                cand, why = newton_upper(game, mf, gamma, V, check_upper, progress)
+            except (np.linalg.LinAlgError, ValueError) as e:      # a Stein solve failed: this γ is undecided
+                cand, why = None, f"Newton sequence failed: {e}"
             detail["tried"].append(dict(gamma=gamma, passed=bool(cand is not None and cand.passed), reason=why))
             if cand is not None and cand.passed:
                 up = cand
