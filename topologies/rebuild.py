@@ -172,6 +172,7 @@ def with_sample_time(diagram: Diagram, sample_time: float, *, rebuild: bool = Fa
         view = copy.copy(d)
         view.sample_time = T
         view.blocks, view.connections, view.meta = dict(d.blocks), dict(d.connections), dict(d.meta)
+        view.lines, view.open_inputs = dict(d.lines), set(d.open_inputs)     # its own tables, the same entries
         if d.origin is not None:
             view.origin = d.origin.with_top_level(sample_time=T)
         return view
