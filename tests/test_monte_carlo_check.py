@@ -189,7 +189,9 @@ def test_unreachable_scheduler_is_one_error_line(tmp_path):
     out = subprocess.run([sys.executable, "-m", "meshflight.cli", "run", PLATOON, "--runs", "2", "--scheduler",
                           "tcp://127.0.0.1:9"], capture_output=True, text=True, cwd=tmp_path, timeout=120, env=env)
     assert out.returncode == 2 and "cannot connect to the Dask scheduler" in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    # One error line; a loaded machine may also show the watchdog's stamped progress line before it.
+    lines = [ln for ln in out.stderr.strip().splitlines() if not ln.startswith("[meshflight ")]
+    assert len(lines) == 1 and lines[0].startswith("meshflight: error:")
 
 
 @pytest.mark.slow
