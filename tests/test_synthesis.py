@@ -228,7 +228,9 @@ def _strictly_proper_hinf_optimum(mats):
 
 @pytest.mark.parametrize("build", [lambda: second_order_example(0.0),
                                    lambda: vehicle_following_example(0.0, 0.1),
-                                   lambda: vehicle_following_example(0.0, 0.02)],
+                                   # 13 s of the 9 min 42 s suite (fresh clone, 2 cores): the same
+                                   # plant and code as T = 0.1, sampled 5× finer; --runslow runs it
+                                   pytest.param(lambda: vehicle_following_example(0.0, 0.02), marks=pytest.mark.slow)],
                          ids=["5.7.1", "5.7.2-T0.1", "5.7.2-T0.02"])
 def test_nominal_gamma_against_slycot_sb10ad(build):
     # at p = 0 only the "received" mode occurs and Theorem 5.4 is the standard discrete H∞
