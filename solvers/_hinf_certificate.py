@@ -282,15 +282,12 @@ class _Ladder:
         return None
 
     def run(self, order) -> UpperCertificate | None:
-        tried = 0
         for eps in order:
-            if self.below < eps < self.above:
-                tried += 1
-                if (c := self.attempt(eps)) is not None:
-                    return c
+            if self.below < eps < self.above and (c := self.attempt(eps)) is not None:
+                return c
         # The window may be narrower than the ladder's steps (9-UAV mesh at p = 0.02: margins
         # under rounding up to ε = 1e-7, Λ indefinite from 5e-7; 3.2e-7 passes).
-        for _ in range(BISECTIONS if tried and 0 < self.below and self.above < math.inf else 0):
+        for _ in range(BISECTIONS if 0 < self.below and self.above < math.inf else 0):
             if self.above / self.below < 1.5:
                 break
             if (c := self.attempt(math.sqrt(self.below * self.above))) is not None:
